@@ -1,0 +1,22 @@
+"""Jobs: progress and outcome of ingestion."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from app.api.deps import OperatorDep, ServicesDep
+from app.api.schemas import JobPublic
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], dependencies=[OperatorDep])
+
+
+@router.get("", response_model=list[JobPublic])
+def list_jobs(services: ServicesDep) -> list[JobPublic]:
+    """All jobs, newest first."""
+    return [JobPublic.of(j) for j in services.stores.jobs.list_jobs()]
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def get_job(job_id: str, services: ServicesDep) -> JobPublic:
+    """One job."""
+    return JobPublic.of(services.stores.jobs.get_job(job_id))

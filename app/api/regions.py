@@ -1,0 +1,105 @@
+"""Regions: upload a GeoTIFF, list, inspect, delete."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, UploadFile
+from fastapi.concurrency import run_in_threadpool
+
+from app.api.deps import OperatorDep, Services, ServicesDep, StationDep
+from app.api.schemas import JobPublic, RegionCreated, RegionPublic
+from app.api.uploads import save_upload
+from app.errors import Forbidden, InvalidInput
+from app.geo.layout import choose_layout
+from app.geo.raster import inspect_source
+
+router = APIRouter(prefix="/v1/regions", tags=["regions"])
+
+
+def _import_path(services: Services, source: str) -> Path:
+    root = services.settings.import_dir
+    if root is None:
+        raise Forbidden("server-side `source` imports are disabled (set VNPS_IMPORT_DIR)")
+    path = (root / source).resolve() if not Path(source).is_absolute() else Path(source).resolve()
+    if not path.is_relative_to(root.resolve()):
+        raise Forbidden(f"`source` must lie inside the import directory {root}")
+    if not path.is_file():
+        raise InvalidInput(f"`source` {source!r} is not a file in the import directory")
+    return path
+
+
+def create_region(
+    services: Services, source: Path, name: str, params: dict[str, float | None], keep_source: bool
+) -> RegionCreated:
+    """Validate the raster, then create the region and queue its ingestion."""
+    info = inspect_source(source)
+    choose_layout(
+        info.native_gsd_m, **{k: params.get(k) for k in ("gsd_m", "cell_size_m", "stride_m")},
+        altitude_m_min=params.get("altitude_m_min") or services.settings.default_altitude_min_m,
+        altitude_m_max=params.get("altitude_m_max") or services.settings.default_altitude_max_m,
+    )
+    stores = services.stores
+    clean = {k: v for k, v in params.items() if v is not None}
+    region = stores.regions.create_region(name, clean)
+    job = stores.jobs.enqueue(
+        "ingest", region.id, {**clean, "source": str(source), "generation": 1, "keep_source": keep_source}
+    )
+    return RegionCreated(region=RegionPublic.of(region), job=JobPublic.of(job))
+
+
+@router.post("", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
+async def upload_region(
+    services: ServicesDep,
+    name: Annotated[str, Form(min_length=1, max_length=200)],
+    file: Annotated[UploadFile | None, File(description="GeoTIFF")] = None,
+    source: Annotated[str | None, Form(description="server-side path inside VNPS_IMPORT_DIR")] = None,
+    gsd_m: Annotated[float | None, Form(gt=0)] = None,
+    cell_size_m: Annotated[float | None, Form(gt=0)] = None,
+    stride_m: Annotated[float | None, Form(gt=0)] = None,
+    altitude_m_min: Annotated[float | None, Form(gt=0)] = None,
+    altitude_m_max: Annotated[float | None, Form(gt=0)] = None,
+) -> RegionCreated:
+    """Add a region from an uploaded GeoTIFF (or a server-side `source`); ingestion runs as a job."""
+    if (file is None) == (source is None):
+        raise InvalidInput("give exactly one of `file` (upload) or `source` (server-side path)")
+    params = dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
+                  altitude_m_max=altitude_m_max)
+    settings = services.settings
+    if file is not None:
+        path = await save_upload(file, settings.uploads_dir, int(settings.max_upload_mb * 2**20))
+        try:
+            return await run_in_threadpool(create_region, services, path, name, params, False)
+        except BaseException:
+            path.unlink(missing_ok=True)
+            raise
+    return await run_in_threadpool(create_region, services, _import_path(services, str(source)), name, params, True)
+
+
+@router.get("", response_model=list[RegionPublic], dependencies=[StationDep])
+def list_regions(services: ServicesDep) -> list[RegionPublic]:
+    """All regions, newest first."""
+    return [RegionPublic.of(r) for r in services.stores.regions.list_regions()]
+
+
+@router.get("/{region_id}", response_model=RegionPublic, dependencies=[StationDep])
+def get_region(region_id: str, services: ServicesDep) -> RegionPublic:
+    """One region."""
+    return RegionPublic.of(services.stores.regions.get_region(region_id))
+
+
+@router.get("/{region_id}/jobs", response_model=list[JobPublic], dependencies=[OperatorDep])
+def region_jobs(region_id: str, services: ServicesDep) -> list[JobPublic]:
+    """The region's jobs, newest first."""
+    services.stores.regions.get_region(region_id)
+    return [JobPublic.of(j) for j in services.stores.jobs.list_jobs(region_id)]
+
+
+@router.delete("/{region_id}", status_code=204, dependencies=[OperatorDep])
+def delete_region(region_id: str, services: ServicesDep) -> None:
+    """Delete a region, its vectors, jobs and working raster."""
+    services.stores.regions.delete_region(region_id)
+    services.engine.forget_region(region_id)
+    shutil.rmtree(services.settings.rasters_dir / region_id, ignore_errors=True)

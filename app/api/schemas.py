@@ -1,0 +1,120 @@
+"""Pydantic models of the public API (request and response bodies)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+from app.localize.fix import Fix
+from app.store.models import Job, Region
+
+
+class BoundsPublic(BaseModel):
+    west: float
+    south: float
+    east: float
+    north: float
+
+
+class RegionPublic(BaseModel):
+    id: str
+    name: str
+    state: Literal["pending", "ingesting", "ready", "failed"]
+    error: str | None
+    crs: str | None
+    bounds: BoundsPublic | None = Field(description="WGS84 west, south, east, north in degrees")
+    gsd_m: float | None = Field(description="working ground sampling distance, metres per pixel")
+    cell_size_m: float | None
+    stride_m: float | None
+    cells: int
+    created_at: str
+    updated_at: str
+    altitude_m_min: float | None = None
+    altitude_m_max: float | None = None
+
+    @classmethod
+    def of(cls, r: Region) -> RegionPublic:
+        bounds = BoundsPublic(**vars(r.bounds)) if r.bounds else None
+        return cls(
+            id=r.id, name=r.name, state=r.state, error=r.error, crs=r.crs, bounds=bounds, gsd_m=r.gsd_m,
+            cell_size_m=r.cell_size_m, stride_m=r.stride_m, cells=r.cells, created_at=r.created_at,
+            updated_at=r.updated_at, altitude_m_min=r.params.get("altitude_m_min"),
+            altitude_m_max=r.params.get("altitude_m_max"),
+        )
+
+
+class JobPublic(BaseModel):
+    id: str
+    kind: str
+    region_id: str | None
+    state: Literal["queued", "running", "succeeded", "failed"]
+    progress: float = Field(ge=0.0, le=1.0)
+    message: str | None
+    error: str | None
+    attempts: int
+    created_at: str
+    updated_at: str
+
+    @classmethod
+    def of(cls, j: Job) -> JobPublic:
+        return cls(
+            id=j.id, kind=j.kind, region_id=j.region_id, state=j.state, progress=j.progress, message=j.message,
+            error=j.error, attempts=j.attempts, created_at=j.created_at, updated_at=j.updated_at,
+        )
+
+
+class RegionCreated(BaseModel):
+    region: RegionPublic
+    job: JobPublic
+
+
+class CandidatePublic(BaseModel):
+    lat: float
+    lon: float
+    score: float = Field(description="cosine similarity of the frame's vector to the cell's, -1..1")
+
+
+class FixPublic(BaseModel):
+    status: Literal["ok", "ambiguous", "no_match"]
+    lat: float | None
+    lon: float | None
+    x: float | None = Field(description="easting in the region's working CRS, metres")
+    y: float | None = Field(description="northing in the region's working CRS, metres")
+    crs: str
+    confidence: float = Field(ge=0.0, le=1.0)
+    uncertainty_m: float | None
+    heading_deg: float | None = Field(description="bearing the image top faces, clockwise from true north")
+    altitude_m: float | None = Field(None, description="given, or estimated from the matched scale")
+    region_id: str
+    candidates: list[CandidatePublic]
+    timing_ms: dict[str, float]
+
+    @classmethod
+    def of(cls, f: Fix) -> FixPublic:
+        return cls(
+            status=f.status, lat=f.lat, lon=f.lon, x=f.x, y=f.y, crs=f.crs, confidence=f.confidence,
+            uncertainty_m=f.uncertainty_m, heading_deg=f.heading_deg, altitude_m=f.altitude_m,
+            region_id=f.region_id, candidates=[CandidatePublic(lat=c.lat, lon=c.lon, score=c.score) for c in f.candidates],
+            timing_ms={k: round(v, 3) for k, v in f.timing_ms.items()},
+        )
+
+
+class FrameHeader(BaseModel):
+    """The text message that announces each binary frame on the stream."""
+
+    type: Literal["frame"]
+    seq: int
+    t: float = Field(description="capture time, seconds (any epoch, increasing)")
+    altitude_m: float | None = None
+    heading_deg: float | None = None
+    hfov_deg: float | None = None
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    version: str
+    regions: int
+    sessions: int
+    worker: bool
+    models: dict[str, Any]

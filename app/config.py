@@ -1,0 +1,66 @@
+"""Service configuration: one settings class, read from `VNPS_*` environment variables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+REPO_DIR = PACKAGE_DIR.parent
+LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1"}
+
+
+class Settings(BaseSettings):
+    """All knobs of the service, the worker and the CLI (environment prefix `VNPS_`)."""
+
+    model_config = SettingsConfigDict(env_prefix="VNPS_", env_file=None, extra="ignore")
+
+    data_dir: Path = Field(Path("var"), description="Database, working rasters and uploads live here.")
+    host: str = "127.0.0.1"
+    port: int = 8000
+    auth: bool = Field(True, description="Require API keys. May be false only when bound to loopback.")
+    model_dir: Path = Field(PACKAGE_DIR / "assets" / "models", description="Encoders and manifest.")
+    migrations_dir: Path = REPO_DIR / "migrations"
+    import_dir: Path | None = Field(None, description="Server-side directory that `source` paths may name.")
+    static_dir: Path = REPO_DIR / "static"
+
+    max_upload_mb: float = Field(512.0, description="Largest GeoTIFF upload.")
+    max_image_mb: float = Field(20.0, description="Largest frame or one-shot image.")
+    max_raster_pixels: int = Field(400_000_000, description="Largest working raster (width x height).")
+    max_sessions: int = Field(32, description="Concurrent WebSocket sessions.")
+    session_idle_s: float = Field(60.0, description="A stream silent this long is closed.")
+
+    grid_cell_px_min: int = Field(64, description="A grid cell spans at least this many working pixels.")
+    grid_stride_fraction: float = Field(0.25, description="Stride as a fraction of the cell size.")
+    default_altitude_min_m: float = 60.0
+    default_altitude_max_m: float = 150.0
+    default_hfov_deg: float = 60.0
+    pca_dim: int = Field(128, description="Stored vector size after the per-region PCA.")
+    encode_batch: int = 32
+    ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
+
+    run_worker: bool = Field(True, description="`vnps serve` runs one ingestion worker in process.")
+    job_heartbeat_s: float = 5.0
+    job_timeout_s: float = Field(60.0, description="A running job without heartbeat this long is reclaimed.")
+    job_max_attempts: int = 3
+    worker_poll_s: float = 0.5
+
+    @model_validator(mode="after")
+    def _auth_off_only_on_loopback(self) -> Settings:
+        if not self.auth and self.host not in LOOPBACK_HOSTS:
+            raise ValueError(f"VNPS_AUTH=false is only allowed when bound to loopback, not {self.host!r}")
+        return self
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "vnps.db"
+
+    @property
+    def rasters_dir(self) -> Path:
+        return self.data_dir / "rasters"
+
+    @property
+    def uploads_dir(self) -> Path:
+        return self.data_dir / "uploads"

@@ -1,0 +1,159 @@
+"""Opening operator GeoTIFFs and turning them into the region's working raster (an RGB COG)."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rasterio
+import rasterio.shutil
+from rasterio.crs import CRS
+from rasterio.enums import ColorInterp, Resampling
+from rasterio.errors import RasterioIOError
+from rasterio.io import MemoryFile
+from rasterio.transform import Affine, array_bounds
+from rasterio.vrt import WarpedVRT
+from rasterio.warp import calculate_default_transform, transform_bounds
+
+from app.errors import BadRaster, TooLarge
+from app.geo.grid import WGS84, utm_crs
+from app.store.models import Bounds
+
+
+@dataclass(frozen=True)
+class SourceInfo:
+    """What ingestion needs to know about an uploaded raster before warping it."""
+
+    crs: CRS
+    working_crs: CRS
+    native_gsd_m: float
+    width: int
+    height: int
+    count: int
+
+
+@dataclass(frozen=True)
+class WorkingRaster:
+    """A working raster on disk: north-up RGB + alpha in a metric CRS."""
+
+    path: Path
+    crs: CRS
+    transform: Affine
+    width: int
+    height: int
+    bounds_wgs84: Bounds
+    valid_fraction: float
+
+
+def _is_metric(crs: CRS) -> bool:
+    return bool(crs.is_projected and crs.linear_units_factor[1] == 1.0)
+
+
+def inspect_source(path: Path) -> SourceInfo:
+    """Validate an operator raster and pick its working CRS; raises BadRaster with the reason."""
+    try:
+        with rasterio.open(path) as ds:
+            if ds.width == 0 or ds.height == 0 or ds.count == 0:
+                raise BadRaster("the raster is empty (no pixels or no bands)")
+            if ds.crs is None:
+                raise BadRaster("the raster has no CRS; a georeferenced GeoTIFF is needed")
+            if ds.transform == Affine.identity() and not ds.gcps[0]:
+                raise BadRaster("the raster has no geotransform; a georeferenced GeoTIFF is needed")
+            crs = ds.crs
+            if _is_metric(crs):
+                working = crs
+            else:
+                w, s, e, n = transform_bounds(crs, WGS84, *ds.bounds)
+                working = utm_crs((w + e) / 2.0, (s + n) / 2.0)
+            dst_transform, _, _ = calculate_default_transform(crs, working, ds.width, ds.height, *ds.bounds)
+            return SourceInfo(crs, working, abs(dst_transform.a), ds.width, ds.height, ds.count)
+    except RasterioIOError as exc:
+        raise BadRaster(f"not a readable raster: {exc}") from exc
+
+
+def _rgb_bands(ds: rasterio.DatasetReader) -> list[int]:
+    """1-based band indexes to read as R, G, B."""
+    interp = list(ds.colorinterp)
+    colour = [ColorInterp.red, ColorInterp.green, ColorInterp.blue]
+    if all(c in interp for c in colour):
+        return [interp.index(c) + 1 for c in colour]
+    data = [i + 1 for i, c in enumerate(interp) if c != ColorInterp.alpha] or [1]
+    return data[:3] if len(data) >= 3 else [data[0]] * 3
+
+
+def _to_uint8(data: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Stretch each band to 0..255 (2-98 percentile of valid pixels) unless it is already uint8."""
+    if data.dtype == np.uint8:
+        return data
+    out = np.zeros(data.shape, np.uint8)
+    for i, band in enumerate(data):
+        values = band[valid & np.isfinite(band)]
+        if values.size == 0:
+            continue
+        lo, hi = np.percentile(values, [2, 98])
+        scale = 255.0 / max(float(hi - lo), 1e-9)
+        out[i] = np.clip((np.nan_to_num(band, nan=lo) - lo) * scale, 0, 255).astype(np.uint8)
+    return out
+
+
+def build_working_raster(src: Path, out: Path, gsd_m: float, max_pixels: int) -> WorkingRaster:
+    """Warp `src` to its working CRS at `gsd_m` into an RGBA Cloud-Optimized GeoTIFF at `out`.
+
+    The file appears at `out` only when complete (written beside it, then renamed).
+    """
+    info = inspect_source(src)
+    try:
+        with rasterio.open(src) as ds:
+            transform, width, height = calculate_default_transform(
+                ds.crs, info.working_crs, ds.width, ds.height, *ds.bounds, resolution=gsd_m
+            )
+            if width * height > max_pixels:
+                raise TooLarge(
+                    f"the working raster would be {width} x {height} px at {gsd_m:g} m/px, over the limit of "
+                    f"{max_pixels} px; give a coarser gsd_m or raise VNPS_MAX_RASTER_PIXELS"
+                )
+            nodata_is_nan = ds.nodata is not None and math.isnan(ds.nodata)
+            downsampling = gsd_m > info.native_gsd_m * 1.01
+            with WarpedVRT(
+                ds, crs=info.working_crs, transform=transform, width=width, height=height,
+                resampling=Resampling.average if downsampling else Resampling.bilinear,
+            ) as vrt:
+                data = vrt.read(_rgb_bands(ds))
+                valid = vrt.dataset_mask() > 0
+    except RasterioIOError as exc:
+        raise BadRaster(f"the raster could not be read (corrupt or truncated?): {exc}") from exc
+    if nodata_is_nan or data.dtype.kind == "f":
+        valid &= np.isfinite(data).all(axis=0)
+    valid_fraction = float(valid.mean())
+    if valid_fraction == 0.0:
+        raise BadRaster("the raster holds no valid pixels (all nodata)")
+    rgb = _to_uint8(data, valid)
+    rgb[:, ~valid] = 0
+    alpha = (valid * 255).astype(np.uint8)
+    _write_cog(out, np.concatenate([rgb, alpha[None]]), info.working_crs, transform)
+    w, s, e, n = transform_bounds(info.working_crs, WGS84, *array_bounds(height, width, transform))
+    return WorkingRaster(out, info.working_crs, transform, width, height, Bounds(w, s, e, n), valid_fraction)
+
+
+def _write_cog(out: Path, rgba: np.ndarray, crs: CRS, transform: Affine) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    profile = dict(driver="GTiff", dtype="uint8", count=4, width=rgba.shape[2], height=rgba.shape[1],
+                   crs=crs, transform=transform)
+    with MemoryFile() as mem:
+        with mem.open(**profile) as dst:
+            dst.write(rgba)
+            dst.colorinterp = [ColorInterp.red, ColorInterp.green, ColorInterp.blue, ColorInterp.alpha]
+        with mem.open() as staged:
+            rasterio.shutil.copy(staged, tmp, driver="COG", compress="DEFLATE", overviews="AUTO")
+    os.replace(tmp, out)
+
+
+def read_working_raster(path: Path) -> tuple[np.ndarray, np.ndarray, Affine, CRS]:
+    """The whole working raster as (H x W x 3 uint8 RGB, H x W bool valid, transform, crs)."""
+    with rasterio.open(path) as ds:
+        rgba = ds.read()
+        return np.ascontiguousarray(rgba[:3].transpose(1, 2, 0)), rgba[3] > 0, ds.transform, ds.crs

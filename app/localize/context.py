@@ -1,0 +1,111 @@
+"""Everything the engine needs about one published region, loaded once and cached."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rasterio.crs import CRS
+
+from app.errors import NotReady
+from app.geo.grid import Grid, to_wgs84
+from app.geo.raster import read_working_raster
+from app.localize.correlate import orientation_field
+from app.store.models import Pca, Region
+from app.store.sqlite import SqliteRegionStore
+
+GLOBAL_FIELD_MAX_PX = 8_000_000  # regions up to this size keep a whole-map orientation field
+
+
+@dataclass
+class RegionContext:
+    """A ready region: its grid, working raster, PCA and (for small maps) its orientation field."""
+
+    region: Region
+    grid: Grid
+    rgb: np.ndarray
+    valid: np.ndarray
+    pca: Pca
+    global_field: np.ndarray | None
+    altitude_range_m: tuple[float, float]
+    cell_xy: np.ndarray  # n x 2 cell centres, working CRS metres
+    cell_vectors: np.ndarray  # n x VECTOR_DIM stored vectors
+    cell_norms: np.ndarray  # n encoder-output magnitudes
+
+    @property
+    def crs(self) -> CRS:
+        return self.grid.crs
+
+    def field(self, x0: int, y0: int, x1: int, y1: int) -> tuple[np.ndarray, int, int]:
+        """Orientation field of a pixel window clipped to the raster; returns it with its origin."""
+        x0, y0 = max(0, x0), max(0, y0)
+        x1, y1 = min(self.grid.width, x1), min(self.grid.height, y1)
+        if self.global_field is not None:
+            return self.global_field[y0:y1, x0:x1], x0, y0
+        return orientation_field(self.rgb[y0:y1, x0:x1]), x0, y0
+
+    def px_to_world(self, px: float, py: float) -> tuple[float, float, float, float]:
+        """Working-raster pixel -> (x, y, lat, lon)."""
+        x, y = self.grid.px_to_crs(px, py)
+        lon, lat = to_wgs84(self.grid.crs, [float(x)], [float(y)])
+        return float(x), float(y), float(lat[0]), float(lon[0])
+
+
+class RegionCache:
+    """Contexts of recently used regions, reloaded when a region publishes a new generation."""
+
+    def __init__(self, store: SqliteRegionStore, default_altitudes: tuple[float, float], size: int = 4) -> None:
+        self.store = store
+        self.default_altitudes = default_altitudes
+        self.size = size
+        self._items: OrderedDict[tuple[str, int], RegionContext] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, region_id: str) -> RegionContext:
+        """The context of a ready region (NotFound / NotReady otherwise)."""
+        region = self.store.get_region(region_id)
+        if region.generation == 0 or region.raster_path is None:
+            raise NotReady(f"region {region_id!r} is {region.state}, not ready yet")
+        key = (region_id, region.generation)
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        ctx = self._load(region)
+        with self._lock:
+            self._items[key] = ctx
+            for old in [k for k in self._items if k[0] == region_id and k != key]:
+                del self._items[old]
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return ctx
+
+    def _load(self, region: Region) -> RegionContext:
+        rgb, valid, transform, crs = read_working_raster(Path(str(region.raster_path)))
+        gsd = float(transform.a)
+        grid = Grid(
+            transform, crs, rgb.shape[1], rgb.shape[0],
+            round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd),
+        )
+        field = orientation_field(rgb) if rgb.shape[0] * rgb.shape[1] <= GLOBAL_FIELD_MAX_PX else None
+        params = region.params
+        alts = (
+            float(params.get("altitude_m_min") or self.default_altitudes[0]),
+            float(params.get("altitude_m_max") or self.default_altitudes[1]),
+        )
+        cells = self.store.cells(region.id)
+        xy = np.array([[c.x, c.y] for c in cells], np.float64).reshape(-1, 2)
+        vectors = self.store.cell_vectors(region.id, [c.id for c in cells])
+        norms = np.array([c.norm for c in cells], np.float32)
+        return RegionContext(
+            region, grid, rgb, valid, self.store.load_pca(region.id), field, alts, xy, vectors, norms
+        )
+
+    def drop(self, region_id: str) -> None:
+        """Forget a deleted region."""
+        with self._lock:
+            for key in [k for k in self._items if k[0] == region_id]:
+                del self._items[key]

@@ -1,0 +1,78 @@
+"""Dense registration on gradient orientation: robust to seasonal and cross-sensor change."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+SMOOTH_SIGMA = 1.0
+SOFT_EPS = 100.0  # gradient energy below which orientation is damped (suppresses noise)
+
+
+def orientation_field(rgb_or_gray: np.ndarray) -> np.ndarray:
+    """H x W x 2 float32: doubled-angle gradient orientation (cos 2t, sin 2t), softly normalised.
+
+    Doubling the angle makes the field blind to contrast inversion (a field that turned from dark to
+    bright between two dates keeps its edges' orientation), the soft normalisation to contrast.
+    """
+    gray = rgb_or_gray if rgb_or_gray.ndim == 2 else cv2.cvtColor(rgb_or_gray, cv2.COLOR_RGB2GRAY)
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), SMOOTH_SIGMA)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    energy = gx * gx + gy * gy + SOFT_EPS
+    return np.dstack([(gx * gx - gy * gy) / energy, (2.0 * gx * gy) / energy]).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Peak:
+    """The best placement of a template inside a search field."""
+
+    x: float  # sub-pixel position of the template's top-left corner in the search field
+    y: float
+    score: float  # normalised correlation at the peak, -1..1
+    second: float  # best score at least `exclusion` px away from the peak
+    width_px: float  # half width of the peak at half its height above the background, in px
+
+
+def match(field: np.ndarray, template: np.ndarray, exclusion: int | None = None) -> Peak | None:
+    """Correlate an orientation template over a (larger) orientation field."""
+    th, tw = template.shape[:2]
+    fh, fw = field.shape[:2]
+    if th > fh or tw > fw:
+        return None
+    response = cv2.matchTemplate(field, template, cv2.TM_CCOEFF_NORMED)
+    np.nan_to_num(response, copy=False, nan=-1.0, posinf=-1.0, neginf=-1.0)
+    _, best, _, (px, py) = cv2.minMaxLoc(response)
+    dx, dy = _subpixel(response, px, py)
+    radius = exclusion if exclusion is not None else max(4, min(th, tw) // 4)
+    masked = response.copy()
+    masked[max(0, py - radius) : py + radius + 1, max(0, px - radius) : px + radius + 1] = -1.0
+    second = float(masked.max()) if masked.size else -1.0
+    return Peak(px + dx, py + dy, float(best), second, _peak_width(response, px, py, second))
+
+
+def _subpixel(r: np.ndarray, x: int, y: int) -> tuple[float, float]:
+    """Parabola fit around an integer maximum."""
+
+    def fit(a: float, b: float, c: float) -> float:
+        den = a - 2 * b + c
+        return 0.0 if abs(den) < 1e-9 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+
+    h, w = r.shape
+    dx = fit(r[y, x - 1], r[y, x], r[y, x + 1]) if 0 < x < w - 1 else 0.0
+    dy = fit(r[y - 1, x], r[y, x], r[y + 1, x]) if 0 < y < h - 1 else 0.0
+    return dx, dy
+
+
+def _peak_width(r: np.ndarray, x: int, y: int, floor: float) -> float:
+    """Mean distance from the peak to where the response falls halfway to the floor."""
+    half = (r[y, x] + max(floor, 0.0)) / 2.0
+    dists = []
+    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        cx, cy, d = x, y, 0
+        while 0 <= cx < r.shape[1] and 0 <= cy < r.shape[0] and r[cy, cx] > half and d < 64:
+            cx, cy, d = cx + dx, cy + dy, d + 1
+        dists.append(d)
+    return float(np.mean(dists))

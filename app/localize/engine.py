@@ -1,0 +1,112 @@
+"""The localization engine: what the API calls for one-shot fixes and streaming sessions."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.config import Settings
+from app.errors import Busy, InvalidInput, NotFound
+from app.geo.camera import frame_gsd_m
+from app.geo.grid import from_wgs84
+from app.localize.context import RegionCache
+from app.localize.fix import Fix
+from app.localize.frame import Telemetry, hypotheses
+from app.localize.oneshot import OneShotConfig, localize_once
+from app.localize.session import StreamConfig, StreamSession
+from app.runtime.encoder import Encoders
+from app.store.sqlite import SqliteRegionStore
+
+
+@dataclass(frozen=True)
+class Prior:
+    """An optional search area for one-shot fixes (WGS84 centre, radius in metres)."""
+
+    lat: float
+    lon: float
+    radius_m: float
+
+
+class Engine:
+    """One-shot localization and the registry of streaming sessions."""
+
+    def __init__(self, settings: Settings, store: SqliteRegionStore, encoders: Encoders) -> None:
+        self.settings = settings
+        self.store = store
+        self.encoders = encoders
+        self.cache = RegionCache(store, (settings.default_altitude_min_m, settings.default_altitude_max_m))
+        self.oneshot_config = OneShotConfig()
+        self.stream_config = StreamConfig()
+        self.sessions: dict[str, StreamSession] = {}
+        self._lock = threading.Lock()
+
+    def localize(
+        self, region_id: str, rgb: np.ndarray, telemetry: Telemetry, prior: Prior | None = None
+    ) -> Fix:
+        """A one-shot fix of a single frame."""
+        t0 = time.perf_counter()
+        telemetry = telemetry.validate()
+        ctx = self.cache.get(region_id)
+        hyps = hypotheses(rgb, telemetry, ctx.grid.gsd_m, self.settings.default_hfov_deg, ctx.altitude_range_m)
+        prior_xyr = None
+        if prior is not None:
+            if prior.radius_m <= 0:
+                raise InvalidInput("prior_radius_m must be positive")
+            x, y = from_wgs84(ctx.crs, [prior.lon], [prior.lat])
+            prior_xyr = (float(x[0]), float(y[0]), prior.radius_m)
+        fix, best = localize_once(ctx, self.store, self.encoders.realtime, rgb, hyps, self.oneshot_config, prior_xyr)
+        if best is not None and fix.x is not None:
+            hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
+            gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
+            fix.altitude_m = telemetry.altitude_m or _altitude(gsd_frame, rgb.shape[1], hfov)
+        fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
+        return fix
+
+    def open_session(self, region_id: str) -> tuple[str, StreamSession]:
+        """Start a stream over a ready region; raises Busy at the session limit."""
+        self.cache.get(region_id)
+        self.expire_idle()
+        with self._lock:
+            if len(self.sessions) >= self.settings.max_sessions:
+                raise Busy(f"the server already runs {len(self.sessions)} sessions (VNPS_MAX_SESSIONS)")
+            session_id = uuid.uuid4().hex[:12]
+            session = StreamSession(
+                region_id, self.cache, self.store, self.encoders.realtime, self.settings.default_hfov_deg,
+                self.stream_config,
+            )
+            self.sessions[session_id] = session
+        return session_id, session
+
+    def close_session(self, session_id: str) -> None:
+        """Free a session's state."""
+        with self._lock:
+            self.sessions.pop(session_id, None)
+
+    def session(self, session_id: str) -> StreamSession:
+        """A live session, or NotFound."""
+        with self._lock:
+            if session_id not in self.sessions:
+                raise NotFound(f"session {session_id!r} does not exist")
+            return self.sessions[session_id]
+
+    def expire_idle(self) -> list[str]:
+        """Close sessions idle longer than the configured limit; returns their ids."""
+        limit = self.settings.session_idle_s
+        now = time.monotonic()
+        with self._lock:
+            stale = [sid for sid, s in self.sessions.items() if now - s.last_active > limit]
+            for sid in stale:
+                del self.sessions[sid]
+        return stale
+
+    def forget_region(self, region_id: str) -> None:
+        """Drop cached state of a deleted region."""
+        self.cache.drop(region_id)
+
+
+def _altitude(gsd_frame_m: float, width_px: int, hfov_deg: float) -> float:
+    return gsd_frame_m * width_px / frame_gsd_m(1.0, hfov_deg, 1)

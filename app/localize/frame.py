@@ -1,0 +1,116 @@
+"""Frames: decoding, and normalisation to the region's working GSD with north up."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.errors import BadImage, InvalidInput
+from app.geo.camera import frame_gsd_m
+
+MIN_SIDE_PX = 16
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the ground station knows about a frame; every field is optional.
+
+    altitude_m: camera height above ground; hfov_deg: horizontal field of view across the image
+    width; heading_deg: bearing (clockwise from true north) that the top edge of the image faces.
+    """
+
+    altitude_m: float | None = None
+    heading_deg: float | None = None
+    hfov_deg: float | None = None
+
+    def validate(self) -> Telemetry:
+        """Raise InvalidInput for out-of-range values."""
+        if self.altitude_m is not None and not (0.5 <= self.altitude_m <= 20000):
+            raise InvalidInput(f"altitude_m must be between 0.5 and 20000 m, got {self.altitude_m}")
+        if self.hfov_deg is not None and not (1.0 <= self.hfov_deg <= 170.0):
+            raise InvalidInput(f"hfov_deg must be between 1 and 170 degrees, got {self.hfov_deg}")
+        if self.heading_deg is not None and not math.isfinite(self.heading_deg):
+            raise InvalidInput("heading_deg must be a finite number")
+        return self
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """A frame resampled to the map: north-up (if heading is right) at the working GSD."""
+
+    image: np.ndarray  # square H x H x 3 uint8 RGB
+    heading_deg: float
+    scale: float  # working pixels per frame pixel
+    heading_known: bool
+    scale_known: bool
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    """JPEG/PNG/TIFF bytes -> H x W x 3 uint8 RGB; raises BadImage when it does not decode."""
+    if not data:
+        raise BadImage("the image is empty")
+    buf = np.frombuffer(data, np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise BadImage("the image does not decode (JPEG, PNG or TIFF expected)")
+    if img.dtype != np.uint8:
+        img = cv2.normalize(img.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    else:
+        img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2RGB)
+    if min(img.shape[:2]) < MIN_SIDE_PX:
+        raise BadImage(f"the image is {img.shape[1]} x {img.shape[0]} px; at least {MIN_SIDE_PX} px a side is needed")
+    return img
+
+
+def north_up(rgb: np.ndarray, heading_deg: float, scale: float) -> np.ndarray:
+    """Rotate by the heading (so north is up) and scale; returns the largest centred square inside."""
+    h, w = rgb.shape[:2]
+    theta = math.radians(heading_deg)
+    half = min(w, h) / 2.0 / (abs(math.cos(theta)) + abs(math.sin(theta)))
+    side = max(MIN_SIDE_PX, int(2 * half * scale))
+    # rotate content clockwise by the heading about the frame centre, scale, centre in the output
+    m = cv2.getRotationMatrix2D((w / 2.0, h / 2.0), -heading_deg, scale)
+    m[0, 2] += side / 2.0 - w / 2.0
+    m[1, 2] += side / 2.0 - h / 2.0
+    if scale < 1.0:  # pre-blur against aliasing when shrinking
+        sigma = 0.5 / scale
+        rgb = cv2.GaussianBlur(rgb, (0, 0), sigma) if sigma > 0.6 else rgb
+    return cv2.warpAffine(rgb, m, (side, side), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def hypotheses(
+    rgb: np.ndarray,
+    telemetry: Telemetry,
+    gsd_m: float,
+    default_hfov_deg: float,
+    altitude_range_m: tuple[float, float],
+    headings: tuple[float, ...] = tuple(range(0, 360, 30)),
+    scale_steps: int = 4,
+) -> list[Hypothesis]:
+    """The frame as it would look on the map, for each heading/scale the telemetry leaves open."""
+    hfov = telemetry.hfov_deg or default_hfov_deg
+    width = rgb.shape[1]
+    if telemetry.altitude_m is not None:
+        scales = [frame_gsd_m(telemetry.altitude_m, hfov, width) / gsd_m]
+    else:
+        lo, hi = altitude_range_m
+        alts = np.geomspace(lo, hi, scale_steps) if hi > lo else np.array([lo])
+        scales = [frame_gsd_m(float(a), hfov, width) / gsd_m for a in alts]
+    heads = [telemetry.heading_deg % 360.0] if telemetry.heading_deg is not None else [float(h) for h in headings]
+    out = []
+    for s in scales:
+        if min(rgb.shape[:2]) * s < MIN_SIDE_PX / 2:
+            raise InvalidInput(
+                f"at this altitude the frame covers only {min(rgb.shape[:2]) * s:.1f} map pixels; too small to match"
+            )
+        for hd in heads:
+            out.append(Hypothesis(north_up(rgb, hd, s), hd, s, telemetry.heading_deg is not None,
+                                  telemetry.altitude_m is not None))
+    return out

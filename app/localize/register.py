@@ -1,0 +1,77 @@
+"""Verification and fine registration of a normalised frame against the working raster."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.localize.context import RegionContext
+from app.localize.correlate import Peak, match, orientation_field
+from app.localize.frame import Hypothesis, north_up
+
+MAX_TEMPLATE_PX = 384
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a hypothesis lands on the map: frame centre in working pixels, with its peak."""
+
+    cx: float
+    cy: float
+    peak: Peak
+    hypothesis: Hypothesis
+    side: int
+
+
+def template_of(hyp: Hypothesis) -> np.ndarray:
+    """Orientation template of a hypothesis (centre crop capped at MAX_TEMPLATE_PX)."""
+    img = hyp.image
+    side = img.shape[0]
+    if side > MAX_TEMPLATE_PX:
+        o = (side - MAX_TEMPLATE_PX) // 2
+        img = img[o : o + MAX_TEMPLATE_PX, o : o + MAX_TEMPLATE_PX]
+    return orientation_field(img)
+
+
+def place(
+    ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, cx: float, cy: float, radius: float
+) -> Placement | None:
+    """Best placement of the frame centre within `radius` px of (cx, cy)."""
+    side = template.shape[0]
+    half = side / 2.0
+    x0, y0 = int(math.floor(cx - radius - half)), int(math.floor(cy - radius - half))
+    x1, y1 = int(math.ceil(cx + radius + half)) + 1, int(math.ceil(cy + radius + half)) + 1
+    field, ox, oy = ctx.field(x0, y0, x1, y1)
+    peak = match(field, template)
+    if peak is None:
+        return None
+    return Placement(ox + peak.x + half, oy + peak.y + half, peak, hyp, side)
+
+
+def place_global(ctx: RegionContext, hyp: Hypothesis, template: np.ndarray) -> Placement | None:
+    """Best placement anywhere on the map (small regions only)."""
+    h, w = ctx.rgb.shape[:2]
+    return place(ctx, hyp, template, w / 2.0, h / 2.0, max(w, h))
+
+
+def refine(ctx: RegionContext, rgb: np.ndarray, best: Placement) -> Placement:
+    """Polish heading and scale around a placement (coordinate descent, parabolic in each)."""
+    current = best
+    steps = [(4.0 if not best.hypothesis.heading_known else 2.0, 0.04 if not best.hypothesis.scale_known else 0.02)]
+    steps.append((steps[0][0] / 2, steps[0][1] / 2))
+    for dh, ds in steps:
+        for axis in ("heading", "scale"):
+            trials = [current]
+            for sign in (-1.0, 1.0):
+                hyp = current.hypothesis
+                heading = hyp.heading_deg + (sign * dh if axis == "heading" else 0.0)
+                scale = hyp.scale * ((1.0 + sign * ds) if axis == "scale" else 1.0)
+                trial_hyp = Hypothesis(north_up(rgb, heading, scale), heading % 360.0, scale,
+                                       hyp.heading_known, hyp.scale_known)
+                placed = place(ctx, trial_hyp, template_of(trial_hyp), current.cx, current.cy, 4.0)
+                if placed is not None:
+                    trials.append(placed)
+            current = max(trials, key=lambda p: p.peak.score)
+    return current

@@ -1,0 +1,199 @@
+"""A streaming session: tracking with a filter, the sliding window, relocalization when lost."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from app.geo.camera import footprint_m
+from app.localize.context import RegionCache, RegionContext
+from app.localize.fix import Fix
+from app.localize.frame import Hypothesis, Telemetry, hypotheses
+from app.localize.odometry import relative_shift
+from app.localize.oneshot import OneShotConfig, fix_from, localize_once, retrieval_crop
+from app.localize.register import Placement, place, refine, template_of
+from app.localize.tracker import ConstantVelocityFilter
+from app.localize.window import SlidingWindow, WindowConfig, WindowEntry
+from app.runtime.encoder import OnnxEncoder
+from app.runtime.pca import l2_normalise, project
+from app.store.sqlite import SqliteRegionStore
+
+TrackState = Literal["initializing", "tracking", "lost"]
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Switches and thresholds of the streaming matcher (each part can be turned off for ablations)."""
+
+    sparse: bool = True  # search around the prediction instead of the whole map
+    sliding_window: bool = True  # vote over the last W frames (off: W = 1)
+    refine: bool = True  # polish heading/scale each frame
+    use_filter: bool = True  # Kalman filter with outlier gating (off: raw measurements)
+    accept_score: float = 0.16
+    lock_confidence: float = 0.6  # a relocalization this confident locks at once
+    lost_after: int = 6  # consecutive rejected frames before the track is lost
+    min_radius_m: float = 15.0
+    window: WindowConfig = field(default_factory=WindowConfig)
+    oneshot: OneShotConfig = field(default_factory=OneShotConfig)
+
+
+@dataclass
+class StreamFix:
+    """A fix in a stream: the tracking state plus the frame's own match."""
+
+    state: TrackState
+    fix: Fix
+    accepted: bool
+
+
+class StreamSession:
+    """State of one ground station's stream over one region."""
+
+    def __init__(
+        self, region_id: str, cache: RegionCache, store: SqliteRegionStore, encoder: OnnxEncoder,
+        default_hfov_deg: float, config: StreamConfig | None = None,
+    ) -> None:
+        self.region_id = region_id
+        self.cache = cache
+        self.store = store
+        self.encoder = encoder
+        self.default_hfov = default_hfov_deg
+        self.config = config or StreamConfig()
+        self.state: TrackState = "initializing"
+        self.filter = ConstantVelocityFilter()
+        self.window = SlidingWindow(self.config.window if self.config.sliding_window
+                                    else replace(self.config.window, w_min=1, w_max=1))
+        self.heading_est: float | None = None
+        self.scale_est: float | None = None
+        self.misses = 0
+        self.frames = 0
+        self.odometry = np.zeros(2)
+        self._previous: Hypothesis | None = None
+        self._pending: tuple[np.ndarray, np.ndarray] | None = None  # (position, odometry) of a candidate lock
+        self.track: list[dict[str, float | str | None]] = []
+        self.last_active = time.monotonic()
+
+    def process(self, rgb: np.ndarray, telemetry: Telemetry, t: float) -> StreamFix:
+        """Localize the next frame of the stream."""
+        t0 = time.perf_counter()
+        self.last_active = time.monotonic()
+        self.frames += 1
+        ctx = self.cache.get(self.region_id)
+        telemetry = telemetry.validate()
+        eff = self._effective_telemetry(ctx, telemetry, rgb.shape[1])
+        hyps = hypotheses(rgb, eff, ctx.grid.gsd_m, self.default_hfov, ctx.altitude_range_m)
+        main = hyps[0]
+        self._odometry_step(ctx, main, len(hyps) == 1)
+        vectors = self.encoder.encode([retrieval_crop(h.image, ctx.grid.cell_px) for h in hyps[:1]])
+        unit = l2_normalise(project(ctx.pca, vectors))[0][0]
+        odometry = (float(self.odometry[0]), float(self.odometry[1]))
+        self.window.push(WindowEntry(unit, float(np.linalg.norm(vectors[0])), odometry, main.heading_deg, main.scale))
+        if self.state == "tracking":
+            result = self._track(ctx, rgb, main, t)
+        else:
+            result = self._relocalize(ctx, rgb, hyps, t)
+        result.fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
+        if result.fix.heading_deg is not None and result.accepted:
+            self.heading_est = result.fix.heading_deg
+        self.track.append({"t": t, "lat": result.fix.lat, "lon": result.fix.lon, "state": result.state,
+                           "confidence": result.fix.confidence})
+        return result
+
+    def _effective_telemetry(self, ctx: RegionContext, telemetry: Telemetry, width: int) -> Telemetry:
+        """Fill heading/altitude the station did not send from the track's own estimates."""
+        if self.state != "tracking":
+            return telemetry
+        heading = telemetry.heading_deg if telemetry.heading_deg is not None else self.heading_est
+        altitude = telemetry.altitude_m
+        if altitude is None and self.scale_est is not None:
+            hfov = telemetry.hfov_deg or self.default_hfov
+            altitude = self.scale_est * ctx.grid.gsd_m * width / footprint_m(1.0, hfov)
+        return Telemetry(altitude_m=altitude, heading_deg=heading, hfov_deg=telemetry.hfov_deg)
+
+    def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, comparable: bool) -> None:
+        prev = self._previous
+        self._previous = hyp if comparable else None
+        if prev is None or not comparable:
+            return
+        shift = relative_shift(prev.image, hyp.image)
+        if shift is not None and shift[2] > 0.05:
+            gsd = ctx.grid.gsd_m
+            self.odometry += np.array([shift[0] * gsd, -shift[1] * gsd])
+
+    def _track(self, ctx: RegionContext, rgb: np.ndarray, hyp: Hypothesis, t: float) -> StreamFix:
+        cfg = self.config
+        gsd = ctx.grid.gsd_m
+        if cfg.use_filter:
+            pred, cov = self.filter.predict(t)
+            sigma = math.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0))
+        else:
+            pred, sigma = self.filter.state[:2].copy(), cfg.min_radius_m  # type: ignore[index]
+        radius_m = max(cfg.min_radius_m, 3.0 * sigma) if cfg.sparse else 1e9
+        radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
+        px, py = ctx.grid.crs_to_px(pred[0], pred[1])
+        placement = place(ctx, hyp, template_of(hyp), float(px), float(py), radius_px)
+        if placement is not None and cfg.refine and placement.peak.score >= cfg.accept_score:
+            placement = refine(ctx, rgb, placement)
+        fix = fix_from(ctx, placement, [placement] if placement else [], [], {}, cfg.oneshot)
+        accepted = False
+        if fix.status != "no_match" and fix.x is not None and fix.y is not None:
+            z = np.array([fix.x, fix.y])
+            sigma_m = max(float(fix.uncertainty_m or gsd), gsd * 0.5)
+            accepted = self.filter.update(z, sigma_m) if cfg.use_filter else True
+            if accepted and not cfg.use_filter:
+                self.filter.reset(fix.x, fix.y, t, sigma_m)
+        if accepted and placement is not None:
+            self.misses = 0
+            self._remember(placement)
+        else:
+            self.misses += 1
+            if self.misses >= cfg.lost_after:
+                self.state = "lost"
+                self._pending = None
+        return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
+
+    def _filtered_fix(self, ctx: RegionContext, fix: Fix, accepted: bool) -> Fix:
+        """The fix reported to the station: the filter's position when it runs, else the measurement."""
+        if not self.config.use_filter or self.filter.state is None:
+            return fix
+        x, y = float(self.filter.state[0]), float(self.filter.state[1])
+        px, py = ctx.grid.crs_to_px(x, y)
+        _, _, lat, lon = ctx.px_to_world(float(px), float(py))
+        conf = fix.confidence if accepted else fix.confidence * 0.5 ** self.misses
+        return replace(fix, x=x, y=y, lat=lat, lon=lon, confidence=float(conf),
+                       uncertainty_m=max(self.filter.position_sigma * 2.0, 0.5 * ctx.grid.gsd_m),
+                       status=fix.status if accepted else "no_match")
+
+    def _remember(self, placement: Placement) -> None:
+        self.scale_est = placement.hypothesis.scale
+        self.heading_est = placement.hypothesis.heading_deg
+
+    def _relocalize(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
+        cfg = self.config
+        grid = ctx.grid
+        vote = self.window.vote(ctx.cell_xy, ctx.cell_vectors, ctx.cell_norms, grid.stride_px * grid.gsd_m)
+        prior = None
+        if vote is not None and vote.frames >= 2 and vote.share >= 0.3:
+            prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
+        fix, placement = localize_once(ctx, self.store, self.encoder, rgb, hyps, cfg.oneshot, prior)
+        if prior is not None and fix.status == "no_match":
+            fix, placement = localize_once(ctx, self.store, self.encoder, rgb, hyps, cfg.oneshot, None)
+        if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
+            return StreamFix(self.state, fix, False)
+        position = np.array([fix.x, fix.y])
+        confirmed = fix.confidence >= cfg.lock_confidence and fix.status == "ok"
+        if self._pending is not None:
+            moved = self.odometry - self._pending[1]
+            expected = self._pending[0] + moved
+            confirmed |= float(np.hypot(*(position - expected))) <= max(3 * grid.stride_px * grid.gsd_m, 30.0)
+        self._pending = (position, self.odometry.copy())
+        if confirmed:
+            self.state = "tracking"
+            self.misses = 0
+            self.filter.reset(fix.x, fix.y, t, max(float(fix.uncertainty_m or 1.0), grid.gsd_m))
+            self._remember(placement)
+        return StreamFix(self.state, fix, confirmed)

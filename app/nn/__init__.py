@@ -1,0 +1,1 @@
+"""Torch networks, self-supervised triplet training and ONNX export (needs the `train` extra)."""

@@ -1,0 +1,56 @@
+"""Mamba Block (paper sec 4.3): strided conv, SS2D selective scan, MLP, residual."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from app.nn.config import ModelConfig
+from app.nn.pyramid import conv_bn
+from app.nn.ssm import SelectiveScan2D
+
+
+class SqueezeExcite(nn.Module):
+    """Global-context channel gate: x * sigmoid(W2 relu(W1 mean(x)))."""
+
+    def __init__(self, channels: int, reduction: int = 4) -> None:
+        super().__init__()
+        self.fc1 = nn.Conv2d(channels, channels // reduction, 1)
+        self.fc2 = nn.Conv2d(channels // reduction, channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        g = x.mean(dim=(2, 3), keepdim=True)
+        return x * torch.sigmoid(self.fc2(F.relu(self.fc1(g))))
+
+
+class MambaBlock(nn.Module):
+    """x' = conv_stride(x);  y = x' + MLP(SSM(x')).
+
+    SSM(x') = out_proj(SS2D(silu(dwconv(in_x))) * silu(z)) with (in_x, z) = in_proj(norm(x')),
+    optionally gated by global context (squeeze-excitation). The MLP is two 1x1 convs with GELU.
+    """
+
+    def __init__(self, channels: int, stride: int, cfg: ModelConfig) -> None:
+        super().__init__()
+        c = channels
+        self.reduce = conv_bn(c, c, stride=stride)
+        self.norm = nn.BatchNorm2d(c)
+        self.in_proj = nn.Conv2d(c, 2 * c, 1, bias=False)
+        self.dwconv = nn.Conv2d(c, c, 3, padding=1, groups=c)
+        self.scan = SelectiveScan2D(c, cfg.state_dim, cfg.ssm_heads, cfg.ssm_state, cfg.adaptive_weighting)
+        self.out_proj = nn.Conv2d(c, c, 1, bias=False)
+        self.context = SqueezeExcite(c) if cfg.global_context else None
+        hidden = int(c * cfg.mlp_ratio)
+        self.mlp = nn.Sequential(nn.Conv2d(c, hidden, 1), nn.GELU(), nn.Conv2d(hidden, c, 1))
+        nn.init.zeros_(self.mlp[2].weight)
+        nn.init.zeros_(self.mlp[2].bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.reduce(x)
+        u, z = self.in_proj(self.norm(x)).chunk(2, dim=1)
+        s = self.scan(F.silu(self.dwconv(u))) * F.silu(z)
+        s = self.out_proj(s)
+        if self.context is not None:
+            s = self.context(s)
+        return x + self.mlp(s)

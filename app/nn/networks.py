@@ -1,0 +1,112 @@
+"""The VNPS encoder pair: baseline (trunk + Mamba blocks) and real-time (trunk, Mamba bypassed).
+
+Both share the Pyramid Extraction Block, the residual multi-scale stages and the aggregation head,
+so their 1000-d L2-normalised embeddings live in one space: frames encoded by the real-time path
+are matched against map cells encoded by the baseline path.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from app.nn.config import ModelConfig
+from app.nn.mamba import MambaBlock
+from app.nn.pyramid import MultiScaleStage, PyramidExtractionBlock
+
+
+class GeM(nn.Module):
+    """Generalised-mean pooling with a learned exponent."""
+
+    def __init__(self, p: float = 3.0) -> None:
+        super().__init__()
+        self.p = nn.Parameter(torch.tensor(p))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        p = self.p.clamp(1.0, 6.0)
+        return x.clamp(min=1e-6).pow(p).mean(dim=(2, 3)).pow(1.0 / p)
+
+
+class AggregationHead(nn.Module):
+    """Multi-scale aggregation: GeM of every stage and of the final map, context gate, projection."""
+
+    def __init__(self, widths: list[int], cfg: ModelConfig) -> None:
+        super().__init__()
+        self.pools = nn.ModuleList(GeM() for _ in widths)
+        dim = sum(widths)
+        self.norm = nn.LayerNorm(dim)
+        self.context = (
+            nn.Sequential(nn.Linear(dim, dim // 4), nn.ReLU(), nn.Linear(dim // 4, dim))
+            if cfg.global_context
+            else None
+        )
+        self.proj = nn.Linear(dim, cfg.embedding_dim)
+
+    def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
+        v = self.norm(torch.cat([pool(f) for pool, f in zip(self.pools, feats, strict=True)], dim=1))
+        if self.context is not None:
+            v = v * torch.sigmoid(self.context(v))
+        return F.normalize(self.proj(v), dim=1)
+
+
+class VNPSNet(nn.Module):
+    """Shared trunk + Mamba blocks + head. ``embed(x, realtime=True)`` bypasses the Mamba blocks."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.pyramid = PyramidExtractionBlock(cfg)
+        widths = [cfg.stem_channels, *cfg.stage_channels]
+        self.stages = nn.ModuleList(
+            MultiScaleStage(cin, cout, cfg) for cin, cout in zip(widths[:-1], widths[1:], strict=True)
+        )
+        c = widths[-1]
+        self.mamba = nn.ModuleList(
+            MambaBlock(c, stride=2 if i == 0 else 1, cfg=cfg) for i in range(cfg.mamba_blocks)
+        )
+        self.head = AggregationHead([*cfg.stage_channels, c], cfg)
+
+    def trunk(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Feature maps of the residual stages (shared by both encoders)."""
+        f = self.pyramid(x)
+        feats = []
+        for stage in self.stages:
+            f = stage(f)
+            feats.append(f)
+        return feats
+
+    def head_from_trunk(self, feats: list[torch.Tensor], realtime: bool) -> torch.Tensor:
+        """Embeddings from trunk features; the Mamba blocks run unless ``realtime``."""
+        final = feats[-1]
+        if not realtime:
+            for block in self.mamba:
+                final = block(final)
+        return self.head([*feats, final])
+
+    def embed(self, x: torch.Tensor, realtime: bool = False) -> torch.Tensor:
+        """(N, 3, S, S) normalised images -> (N, embedding_dim) unit vectors."""
+        return self.head_from_trunk(self.trunk(x), realtime)
+
+
+class ExportEncoder(nn.Module):
+    """One encoder of the pair as a plain image -> embedding module (what goes into ONNX)."""
+
+    def __init__(self, net: VNPSNet, realtime: bool) -> None:
+        super().__init__()
+        self.net = net
+        self.realtime = realtime
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.net.embed(image, realtime=self.realtime)
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+def encoder_parameters(net: VNPSNet, realtime: bool) -> int:
+    """Parameters that the given encoder actually uses (the real-time one skips the Mamba blocks)."""
+    total = count_parameters(net)
+    return total - count_parameters(net.mamba) if realtime else total

@@ -1,0 +1,111 @@
+"""The encoders as the service runs them: ONNX files executed by onnxruntime (no torch)."""
+
+from __future__ import annotations
+
+import json
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+from app.errors import VNPSError
+
+ENCODER_NAMES = ("baseline", "realtime")
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    """One encoder's entry in the manifest."""
+
+    name: str
+    file: Path
+    input_size: int
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+
+
+def load_manifest(model_dir: Path) -> dict[str, Any]:
+    """The model directory's `manifest.json`."""
+    path = model_dir / "manifest.json"
+    if not path.exists():
+        raise VNPSError(f"no model manifest at {path}; run `vnps export` or set VNPS_MODEL_DIR")
+    return json.loads(path.read_text())
+
+
+def encoder_spec(model_dir: Path, name: str) -> EncoderSpec:
+    """The spec of encoder `name` (baseline or realtime) from the manifest."""
+    entry = load_manifest(model_dir)["encoders"][name]
+    return EncoderSpec(
+        name=name, file=model_dir / entry["file"], input_size=int(entry["input_size"]),
+        mean=tuple(entry["mean"]), std=tuple(entry["std"]),  # type: ignore[arg-type]
+    )
+
+
+class OnnxEncoder:
+    """Images (H x W x 3 uint8 RGB, any size) -> N x D float32 embeddings."""
+
+    def __init__(self, spec: EncoderSpec, threads: int = 1) -> None:
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        self.spec = spec
+        self._session = ort.InferenceSession(str(spec.file), options, providers=["CPUExecutionProvider"])
+        self._input = self._session.get_inputs()[0].name
+        self._mean = np.asarray(spec.mean, np.float32).reshape(1, 3, 1, 1)
+        self._std = np.asarray(spec.std, np.float32).reshape(1, 3, 1, 1)
+        self._lock = threading.Lock()
+
+    @property
+    def input_size(self) -> int:
+        return self.spec.input_size
+
+    def preprocess(self, images: list[np.ndarray]) -> np.ndarray:
+        """Resize to the input size and normalise: N x 3 x S x S float32."""
+        size = self.spec.input_size
+        batch = np.empty((len(images), size, size, 3), np.float32)
+        for i, img in enumerate(images):
+            if img.shape[:2] != (size, size):
+                shrink = img.shape[0] > size
+                img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+            batch[i] = img
+        batch = batch.transpose(0, 3, 1, 2) / 255.0
+        return ((batch - self._mean) / self._std).astype(np.float32)
+
+    def encode(self, images: list[np.ndarray]) -> np.ndarray:
+        """Embeddings of the images, N x D float32."""
+        if not images:
+            return np.zeros((0, 1000), np.float32)
+        batch = self.preprocess(images)
+        with self._lock:
+            (out,) = self._session.run(None, {self._input: batch})
+        return np.asarray(out, np.float32)
+
+
+class Encoders:
+    """The pair the service runs, loaded lazily once per process."""
+
+    def __init__(self, model_dir: Path, threads: int = 1) -> None:
+        self.model_dir = model_dir
+        self.threads = threads
+        self._loaded: dict[str, OnnxEncoder] = {}
+        self._lock = threading.Lock()
+
+    def get(self, name: str) -> OnnxEncoder:
+        """The encoder `name`, loading it on first use."""
+        with self._lock:
+            if name not in self._loaded:
+                self._loaded[name] = OnnxEncoder(encoder_spec(self.model_dir, name), self.threads)
+            return self._loaded[name]
+
+    @property
+    def baseline(self) -> OnnxEncoder:
+        return self.get("baseline")
+
+    @property
+    def realtime(self) -> OnnxEncoder:
+        return self.get("realtime")

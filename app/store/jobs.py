@@ -1,0 +1,126 @@
+"""The durable job queue: claim with a lease, heartbeat, reclaim jobs whose worker died."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+import uuid
+from typing import Any
+
+from app.errors import NotFound
+from app.store.database import Database, utcnow
+from app.store.models import Job
+
+
+def _job(row: sqlite3.Row) -> Job:
+    return Job(
+        id=row["id"], kind=row["kind"], region_id=row["region_id"], state=row["state"],
+        progress=row["progress"], message=row["message"], error=row["error"], attempts=row["attempts"],
+        worker_id=row["worker_id"], heartbeat_at=row["heartbeat_at"], params=json.loads(row["params"]),
+        created_at=row["created_at"], updated_at=row["updated_at"],
+    )
+
+
+class LeaseLost(Exception):
+    """The job was reclaimed by another worker; the current holder must stop."""
+
+
+class SqliteJobQueue:
+    """Jobs in the `jobs` table; several workers (threads or processes) may share it."""
+
+    def __init__(self, db: Database, timeout_s: float = 60.0, max_attempts: int = 3) -> None:
+        self.db = db
+        self.timeout_s = timeout_s
+        self.max_attempts = max_attempts
+
+    def enqueue(self, kind: str, region_id: str | None, params: dict[str, Any]) -> Job:
+        """Add a queued job."""
+        now = utcnow()
+        job_id = uuid.uuid4().hex[:12]
+        with self.db.tx() as c:
+            c.execute(
+                "INSERT INTO jobs (id, kind, region_id, state, params, created_at, updated_at)"
+                " VALUES (?, ?, ?, 'queued', ?, ?, ?)",
+                (job_id, kind, region_id, json.dumps(params), now, now),
+            )
+        return self.get_job(job_id)
+
+    def get_job(self, job_id: str) -> Job:
+        """The job, or NotFound."""
+        with self.db.read() as c:
+            row = c.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is None:
+            raise NotFound(f"job {job_id!r} does not exist")
+        return _job(row)
+
+    def list_jobs(self, region_id: str | None = None) -> list[Job]:
+        """Jobs, newest first, optionally of one region."""
+        sql, args = "SELECT * FROM jobs", []
+        if region_id is not None:
+            sql, args = sql + " WHERE region_id = ?", [region_id]
+        with self.db.read() as c:
+            rows = c.execute(sql + " ORDER BY created_at DESC, rowid DESC", args).fetchall()
+        return [_job(r) for r in rows]
+
+    def claim(self, worker_id: str) -> Job | None:
+        """Take the oldest queued job, or a running one whose heartbeat is older than the timeout."""
+        now = time.time()
+        with self.db.tx() as c:
+            stale = c.execute(
+                "SELECT id, attempts FROM jobs WHERE state = 'running' AND heartbeat_at < ?",
+                (now - self.timeout_s,),
+            ).fetchall()
+            for job_id, attempts in stale:
+                if attempts >= self.max_attempts:
+                    c.execute(
+                        "UPDATE jobs SET state = 'failed', error = ?, updated_at = ? WHERE id = ?",
+                        (f"worker stopped responding {attempts} times; giving up", utcnow(), job_id),
+                    )
+                else:
+                    c.execute("UPDATE jobs SET state = 'queued', worker_id = NULL WHERE id = ?", (job_id,))
+            row = c.execute(
+                "SELECT id FROM jobs WHERE state = 'queued' ORDER BY created_at, rowid LIMIT 1"
+            ).fetchone()
+            if row is None:
+                return None
+            c.execute(
+                "UPDATE jobs SET state = 'running', worker_id = ?, heartbeat_at = ?, attempts = attempts + 1,"
+                " updated_at = ? WHERE id = ?",
+                (worker_id, now, utcnow(), row[0]),
+            )
+        return self.get_job(row[0])
+
+    def heartbeat(self, job_id: str, worker_id: str, progress: float, message: str | None = None) -> None:
+        """Record progress (0..1); raises LeaseLost when another worker owns the job now."""
+        with self.db.tx() as c:
+            cur = c.execute(
+                "UPDATE jobs SET progress = ?, message = COALESCE(?, message), heartbeat_at = ?, updated_at = ?"
+                " WHERE id = ? AND worker_id = ? AND state = 'running'",
+                (min(max(progress, 0.0), 1.0), message, time.time(), utcnow(), job_id, worker_id),
+            )
+            if cur.rowcount == 0:
+                raise LeaseLost(f"job {job_id} is no longer held by {worker_id}")
+
+    def finish(self, job_id: str, worker_id: str) -> None:
+        """Mark the job succeeded."""
+        self._end(job_id, worker_id, "succeeded", None)
+
+    def fail(self, job_id: str, worker_id: str, error: str, retry: bool = False) -> None:
+        """Mark the job failed (or queue it again when `retry` and attempts remain)."""
+        job = self.get_job(job_id)
+        if retry and job.attempts < self.max_attempts:
+            self._end(job_id, worker_id, "queued", error)
+        else:
+            self._end(job_id, worker_id, "failed", error)
+
+    def _end(self, job_id: str, worker_id: str, state: str, error: str | None) -> None:
+        progress_sql = ", progress = 1" if state == "succeeded" else ""
+        with self.db.tx() as c:
+            cur = c.execute(
+                f"UPDATE jobs SET state = ?, error = ?, updated_at = ?{progress_sql}"
+                " WHERE id = ? AND worker_id = ? AND state = 'running'",
+                (state, error, utcnow(), job_id, worker_id),
+            )
+            if cur.rowcount == 0:
+                raise LeaseLost(f"job {job_id} is no longer held by {worker_id}")

@@ -1,0 +1,97 @@
+"""Plain records the store hands out; the API turns them into its pydantic models."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+RegionState = Literal["pending", "ingesting", "ready", "failed"]
+JobState = Literal["queued", "running", "succeeded", "failed"]
+Role = Literal["operator", "station"]
+VECTOR_DIM = 128  # width of the stored (PCA-compressed) vectors; fixed by migration 001
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """WGS84 bounding box in degrees."""
+
+    west: float
+    south: float
+    east: float
+    north: float
+
+
+@dataclass
+class Region:
+    id: str
+    name: str
+    state: RegionState
+    created_at: str
+    updated_at: str
+    error: str | None = None
+    crs: str | None = None
+    bounds: Bounds | None = None
+    gsd_m: float | None = None
+    cell_size_m: float | None = None
+    stride_m: float | None = None
+    cells: int = 0
+    generation: int = 0
+    raster_path: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Job:
+    id: str
+    kind: str
+    region_id: str | None
+    state: JobState
+    progress: float
+    created_at: str
+    updated_at: str
+    message: str | None = None
+    error: str | None = None
+    attempts: int = 0
+    worker_id: str | None = None
+    heartbeat_at: float | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One grid cell: its place in the grid, its centre in the working CRS and WGS84."""
+
+    id: int
+    row: int
+    col: int
+    x: float
+    y: float
+    lat: float
+    lon: float
+    norm: float = 1.0
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """A k-NN hit: the cell and its cosine distance to the query."""
+
+    cell: Cell
+    distance: float
+
+
+@dataclass(frozen=True)
+class Pca:
+    """A fitted PCA: `z = (v - mean) @ components.T`."""
+
+    mean: Any  # np.ndarray (input_dim,)
+    components: Any  # np.ndarray (output_dim, input_dim)
+    explained: float
+
+
+@dataclass(frozen=True)
+class ApiKey:
+    id: str
+    name: str
+    role: Role
+    created_at: str
+    revoked_at: str | None = None

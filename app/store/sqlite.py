@@ -1,0 +1,255 @@
+"""The sqlite-vec implementation of the region store."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import uuid
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from app.errors import NotFound, NotReady
+from app.store.database import Database, utcnow
+from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
+
+CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
+
+
+def _part(region_id: str, generation: int) -> str:
+    return f"{region_id}/{generation}"
+
+
+def _cell(row: sqlite3.Row) -> Cell:
+    return Cell(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7])
+
+
+def _region(row: sqlite3.Row) -> Region:
+    bounds = None
+    if row["west"] is not None:
+        bounds = Bounds(row["west"], row["south"], row["east"], row["north"])
+    return Region(
+        id=row["id"], name=row["name"], state=row["state"], error=row["error"], crs=row["crs"],
+        bounds=bounds, gsd_m=row["gsd_m"], cell_size_m=row["cell_size_m"], stride_m=row["stride_m"],
+        cells=row["cells"], generation=row["generation"], raster_path=row["raster_path"],
+        params=json.loads(row["params"]), created_at=row["created_at"], updated_at=row["updated_at"],
+    )
+
+
+class SqliteRegionStore:
+    """Regions, cells, PCA and vectors in one SQLite file with sqlite-vec."""
+
+    def __init__(self, db: Database) -> None:
+        self.db = db
+
+    def create_region(self, name: str, params: dict[str, Any]) -> Region:
+        """Insert a new region in state `pending`."""
+        now = utcnow()
+        region_id = uuid.uuid4().hex[:12]
+        with self.db.tx() as c:
+            c.execute(
+                "INSERT INTO regions (id, name, state, params, created_at, updated_at)"
+                " VALUES (?, ?, 'pending', ?, ?, ?)",
+                (region_id, name, json.dumps(params), now, now),
+            )
+        return self.get_region(region_id)
+
+    def get_region(self, region_id: str) -> Region:
+        """The region, or NotFound."""
+        with self.db.read() as c:
+            row = c.execute("SELECT * FROM regions WHERE id = ?", (region_id,)).fetchone()
+        if row is None:
+            raise NotFound(f"region {region_id!r} does not exist")
+        return _region(row)
+
+    def list_regions(self) -> list[Region]:
+        """All regions, newest first."""
+        with self.db.read() as c:
+            rows = c.execute("SELECT * FROM regions ORDER BY created_at DESC, rowid DESC").fetchall()
+        return [_region(r) for r in rows]
+
+    def delete_region(self, region_id: str) -> None:
+        """Remove the region with its cells, vectors, PCA and jobs."""
+        self.get_region(region_id)
+        with self.db.tx() as c:
+            c.execute(
+                "DELETE FROM cell_vectors WHERE cell_id IN (SELECT id FROM cells WHERE region_id = ?)", (region_id,)
+            )
+            c.execute("DELETE FROM cells WHERE region_id = ?", (region_id,))
+            c.execute("DELETE FROM region_pca WHERE region_id = ?", (region_id,))
+            c.execute("DELETE FROM jobs WHERE region_id = ?", (region_id,))
+            c.execute("DELETE FROM regions WHERE id = ?", (region_id,))
+
+    def set_region_state(self, region_id: str, state: str, error: str | None = None) -> None:
+        """Move the region to `state` (the published generation, if any, stays readable)."""
+        with self.db.tx() as c:
+            c.execute(
+                "UPDATE regions SET state = ?, error = ?, updated_at = ? WHERE id = ?",
+                (state, error, utcnow(), region_id),
+            )
+
+    def set_region_layout(
+        self, region_id: str, *, crs: str, bounds: Bounds, gsd_m: float, cell_size_m: float, stride_m: float
+    ) -> None:
+        """Record the working CRS, footprint and grid of the generation being ingested."""
+        with self.db.tx() as c:
+            self._update_layout(
+                c, region_id, crs=crs, bounds=bounds, gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m
+            )
+
+    @staticmethod
+    def _update_layout(
+        c: sqlite3.Connection, region_id: str, *, crs: str, bounds: Bounds, gsd_m: float, cell_size_m: float,
+        stride_m: float,
+    ) -> None:
+        c.execute(
+            "UPDATE regions SET crs = ?, west = ?, south = ?, east = ?, north = ?, gsd_m = ?,"
+            " cell_size_m = ?, stride_m = ?, updated_at = ? WHERE id = ?",
+            (crs, bounds.west, bounds.south, bounds.east, bounds.north, gsd_m, cell_size_m, stride_m,
+             utcnow(), region_id),
+        )
+
+    def clear_generation(self, region_id: str, generation: int) -> None:
+        """Delete every cell, vector and PCA of one (unpublished or superseded) generation."""
+        with self.db.tx() as c:
+            c.execute(
+                "DELETE FROM cell_vectors WHERE cell_id IN (SELECT id FROM cells WHERE region_id = ? AND generation = ?)",
+                (region_id, generation),
+            )
+            c.execute("DELETE FROM cells WHERE region_id = ? AND generation = ?", (region_id, generation))
+            c.execute("DELETE FROM region_pca WHERE region_id = ? AND generation = ?", (region_id, generation))
+
+    def write_cells(self, region_id: str, generation: int, cells: Sequence[Cell], vectors: np.ndarray) -> None:
+        """Insert cells and their stored vectors (N x VECTOR_DIM) in one transaction."""
+        vectors = np.ascontiguousarray(vectors, dtype=np.float32)
+        if vectors.shape != (len(cells), VECTOR_DIM):
+            raise ValueError(f"vectors must be {len(cells)} x {VECTOR_DIM}, got {vectors.shape}")
+        part = _part(region_id, generation)
+        with self.db.tx() as c:
+            for cell, vec in zip(cells, vectors, strict=True):
+                cur = c.execute(
+                    "INSERT INTO cells (region_id, generation, cell_row, cell_col, x, y, lat, lon, norm)"
+                    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (region_id, generation, cell.row, cell.col, cell.x, cell.y, cell.lat, cell.lon, cell.norm),
+                )
+                c.execute(
+                    "INSERT INTO cell_vectors (cell_id, part, embedding, cell_row, cell_col) VALUES (?, ?, ?, ?, ?)",
+                    (cur.lastrowid, part, vec.tobytes(), cell.row, cell.col),
+                )
+
+    def save_pca(self, region_id: str, generation: int, pca: Pca) -> None:
+        """Store the PCA fitted for one generation."""
+        mean = np.asarray(pca.mean, dtype=np.float32)
+        comps = np.asarray(pca.components, dtype=np.float32)
+        with self.db.tx() as c:
+            c.execute(
+                "INSERT OR REPLACE INTO region_pca VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (region_id, generation, comps.shape[1], comps.shape[0], mean.tobytes(), comps.tobytes(),
+                 float(pca.explained)),
+            )
+
+    def publish_generation(
+        self, region_id: str, generation: int, raster_path: str, layout: dict[str, Any] | None = None
+    ) -> Region:
+        """Atomically make `generation` the one readers see, mark the region ready, drop older ones.
+
+        `layout` (crs, bounds, gsd_m, cell_size_m, stride_m) is switched in the same transaction.
+        """
+        with self.db.tx() as c:
+            if layout is not None:
+                self._update_layout(c, region_id, **layout)
+            count = c.execute(
+                "SELECT COUNT(*) FROM cells WHERE region_id = ? AND generation = ?", (region_id, generation)
+            ).fetchone()[0]
+            old = c.execute("SELECT generation FROM regions WHERE id = ?", (region_id,)).fetchone()
+            if old is None:
+                raise NotFound(f"region {region_id!r} does not exist")
+            c.execute(
+                "UPDATE regions SET generation = ?, cells = ?, raster_path = ?, state = 'ready', error = NULL,"
+                " updated_at = ? WHERE id = ?",
+                (generation, count, raster_path, utcnow(), region_id),
+            )
+            c.execute(
+                "DELETE FROM cell_vectors WHERE cell_id IN (SELECT id FROM cells WHERE region_id = ? AND generation != ?)",
+                (region_id, generation),
+            )
+            c.execute("DELETE FROM cells WHERE region_id = ? AND generation != ?", (region_id, generation))
+            c.execute("DELETE FROM region_pca WHERE region_id = ? AND generation != ?", (region_id, generation))
+        return self.get_region(region_id)
+
+    def _published(self, region_id: str) -> Region:
+        region = self.get_region(region_id)
+        if region.generation == 0:
+            raise NotReady(f"region {region_id!r} is {region.state}, not ready yet")
+        return region
+
+    def load_pca(self, region_id: str) -> Pca:
+        """The PCA of the published generation."""
+        region = self._published(region_id)
+        with self.db.read() as c:
+            row = c.execute(
+                "SELECT input_dim, output_dim, mean, components, explained FROM region_pca"
+                " WHERE region_id = ? AND generation = ?",
+                (region_id, region.generation),
+            ).fetchone()
+        if row is None:
+            raise NotReady(f"region {region_id!r} has no PCA")
+        mean = np.frombuffer(row[2], dtype=np.float32)
+        comps = np.frombuffer(row[3], dtype=np.float32).reshape(row[1], row[0])
+        return Pca(mean=mean, components=comps, explained=row[4])
+
+    def search(
+        self,
+        region_id: str,
+        query: np.ndarray,
+        k: int,
+        rows: tuple[int, int] | None = None,
+        cols: tuple[int, int] | None = None,
+    ) -> list[Neighbour]:
+        """The k nearest cells (cosine) of the published generation, optionally inside a row/col box."""
+        region = self._published(region_id)
+        sql = "SELECT cell_id, distance FROM cell_vectors WHERE embedding MATCH ? AND k = ? AND part = ?"
+        args: list[Any] = [np.asarray(query, dtype=np.float32).tobytes(), int(k), _part(region_id, region.generation)]
+        if rows is not None:
+            sql += " AND cell_row >= ? AND cell_row <= ?"
+            args += list(rows)
+        if cols is not None:
+            sql += " AND cell_col >= ? AND cell_col <= ?"
+            args += list(cols)
+        with self.db.read() as c:
+            hits = c.execute(sql, args).fetchall()
+            if not hits:
+                return []
+            ids = [h[0] for h in hits]
+            marks = ",".join("?" * len(ids))
+            by_id = {
+                r[0]: _cell(r)
+                for r in c.execute(f"SELECT {CELL_COLUMNS} FROM cells WHERE id IN ({marks})", ids).fetchall()
+            }
+        return [Neighbour(by_id[cid], float(dist)) for cid, dist in hits if cid in by_id]
+
+    def cells(self, region_id: str) -> list[Cell]:
+        """Every cell of the published generation, in row-major order."""
+        region = self._published(region_id)
+        with self.db.read() as c:
+            rows = c.execute(
+                f"SELECT {CELL_COLUMNS} FROM cells WHERE region_id = ? AND generation = ? ORDER BY cell_row, cell_col",
+                (region_id, region.generation),
+            ).fetchall()
+        return [_cell(r) for r in rows]
+
+    def cell_vectors(self, region_id: str, cell_ids: Sequence[int]) -> np.ndarray:
+        """Stored vectors of the given cells (in the given order), len(cell_ids) x VECTOR_DIM."""
+        if not cell_ids:
+            return np.zeros((0, VECTOR_DIM), np.float32)
+        marks = ",".join("?" * len(cell_ids))
+        with self.db.read() as c:
+            rows = c.execute(
+                f"SELECT cell_id, embedding FROM cell_vectors WHERE cell_id IN ({marks})", list(cell_ids)
+            ).fetchall()
+        found = {r[0]: np.frombuffer(r[1], dtype=np.float32) for r in rows}
+        missing = [i for i in cell_ids if i not in found]
+        if missing:
+            raise NotFound(f"cells {missing[:5]} have no vectors")
+        return np.stack([found[i] for i in cell_ids])

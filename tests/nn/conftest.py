@@ -1,0 +1,50 @@
+"""Fixtures for the network tests: small real NAIP crops and a small model configuration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rasterio
+
+from app.nn.config import ModelConfig
+
+REPO = Path(__file__).resolve().parents[2]
+NAIP = REPO / "data" / "naip"
+MODELS = REPO / "app" / "assets" / "models"
+CROP_DATES = ("20150926", "20180716")
+
+
+def small_config(**overrides: object) -> ModelConfig:
+    """A few-thousand-parameter model at 32 px for fast tests."""
+    base = dict(input_size=32, stem_channels=8, stage_channels=(16, 32), state_dim=4, ssm_heads=4,
+                mamba_blocks=1, embedding_dim=1000)
+    base.update(overrides)
+    return ModelConfig(**base)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="session")
+def naip_crops(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """Two dates of a real 256 x 200 px NAIP crop written as small GeoTIFFs."""
+    out = tmp_path_factory.mktemp("naip")
+    paths = []
+    for date in CROP_DATES:
+        src_path = next(NAIP.glob(f"*_{date}.tif"))
+        with rasterio.open(src_path) as src:
+            win = rasterio.windows.Window(300, 250, 256, 200)
+            data = src.read(window=win)
+            profile = src.profile | {"width": 256, "height": 200, "transform": src.window_transform(win)}
+        dst = out / src_path.name
+        with rasterio.open(dst, "w", **profile) as ds:
+            ds.write(data)
+        paths.append(dst)
+    return paths
+
+
+@pytest.fixture(scope="session")
+def crop_rasters(naip_crops: list[Path]) -> list[np.ndarray]:
+    """The crops as H x W x 3 uint8 arrays."""
+    from app.nn.data import load_rgb
+
+    return [load_rgb(p) for p in naip_crops]

@@ -1,0 +1,163 @@
+"""The ingestion job: GeoTIFF -> working raster -> grid cells -> vectors -> published region."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.config import Settings
+from app.errors import BadRaster
+from app.geo.grid import Grid, to_wgs84
+from app.geo.layout import choose_layout
+from app.geo.raster import build_working_raster, inspect_source, read_working_raster
+from app.runtime.encoder import Encoders
+from app.runtime.pca import fit_pca, l2_normalise, project
+from app.store import Stores
+from app.store.models import Cell, Job
+
+MIN_VALID_FRACTION = 0.5  # cells with less valid (non-nodata) area are skipped
+WRITE_BATCH = 2000
+
+Progress = Callable[[float, str], None]
+
+
+@dataclass(frozen=True)
+class CellPlan:
+    """The cells to encode: grid positions and pixel windows."""
+
+    grid: Grid
+    positions: list[tuple[int, int]]
+
+
+def raster_path(settings: Settings, region_id: str, generation: int) -> Path:
+    """Where a generation's working raster lives."""
+    return settings.rasters_dir / region_id / f"g{generation}.tif"
+
+
+def plan_cells(grid: Grid, valid: np.ndarray) -> CellPlan:
+    """Every grid cell that is at least half valid data."""
+    integral = np.pad(valid.astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+    n = grid.cell_px
+    positions = []
+    for row in range(grid.rows):
+        for col in range(grid.cols):
+            x0, y0 = grid.cell_origin_px(row, col)
+            count = integral[y0 + n, x0 + n] - integral[y0, x0 + n] - integral[y0 + n, x0] + integral[y0, x0]
+            if count >= MIN_VALID_FRACTION * n * n:
+                positions.append((row, col))
+    return CellPlan(grid, positions)
+
+
+def encode_cells(
+    plan: CellPlan, rgb: np.ndarray, encoders: Encoders, scratch: Path, batch: int, progress: Progress
+) -> np.ndarray:
+    """Encode every planned cell with the baseline encoder, resumable through `scratch`."""
+    n = plan.grid.cell_px
+    scratch.mkdir(parents=True, exist_ok=True)
+    state_path, vec_path = scratch / "state.json", scratch / "vectors.npy"
+    signature = {"cells": len(plan.positions), "cell_px": n, "stride_px": plan.grid.stride_px}
+    done = 0
+    if state_path.exists() and vec_path.exists():
+        state = json.loads(state_path.read_text())
+        if state.get("signature") == signature:
+            done = int(state["done"])
+    if done == 0:
+        vectors = np.lib.format.open_memmap(vec_path, mode="w+", dtype=np.float32, shape=(len(plan.positions), 1000))
+    else:
+        vectors = np.load(vec_path, mmap_mode="r+")
+    encoder = encoders.baseline
+    for start in range(done, len(plan.positions), batch):
+        chunk = plan.positions[start : start + batch]
+        crops = []
+        for row, col in chunk:
+            x0, y0 = plan.grid.cell_origin_px(row, col)
+            crops.append(rgb[y0 : y0 + n, x0 : x0 + n])
+        vectors[start : start + len(chunk)] = encoder.encode(crops)
+        vectors.flush()
+        done = start + len(chunk)
+        state_path.write_text(json.dumps({"signature": signature, "done": done}))
+        progress(0.1 + 0.8 * done / len(plan.positions), f"encoded {done}/{len(plan.positions)} cells")
+    return np.asarray(vectors)
+
+
+def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders, progress: Progress) -> None:
+    """Run one ingestion job to the end; safe to re-run after a crash at any point."""
+    region_id = job.region_id
+    if region_id is None:
+        raise BadRaster("an ingestion job needs a region")
+    params = job.params
+    generation = int(params["generation"])
+    source = Path(params["source"])
+    region = stores.regions.get_region(region_id)
+    if region.generation == 0:
+        stores.regions.set_region_state(region_id, "ingesting")
+    progress(0.01, "inspecting the raster")
+    info = inspect_source(source)
+    layout = choose_layout(
+        info.native_gsd_m,
+        gsd_m=params.get("gsd_m"), cell_size_m=params.get("cell_size_m"), stride_m=params.get("stride_m"),
+        altitude_m_min=params.get("altitude_m_min") or settings.default_altitude_min_m,
+        altitude_m_max=params.get("altitude_m_max") or settings.default_altitude_max_m,
+        hfov_deg=settings.default_hfov_deg, cell_px_min=settings.grid_cell_px_min,
+        stride_fraction=settings.grid_stride_fraction,
+    )
+    out = raster_path(settings, region_id, generation)
+    progress(0.02, "warping to the working raster")
+    working = build_working_raster(source, out, layout.gsd_m, settings.max_raster_pixels)
+    progress(0.1, "laying the grid")
+    rgb, valid, transform, crs = read_working_raster(out)
+    cell_px = max(8, round(layout.cell_size_m / layout.gsd_m))
+    stride_px = max(1, round(layout.stride_m / layout.gsd_m))
+    grid = Grid(transform, crs, working.width, working.height, cell_px, stride_px)
+    plan = plan_cells(grid, valid)
+    if not plan.positions:
+        raise BadRaster(
+            f"no grid cell of {cell_px * layout.gsd_m:g} m is at least half valid data; the map is smaller "
+            "than one cell or mostly nodata (give a smaller cell_size_m?)"
+        )
+    grid_layout = dict(
+        crs=crs.to_string(), bounds=working.bounds_wgs84, gsd_m=layout.gsd_m,
+        cell_size_m=cell_px * layout.gsd_m, stride_m=stride_px * layout.gsd_m,
+    )
+    if region.generation == 0:
+        stores.regions.set_region_layout(region_id, **grid_layout)
+    scratch = settings.data_dir / "scratch" / job.id
+    raw = encode_cells(plan, rgb, encoders, scratch, settings.encode_batch, progress)
+    progress(0.9, "fitting the PCA")
+    pca = fit_pca(raw)
+    stored = project(pca, raw)
+    _, norms = l2_normalise(raw)
+    cells = _cells(grid, plan, norms)
+    stores.regions.clear_generation(region_id, generation)
+    for start in range(0, len(cells), WRITE_BATCH):
+        stores.regions.write_cells(
+            region_id, generation, cells[start : start + WRITE_BATCH], stored[start : start + WRITE_BATCH]
+        )
+        progress(0.9 + 0.09 * min(1.0, (start + WRITE_BATCH) / len(cells)), "writing vectors")
+    stores.regions.save_pca(region_id, generation, pca)
+    stores.regions.publish_generation(region_id, generation, str(out), grid_layout)
+    _remove_other_rasters(out)
+    shutil.rmtree(scratch, ignore_errors=True)
+    progress(1.0, f"ready: {len(cells)} cells")
+
+
+def _cells(grid: Grid, plan: CellPlan, norms: np.ndarray) -> list[Cell]:
+    centres = np.array([grid.cell_center_px(r, c) for r, c in plan.positions])
+    xs, ys = grid.px_to_crs(centres[:, 0], centres[:, 1])
+    lons, lats = to_wgs84(grid.crs, xs, ys)
+    return [
+        Cell(0, r, c, float(x), float(y), float(lat), float(lon), float(nm))
+        for (r, c), x, y, lat, lon, nm in zip(plan.positions, xs, ys, lats, lons, norms, strict=True)
+    ]
+
+
+def _remove_other_rasters(keep: Path) -> None:
+    for path in keep.parent.glob("g*.tif"):
+        if path != keep:
+            path.unlink(missing_ok=True)
+

@@ -1,0 +1,91 @@
+"""The job runner: claims jobs from the queue, runs them, reports progress and failures."""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable
+
+from app.config import Settings
+from app.errors import VNPSError
+from app.runtime.encoder import Encoders
+from app.store import Stores
+from app.store.jobs import LeaseLost
+from app.store.models import Job
+from workers.ingest import run_ingest
+
+log = logging.getLogger("vnps.worker")
+
+Handler = Callable[[Job, Settings, Stores, Encoders, Callable[[float, str], None]], None]
+HANDLERS: dict[str, Handler] = {"ingest": run_ingest}
+
+
+class Worker:
+    """Runs jobs one at a time until stopped."""
+
+    def __init__(self, settings: Settings, stores: Stores, encoders: Encoders) -> None:
+        self.settings = settings
+        self.stores = stores
+        self.encoders = encoders
+        self.worker_id = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+        self.stop_event = threading.Event()
+
+    def run_once(self) -> Job | None:
+        """Claim and run one job; returns it (finished or failed), or None when the queue is empty."""
+        job = self.stores.jobs.claim(self.worker_id)
+        if job is None:
+            return None
+        log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.worker_id, job.attempts)
+        last_beat = [0.0]
+
+        def progress(fraction: float, message: str) -> None:
+            now = time.monotonic()
+            if now - last_beat[0] >= min(1.0, self.settings.job_heartbeat_s) or fraction >= 1.0:
+                self.stores.jobs.heartbeat(job.id, self.worker_id, fraction, message)
+                last_beat[0] = now
+
+        try:
+            HANDLERS[job.kind](job, self.settings, self.stores, self.encoders, progress)
+            self.stores.jobs.finish(job.id, self.worker_id)
+        except LeaseLost:
+            log.warning("job %s was taken over by another worker; stopping it here", job.id)
+        except VNPSError as exc:
+            self._fail(job, str(exc))
+        except Exception as exc:  # an unexpected bug: record it so the job does not hang
+            log.exception("job %s crashed", job.id)
+            self._fail(job, f"internal error: {type(exc).__name__}: {exc}")
+        return self.stores.jobs.get_job(job.id)
+
+    def _fail(self, job: Job, error: str) -> None:
+        try:
+            self.stores.jobs.fail(job.id, self.worker_id, error)
+        except LeaseLost:
+            return
+        if job.region_id is None:
+            return
+        region = self.stores.regions.get_region(job.region_id)
+        if region.generation == 0:
+            self.stores.regions.set_region_state(job.region_id, "failed", error)
+        else:  # a re-ingest failed: the published data stays in service
+            self.stores.regions.set_region_state(job.region_id, "ready", f"re-ingest failed: {error}")
+
+    def run_forever(self) -> None:
+        """Poll the queue until `stop_event` is set."""
+        while not self.stop_event.is_set():
+            try:
+                job = self.run_once()
+            except Exception:
+                log.exception("worker loop error")
+                job = None
+            if job is None:
+                self.stop_event.wait(self.settings.worker_poll_s)
+
+    def start_thread(self) -> threading.Thread:
+        """Run the loop in a daemon thread."""
+        thread = threading.Thread(target=self.run_forever, name="vnps-worker", daemon=True)
+        thread.start()
+        return thread
