@@ -27,7 +27,11 @@ HANDLERS: dict[str, Handler] = {"ingest": run_ingest}
 class Worker:
     """Runs jobs one at a time until stopped."""
 
-    def __init__(self, settings: Settings, stores: Stores, encoders: Encoders) -> None:
+    def __init__(
+        self, settings: Settings, stores: Stores, encoders: Encoders,
+        on_progress: Callable[[Job, float, str], None] | None = None,
+    ) -> None:
+        self.on_progress = on_progress
         self.settings = settings
         self.stores = stores
         self.encoders = encoders
@@ -43,6 +47,8 @@ class Worker:
         last_beat = [0.0]
 
         def progress(fraction: float, message: str) -> None:
+            if self.on_progress is not None:
+                self.on_progress(job, fraction, message)
             now = time.monotonic()
             if now - last_beat[0] >= min(1.0, self.settings.job_heartbeat_s) or fraction >= 1.0:
                 self.stores.jobs.heartbeat(job.id, self.worker_id, fraction, message)
@@ -67,7 +73,10 @@ class Worker:
             return
         if job.region_id is None:
             return
-        region = self.stores.regions.get_region(job.region_id)
+        try:
+            region = self.stores.regions.get_region(job.region_id)
+        except VNPSError:  # deleted meanwhile
+            return
         if region.generation == 0:
             self.stores.regions.set_region_state(job.region_id, "failed", error)
         else:  # a re-ingest failed: the published data stays in service

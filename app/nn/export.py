@@ -134,5 +134,6 @@ def export_checkpoint(checkpoint: Path, out: Path, maps: list[Path] | None = Non
             int8_path.unlink()
     elif int8_path.exists():
         int8_path.unlink()
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    return manifest
+    text = json.dumps(manifest, indent=2) + "\n"
+    (out / "manifest.json").write_text(text)
+    return json.loads(text)

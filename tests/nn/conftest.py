@@ -48,3 +48,23 @@ def crop_rasters(naip_crops: list[Path]) -> list[np.ndarray]:
     from app.nn.data import load_rgb
 
     return [load_rgb(p) for p in naip_crops]
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread() -> None:
+    """One intra-op thread: the tests stay fast and leave the other core alone."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(naip_crops: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Four steps of `train` on the real crops, checkpointing every two."""
+    from app.nn.train import TrainConfig, train
+
+    out = tmp_path_factory.mktemp("run")
+    tc = TrainConfig(steps=4, batch=4, checkpoint_every=2, val_frames=12, cell_px=(24.0, 32.0), warmup=2,
+                     command="vnps train tiny")
+    train(naip_crops, out, tc, small_config(), progress=False)
+    return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -64,16 +65,6 @@ def test_a_few_steps_lower_the_loss(crop_rasters: list[np.ndarray]) -> None:
     assert after < 0.7 * before, (before, after)
 
 
-@pytest.fixture(scope="module")
-def tiny_run(naip_crops: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Four steps of `train` on the real crops, checkpointing every two."""
-    out = tmp_path_factory.mktemp("run")
-    tc = TrainConfig(steps=4, batch=4, checkpoint_every=2, val_frames=12, cell_px=(24.0, 32.0), warmup=2,
-                     command="vnps train tiny")
-    train(naip_crops, out, tc, small_config(), progress=False)
-    return out
-
-
 def test_train_writes_checkpoints_and_history(tiny_run: Path) -> None:
     history = json.loads((tiny_run / "history.json").read_text())
     assert [m["step"] for m in history["validation"]] == [2, 4]
@@ -83,8 +74,11 @@ def test_train_writes_checkpoints_and_history(tiny_run: Path) -> None:
     assert (tiny_run / "last.pt").exists() and (tiny_run / "best.pt").exists()
 
 
-def test_resume_continues_where_it_stopped(tiny_run: Path, naip_crops: list[Path]) -> None:
+def test_resume_continues_where_it_stopped(tiny_run: Path, naip_crops: list[Path], tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
     tc = TrainConfig(steps=6, batch=4, checkpoint_every=2, val_frames=12, cell_px=(24.0, 32.0), warmup=2)
-    history = train(naip_crops, tiny_run, tc, small_config(), resume=tiny_run / "last.pt", progress=False)
+    history = train(naip_crops, run, tc, small_config(), resume=run / "last.pt", progress=False)
     assert [m["step"] for m in history["validation"]] == [2, 4, 6]
-    assert torch.load(tiny_run / "last.pt", weights_only=False)["step"] == 6
+    assert history["untrained"] == json.loads((tiny_run / "history.json").read_text())["untrained"]
+    assert torch.load(run / "last.pt", weights_only=False)["step"] == 6

@@ -1,0 +1,208 @@
+"""The `vnps` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from app.config import Settings
+from app.errors import VNPSError
+
+Command = Callable[[argparse.Namespace, Settings], int]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vnps", description="Visual navigation and positioning for drones without GPS.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Configuration comes from VNPS_* environment variables (see the README).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, helptext: str, example: str, func: Command) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=helptext, description=f"{helptext}\n\nexample:\n  {example}",
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.set_defaults(func=func)
+        return p
+
+    p = add("serve", "Run the API server (and one ingestion worker unless --no-worker).",
+            "vnps serve --host 127.0.0.1 --port 8000", cmd_serve)
+    p.add_argument("--host")
+    p.add_argument("--port", type=int)
+    p.add_argument("--no-worker", action="store_true", help="do not run a worker in the server process")
+
+    p = add("worker", "Run an ingestion worker against the database.", "vnps worker", cmd_worker)
+    p.add_argument("--once", action="store_true", help="run queued jobs, then exit")
+
+    p = add("ingest", "Add a region from a GeoTIFF and ingest it here, with a progress bar.",
+            "vnps ingest data/naip/m_4709963_se_14_1_20120731.tif --name naip-2012", cmd_ingest)
+    p.add_argument("file", type=Path)
+    p.add_argument("--name", required=True)
+    for flag in ("gsd-m", "cell-size-m", "stride-m", "altitude-m-min", "altitude-m-max"):
+        p.add_argument(f"--{flag}", type=float)
+
+    p = add("localize", "One-shot fix of an image in a region (prints JSON).",
+            "vnps localize frame.jpg --region 1a2b3c4d5e6f --altitude-m 120 --heading-deg 35", cmd_localize)
+    p.add_argument("image", type=Path)
+    p.add_argument("--region", required=True)
+    for flag in ("altitude-m", "heading-deg", "hfov-deg"):
+        p.add_argument(f"--{flag}", type=float)
+
+    p = add("regions", "List regions, or remove one.", "vnps regions list | vnps regions rm 1a2b3c4d5e6f",
+            cmd_regions)
+    p.add_argument("action", choices=["list", "rm"], nargs="?", default="list")
+    p.add_argument("region_id", nargs="?")
+
+    p = add("keys", "Create, list or revoke API keys.", "vnps keys create --role station --name gs-1", cmd_keys)
+    p.add_argument("action", choices=["create", "list", "revoke"])
+    p.add_argument("key_id", nargs="?", help="for revoke")
+    p.add_argument("--role", choices=["operator", "station"])
+    p.add_argument("--name", default="")
+
+    from app.demo import add_demo_arguments, cmd_demo
+
+    add_demo_arguments(add("demo", "Start the server with the sample region and fly a simulated flight over it.",
+                           "vnps demo --frames 60", cmd_demo))
+    _register_optional(sub)
+    return parser
+
+
+def _register_optional(sub: argparse._SubParsersAction) -> None:
+    """Commands from optional parts (training needs torch; simulation and evaluation)."""
+    try:
+        from app.nn.commands import register as register_nn
+    except ImportError:  # torch not installed: train/export unavailable
+        register_nn = None
+    if register_nn is not None:
+        register_nn(sub)
+    try:
+        from app.sim.commands import register as register_sim
+    except ImportError:
+        return
+    register_sim(sub)
+
+
+def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
+    import uvicorn
+
+    from app.api.app import create_app
+
+    updates = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
+    if args.no_worker:
+        updates["run_worker"] = False
+    settings = Settings(**{**settings.model_dump(), **updates})
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace, settings: Settings) -> int:
+    from app.runtime.encoder import Encoders
+    from app.store import open_stores
+    from workers.runner import Worker
+
+    stores = open_stores(settings)
+    worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads))
+    if args.once:
+        while (job := worker.run_once()) is not None:
+            print(f"job {job.id}: {job.state}" + (f" ({job.error})" if job.error else ""))
+        return 0
+    try:
+        worker.run_forever()
+    except KeyboardInterrupt:
+        worker.stop_event.set()
+    return 0
+
+
+def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
+    from tqdm import tqdm
+
+    from app.runtime.encoder import Encoders
+    from app.store import open_stores
+    from workers.runner import Worker
+
+    stores = open_stores(settings)
+    params = {k: getattr(args, k) for k in ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max")}
+    params = {k: v for k, v in params.items() if v is not None}
+    region = stores.regions.create_region(args.name, params)
+    job = stores.jobs.enqueue("ingest", region.id, {**params, "source": str(args.file.resolve()), "generation": 1})
+    bar = tqdm(total=100, desc=f"ingest {args.name}", unit="%", bar_format="{l_bar}{bar}| {n:.0f}% {postfix}")
+
+    def show(j: object, fraction: float, message: str) -> None:
+        bar.n = round(fraction * 100, 1)
+        bar.set_postfix_str(message)
+
+    worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads), on_progress=show)
+    while (done := worker.run_once()) is not None and done.id != job.id:
+        pass
+    bar.close()
+    job = stores.jobs.get_job(job.id)
+    region = stores.regions.get_region(region.id)
+    print(json.dumps({"region": region.id, "state": region.state, "cells": region.cells, "error": job.error}))
+    return 0 if job.state == "succeeded" else 1
+
+
+def cmd_localize(args: argparse.Namespace, settings: Settings) -> int:
+    from app.localize.engine import Engine
+    from app.localize.frame import Telemetry, decode_image
+    from app.runtime.encoder import Encoders
+    from app.store import open_stores
+
+    stores = open_stores(settings)
+    engine = Engine(settings, stores.regions, Encoders(settings.model_dir, 1))
+    telemetry = Telemetry(altitude_m=args.altitude_m, heading_deg=args.heading_deg, hfov_deg=args.hfov_deg)
+    fix = engine.localize(args.region, decode_image(args.image.read_bytes()), telemetry)
+    print(json.dumps(fix.to_dict(), indent=2))
+    return 0 if fix.status == "ok" else 1
+
+
+def cmd_regions(args: argparse.Namespace, settings: Settings) -> int:
+    from app.store import open_stores
+
+    stores = open_stores(settings)
+    if args.action == "rm":
+        if not args.region_id:
+            raise VNPSError("give the region id to remove")
+        stores.regions.delete_region(args.region_id)
+        print(f"removed {args.region_id}")
+        return 0
+    for r in stores.regions.list_regions():
+        print(f"{r.id}  {r.state:9}  {r.cells:7d} cells  {r.gsd_m or 0:6.2f} m/px  {r.name}")
+    return 0
+
+
+def cmd_keys(args: argparse.Namespace, settings: Settings) -> int:
+    from app.store import open_stores
+
+    stores = open_stores(settings)
+    if args.action == "create":
+        if args.role is None:
+            raise VNPSError("--role operator|station is required")
+        key, secret = stores.keys.create_key(args.name or args.role, args.role)
+        print(f"key {key.id} ({key.role}); the secret is shown once:\n{secret}")
+    elif args.action == "list":
+        for k in stores.keys.list_keys():
+            print(f"{k.id}  {k.role:8}  {k.created_at}  {'revoked' if k.revoked_at else 'active'}  {k.name}")
+    else:
+        stores.keys.revoke_key(args.key_id or "")
+        print(f"revoked {args.key_id}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `vnps` console script."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)
+    args = _parser().parse_args(argv)
+    try:
+        return int(args.func(args, Settings()))
+    except VNPSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
