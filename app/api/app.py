@@ -11,7 +11,7 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
-from app.api import errors, health, jobs, localize, regions, stream
+from app.api import errors, feed, health, jobs, localize, regions, sessions, stream, tiles
 from app.api.deps import Services
 from app.api.events import EventBus
 from app.config import Settings
@@ -55,7 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="VNPS", version=__version__, lifespan=lifespan,
                   description="Visual navigation and positioning for drones without GPS.")
     errors.install(app)
-    for module in (health, regions, jobs, localize, stream):
+    for module in (health, regions, tiles, jobs, localize, stream, sessions, feed):
         app.include_router(module.router)
     if settings.static_dir.is_dir():
         app.mount("/", StaticFiles(directory=settings.static_dir, html=True), name="static")

@@ -34,6 +34,18 @@ class Peak:
     score: float  # normalised correlation at the peak, -1..1
     second: float  # best score at least `exclusion` px away from the peak
     width_px: float  # half width of the peak at half its height above the background, in px
+    curvature: tuple[float, float, float] = (0.0, 0.0, 0.0)  # -d2r/dx2, -d2r/dy2, -d2r/dxdy at the peak
+
+    def covariance_px(self, noise: float) -> np.ndarray:
+        """2x2 position covariance (px^2): the inverse curvature of the peak scaled by `noise`.
+
+        A peak on a straight road is sharp across the road and flat along it; so is this covariance.
+        """
+        hxx, hyy, hxy = self.curvature
+        h = np.array([[hxx, hxy], [hxy, hyy]])
+        evals, evecs = np.linalg.eigh(h)
+        evals = np.clip(evals, 1e-4, None)
+        return (evecs / evals) @ evecs.T * noise
 
 
 def match(field: np.ndarray, template: np.ndarray, exclusion: int | None = None) -> Peak | None:
@@ -50,7 +62,8 @@ def match(field: np.ndarray, template: np.ndarray, exclusion: int | None = None)
     masked = response.copy()
     masked[max(0, py - radius) : py + radius + 1, max(0, px - radius) : px + radius + 1] = -1.0
     second = float(masked.max()) if masked.size else -1.0
-    return Peak(px + dx, py + dy, float(best), second, _peak_width(response, px, py, second))
+    return Peak(px + dx, py + dy, float(best), second, _peak_width(response, px, py, second),
+                _curvature(response, px, py))
 
 
 def _subpixel(r: np.ndarray, x: int, y: int) -> tuple[float, float]:
@@ -64,6 +77,18 @@ def _subpixel(r: np.ndarray, x: int, y: int) -> tuple[float, float]:
     dx = fit(r[y, x - 1], r[y, x], r[y, x + 1]) if 0 < x < w - 1 else 0.0
     dy = fit(r[y - 1, x], r[y, x], r[y + 1, x]) if 0 < y < h - 1 else 0.0
     return dx, dy
+
+
+def _curvature(r: np.ndarray, x: int, y: int) -> tuple[float, float, float]:
+    """Negative second derivatives of the response at (x, y), two-pixel baseline for stability."""
+    h, w = r.shape
+    if not (2 <= x < w - 2 and 2 <= y < h - 2):
+        return (0.0, 0.0, 0.0)
+    c = r[y, x]
+    hxx = (2 * c - r[y, x - 2] - r[y, x + 2]) / 4.0
+    hyy = (2 * c - r[y - 2, x] - r[y + 2, x]) / 4.0
+    hxy = -(r[y + 2, x + 2] - r[y + 2, x - 2] - r[y - 2, x + 2] + r[y - 2, x - 2]) / 16.0
+    return float(hxx), float(hyy), float(hxy)
 
 
 def _peak_width(r: np.ndarray, x: int, y: int, floor: float) -> float:

@@ -93,19 +93,26 @@ def hypotheses(
     altitude_range_m: tuple[float, float],
     headings: tuple[float, ...] = tuple(range(0, 360, 30)),
     scale_steps: int = 4,
+    scales: tuple[float, ...] | None = None,
 ) -> list[Hypothesis]:
-    """The frame as it would look on the map, for each heading/scale the telemetry leaves open."""
+    """The frame as it would look on the map, for each heading/scale the telemetry leaves open.
+
+    Without a heading, `headings` are tried; without an altitude, `scales` (working px per frame
+    px) when given, else `scale_steps` scales spanning the region's altitude range.
+    """
     hfov = telemetry.hfov_deg or default_hfov_deg
     width = rgb.shape[1]
-    if telemetry.altitude_m is not None:
-        scales = [frame_gsd_m(telemetry.altitude_m, hfov, width) / gsd_m]
+    if telemetry.altitude_m is None and scales is not None:
+        scales_list = list(scales)
+    elif telemetry.altitude_m is not None:
+        scales_list = [frame_gsd_m(telemetry.altitude_m, hfov, width) / gsd_m]
     else:
         lo, hi = altitude_range_m
         alts = np.geomspace(lo, hi, scale_steps) if hi > lo else np.array([lo])
-        scales = [frame_gsd_m(float(a), hfov, width) / gsd_m for a in alts]
+        scales_list = [frame_gsd_m(float(a), hfov, width) / gsd_m for a in alts]
     heads = [telemetry.heading_deg % 360.0] if telemetry.heading_deg is not None else [float(h) for h in headings]
     out = []
-    for s in scales:
+    for s in scales_list:
         if min(rgb.shape[:2]) * s < MIN_SIDE_PX / 2:
             raise InvalidInput(
                 f"at this altitude the frame covers only {min(rgb.shape[:2]) * s:.1f} map pixels; too small to match"

@@ -23,6 +23,9 @@ from app.runtime.pca import l2_normalise, project
 from app.store.sqlite import SqliteRegionStore
 
 TrackState = Literal["initializing", "tracking", "lost"]
+TRACK_HEADING_STEPS = (-10.0, -5.0, 0.0, 5.0, 10.0)  # tried around the track's heading when none is sent
+TRACK_SCALE_STEPS = (0.94, 1.0, 1.06)  # and around its scale when no altitude is sent
+LOCK_ALONE_CONFIDENCE = 0.9  # a relocalization this confident locks without a second, consistent one
 
 
 @dataclass(frozen=True)
@@ -34,7 +37,7 @@ class StreamConfig:
     refine: bool = True  # polish heading/scale each frame
     use_filter: bool = True  # Kalman filter with outlier gating (off: raw measurements)
     accept_score: float = 0.16
-    lock_confidence: float = 0.6  # a relocalization this confident locks at once
+    lock_confidence: float = 0.5  # two consecutive consistent relocalizations this confident lock
     lost_after: int = 6  # consecutive rejected frames before the track is lost
     min_radius_m: float = 15.0
     window: WindowConfig = field(default_factory=WindowConfig)
@@ -73,7 +76,7 @@ class StreamSession:
         self.frames = 0
         self.odometry = np.zeros(2)
         self._previous: Hypothesis | None = None
-        self._pending: tuple[np.ndarray, np.ndarray] | None = None  # (position, odometry) of a candidate lock
+        self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
         self.track: list[dict[str, float | str | None]] = []
         self.last_active = time.monotonic()
 
@@ -84,16 +87,15 @@ class StreamSession:
         self.frames += 1
         ctx = self.cache.get(self.region_id)
         telemetry = telemetry.validate()
-        eff = self._effective_telemetry(ctx, telemetry, rgb.shape[1])
-        hyps = hypotheses(rgb, eff, ctx.grid.gsd_m, self.default_hfov, ctx.altitude_range_m)
-        main = hyps[0]
+        hyps = self._hypotheses(ctx, rgb, telemetry)
+        main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         self._odometry_step(ctx, main, len(hyps) == 1)
         vectors = self.encoder.encode([retrieval_crop(h.image, ctx.grid.cell_px) for h in hyps[:1]])
         unit = l2_normalise(project(ctx.pca, vectors))[0][0]
         odometry = (float(self.odometry[0]), float(self.odometry[1]))
         self.window.push(WindowEntry(unit, float(np.linalg.norm(vectors[0])), odometry, main.heading_deg, main.scale))
         if self.state == "tracking":
-            result = self._track(ctx, rgb, main, t)
+            result = self._track(ctx, rgb, hyps, t)
         else:
             result = self._relocalize(ctx, rgb, hyps, t)
         result.fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
@@ -103,16 +105,14 @@ class StreamSession:
                            "confidence": result.fix.confidence})
         return result
 
-    def _effective_telemetry(self, ctx: RegionContext, telemetry: Telemetry, width: int) -> Telemetry:
-        """Fill heading/altitude the station did not send from the track's own estimates."""
-        if self.state != "tracking":
-            return telemetry
-        heading = telemetry.heading_deg if telemetry.heading_deg is not None else self.heading_est
-        altitude = telemetry.altitude_m
-        if altitude is None and self.scale_est is not None:
-            hfov = telemetry.hfov_deg or self.default_hfov
-            altitude = self.scale_est * ctx.grid.gsd_m * width / footprint_m(1.0, hfov)
-        return Telemetry(altitude_m=altitude, heading_deg=heading, hfov_deg=telemetry.hfov_deg)
+    def _hypotheses(self, ctx: RegionContext, rgb: np.ndarray, telemetry: Telemetry) -> list[Hypothesis]:
+        """Hypotheses for this frame: what telemetry leaves open, narrowed by the track's estimates."""
+        args = (rgb, telemetry, ctx.grid.gsd_m, self.default_hfov, ctx.altitude_range_m)
+        if self.state != "tracking" or self.heading_est is None or self.scale_est is None:
+            return hypotheses(*args)
+        headings = tuple(self.heading_est + d for d in TRACK_HEADING_STEPS)
+        scales = tuple(self.scale_est * f for f in TRACK_SCALE_STEPS)
+        return hypotheses(*args, headings=headings, scales=scales)
 
     def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, comparable: bool) -> None:
         prev = self._previous
@@ -124,7 +124,7 @@ class StreamSession:
             gsd = ctx.grid.gsd_m
             self.odometry += np.array([shift[0] * gsd, -shift[1] * gsd])
 
-    def _track(self, ctx: RegionContext, rgb: np.ndarray, hyp: Hypothesis, t: float) -> StreamFix:
+    def _track(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg = self.config
         gsd = ctx.grid.gsd_m
         if cfg.use_filter:
@@ -135,14 +135,18 @@ class StreamSession:
         radius_m = max(cfg.min_radius_m, 3.0 * sigma) if cfg.sparse else 1e9
         radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
-        placement = place(ctx, hyp, template_of(hyp), float(px), float(py), radius_px)
+        placements = [place(ctx, h, template_of(h), float(px), float(py), radius_px) for h in hyps]
+        placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
         if placement is not None and cfg.refine and placement.peak.score >= cfg.accept_score:
             placement = refine(ctx, rgb, placement)
+        if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
+            placement = None  # the best score sits on the window's edge: the true place is not inside
         fix = fix_from(ctx, placement, [placement] if placement else [], [], {}, cfg.oneshot)
         accepted = False
         if fix.status != "no_match" and fix.x is not None and fix.y is not None:
             z = np.array([fix.x, fix.y])
-            sigma_m = max(float(fix.uncertainty_m or gsd), gsd * 0.5)
+            # weak peaks get a wide measurement noise: they nudge the track, they cannot drag it
+            sigma_m = max(float(fix.uncertainty_m or gsd) / 2.5, gsd * 0.3) / max(fix.confidence, 0.1)
             accepted = self.filter.update(z, sigma_m) if cfg.use_filter else True
             if accepted and not cfg.use_filter:
                 self.filter.reset(fix.x, fix.y, t, sigma_m)
@@ -185,15 +189,18 @@ class StreamSession:
         if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
-        confirmed = fix.confidence >= cfg.lock_confidence and fix.status == "ok"
-        if self._pending is not None:
+        confirmed = fix.confidence >= LOCK_ALONE_CONFIDENCE and fix.status == "ok"
+        if self._pending is not None and fix.confidence >= cfg.lock_confidence:
             moved = self.odometry - self._pending[1]
             expected = self._pending[0] + moved
             confirmed |= float(np.hypot(*(position - expected))) <= max(3 * grid.stride_px * grid.gsd_m, 30.0)
-        self._pending = (position, self.odometry.copy())
+        previous = self._pending
+        self._pending = (position, self.odometry.copy(), t)
         if confirmed:
             self.state = "tracking"
             self.misses = 0
             self.filter.reset(fix.x, fix.y, t, max(float(fix.uncertainty_m or 1.0), grid.gsd_m))
+            if previous is not None and t > previous[2]:
+                self.filter.set_velocity((position - previous[0]) / (t - previous[2]))
             self._remember(placement)
         return StreamFix(self.state, fix, confirmed)

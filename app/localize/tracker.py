@@ -9,7 +9,7 @@ import numpy as np
 
 @dataclass
 class KalmanConfig:
-    accel_sigma: float = 3.0  # m/s^2 of unmodelled acceleration
+    accel_sigma: float = 6.0  # m/s^2 of unmodelled acceleration
     gate_sigma: float = 4.0  # innovations beyond this many sigma are outliers
 
 
@@ -31,6 +31,12 @@ class ConstantVelocityFilter:
         self.state = np.array([x, y, 0.0, 0.0])
         self.cov = np.diag([sigma_m**2, sigma_m**2, 15.0**2, 15.0**2])
         self.t = t
+
+    def set_velocity(self, v: np.ndarray, sigma_mps: float = 5.0) -> None:
+        """Seed the velocity (e.g. from two fixes before the lock)."""
+        if self.state is not None:
+            self.state[2:] = v
+            self.cov[2, 2] = self.cov[3, 3] = sigma_mps**2
 
     def predict(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance to time t; returns (position, 2x2 position covariance)."""

@@ -34,7 +34,9 @@ class TrainConfig:
     warmup: int = 100
     margin: float = 0.4
     tau: float = 0.07
+    w_triplet: float = 1.0
     w_nce: float = 1.0
+    mine_after: int = 300
     w_distill: float = 1.0
     bank_size: int = 512
     val_fraction: float = 0.25
@@ -82,9 +84,13 @@ class EmbeddingBank:
 
 
 def train_step(
-    net: VNPSNet, batch: dict[str, np.ndarray], bank: EmbeddingBank, tc: TrainConfig
+    net: VNPSNet, batch: dict[str, np.ndarray], bank: EmbeddingBank, tc: TrainConfig, step: int = 10**9
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Loss of one batch: triplet (3 positives, hardest far negative) + InfoNCE + distillation."""
+    """Loss of one batch: triplet (3 positives, mined far negative) + InfoNCE + distillation.
+
+    The negative is a random far cell for the first ``mine_after`` steps (hardest-negative mining
+    on a random network collapses it), then the hardest far cell of the batch and the bank.
+    """
     cfg = net.cfg
     b, s = batch["anchors"].shape[0], cfg.input_size
     images = np.concatenate([batch["anchors"], batch["positives"].reshape(3 * b, s, s, 3)])
@@ -96,11 +102,15 @@ def train_step(
     cands = torch.cat([pos.reshape(3 * b, -1), bank.emb])
     cand_xy = torch.cat([xy.reshape(3 * b, 2), bank.xy])
     far = far_mask(torch.from_numpy(batch["anchor_centres"]).float(), cand_xy, torch.from_numpy(batch["cell_px"]).float())
-    negative = cands[mine_hardest(anchor, cands, far)]
+    if step < tc.mine_after:
+        idx = torch.rand(far.shape).masked_fill(~far, -1.0).argmax(dim=1)
+    else:
+        idx = mine_hardest(anchor, cands, far)
+    negative = cands[idx]
     l_tri = triplet_loss(anchor, pos, negative, tc.margin)
     l_nce = info_nce(anchor, pos[:, 0], cands, far, tc.tau)
     l_dis = distillation(high_rt, pos[:, 0])
-    loss = l_tri + tc.w_nce * l_nce + tc.w_distill * l_dis
+    loss = tc.w_triplet * l_tri + tc.w_nce * l_nce + tc.w_distill * l_dis
     bank.push(pos[:, 0], xy[:, 0])
     return loss, {"loss": loss.item(), "triplet": l_tri.item(), "nce": l_nce.item(), "distill": l_dis.item()}
 
@@ -154,7 +164,7 @@ def train(
     while step < tc.steps:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, tc)
-        loss, parts = train_step(net, sampler.sample(tc.batch), bank, tc)
+        loss, parts = train_step(net, sampler.sample(tc.batch), bank, tc, step)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)

@@ -76,6 +76,7 @@ def evaluate(vs: ValidationSet, encode_frames: Encoder, encode_cells: Encoder) -
         "recall_at_5": float(ranked_hit[:, :5].any(1).mean()),
         "median_error_m": float(np.median(err)),
         "mean_error_m": float(err.mean()),
+        "cell_cos_mean": float(((c @ c.T).sum() - len(c)) / (len(c) * (len(c) - 1))),
         "frames": int(len(vs.frames)),
         "cells": int(len(vs.cells)),
     }

@@ -1,9 +1,21 @@
-"""Simulated drone frames along a route, rendered from a georeferenced raster."""
+"""Simulated drone frames along a route, rendered from a georeferenced raster.
+
+The camera model, in the order it is applied to each frame:
+footprint from altitude and HFOV (nadir, square pixels), rotation by the heading (the top of the frame faces
+the direction of travel), small roll/pitch as a perspective warp (``render_view``), moving occluders (cars
+and drifting cloud shadows, fixed in the world and moving between frames), radial lens distortion (k1),
+motion blur along the flight direction (speed x exposure), then the colleague's ``perturb_photometric``
+(exposure / white balance / contrast / noise / JPEG) scaled by ``photometric``, and the final JPEG.
+
+Telemetry: barometric altitude with a per-flight bias and per-frame noise; compass heading with a
+per-flight bias and per-frame noise. Either can be withheld (``None``) with the ``send_*`` switches.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -12,23 +24,66 @@ import rasterio
 from affine import Affine
 
 from app.geo.camera import footprint_m
-from app.sim.render import perturb_photometric, render_view
+from app.sim.render import perturb_photometric, render_view, view_matrix
 from app.sim.route import Pose
 
 
 @dataclass(frozen=True)
 class Camera:
+    """A nadir camera: resolution, horizontal field of view, frame rate and optics."""
+
     width_px: int = 256
     hfov_deg: float = 60.0
     jpeg_quality: int = 90
+    height_px: int | None = None  # None: square frames
+    fps: float = 1.0
+    k1: float = -0.05  # radial distortion (barrel < 0)
+    exposure_s: float = 1 / 250  # motion blur length = speed x exposure
+    tilt_sigma_deg: float = 1.5  # roll/pitch noise (gimbal residual)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.width_px, self.height_px or self.width_px
+
+
+@dataclass(frozen=True)
+class TelemetryNoise:
+    """Sensor noise of the telemetry the ground station sends (and whether it sends it)."""
+
+    altitude_bias: float = 0.03  # relative, one draw per flight (baro / terrain height error)
+    altitude_sigma: float = 0.02  # relative, per frame
+    heading_bias_deg: float = 2.0  # compass bias, one draw per flight
+    heading_sigma_deg: float = 1.5  # per frame
+    send_altitude: bool = True
+    send_heading: bool = True
+
+
+@dataclass(frozen=True)
+class Occluders:
+    """Moving things that are not on the map: cars (world metres) and drifting cloud shadows."""
+
+    cars: int = 12
+    car_size_m: tuple[float, float] = (4.5, 2.0)
+    car_speed_mps: float = 10.0
+    clouds: int = 2
+    cloud_radius_m: float = 40.0
+    wind_mps: tuple[float, float] = (3.0, 1.0)
 
 
 @dataclass(frozen=True)
 class SimFrame:
     pose: Pose
     jpeg: bytes
-    altitude_m: float  # telemetry (noisy)
-    heading_deg: float  # telemetry (noisy)
+    altitude_m: float | None  # telemetry (noisy; None when withheld)
+    heading_deg: float | None  # telemetry (noisy; None when withheld)
+
+
+@dataclass
+class _World:
+    """State of the occluders over the flight (world CRS metres)."""
+
+    cars: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))  # x, y, vx, vy, tone
+    clouds: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # x, y, radius
 
 
 def load_rgb(path: Path) -> tuple[np.ndarray, Affine]:
@@ -38,25 +93,138 @@ def load_rgb(path: Path) -> tuple[np.ndarray, Affine]:
         return np.ascontiguousarray(ds.read(bands).transpose(1, 2, 0)), ds.transform
 
 
+def _world(poses: list[Pose], occ: Occluders, rng: np.random.Generator) -> _World:
+    xs, ys = np.array([p.x for p in poses]), np.array([p.y for p in poses])
+    lo, hi = np.array([xs.min() - 100, ys.min() - 100]), np.array([xs.max() + 100, ys.max() + 100])
+    n = occ.cars
+    pos = rng.uniform(lo, hi, size=(n, 2))
+    ang = rng.uniform(0, 2 * math.pi, n)
+    vel = occ.car_speed_mps * np.stack([np.sin(ang), np.cos(ang)], 1) * rng.uniform(0.3, 1.0, (n, 1))
+    tone = rng.choice([20.0, 230.0, 140.0], n)[:, None]
+    clouds = np.concatenate([rng.uniform(lo, hi, size=(occ.clouds, 2)),
+                             occ.cloud_radius_m * rng.uniform(0.5, 1.5, (occ.clouds, 1))], 1)
+    return _World(np.concatenate([pos, vel, tone], 1), clouds)
+
+
+def _draw_occluders(view: np.ndarray, world: _World, t: float, occ: Occluders, to_out: np.ndarray,
+                    inv: Affine) -> np.ndarray:
+    """Cars and cloud shadows at time t, projected with source-pixel -> output-pixel homography."""
+    out = view.astype(np.float32)
+    h, w = out.shape[:2]
+
+    def project(x: float, y: float) -> tuple[float, float]:
+        px, py = inv * (x, y)
+        q = to_out @ np.array([px, py, 1.0])
+        return q[0] / q[2], q[1] / q[2]
+
+    shade = np.zeros((h, w), np.float32)
+    for cx, cy, r in world.clouds:
+        x, y = cx + occ.wind_mps[0] * t, cy + occ.wind_mps[1] * t
+        u, v = project(x, y)
+        u2, _ = project(x + r, y)
+        rad = abs(u2 - u)
+        if -rad < u < w + rad and -rad < v < h + rad and rad >= 1:
+            cv2.circle(shade, (int(u), int(v)), int(rad), 1.0, -1)
+    if shade.any():
+        shade = cv2.GaussianBlur(shade, (0, 0), sigmaX=max(2.0, w / 20))
+        out *= (1.0 - 0.45 * shade)[..., None]
+    for x0, y0, vx, vy, tone in world.cars:
+        x, y = x0 + vx * t, y0 + vy * t
+        u, v = project(x, y)
+        if not (0 <= u < w and 0 <= v < h):
+            continue
+        ua, va = project(x + occ.car_size_m[0] * vx / (math.hypot(vx, vy) or 1), y + occ.car_size_m[0] * vy / (math.hypot(vx, vy) or 1))
+        length = math.hypot(ua - u, va - v)
+        if length < 1.0:
+            continue
+        angle = math.degrees(math.atan2(va - v, ua - u))
+        box = cv2.boxPoints(((u, v), (length, length * occ.car_size_m[1] / occ.car_size_m[0]), angle))
+        cv2.fillConvexPoly(out, box.astype(np.int32), (float(tone), float(tone), float(tone)), cv2.LINE_AA)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _distort(view: np.ndarray, k1: float) -> np.ndarray:
+    """Radial lens distortion: output pixel at radius r samples the undistorted image at r (1 + k1 r^2)."""
+    if k1 == 0.0:
+        return view
+    h, w = view.shape[:2]
+    cx, cy, f = (w - 1) / 2, (h - 1) / 2, max(w, h) / 2
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    xn, yn = (xx - cx) / f, (yy - cy) / f
+    k = 1.0 + k1 * (xn * xn + yn * yn)
+    return cv2.remap(view, (xn * k * f + cx).astype(np.float32), (yn * k * f + cy).astype(np.float32),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def _motion_blur(view: np.ndarray, length_px: float, angle_deg: float) -> np.ndarray:
+    if length_px < 1.5:
+        return view
+    n = int(math.ceil(length_px)) | 1
+    kernel = np.zeros((n, n), np.float32)
+    kernel[n // 2, :] = 1.0
+    rot = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), angle_deg, 1.0)
+    kernel = cv2.warpAffine(kernel, rot, (n, n))
+    return cv2.filter2D(view, -1, kernel / max(float(kernel.sum()), 1e-6))
+
+
+def render_frame(image: np.ndarray, transform: Affine, pose: Pose, camera: Camera, rng: np.random.Generator,
+                 speed_mps: float = 0.0, world: _World | None = None, occluders: Occluders | None = None,
+                 photometric: float = 0.4) -> np.ndarray:
+    """One RGB frame (height x width) for `pose` (see the module docstring for the steps)."""
+    width, height = camera.size
+    side = max(width, height)
+    inv = ~transform
+    px, py = inv * (pose.x, pose.y)
+    ratio = footprint_m(pose.altitude_m, camera.hfov_deg) / width / abs(transform.a)
+    # render from a window around the pose: the pre-blur in render_view then touches only that window
+    half = int(side * ratio * 0.75 + 8)
+    x0, y0 = max(0, int(px) - half), max(0, int(py) - half)
+    x1, y1 = min(image.shape[1], int(px) + half + 1), min(image.shape[0], int(py) + half + 1)
+    window = image[y0:y1, x0:x1] if x1 - x0 > 16 and y1 - y0 > 16 else image
+    ox, oy = (x0, y0) if window is not image else (0, 0)
+    tilt = tuple(float(v) for v in rng.normal(0, camera.tilt_sigma_deg, 2))
+    centre = (px - ox + rng.uniform(-0.5, 0.5), py - oy + rng.uniform(-0.5, 0.5))
+    view = render_view(window, centre, pose.heading_deg, ratio, side, tilt_deg=tilt)  # type: ignore[arg-type]
+    if world is not None and occluders is not None:
+        m = view_matrix(centre, pose.heading_deg, ratio, side, tilt)  # type: ignore[arg-type]
+        to_out = np.linalg.inv(m) @ np.array([[1.0, 0, -ox], [0, 1.0, -oy], [0, 0, 1.0]])
+        view = _draw_occluders(view, world, pose.t, occluders, to_out, inv)
+    view = _distort(view, camera.k1)
+    frame_gsd = footprint_m(pose.altitude_m, camera.hfov_deg) / width
+    # the frame top faces the travel direction, so motion is vertical in the frame
+    view = _motion_blur(view, speed_mps * camera.exposure_s / frame_gsd, 90.0)
+    view = perturb_photometric(view, rng, photometric)
+    oy2, ox2 = (side - height) // 2, (side - width) // 2
+    return view[oy2: oy2 + height, ox2: ox2 + width]
+
+
 def render_flight(
     image: np.ndarray, transform: Affine, poses: list[Pose], camera: Camera, seed: int = 0,
     heading_noise_deg: float = 2.0, altitude_noise: float = 0.03, photometric: float = 0.4,
+    noise: TelemetryNoise | None = None, occluders: Occluders | None = None,
 ) -> Iterator[SimFrame]:
-    """JPEG frames with noisy telemetry for each pose (heading: the travel direction)."""
+    """JPEG frames with noisy telemetry for each pose (heading: the travel direction).
+
+    `heading_noise_deg` / `altitude_noise` are the per-frame noise when `noise` is not given (the
+    original signature); `noise` adds per-flight biases and the switches that withhold telemetry.
+    """
     rng = np.random.default_rng(seed)
-    inv = ~transform
-    gsd = abs(transform.a)
-    for pose in poses:
-        px, py = inv * (pose.x, pose.y)
-        ratio = footprint_m(pose.altitude_m, camera.hfov_deg) / camera.width_px / gsd
-        view = render_view(image, (px, py), pose.heading_deg, ratio, camera.width_px,
-                           tilt_deg=tuple(rng.normal(0, 1.0, 2)), rng=rng)  # type: ignore[arg-type]
-        view = perturb_photometric(view, rng, photometric)
+    noise = noise or TelemetryNoise(altitude_bias=0.0, altitude_sigma=altitude_noise, heading_bias_deg=0.0,
+                                    heading_sigma_deg=heading_noise_deg)
+    world = _world(poses, occluders, rng) if occluders is not None and poses else None
+    alt_bias = 1.0 + rng.normal(0, noise.altitude_bias) if noise.altitude_bias else 1.0
+    head_bias = rng.normal(0, noise.heading_bias_deg) if noise.heading_bias_deg else 0.0
+    for i, pose in enumerate(poses):
+        nxt = poses[min(i + 1, len(poses) - 1)]
+        prv = poses[max(i - 1, 0)]
+        dt = max(nxt.t - prv.t, 1e-6)
+        speed = math.hypot(nxt.x - prv.x, nxt.y - prv.y) / dt if len(poses) > 1 else 0.0
+        view = render_frame(image, transform, pose, camera, rng, speed, world, occluders, photometric)
         ok, buf = cv2.imencode(".jpg", cv2.cvtColor(view, cv2.COLOR_RGB2BGR),
                                [cv2.IMWRITE_JPEG_QUALITY, camera.jpeg_quality])
         if not ok:
             raise RuntimeError("JPEG encoding failed")
-        yield SimFrame(
-            pose, buf.tobytes(), pose.altitude_m * (1 + rng.normal(0, altitude_noise)),
-            (pose.heading_deg + rng.normal(0, heading_noise_deg)) % 360,
-        )
+        alt = pose.altitude_m * alt_bias * (1 + rng.normal(0, noise.altitude_sigma))
+        head = (pose.heading_deg + head_bias + rng.normal(0, noise.heading_sigma_deg)) % 360
+        yield SimFrame(pose, buf.tobytes(), alt if noise.send_altitude else None,
+                       head if noise.send_heading else None)

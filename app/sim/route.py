@@ -71,3 +71,70 @@ def make_route(spec: RouteSpec) -> list[Pose]:
         alt = a_lo + (a_hi - a_lo) * (0.5 + 0.5 * math.sin(phase + i * 2 * math.pi / max(n, 1)))
         poses.append(Pose(i / spec.fps, float(x), float(y), float(alt), float(hd)))
     return poses
+
+
+# --- the paper's routes (Mamba-VNPS sec. 5.2), scaled to the map ---------------------------------
+
+PAPER_ROUTES: dict[str, dict[str, float]] = {
+    # length, largest turn between legs, seed: R1 short with large turns, R2 mixed, R3 long and sharp
+    "R1": {"length_m": 800.0, "turn_deg": 120.0, "seed": 11},
+    "R2": {"length_m": 1200.0, "turn_deg": 70.0, "seed": 22},
+    "R3": {"length_m": 6800.0, "turn_deg": 150.0, "seed": 33},
+}
+PAPER_ALTITUDE_M = (60.0, 120.0)
+MIN_FOOTPRINT_PX = 80.0  # map pixels the lowest frame must span for matching to have something to match
+
+
+@dataclass(frozen=True)
+class RouteScaling:
+    """How a paper route was fitted to a map (reported next to the results)."""
+
+    name: str
+    length_m: float
+    altitude_m: tuple[float, float]
+    altitude_factor: float  # paper altitudes x this (1: unchanged)
+    folded: bool  # the route is longer than the map's diagonal: it loops inside the box
+
+
+def scale_paper_route(name: str, map_gsd_m: float, box_w_m: float, box_h_m: float,
+                      hfov_deg: float = 60.0, length_factor: float = 1.0) -> RouteScaling:
+    """Paper route `name` fitted to a map: altitudes raised so the footprint spans enough map pixels."""
+    from app.geo.camera import footprint_m
+
+    base = PAPER_ROUTES[name]
+    lo, hi = PAPER_ALTITUDE_M
+    factor = max(1.0, MIN_FOOTPRINT_PX * map_gsd_m / footprint_m(lo, hfov_deg))
+    length = base["length_m"] * length_factor
+    return RouteScaling(name, length, (lo * factor, hi * factor), factor,
+                        folded=length > 1.2 * math.hypot(box_w_m, box_h_m))
+
+
+def paper_route(name: str, x_range: tuple[float, float], y_range: tuple[float, float], map_gsd_m: float,
+                speed_mps: float = 10.0, fps: float = 1.0, hfov_deg: float = 60.0,
+                length_factor: float = 1.0) -> tuple[list[Pose], RouteScaling]:
+    """Poses of paper route R1/R2/R3 inside the box, with the scaling that was applied."""
+    if name not in PAPER_ROUTES:
+        raise ValueError(f"unknown route {name!r}; expected one of {sorted(PAPER_ROUTES)}")
+    scaling = scale_paper_route(name, map_gsd_m, x_range[1] - x_range[0], y_range[1] - y_range[0], hfov_deg,
+                                length_factor)
+    base = PAPER_ROUTES[name]
+    spec = RouteSpec(x_range, y_range, scaling.length_m, speed_mps=speed_mps, fps=fps,
+                     altitude_m=scaling.altitude_m, turn_deg=base["turn_deg"], seed=int(base["seed"]))
+    poses = make_route(spec)
+    if name == "R3":  # altitude changes: a stepped profile between the bounds instead of one slow sine
+        lo, hi = scaling.altitude_m
+        levels = [lo, hi, 0.5 * (lo + hi), hi, lo]
+        n = len(poses)
+        out = []
+        for i, p in enumerate(poses):
+            f = i / max(n - 1, 1) * (len(levels) - 1)
+            k = min(int(f), len(levels) - 2)
+            w = min(1.0, (f - k) * 4.0)  # climb in the first quarter of each segment, then hold
+            out.append(Pose(p.t, p.x, p.y, levels[k] + (levels[k + 1] - levels[k]) * w, p.heading_deg))
+        poses = out
+    return poses, scaling
+
+
+def route_length_m(poses: list[Pose]) -> float:
+    """Flown ground distance."""
+    return float(sum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(poses, poses[1:], strict=False)))

@@ -1,0 +1,158 @@
+"""Live streaming sessions and their tracks (GeoJSON), for the viewer.
+
+The engine forgets a session when its stream closes. So that a viewer can still show a flight that just
+ended, the app keeps the last few closed sessions for a while (`SessionArchive`); it learns of sessions
+when they are listed or when the event feed relays their events.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from fastapi import APIRouter, FastAPI, Request
+from pydantic import BaseModel
+
+from app.api.deps import ServicesDep, StationDep
+from app.errors import NotFound
+from app.localize.engine import Engine
+from app.localize.session import StreamSession
+
+router = APIRouter(prefix="/v1/sessions", tags=["sessions"], dependencies=[StationDep])
+
+KEEP_CLOSED_S = 600.0
+KEEP_CLOSED_MAX = 20
+
+
+@dataclass
+class Seen:
+    session: StreamSession
+    closed_at: float | None = None  # time.monotonic() when its stream closed
+
+
+class SessionArchive:
+    """Sessions seen recently, live or closed; closed ones expire after `keep_s` (at most `keep_max`)."""
+
+    def __init__(self, keep_s: float = KEEP_CLOSED_S, keep_max: int = KEEP_CLOSED_MAX) -> None:
+        self.keep_s = keep_s
+        self.keep_max = keep_max
+        self._seen: dict[str, Seen] = {}
+        self._lock = threading.Lock()
+
+    def sync(self, engine: Engine) -> None:
+        """Record the engine's live sessions and mark the ones that are gone as closed."""
+        live = dict(engine.sessions)
+        now = time.monotonic()
+        with self._lock:
+            for sid, session in live.items():
+                if sid not in self._seen:
+                    self._seen[sid] = Seen(session)
+            for sid, seen in self._seen.items():
+                if sid not in live and seen.closed_at is None:
+                    seen.closed_at = now
+            self._expire(now)
+
+    def snapshot(self, engine: Engine) -> list[tuple[str, Seen]]:
+        """(id, record) of every known session, live first, each group newest first."""
+        self.sync(engine)
+        with self._lock:
+            items = list(self._seen.items())
+        items.reverse()
+        return sorted(items, key=lambda kv: kv[1].closed_at is not None)
+
+    def get(self, engine: Engine, session_id: str) -> Seen:
+        """A live or recently closed session, or NotFound."""
+        self.sync(engine)
+        with self._lock:
+            if session_id not in self._seen:
+                raise NotFound(f"session {session_id!r} does not exist (or closed too long ago)")
+            return self._seen[session_id]
+
+    def _expire(self, now: float) -> None:
+        closed = [(sid, s.closed_at) for sid, s in self._seen.items() if s.closed_at is not None]
+        closed.sort(key=lambda kv: kv[1])  # type: ignore[arg-type, return-value]
+        excess = len(closed) - self.keep_max
+        for i, (sid, closed_at) in enumerate(closed):
+            if i < excess or now - closed_at > self.keep_s:  # type: ignore[operator]
+                del self._seen[sid]
+
+
+def archive_of(app: FastAPI) -> SessionArchive:
+    """The app's session archive, made on first use."""
+    if getattr(app.state, "session_archive", None) is None:
+        app.state.session_archive = SessionArchive()
+    return app.state.session_archive
+
+
+class LastFix(BaseModel):
+    t: float
+    lat: float | None
+    lon: float | None
+    state: str
+    confidence: float | None
+
+
+class SessionPublic(BaseModel):
+    id: str
+    region_id: str
+    state: Literal["initializing", "tracking", "lost"]
+    live: bool
+    frames: int
+    heading_deg: float | None
+    uncertainty_m: float | None
+    last_fix: LastFix | None
+
+
+def _uncertainty(session: StreamSession) -> float | None:
+    if session.state != "tracking" or not session.filter.initialised:
+        return None
+    return round(float(session.filter.position_sigma) * 2.0, 2)
+
+
+def _public(session_id: str, seen: Seen) -> SessionPublic:
+    s = seen.session
+    last = s.track[-1] if s.track else None
+    return SessionPublic(
+        id=session_id, region_id=s.region_id, state=s.state, live=seen.closed_at is None, frames=s.frames,
+        heading_deg=s.heading_est, uncertainty_m=_uncertainty(s), last_fix=LastFix(**last) if last else None,  # type: ignore[arg-type]
+    )
+
+
+@router.get("", response_model=list[SessionPublic])
+def list_sessions(request: Request, services: ServicesDep) -> list[SessionPublic]:
+    """Live sessions, then recently closed ones (`live: false`), newest first."""
+    return [_public(sid, seen) for sid, seen in archive_of(request.app).snapshot(services.engine)]
+
+
+@router.get("/{session_id}", response_model=SessionPublic)
+def get_session(session_id: str, request: Request, services: ServicesDep) -> SessionPublic:
+    """One session's state and latest fix."""
+    return _public(session_id, archive_of(request.app).get(services.engine, session_id))
+
+
+@router.get("/{session_id}/track")
+def get_track(session_id: str, request: Request, services: ServicesDep) -> dict[str, Any]:
+    """The session's track as GeoJSON: a LineString of its fixes and a Point at the current position."""
+    seen = archive_of(request.app).get(services.engine, session_id)
+    summary = _public(session_id, seen)
+    points = [p for p in list(seen.session.track) if p["lat"] is not None and p["lon"] is not None]
+    coords = [[round(float(p["lon"]), 7), round(float(p["lat"]), 7)] for p in points]  # type: ignore[arg-type]
+    common = {"session_id": session_id, "region_id": summary.region_id, "live": summary.live}
+    features: list[dict[str, Any]] = [{
+        "type": "Feature", "geometry": {"type": "LineString", "coordinates": coords},
+        "properties": common | {"kind": "track", "times": [p["t"] for p in points],
+                                "states": [p["state"] for p in points]},
+    }]
+    if points:
+        last = points[-1]
+        features.append({
+            "type": "Feature", "geometry": {"type": "Point", "coordinates": coords[-1]},
+            "properties": common | {
+                "kind": "position", "t": last["t"], "state": summary.state, "confidence": last["confidence"],
+                "heading_deg": summary.heading_deg, "uncertainty_m": summary.uncertainty_m,
+                "frames": summary.frames,
+            },
+        })
+    return {"type": "FeatureCollection", "features": features}

@@ -1,0 +1,87 @@
+"""`vnps simulate`: fly a paper route over a map and write the flight to disk (see recording.py)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import rasterio
+from tqdm import tqdm
+
+from app.geo.camera import footprint_m
+from app.sim.flight import Camera, Occluders, TelemetryNoise, load_rgb, render_flight
+from app.sim.recording import Flight, FlightWriter
+from app.sim.route import paper_route, route_length_m
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What to fly: the route, its pace, the camera, the noise and the occluders."""
+
+    route: str = "R1"
+    speed_mps: float = 10.0
+    camera: Camera = field(default_factory=Camera)
+    noise: TelemetryNoise = field(default_factory=TelemetryNoise)
+    occluders: Occluders | None = field(default_factory=Occluders)
+    photometric: float = 0.4
+    length_factor: float = 1.0  # shorten (quick mode) or lengthen the paper route
+    seed: int = 0
+    box: tuple[float, float, float, float] | None = None  # (xmin, ymin, xmax, ymax) in the map CRS
+
+
+def flight_box(map_path: Path, frames_path: Path, max_alt_m: float, hfov_deg: float) -> tuple[float, float, float, float]:
+    """The area both rasters cover, shrunk so the widest footprint stays inside."""
+    with rasterio.open(map_path) as a, rasterio.open(frames_path) as b:
+        if a.crs != b.crs:
+            raise ValueError(f"map CRS {a.crs} differs from frames CRS {b.crs}; reproject one of them first")
+        l, bt = max(a.bounds.left, b.bounds.left), max(a.bounds.bottom, b.bounds.bottom)
+        r, t = min(a.bounds.right, b.bounds.right), min(a.bounds.top, b.bounds.top)
+    margin = 0.6 * footprint_m(max_alt_m, hfov_deg)
+    if r - l <= 2 * margin or t - bt <= 2 * margin:
+        margin = 0.25 * min(r - l, t - bt)
+    return l + margin, bt + margin, r - margin, t - margin
+
+
+def simulate(map_path: Path, frames_path: Path, out: Path, config: SimConfig, progress: bool = True) -> Flight:
+    """Render `config.route` from `frames_path` (another date when there is one) and write `out`."""
+    with rasterio.open(map_path) as ds:
+        gsd = abs(ds.transform.a)
+        crs = ds.crs.to_string()
+    cam = config.camera
+    box = config.box
+    if box is None:
+        _, scaling_probe = paper_route(config.route, (0, 1e4), (0, 1e4), gsd, hfov_deg=cam.hfov_deg,
+                                       length_factor=0.01)
+        box = flight_box(map_path, frames_path, scaling_probe.altitude_m[1], cam.hfov_deg)
+    poses, scaling = paper_route(config.route, (box[0], box[2]), (box[1], box[3]), gsd, config.speed_mps,
+                                 cam.fps, cam.hfov_deg, config.length_factor)
+    image, transform = load_rgb(frames_path)
+    writer = FlightWriter(
+        out, config.route, crs, {**asdict(cam), "width_px": cam.size[0], "height_px": cam.size[1]},
+        source="simulated", map=str(map_path), frames_from=str(frames_path),
+        route={**asdict(scaling), "flown_m": round(route_length_m(poses), 1), "frames": len(poses),
+               "speed_mps": config.speed_mps, "box": list(box), "seed": config.seed},
+        telemetry_noise=asdict(config.noise),
+    )
+    frames = render_flight(image, transform, poses, cam, seed=config.seed, photometric=config.photometric,
+                           noise=config.noise, occluders=config.occluders)
+    for f in tqdm(frames, total=len(poses), desc=f"simulate {config.route}", disable=not progress, unit="frame"):
+        p = f.pose
+        writer.add(f.jpeg, p.t, {"x": p.x, "y": p.y, "altitude_m": p.altitude_m, "heading_deg": p.heading_deg},
+                   {"altitude_m": f.altitude_m, "heading_deg": f.heading_deg, "hfov_deg": cam.hfov_deg})
+    return writer.close()
+
+
+def describe_scaling(flight: Flight) -> str:
+    """One line on how the paper route was fitted to this map."""
+    r = flight.meta.get("route", {})
+    if not r:
+        return "recorded flight"
+    lo, hi = r.get("altitude_m", (math.nan, math.nan))
+    text = f"{r.get('name')}: {r.get('flown_m', 0):.0f} m flown, {r.get('frames')} frames, altitude {lo:.0f}-{hi:.0f} m"
+    if r.get("altitude_factor", 1.0) > 1.0:
+        text += f" (paper 60-120 m x {r['altitude_factor']:.2f} so the footprint spans 80+ map px)"
+    if r.get("folded"):
+        text += ", folded (loops inside the map)"
+    return text

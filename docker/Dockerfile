@@ -1,0 +1,34 @@
+# VNPS service image: the API server and the ingestion worker run on onnxruntime (no torch).
+FROM python:3.11-slim-bookworm AS runtime
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    VNPS_DATA_DIR=/data \
+    VNPS_HOST=0.0.0.0 \
+    VNPS_PORT=8000 \
+    VNPS_MIGRATIONS_DIR=/srv/vnps/migrations \
+    VNPS_STATIC_DIR=/srv/vnps/static
+
+WORKDIR /srv/vnps
+
+# Install dependencies first (better layer caching), then the package itself.
+COPY pyproject.toml README.md ./
+COPY app ./app
+COPY workers ./workers
+RUN pip install "pip>=24,<27" && pip install .  # the package pins its own dependency ranges
+
+COPY migrations ./migrations
+COPY static ./static
+
+RUN useradd --system --uid 10001 --home-dir /data vnps \
+    && mkdir -p /data && chown vnps /data
+USER 10001
+VOLUME ["/data"]
+EXPOSE 8000
+
+HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
+    CMD ["python", "-c", "import urllib.request,sys; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4); sys.exit(0)"]
+
+ENTRYPOINT ["vnps"]
+CMD ["serve"]

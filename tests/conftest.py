@@ -1,0 +1,78 @@
+"""Shared fixtures: encoder model dirs, settings over tmp data dirs, small real GeoTIFFs, a shared NAIP region."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from affine import Affine
+
+from app.config import Settings
+from app.runtime.encoder import Encoders
+from app.store import Stores, open_stores
+from app.store.models import Region
+from support import (
+    DEMO_ALTITUDES, NAIP_2012, SHIPPED_MODELS, build_tiny_encoders, ingest, make_settings, naip_rgb,
+    shipped_models_present, write_geotiff,
+)
+
+
+@pytest.fixture(scope="session")
+def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The shipped encoders when present, else a tiny random ONNX pair in a tmp dir."""
+    if shipped_models_present():
+        return SHIPPED_MODELS
+    return build_tiny_encoders(tmp_path_factory.mktemp("models"))
+
+
+@pytest.fixture(scope="session")
+def shipped_model_dir() -> Path:
+    """The trained encoders; skips the test when they have not been exported yet."""
+    if not shipped_models_present():
+        pytest.skip(f"shipped models missing ({SHIPPED_MODELS}/manifest.json): accuracy needs the trained encoders")
+    return SHIPPED_MODELS
+
+
+@pytest.fixture(scope="session")
+def encoders(model_dir: Path) -> Encoders:
+    """One encoder pair for the whole session (loaded lazily)."""
+    return Encoders(model_dir, threads=1)
+
+
+@pytest.fixture
+def settings(tmp_path: Path, model_dir: Path) -> Settings:
+    """Settings over a fresh tmp data dir."""
+    return make_settings(tmp_path / "data", model_dir)
+
+
+@pytest.fixture
+def stores(settings: Settings) -> Iterator[Stores]:
+    """The migrated stores of `settings`, closed afterwards."""
+    opened = open_stores(settings)
+    yield opened
+    opened.close()
+
+
+@pytest.fixture(scope="session")
+def small_geotiff(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 256 x 256 px, 1 m/px UTM 14N GeoTIFF of real NAIP imagery (a map a few cells wide)."""
+    out = tmp_path_factory.mktemp("small") / "small.tif"
+    return write_geotiff(out, naip_rgb(), "EPSG:32614", Affine(1.0, 0, 487400.0, 0, -1.0, 5208000.0))
+
+
+@pytest.fixture(scope="session")
+def naip_region(tmp_path_factory: pytest.TempPathFactory, model_dir: Path, encoders: Encoders) -> tuple[Settings, Region]:
+    """The bundled 2012 NAIP map ingested once per session (default layout plus altitudes 380-480 m).
+
+    Tests must only read this data dir (they open their own stores, apps or servers on it).
+    """
+    settings = make_settings(tmp_path_factory.mktemp("naip-data"), model_dir)
+    opened = open_stores(settings)
+    try:
+        region, job = ingest(opened, settings, encoders, NAIP_2012, "naip-2012",
+                             altitude_m_min=DEMO_ALTITUDES[0], altitude_m_max=DEMO_ALTITUDES[1])
+    finally:
+        opened.close()
+    assert job.state == "succeeded", job.error
+    return settings, region

@@ -1,0 +1,52 @@
+"""Migrations and connection settings of the SQLite database."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from app.config import REPO_DIR
+from app.store.database import Database
+from app.store.db import connect, migrate
+
+MIGRATIONS = REPO_DIR / "migrations"
+
+
+def test_migrations_apply_in_order_are_recorded_and_rerun_is_a_noop(tmp_path: Path) -> None:
+    mig = tmp_path / "migrations"
+    shutil.copytree(MIGRATIONS, mig)
+    # a later migration that only works after 001 (it alters a table 001 creates)
+    (mig / "002_region_notes.sql").write_text("ALTER TABLE regions ADD COLUMN notes TEXT;\n")
+    (mig / "010_notes_index.sql").write_text("CREATE INDEX regions_notes ON regions(notes);\n")
+    conn = connect(tmp_path / "a.db")
+    assert migrate(conn, mig) == [1, 2, 10]
+    rows = conn.execute("SELECT version, name FROM schema_migrations ORDER BY version").fetchall()
+    assert [tuple(r) for r in rows] == [(1, "001_initial.sql"), (2, "002_region_notes.sql"),
+                                        (10, "010_notes_index.sql")]
+    assert migrate(conn, mig) == []
+    assert conn.execute("SELECT COUNT(*) FROM schema_migrations").fetchone()[0] == 3
+    columns = {r[1] for r in conn.execute("PRAGMA table_info(regions)")}
+    assert "notes" in columns
+    conn.close()
+
+
+def test_database_reopen_does_not_reapply(tmp_path: Path) -> None:
+    db = Database(tmp_path / "vnps.db", MIGRATIONS)
+    with db.tx() as c:
+        c.execute("INSERT INTO regions (id, name, state, created_at, updated_at) VALUES ('r1', 'x', 'pending', 't', 't')")
+    db.close()
+    db = Database(tmp_path / "vnps.db", MIGRATIONS)
+    with db.read() as c:
+        assert c.execute("SELECT COUNT(*) FROM regions").fetchone()[0] == 1
+        assert c.execute("SELECT COUNT(*) FROM schema_migrations").fetchone()[0] == 1
+    db.close()
+
+
+def test_file_database_uses_wal_and_foreign_keys(tmp_path: Path) -> None:
+    db = Database(tmp_path / "sub" / "vnps.db", MIGRATIONS)
+    with db.read() as c:
+        assert c.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        assert c.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+        assert c.execute("PRAGMA busy_timeout").fetchone()[0] == 30000
+        assert c.execute("SELECT vec_version()").fetchone()[0].startswith("v")
+    db.close()
