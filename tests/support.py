@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 import socket
 import threading
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +16,7 @@ import numpy as np
 import rasterio
 import uvicorn
 from affine import Affine
+from fastapi.testclient import TestClient
 from rasterio.crs import CRS
 
 from app.config import Settings
@@ -62,9 +66,11 @@ def build_tiny_encoders(out: Path, width: int = 8, extra_convs: int = 0, seed: i
         ]
         net = nn.Sequential(*layers).eval()
         path = out / f"{name}.onnx"
-        torch.onnx.export(net, torch.zeros(1, 3, 96, 96), str(path), input_names=["image"],
-                          output_names=["embedding"], dynamic_axes={"image": {0: "n"}, "embedding": {0: "n"}},
-                          opset_version=17, dynamo=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(net, torch.zeros(1, 3, 96, 96), str(path), input_names=["image"],
+                              output_names=["embedding"], dynamic_axes={"image": {0: "n"}, "embedding": {0: "n"}},
+                              opset_version=17, dynamo=False)
         encoders[name] = {"file": path.name, "input_size": 96, "mean": MEAN, "std": STD}
     manifest = {"version": f"test-random-{width}-{extra_convs}", "embedding_dim": 1000, "encoders": encoders}
     (out / "manifest.json").write_text(json.dumps(manifest))
@@ -159,3 +165,23 @@ class ServerThread:
     def __exit__(self, *exc: object) -> None:
         self.server.should_exit = True
         self.thread.join(10)
+
+
+@contextmanager
+def api_client(settings: Settings, headers: dict[str, str] | None = None) -> Iterator[TestClient]:
+    """An HTTP client for `create_app(settings)` with its lifespan (stores, worker) running."""
+    from app.api.app import create_app
+
+    with TestClient(create_app(settings), headers=headers or {}) as client:
+        yield client
+
+
+def wait_job(client: TestClient, job_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
+    """Poll `GET /v1/jobs/{id}` until the job ends; returns its last state."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        job = client.get(f"/v1/jobs/{job_id}").json()
+        if job["state"] in ("succeeded", "failed"):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} did not end within {timeout_s} s")

@@ -116,6 +116,7 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     grid = Grid(transform, crs, working.width, working.height, cell_px, stride_px)
     plan = plan_cells(grid, valid)
     if not plan.positions:
+        out.unlink(missing_ok=True)  # a failed ingestion leaves no working raster behind
         raise BadRaster(
             f"no grid cell of {cell_px * layout.gsd_m:g} m is at least half valid data; the map is smaller "
             "than one cell or mostly nodata (give a smaller cell_size_m?)"
@@ -144,6 +145,16 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     _remove_other_rasters(out)
     shutil.rmtree(scratch, ignore_errors=True)
     progress(1.0, f"ready: {len(cells)} cells")
+
+
+def discard_partial_ingest(settings: Settings, stores: Stores, job: Job, published: int) -> None:
+    """After a failed ingestion: remove what it wrote (unless it is the published generation)."""
+    generation = int(job.params.get("generation", 0))
+    if job.region_id is None or generation == 0 or generation == published:
+        return
+    stores.regions.clear_generation(job.region_id, generation)
+    raster_path(settings, job.region_id, generation).unlink(missing_ok=True)
+    shutil.rmtree(settings.data_dir / "scratch" / job.id, ignore_errors=True)
 
 
 def _cells(grid: Grid, plan: CellPlan, norms: np.ndarray) -> list[Cell]:

@@ -16,7 +16,7 @@ from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.jobs import LeaseLost
 from app.store.models import Job
-from workers.ingest import run_ingest
+from workers.ingest import discard_partial_ingest, run_ingest
 
 log = logging.getLogger("vnps.worker")
 
@@ -77,6 +77,8 @@ class Worker:
             region = self.stores.regions.get_region(job.region_id)
         except VNPSError:  # deleted meanwhile
             return
+        if job.kind == "ingest":
+            discard_partial_ingest(self.settings, self.stores, job, region.generation)
         if region.generation == 0:
             self.stores.regions.set_region_state(job.region_id, "failed", error)
         else:  # a re-ingest failed: the published data stays in service

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from app import errors
@@ -40,11 +41,18 @@ def status_of(exc: errors.VNPSError) -> tuple[int, str]:
 
 
 def install(app: FastAPI) -> None:
-    """Register the handler that turns every VNPSError into `{"detail", "code"}`."""
+    """Register the handlers that turn every VNPSError (and bad request field) into `{"detail", "code"}`."""
 
     async def handle(_: Request, exc: Exception) -> JSONResponse:
         status, code = status_of(exc)  # type: ignore[arg-type]
         headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
         return JSONResponse({"detail": str(exc), "code": code}, status_code=status, headers=headers)
 
+    async def handle_validation(_: Request, exc: Exception) -> JSONResponse:
+        # a bad form field gets the same `{"detail": msg, "code"}` body as every other error
+        first = exc.errors()[0]  # type: ignore[attr-defined]
+        where = ".".join(str(p) for p in first["loc"] if p not in ("body", "query", "path")) or "request"
+        return JSONResponse({"detail": f"{where}: {first['msg']}", "code": "invalid_input"}, status_code=422)
+
     app.add_exception_handler(errors.VNPSError, handle)
+    app.add_exception_handler(RequestValidationError, handle_validation)

@@ -14,7 +14,7 @@ from app.api.schemas import JobPublic, RegionCreated, RegionPublic
 from app.api.uploads import save_upload
 from app.errors import Forbidden, InvalidInput
 from app.geo.layout import choose_layout
-from app.geo.raster import inspect_source
+from app.geo.raster import inspect_source, working_size
 
 router = APIRouter(prefix="/v1/regions", tags=["regions"])
 
@@ -35,12 +35,16 @@ def create_region(
     services: Services, source: Path, name: str, params: dict[str, float | None], keep_source: bool
 ) -> RegionCreated:
     """Validate the raster, then create the region and queue its ingestion."""
+    settings = services.settings
     info = inspect_source(source)
-    choose_layout(
+    layout = choose_layout(  # the same rule and knobs as the worker, so its limits are checked here
         info.native_gsd_m, **{k: params.get(k) for k in ("gsd_m", "cell_size_m", "stride_m")},
-        altitude_m_min=params.get("altitude_m_min") or services.settings.default_altitude_min_m,
-        altitude_m_max=params.get("altitude_m_max") or services.settings.default_altitude_max_m,
+        altitude_m_min=params.get("altitude_m_min") or settings.default_altitude_min_m,
+        altitude_m_max=params.get("altitude_m_max") or settings.default_altitude_max_m,
+        hfov_deg=settings.default_hfov_deg, cell_px_min=settings.grid_cell_px_min,
+        stride_fraction=settings.grid_stride_fraction,
     )
+    working_size(source, info, layout.gsd_m, settings.max_raster_pixels)
     stores = services.stores
     clean = {k: v for k, v in params.items() if v is not None}
     region = stores.regions.create_region(name, clean)

@@ -131,7 +131,7 @@ async def _process(ws: WebSocket, services: Services, session_id: str, session: 
             if len(item.data) > max_bytes:
                 raise VNPSError(f"frame larger than {services.settings.max_image_mb:g} MiB")
             telemetry = Telemetry(altitude_m=h.altitude_m, heading_deg=h.heading_deg, hfov_deg=h.hfov_deg)
-            result = await run_in_threadpool(lambda: session.process(decode_image(item.data), telemetry, h.t))
+            result = await run_in_threadpool(_localize_frame, session, item.data, telemetry, h.t)
         except VNPSError as exc:
             _, code = status_of(exc)
             await ws.send_json(_error(h.seq, code, str(exc)))
@@ -144,6 +144,10 @@ async def _process(ws: WebSocket, services: Services, session_id: str, session: 
         }
         await ws.send_json(message)
         services.events.publish({k: v for k, v in message.items() if k != "candidates"} | {"type": "fix"})
+
+
+def _localize_frame(session: StreamSession, data: bytes, telemetry: Telemetry, t: float):  # noqa: ANN202
+    return session.process(decode_image(data), telemetry, t)
 
 
 def _seq_of(text: str) -> int | None:

@@ -11,12 +11,13 @@ import numpy as np
 import rasterio
 import rasterio.shutil
 from rasterio.crs import CRS
-from rasterio.enums import ColorInterp, Resampling
+from rasterio.enums import ColorInterp, MaskFlags, Resampling
 from rasterio.errors import RasterioIOError
 from rasterio.io import MemoryFile
 from rasterio.transform import Affine, array_bounds
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import calculate_default_transform, transform_bounds
+from rasterio.windows import Window
 
 from app.errors import BadRaster, TooLarge
 from app.geo.grid import WGS84, utm_crs
@@ -69,9 +70,40 @@ def inspect_source(path: Path) -> SourceInfo:
                 w, s, e, n = transform_bounds(crs, WGS84, *ds.bounds)
                 working = utm_crs((w + e) / 2.0, (s + n) / 2.0)
             dst_transform, _, _ = calculate_default_transform(crs, working, ds.width, ds.height, *ds.bounds)
-            return SourceInfo(crs, working, abs(dst_transform.a), ds.width, ds.height, ds.count)
+            info = SourceInfo(crs, working, abs(dst_transform.a), ds.width, ds.height, ds.count)
     except RasterioIOError as exc:
         raise BadRaster(f"not a readable raster: {exc}") from exc
+    _check_last_block(path)
+    return info
+
+
+def _check_last_block(path: Path) -> None:
+    """Read the last pixel of the last band: a truncated file fails here (cheaply, before any job)."""
+    try:
+        with rasterio.open(path) as ds:
+            ds.read(ds.count, window=Window(ds.width - 1, ds.height - 1, 1, 1))
+    except RasterioIOError as exc:
+        raise BadRaster(f"the raster could not be read (corrupt or truncated?): {exc}") from exc
+
+
+def working_size(path: Path, info: SourceInfo, gsd_m: float, max_pixels: int) -> tuple[Affine, int, int]:
+    """Transform, width and height of the working raster at `gsd_m`; TooLarge past `max_pixels`."""
+    with rasterio.open(path) as ds:
+        transform, width, height = calculate_default_transform(
+            ds.crs, info.working_crs, ds.width, ds.height, *ds.bounds, resolution=gsd_m
+        )
+    if width * height > max_pixels:
+        raise TooLarge(
+            f"the working raster would be {width} x {height} px at {gsd_m:g} m/px, over the limit of "
+            f"{max_pixels} px; give a coarser gsd_m or raise VNPS_MAX_RASTER_PIXELS"
+        )
+    return transform, width, height
+
+
+def _has_internal_mask(ds: rasterio.DatasetReader) -> bool:
+    """A per-dataset mask that is neither nodata nor alpha: the warp drops it unless it adds an alpha band."""
+    flags = ds.mask_flag_enums[0]
+    return MaskFlags.per_dataset in flags and MaskFlags.alpha not in flags and MaskFlags.nodata not in flags
 
 
 def _rgb_bands(ds: rasterio.DatasetReader) -> list[int]:
@@ -105,21 +137,15 @@ def build_working_raster(src: Path, out: Path, gsd_m: float, max_pixels: int) ->
     The file appears at `out` only when complete (written beside it, then renamed).
     """
     info = inspect_source(src)
+    transform, width, height = working_size(src, info, gsd_m, max_pixels)
     try:
         with rasterio.open(src) as ds:
-            transform, width, height = calculate_default_transform(
-                ds.crs, info.working_crs, ds.width, ds.height, *ds.bounds, resolution=gsd_m
-            )
-            if width * height > max_pixels:
-                raise TooLarge(
-                    f"the working raster would be {width} x {height} px at {gsd_m:g} m/px, over the limit of "
-                    f"{max_pixels} px; give a coarser gsd_m or raise VNPS_MAX_RASTER_PIXELS"
-                )
             nodata_is_nan = ds.nodata is not None and math.isnan(ds.nodata)
             downsampling = gsd_m > info.native_gsd_m * 1.01
             with WarpedVRT(
                 ds, crs=info.working_crs, transform=transform, width=width, height=height,
                 resampling=Resampling.average if downsampling else Resampling.bilinear,
+                add_alpha=_has_internal_mask(ds),
             ) as vrt:
                 data = vrt.read(_rgb_bands(ds))
                 valid = vrt.dataset_mask() > 0

@@ -9,7 +9,6 @@ from typing import Literal
 
 import numpy as np
 
-from app.geo.camera import footprint_m
 from app.localize.context import RegionCache, RegionContext
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses

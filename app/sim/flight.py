@@ -113,7 +113,7 @@ def _draw_occluders(view: np.ndarray, world: _World, t: float, occ: Occluders, t
     h, w = out.shape[:2]
 
     def project(x: float, y: float) -> tuple[float, float]:
-        px, py = inv * (x, y)
+        px, py = inv @ (x, y)
         q = to_out @ np.array([px, py, 1.0])
         return q[0] / q[2], q[1] / q[2]
 
@@ -174,7 +174,7 @@ def render_frame(image: np.ndarray, transform: Affine, pose: Pose, camera: Camer
     width, height = camera.size
     side = max(width, height)
     inv = ~transform
-    px, py = inv * (pose.x, pose.y)
+    px, py = inv @ (pose.x, pose.y)
     ratio = footprint_m(pose.altitude_m, camera.hfov_deg) / width / abs(transform.a)
     # render from a window around the pose: the pre-blur in render_view then touches only that window
     half = int(side * ratio * 0.75 + 8)

@@ -1,0 +1,196 @@
+"""`vnps eval`: stream flights through the real service and through each baseline; collect the metrics.
+
+Each scenario is a map GeoTIFF (ingested through POST /v1/regions) plus flights (flight.json dirs).
+Streaming scenarios send every frame over /v1/stream and wait for its fix; one-shot scenarios post each
+frame to /v1/localize. "ours" counts a frame as fixed when the stream reports status "tracking" (what a
+ground station would use); one-shot counts a fix when match is "ok" or "ambiguous".
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import time
+import tracemalloc
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import rasterio
+from affine import Affine
+from tqdm import tqdm
+
+from app.baselines import get_baseline
+from app.localize.frame import decode_image
+from app.sim.metrics import compute_metrics, errors_m
+from app.sim.recording import Flight, from_lonlat, read_flight
+from app.sim.service import Service
+
+ABLATIONS: dict[str, dict[str, bool]] = {
+    "ours": {},
+    "ours -sparse": {"sparse": False},
+    "ours -window": {"sliding_window": False},
+    "ours -refine": {"refine": False},
+    "ours -filter": {"use_filter": False},
+}
+
+
+@dataclass
+class Scenario:
+    """A map and the flights over it."""
+
+    name: str
+    map_tif: Path
+    altitude_m: tuple[float, float]  # the region's expected altitude range (ingestion layout)
+    flights: list[Path]
+    mode: str = "stream"  # or "oneshot"
+    telemetry: tuple[bool, ...] = (True, False)
+    methods: tuple[str, ...] = ("ours", "ncc", "sift", "vo")
+    notes: str = ""
+
+
+@dataclass
+class MethodRun:
+    """One method on one flight: per-frame estimates in the flight CRS and times."""
+
+    method: str
+    xy: np.ndarray
+    ms: list[float]
+    memory_mb: float
+    model_mb: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def rss_mb() -> float:
+    """Current resident set size of this process."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def map_for_baselines(tif: Path, gsd_m: float) -> tuple[np.ndarray, Affine]:
+    """The map's RGB resampled to `gsd_m` (the region's working GSD) and its transform."""
+    with rasterio.open(tif) as ds:
+        rgb = ds.read([1, 2, 3] if ds.count >= 3 else [1, 1, 1]).transpose(1, 2, 0)
+        t = ds.transform
+    f = abs(t.a) / gsd_m
+    if abs(f - 1.0) > 1e-3:
+        rgb = cv2.resize(np.ascontiguousarray(rgb), None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        t = t * Affine.scale(1 / f)
+    return np.ascontiguousarray(rgb), t
+
+
+def _model_mb(model_dir: Path) -> float:
+    p = model_dir / "realtime.onnx"
+    files = [p] if p.exists() else list(model_dir.glob("*realtime*.onnx"))
+    return sum(f.stat().st_size for f in files) / 2**20
+
+
+def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method: str, mode: str) -> MethodRun:
+    """The service as shipped (or with one ablation switch off) on one flight."""
+    from app.localize.session import StreamConfig
+
+    engine = svc.engine
+    shipped = engine.stream_config
+    if mode == "oneshot":
+        lonlat, ms = [], []
+        for f in flight:
+            tel = {"hfov_deg": f.telemetry.get("hfov_deg")}
+            if telemetry:
+                tel |= {k: f.telemetry.get(k) for k in ("altitude_m", "heading_deg")}
+            fix, t = svc.localize(region["id"], flight.jpeg(f), tel)
+            ok = fix["status"] in ("ok", "ambiguous") and fix["lat"] is not None
+            lonlat.append((fix["lon"], fix["lat"]) if ok else (math.nan, math.nan))
+            ms.append(t)
+        extra: dict[str, Any] = {}
+    else:
+        engine.stream_config = replace(StreamConfig(), **ABLATIONS[method])
+        try:
+            res, raw = svc.stream(region["id"], flight, telemetry)
+        finally:
+            engine.stream_config = shipped
+        lonlat, ms = res.xy, res.ms
+        extra = {"states": res.states}
+    xy = _to_crs(flight.crs, lonlat)
+    return MethodRun(method, xy, ms, rss_mb(), _model_mb(svc.settings.model_dir), extra)
+
+
+def _to_crs(crs: str, lonlat: list[tuple[float, float]]) -> np.ndarray:
+    arr = np.array(lonlat, float).reshape(-1, 2)
+    out = np.full_like(arr, np.nan)
+    ok = np.isfinite(arr).all(1)
+    if ok.any():
+        x, y = from_lonlat(crs, list(arr[ok, 0]), list(arr[ok, 1]))
+        out[ok] = np.stack([x, y], 1)
+    return out
+
+
+def run_baseline(name: str, map_rgb: np.ndarray, transform: Affine, flight: Flight, telemetry: bool,
+                 mode: str, conf: dict[str, Any]) -> MethodRun:
+    """One baseline on one flight; memory is its tracemalloc peak (numpy buffers included)."""
+    cls = get_baseline(name)
+    tracemalloc.start()
+    method = cls(map_rgb, transform, conf)
+    first = flight.frames[0]
+    xy, ms = [], []
+    for f in flight:
+        if mode == "oneshot":
+            method = cls(map_rgb, transform, conf)
+        if f is first or mode == "oneshot":
+            method.start(f.truth.get("x"), f.truth.get("y"), f.truth.get("heading_deg"))
+        tel = {"hfov_deg": f.telemetry.get("hfov_deg")}
+        if telemetry:
+            tel |= {k: f.telemetry.get(k) for k in ("altitude_m", "heading_deg")}
+        t0 = time.perf_counter()
+        est = method.step(decode_image(flight.jpeg(f)), tel, f.t)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        xy.append(est if est is not None else (math.nan, math.nan))
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return MethodRun(name, np.array(xy, float).reshape(-1, 2), ms, peak / 2**20, method.model_bytes / 2**20)
+
+
+def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progress: bool = True) -> list[dict]:
+    """Run every scenario; returns one record per (scenario, flight, telemetry, method)."""
+    records: list[dict] = []
+    with Service(data_dir, model_dir) as svc:
+        for sc in scenarios:
+            t0 = time.perf_counter()
+            region = svc.ingest(sc.map_tif, f"eval-{sc.name}", sc.altitude_m)
+            ingest_s = time.perf_counter() - t0
+            map_rgb, transform = map_for_baselines(sc.map_tif, float(region["gsd_m"]))
+            conf = {"altitude_m": sc.altitude_m}
+            jobs = [(fd, tel, m) for fd in sc.flights for tel in sc.telemetry for m in sc.methods]
+            bar = tqdm(jobs, desc=f"eval {sc.name}", disable=not progress, unit="run")
+            flights = {fd: read_flight(fd) for fd in sc.flights}
+            for fd, tel, m in bar:
+                flight = flights[fd]
+                bar.set_postfix_str(f"{flight.name} {'tel' if tel else 'no-tel'} {m}")
+                if m.startswith("ours"):
+                    if sc.mode == "oneshot" and m != "ours":
+                        continue
+                    run = run_ours(svc, region, flight, tel, m, sc.mode)
+                else:
+                    run = run_baseline(m, map_rgb, transform, flight, tel, sc.mode, conf)
+                truth = flight.truth_xy()
+                err = errors_m(truth, run.xy)
+                met = compute_metrics(err, run.ms)
+                records.append({
+                    "scenario": sc.name, "flight": flight.name, "flight_dir": str(fd), "telemetry": tel,
+                    "method": m, "mode": sc.mode, "metrics": met.to_dict(),
+                    "memory_mb": round(run.memory_mb, 1), "model_mb": round(run.model_mb, 2),
+                    "errors_m": [None if not math.isfinite(e) else round(float(e), 2) for e in err],
+                    "xy": [[None, None] if not np.isfinite(p).all() else [round(float(p[0]), 2), round(float(p[1]), 2)]
+                           for p in run.xy],
+                    "region": {"id": region["id"], "gsd_m": region["gsd_m"], "cell_size_m": region["cell_size_m"],
+                               "cells": region["cells"], "ingest_s": round(ingest_s, 1)},
+                    "notes": sc.notes, **({"states": run.extra["states"]} if "states" in run.extra else {}),
+                })
+    return records

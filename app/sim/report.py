@@ -1,0 +1,118 @@
+"""The evaluation report: report.md (tables), report.json (every number, per-frame errors) and PNG plots."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import socket
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.sim.evaluate import Scenario, map_for_baselines
+from app.sim.plots import cdf_png, error_along_route_png, trajectory_png
+from app.sim.recording import read_flight
+from app.sim.simulate import describe_scaling
+
+PAPER_TABLE1 = {"R1": (6.23, 9.58, 2.15), "R2": (7.14, 10.23, 2.94), "R3": (7.76, 12.67, 3.65)}
+COLUMNS = ("RMSE m", "max m", "std m", "<=5 m", "<=10 m", "<=25 m", "fixed", "p50 ms", "p95 ms", "mem MB", "model MB")
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{socket.gethostname()}: {cpu}, {os.cpu_count()} cores visible, Python {platform.python_version()}"
+
+
+def _f(v: Any, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}f}"
+
+
+def _pct(v: Any) -> str:
+    return "-" if v is None else f"{100 * v:.0f}%"
+
+
+def row(rec: dict) -> list[str]:
+    m = rec["metrics"]
+    return [_f(m["rmse_m"]), _f(m["max_m"]), _f(m["std_m"]), _pct(m["within_5m"]), _pct(m["within_10m"]),
+            _pct(m["within_25m"]), f"{m['fixes']}/{m['frames']}", _f(m["p50_ms"], 1), _f(m["p95_ms"], 1),
+            _f(rec["memory_mb"], 0), _f(rec["model_mb"], 2)]
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").lower()
+
+
+def write_report(out: Path, records: list[dict], scenarios: list[Scenario], header: dict[str, Any],
+                 plots: bool = True) -> dict[str, Any]:
+    """Write report.md / report.json / PNGs into `out`; returns the JSON document."""
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"header": header, "paper_table1": PAPER_TABLE1, "records": records}
+    (out / "report.json").write_text(json.dumps(doc, indent=1))
+    lines = [f"# VNPS accuracy benchmark{' (quick mode)' if header.get('quick') else ''}", "",
+             f"- command: `{header['command']}`", f"- date: {header['date']}", f"- machine: {header['machine']}",
+             f"- models: {header['models']}", f"- runtime: {header.get('runtime_s', 0):.0f} s", "",
+             "Errors are horizontal distances to the ground truth over the frames with a fix; the <=X m shares "
+             "are over ALL frames (a frame without a fix counts as a miss). `fixed`: frames with a fix. Times "
+             "are per frame (ours: server-side latency from frame received to fix sent; baselines: decode + "
+             "step). Memory: ours = RSS of the eval process (server in-process, so an upper bound); baselines "
+             "= tracemalloc peak of the run. Model: ours = real-time ONNX encoder file; baselines = what they "
+             "keep (map descriptors / templates).", ""]
+    by_sc = {sc.name: sc for sc in scenarios}
+    for sc_name in dict.fromkeys(r["scenario"] for r in records):
+        sc = by_sc[sc_name]
+        recs = [r for r in records if r["scenario"] == sc_name]
+        reg = recs[0]["region"]
+        lines += [f"## {sc_name}", "", sc.notes, "",
+                  f"Region: {reg['cells']} cells, working GSD {reg['gsd_m']:g} m/px, cell {reg['cell_size_m']:g} m, "
+                  f"ingested in {reg['ingest_s']:g} s.", ""]
+        for fd in dict.fromkeys(r["flight_dir"] for r in recs):
+            flight = read_flight(Path(fd))
+            lines += [f"### {flight.name}: {describe_scaling(flight)}", ""]
+            if flight.name in PAPER_TABLE1:
+                p = PAPER_TABLE1[flight.name]
+                lines += [f"Paper Table 1, Mamba-VNPS on {flight.name}: RMSE {p[0]} m, max {p[1]} m, std {p[2]} m.", ""]
+            lines += ["| method | telemetry | " + " | ".join(COLUMNS) + " |", "|---|---|" + "---|" * len(COLUMNS)]
+            frecs = [r for r in recs if r["flight_dir"] == fd]
+            for r in frecs:
+                lines.append(f"| {r['method']} | {'yes' if r['telemetry'] else 'no'} | " + " | ".join(row(r)) + " |")
+            lines.append("")
+            if plots:
+                lines += _plots(out, sc, flight, fd, frecs)
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    return doc
+
+
+def _plots(out: Path, sc: Scenario, flight: Any, fd: str, recs: list[dict]) -> list[str]:
+    tel = [r for r in recs if r["telemetry"]] or recs
+    if len(flight.frames) < 2:
+        return []
+    base = _slug(f"{sc.name}_{flight.name}")
+    gsd = float(tel[0]["region"]["gsd_m"])
+    map_rgb, transform = map_for_baselines(sc.map_tif, gsd)
+    tracks = {r["method"]: np.array([[np.nan if v is None else v for v in p] for p in r["xy"]], float) for r in tel}
+    errors = {r["method"]: np.array([np.nan if e is None else e for e in r["errors_m"]], float) for r in tel}
+    label = "with telemetry" if tel[0]["telemetry"] else "without telemetry"
+    trajectory_png(out / f"{base}_trajectory.png", map_rgb, transform, flight.truth_xy(), tracks)
+    error_along_route_png(out / f"{base}_error.png", errors, f"{sc.name} {flight.name}, {label}")
+    cdf_png(out / f"{base}_cdf.png", errors, f"{sc.name} {flight.name}, {label}")
+    return [f"![trajectory]({base}_trajectory.png)", "", f"![error along the route]({base}_error.png) "
+            f"![error CDF]({base}_cdf.png)", ""]
+
+
+def header_for(command: str, models: str, quick: bool) -> dict[str, Any]:
+    return {"command": command, "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
+            "models": models, "quick": quick}

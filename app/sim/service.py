@@ -1,0 +1,114 @@
+"""The real service for evaluation: an in-process uvicorn server, region ingestion, stream and one-shot clients."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import websockets
+
+from app.config import Settings
+from app.sim.recording import Flight
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class StreamResult:
+    """Per-frame answers of one method on one flight (x/y NaN where there is no fix)."""
+
+    xy: list[tuple[float, float]] = field(default_factory=list)
+    ms: list[float] = field(default_factory=list)
+    states: list[str] = field(default_factory=list)
+    confidence: list[float] = field(default_factory=list)
+
+
+class Service:
+    """Starts `create_app(settings)` in a thread (like app/demo.py) and talks to it over HTTP/WebSocket."""
+
+    def __init__(self, data_dir: Path, model_dir: Path) -> None:
+        from app.demo import ServerThread
+
+        self.settings = Settings(data_dir=data_dir, model_dir=model_dir, auth=False, host="127.0.0.1",
+                                 port=free_port(), run_worker=True, ort_threads=1, session_idle_s=600)
+        self.thread = ServerThread(self.settings)
+        self.base = f"http://127.0.0.1:{self.settings.port}"
+
+    def __enter__(self) -> Service:
+        self.thread.start()
+        self.client = httpx.Client(base_url=self.base, timeout=600)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.client.close()
+        self.thread.stop()
+
+    @property
+    def engine(self) -> Any:
+        return self.thread.server.config.app.state.services.engine  # type: ignore[union-attr]
+
+    def ingest(self, tif: Path, name: str, altitude_m: tuple[float, float], timeout_s: float = 3600) -> dict:
+        """Upload a GeoTIFF through POST /v1/regions and wait for its ingestion job (reused when present)."""
+        for region in self.client.get("/v1/regions").raise_for_status().json():
+            if region["name"] == name and region["state"] == "ready":
+                return region
+        with tif.open("rb") as fh:
+            created = self.client.post(
+                "/v1/regions", files={"file": (tif.name, fh, "image/tiff")},
+                data={"name": name, "altitude_m_min": altitude_m[0], "altitude_m_max": altitude_m[1]},
+            ).raise_for_status().json()
+        job_id = created["job"]["id"]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            job = self.client.get(f"/v1/jobs/{job_id}").raise_for_status().json()
+            if job["state"] == "succeeded":
+                return self.client.get(f"/v1/regions/{created['region']['id']}").raise_for_status().json()
+            if job["state"] == "failed":
+                raise RuntimeError(f"ingestion of {tif} failed: {job['error']}")
+            time.sleep(0.3)
+        raise TimeoutError(f"ingestion of {tif} took longer than {timeout_s} s")
+
+    def stream(self, region_id: str, flight: Flight, telemetry: bool) -> tuple[StreamResult, list[dict]]:
+        """Stream every frame over /v1/stream, one at a time (wait for each fix); raw fixes too."""
+        return asyncio.run(self._stream(region_id, flight, telemetry))
+
+    async def _stream(self, region_id: str, flight: Flight, telemetry: bool) -> tuple[StreamResult, list[dict]]:
+        out, raw = StreamResult(), []
+        url = f"ws://127.0.0.1:{self.settings.port}/v1/stream?region_id={region_id}"
+        async with websockets.connect(url, max_size=2**24) as ws:
+            json.loads(await ws.recv())  # the session message
+            for f in flight:
+                header: dict[str, Any] = {"type": "frame", "seq": f.seq, "t": f.t}
+                if f.telemetry.get("hfov_deg") is not None:
+                    header["hfov_deg"] = f.telemetry["hfov_deg"]
+                if telemetry:
+                    header |= {k: f.telemetry[k] for k in ("altitude_m", "heading_deg")
+                               if f.telemetry.get(k) is not None}
+                await ws.send(json.dumps(header))
+                await ws.send(flight.jpeg(f))
+                fix = json.loads(await ws.recv())
+                raw.append({k: v for k, v in fix.items() if k != "candidates"})
+                ok = fix.get("type") == "fix" and fix.get("status") == "tracking" and fix.get("lat") is not None
+                out.xy.append((fix["lon"], fix["lat"]) if ok else (float("nan"), float("nan")))
+                out.ms.append(float(fix.get("latency_ms", float("nan"))))
+                out.states.append(fix.get("status", fix.get("type", "?")))
+                out.confidence.append(float(fix.get("confidence") or 0.0))
+        return out, raw
+
+    def localize(self, region_id: str, jpeg: bytes, telemetry: dict[str, float | None]) -> tuple[dict, float]:
+        """One-shot POST /v1/localize; returns the fix and the round-trip milliseconds."""
+        data = {"region_id": region_id} | {k: str(v) for k, v in telemetry.items() if v is not None}
+        t0 = time.perf_counter()
+        fix = self.client.post("/v1/localize", files={"image": ("frame.jpg", jpeg, "image/jpeg")},
+                               data=data).raise_for_status().json()
+        return fix, (time.perf_counter() - t0) * 1e3
