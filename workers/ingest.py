@@ -144,6 +144,8 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     stores.regions.publish_generation(region_id, generation, str(out), grid_layout)
     _remove_other_rasters(out)
     shutil.rmtree(scratch, ignore_errors=True)
+    if not params.get("keep_source", True):  # an upload: the working raster replaces it
+        source.unlink(missing_ok=True)
     progress(1.0, f"ready: {len(cells)} cells")
 
 

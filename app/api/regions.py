@@ -32,9 +32,10 @@ def _import_path(services: Services, source: str) -> Path:
 
 
 def create_region(
-    services: Services, source: Path, name: str, params: dict[str, float | None], keep_source: bool
+    services: Services, source: Path, name: str, params: dict[str, float | None], keep_source: bool,
+    region_id: str | None = None,
 ) -> RegionCreated:
-    """Validate the raster, then create the region and queue its ingestion."""
+    """Validate the raster, then create the region (or take `region_id` to re-ingest) and queue the job."""
     settings = services.settings
     info = inspect_source(source)
     layout = choose_layout(  # the same rule and knobs as the worker, so its limits are checked here
@@ -47,9 +48,14 @@ def create_region(
     working_size(source, info, layout.gsd_m, settings.max_raster_pixels)
     stores = services.stores
     clean = {k: v for k, v in params.items() if v is not None}
-    region = stores.regions.create_region(name, clean)
+    if region_id is None:
+        region, generation = stores.regions.create_region(name, clean), 1
+    else:  # a new generation; the published one keeps serving until the job switches it atomically
+        region = stores.regions.get_region(region_id)
+        queued = [int(j.params.get("generation", 0)) for j in stores.jobs.list_jobs(region_id)]
+        generation = max([region.generation, *queued]) + 1
     job = stores.jobs.enqueue(
-        "ingest", region.id, {**clean, "source": str(source), "generation": 1, "keep_source": keep_source}
+        "ingest", region.id, {**clean, "source": str(source), "generation": generation, "keep_source": keep_source}
     )
     return RegionCreated(region=RegionPublic.of(region), job=JobPublic.of(job))
 
@@ -67,19 +73,47 @@ async def upload_region(
     altitude_m_max: Annotated[float | None, Form(gt=0)] = None,
 ) -> RegionCreated:
     """Add a region from an uploaded GeoTIFF (or a server-side `source`); ingestion runs as a job."""
-    if (file is None) == (source is None):
-        raise InvalidInput("give exactly one of `file` (upload) or `source` (server-side path)")
     params = dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
                   altitude_m_max=altitude_m_max)
+    return await _ingest_from(services, file, source, name, params, None)
+
+
+@router.post("/{region_id}/ingest", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
+async def reingest_region(
+    region_id: str,
+    services: ServicesDep,
+    file: Annotated[UploadFile | None, File(description="GeoTIFF")] = None,
+    source: Annotated[str | None, Form(description="server-side path inside VNPS_IMPORT_DIR")] = None,
+    gsd_m: Annotated[float | None, Form(gt=0)] = None,
+    cell_size_m: Annotated[float | None, Form(gt=0)] = None,
+    stride_m: Annotated[float | None, Form(gt=0)] = None,
+    altitude_m_min: Annotated[float | None, Form(gt=0)] = None,
+    altitude_m_max: Annotated[float | None, Form(gt=0)] = None,
+) -> RegionCreated:
+    """Replace a region's map: the new generation is switched in atomically when its job succeeds."""
+    region = services.stores.regions.get_region(region_id)
+    given = dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
+                 altitude_m_max=altitude_m_max)
+    params = {**region.params, **{k: v for k, v in given.items() if v is not None}}
+    return await _ingest_from(services, file, source, region.name, params, region_id)
+
+
+async def _ingest_from(
+    services: Services, file: UploadFile | None, source: str | None, name: str,
+    params: dict[str, float | None], region_id: str | None,
+) -> RegionCreated:
+    if (file is None) == (source is None):
+        raise InvalidInput("give exactly one of `file` (upload) or `source` (server-side path)")
     settings = services.settings
     if file is not None:
         path = await save_upload(file, settings.uploads_dir, int(settings.max_upload_mb * 2**20))
         try:
-            return await run_in_threadpool(create_region, services, path, name, params, False)
+            return await run_in_threadpool(create_region, services, path, name, params, False, region_id)
         except BaseException:
             path.unlink(missing_ok=True)
             raise
-    return await run_in_threadpool(create_region, services, _import_path(services, str(source)), name, params, True)
+    path = _import_path(services, str(source))
+    return await run_in_threadpool(create_region, services, path, name, params, True, region_id)
 
 
 @router.get("", response_model=list[RegionPublic], dependencies=[StationDep])

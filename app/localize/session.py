@@ -88,16 +88,23 @@ class StreamSession:
         telemetry = telemetry.validate()
         hyps = self._hypotheses(ctx, rgb, telemetry)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
-        self._odometry_step(ctx, main, len(hyps) == 1)
-        vectors = self.encoder.encode([retrieval_crop(h.image, ctx.grid.cell_px) for h in hyps[:1]])
+        t_norm = time.perf_counter()
+        self._odometry_step(ctx, main)
+        t_odo = time.perf_counter()
+        vectors = self.encoder.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
         unit = l2_normalise(project(ctx.pca, vectors))[0][0]
         odometry = (float(self.odometry[0]), float(self.odometry[1]))
         self.window.push(WindowEntry(unit, float(np.linalg.norm(vectors[0])), odometry, main.heading_deg, main.scale))
+        t_enc = time.perf_counter()
         if self.state == "tracking":
             result = self._track(ctx, rgb, hyps, t)
         else:
             result = self._relocalize(ctx, rgb, hyps, t)
-        result.fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
+        t_end = time.perf_counter()
+        result.fix.timing_ms.update({
+            "normalise": (t_norm - t0) * 1e3, "odometry": (t_odo - t_norm) * 1e3, "encode": (t_enc - t_odo) * 1e3,
+            "match": (t_end - t_enc) * 1e3, "total": (t_end - t0) * 1e3,
+        })
         if result.fix.heading_deg is not None and result.accepted:
             self.heading_est = result.fix.heading_deg
         self.track.append({"t": t, "lat": result.fix.lat, "lon": result.fix.lon, "state": result.state,
@@ -113,10 +120,10 @@ class StreamSession:
         scales = tuple(self.scale_est * f for f in TRACK_SCALE_STEPS)
         return hypotheses(*args, headings=headings, scales=scales)
 
-    def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, comparable: bool) -> None:
+    def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis) -> None:
         prev = self._previous
-        self._previous = hyp if comparable else None
-        if prev is None or not comparable:
+        self._previous = hyp
+        if prev is None:
             return
         shift = relative_shift(prev.image, hyp.image)
         if shift is not None and shift[2] > 0.05:

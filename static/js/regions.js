@@ -49,7 +49,7 @@ export class Regions {
   async upsert(region) {
     let entry = this.regions.get(region.id);
     if (!entry) {
-      entry = { region, footprint: null, tiles: null, generation: null };
+      entry = { region, footprint: null, tiles: null, generation: null, tilesPending: null };
       this.regions.set(region.id, entry);
     }
     entry.region = region;
@@ -87,7 +87,14 @@ export class Regions {
   }
 
   /** Show the region's imagery; replaces the layer when a new generation was published. */
-  async refreshTiles(entry) {
+  refreshTiles(entry) {
+    if (!entry.tilesPending) {
+      entry.tilesPending = this.loadTiles(entry).finally(() => { entry.tilesPending = null; });
+    }
+    return entry.tilesPending;
+  }
+
+  async loadTiles(entry) {
     const info = await api(`/v1/regions/${entry.region.id}/tilejson.json`);
     if (entry.tiles && entry.generation === info.generation) return;
     if (entry.tiles) entry.tiles.remove();

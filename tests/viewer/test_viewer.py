@@ -1,0 +1,131 @@
+"""The viewer in a real Chromium against a real server: regions, upload + job, live track, one-shot fix."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from affine import Affine
+from support import REPO, naip_rgb, write_geotiff
+
+from viewer.flight import Flight, flight_frames
+
+CHROMIUM = Path("/usr/bin/chromium")
+DOCS_SCREENSHOT = REPO / "docs" / "viewer.png"
+FRAMES = 24
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason=f"needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)"),
+]
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    sync_api = pytest.importorskip("playwright.sync_api", reason="needs playwright (the dev extra)")
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path=str(CHROMIUM), headless=True,
+            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"],
+        )
+        yield browser
+        browser.close()
+
+
+def path_points(d: str | None) -> int:
+    """How many vertices an SVG path's `d` attribute draws (M and L commands)."""
+    return sum(d.count(c) for c in "ML") if d else 0
+
+
+def test_viewer_end_to_end(browser, base_url: str, live_server, sample_region: dict, client: httpx.Client,
+                           tmp_path: Path) -> None:
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(f"console: {m.text}") if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(f"page error: {e}"))
+    page.on("requestfailed", lambda r: errors.append(f"request failed: {r.url} {r.failure}"))
+    rid = sample_region["id"]
+    try:
+        page.goto(base_url + "/")
+        page.wait_for_selector("#feed-status[data-state=live]")
+
+        # the sample region: listed as ready, its footprint drawn, its imagery loaded as tiles
+        page.wait_for_selector(f".region[data-region-id='{rid}'][data-state=ready]")
+        page.wait_for_selector(f"path.footprint[data-region-id='{rid}']", state="attached")
+        page.wait_for_function("document.querySelectorAll('.region-tiles img.leaflet-tile-loaded').length >= 2")
+        srcs = page.eval_on_selector_all(".region-tiles img.leaflet-tile-loaded", "els => els.map(e => e.src)")
+        assert all(f"/v1/regions/{rid}/tiles/" in s for s in srcs)
+
+        # upload a small GeoTIFF through the page and watch its job finish
+        upload = write_geotiff(tmp_path / "field.tif", naip_rgb((500, 300, 256, 256)), "EPSG:32614",
+                               Affine(1.0, 0, 488900.0, 0, -1.0, 5207000.0))
+        page.click("#upload summary")
+        page.fill("#upload-form input[name=name]", "uploaded field")
+        page.set_input_files("#upload-form input[name=file]", str(upload))
+        page.click("#upload-form button[type=submit]")
+        page.wait_for_selector("#upload-result:has-text('queued as job')")
+        job_id = page.inner_text("#upload-result").split()[-1]
+        page.wait_for_selector(f".job[data-job-id='{job_id}'] .progress", state="attached")
+        page.wait_for_selector(f".job[data-job-id='{job_id}'][data-state=succeeded]", timeout=120_000)
+        assert page.get_attribute(f".job[data-job-id='{job_id}'] [role=progressbar]", "aria-valuenow") == "100"
+        new_region = client.get(f"/v1/jobs/{job_id}").json()["region_id"]
+        page.wait_for_selector(f".region[data-region-id='{new_region}'][data-state=ready]")
+
+        # a short simulated flight over the sample region: its track and current position appear live
+        frames = flight_frames(FRAMES)
+        flight = Flight(f"{live_server.ws_url}/v1/stream?region_id={rid}", frames).start()
+        assert flight.done.wait(180), "the flight did not finish"
+        assert flight.error is None, flight.error
+        located = [f for f in flight.fixes if f.get("lat") is not None]
+        assert len(located) >= 2, [f.get("status") for f in flight.fixes]
+        sid = flight.session_id
+        card = f".session[data-session-id='{sid}']"
+        page.wait_for_selector(f"{card}[data-live=true]")
+        page.wait_for_function(f"document.querySelector(\"{card}\").textContent.includes('{FRAMES}')")
+        page.click(f"{card} .zoom-track")
+        page.wait_for_selector(f"path.position[data-session-id='{sid}']", state="attached")
+        page.wait_for_function(
+            f"(document.querySelector(\"path.track[data-session-id='{sid}']\")?.getAttribute('d') || '')"
+            ".split(/[ML]/).length - 1 >= 2")
+        d = page.get_attribute(f"path.track[data-session-id='{sid}']", "d")
+        assert path_points(d) >= 2  # Leaflet may simplify nearly collinear points away
+        state = page.get_attribute(card, "data-state")
+        assert state == flight.fixes[-1]["status"]
+        assert page.locator(f"{card} dd").count() >= 3  # position, frames, confidence, latency...
+        page.wait_for_timeout(800)  # let the zoomed-in tiles arrive
+        page.screenshot(path=str(tmp_path / "viewer-live.png"))
+        DOCS_SCREENSHOT.parent.mkdir(exist_ok=True)
+        shutil.copy(tmp_path / "viewer-live.png", DOCS_SCREENSHOT)
+
+        # a one-shot fix: drop one of the frames on the page
+        header, jpeg = frames[FRAMES // 2]
+        shot = tmp_path / "frame.jpg"
+        shot.write_bytes(jpeg)
+        page.select_option("#oneshot-region", rid)
+        page.fill("#oneshot-form input[name=altitude_m]", f"{header['altitude_m']:.0f}")
+        page.fill("#oneshot-form input[name=heading_deg]", f"{header['heading_deg']:.0f}")
+        page.fill("#oneshot-form input[name=hfov_deg]", "60")
+        page.set_input_files("#oneshot-file", str(shot))
+        page.wait_for_selector("#oneshot-result .oneshot[data-status]", timeout=60_000)
+        status = page.get_attribute("#oneshot-result .oneshot", "data-status")
+        if status != "no_match":
+            page.wait_for_selector("path.oneshot-fix", state="attached")
+        assert page.locator("path.candidate").count() >= 1
+
+        # the stream closes: the session stays on the map as closed
+        flight.land()
+        page.wait_for_selector(f"{card}[data-live=false]")
+
+        # deleting the uploaded region through the page (two clicks: arm, confirm)
+        button = f".region[data-region-id='{new_region}'] button.danger"
+        page.click(button)
+        page.click(button)
+        page.wait_for_selector(f".region[data-region-id='{new_region}']", state="detached")
+        assert client.get(f"/v1/regions/{new_region}").status_code == 404
+        page.screenshot(path=str(tmp_path / "viewer-end.png"))
+    finally:
+        page.close()
+    assert not errors, errors
