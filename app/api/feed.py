@@ -43,20 +43,23 @@ class StoreWatcher:
         self._regions: dict[str, tuple[Any, ...]] | None = None
 
     def poll(self) -> list[dict[str, Any]]:
-        """Events for what changed since the last poll (the first poll reports only running jobs)."""
+        """Events for what changed since the last poll (the first poll reports only unfinished jobs).
+
+        Job events come before region events, so a region turns ready after its job has succeeded.
+        """
         events: list[dict[str, Any]] = []
         stores = self.services.stores
         if self.jobs:
             first = self._jobs is None
             seen: dict[str, tuple[Any, ...]] = {}
-            for job in stores.jobs.list_jobs():
+            for job in reversed(stores.jobs.list_jobs()):  # oldest first: report in the order things happened
                 key = (job.state, round(job.progress, 3), job.message, job.error)
                 seen[job.id] = key
                 changed = (job.state in ("queued", "running")) if first else (self._jobs or {}).get(job.id) != key
                 if changed:
                     events.append({"type": "job", "job": JobPublic.of(job).model_dump()})
             self._jobs = seen
-        regions = {r.id: r for r in stores.regions.list_regions()}
+        regions = {r.id: r for r in reversed(stores.regions.list_regions())}
         keys = {rid: (r.state, r.generation, r.cells, r.error, r.name) for rid, r in regions.items()}
         if self._regions is not None:
             for rid, key in keys.items():
@@ -64,7 +67,6 @@ class StoreWatcher:
                     events.append({"type": "region", "region": RegionPublic.of(regions[rid]).model_dump()})
             events += [{"type": "region_deleted", "region_id": rid} for rid in self._regions if rid not in keys]
         self._regions = keys
-        events.reverse()  # the stores list newest first; report in the order things happened
         return events
 
 

@@ -112,7 +112,7 @@ class FrameHeader(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(description="degraded: running, but the models are missing")
     version: str
     regions: int
     sessions: int

@@ -152,7 +152,7 @@ class StreamSession:
         if fix.status != "no_match" and fix.x is not None and fix.y is not None:
             z = np.array([fix.x, fix.y])
             # weak peaks get a wide measurement noise: they nudge the track, they cannot drag it
-            sigma_m = max(float(fix.uncertainty_m or gsd) / 2.5, gsd * 0.3) / max(fix.confidence, 0.1)
+            sigma_m = max(float(fix.uncertainty_m or gsd) / 1.5, gsd * 0.3) / max(fix.confidence, 0.1)
             accepted = self.filter.update(z, sigma_m) if cfg.use_filter else True
             if accepted and not cfg.use_filter:
                 self.filter.reset(fix.x, fix.y, t, sigma_m)

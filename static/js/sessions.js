@@ -116,7 +116,7 @@ export class Sessions {
     if (!entry || !entry.points.length) return;
     const bounds = L.latLngBounds(entry.points);
     if (entry.layers && entry.layers.circle) bounds.extend(entry.layers.circle.getBounds());
-    this.map.fitBounds(bounds.pad(0.3), { maxZoom: 18 });
+    this.map.fitBounds(bounds.pad(0.3), { maxZoom: 16 });
   }
 
   clear(id) {

@@ -50,7 +50,7 @@ def test_station_key_reads_and_localizes_but_not_operator_routes(auth_settings: 
         assert client.get("/v1/regions").status_code == 200
         assert client.get("/v1/regions/nope").status_code == 404  # admitted, then not found
         r = client.post("/v1/localize", data={"region_id": "nope"}, files={"image": ("f.png", b"x")})
-        assert r.status_code != 403 and r.status_code == 422  # admitted; the image is bad
+        assert r.status_code == 404  # admitted, then the region is not found
         for method, url in (("GET", "/v1/jobs"), ("GET", "/v1/jobs/x"), ("POST", "/v1/regions"),
                             ("DELETE", "/v1/regions/x"), ("GET", "/v1/regions/x/jobs")):
             r = client.request(method, url)

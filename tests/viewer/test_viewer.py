@@ -15,7 +15,7 @@ from viewer.flight import Flight, flight_frames
 
 CHROMIUM = Path("/usr/bin/chromium")
 DOCS_SCREENSHOT = REPO / "docs" / "viewer.png"
-FRAMES = 24
+FRAMES = 40
 
 pytestmark = [
     pytest.mark.browser,

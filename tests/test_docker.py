@@ -1,0 +1,90 @@
+"""The container's entry command, run the way the image runs it (no Docker engine here)."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+DOCKERFILE = REPO / "docker" / "Dockerfile"
+
+
+def dockerfile_env() -> dict[str, str]:
+    """The ENV assignments of the Dockerfile (continuation lines joined)."""
+    text = DOCKERFILE.read_text().replace("\\\n", " ")
+    env: dict[str, str] = {}
+    for line in text.splitlines():
+        if line.startswith("ENV "):
+            env.update(dict(re.findall(r"(\w+)=(\S+)", line)))
+    return env
+
+
+def entry_command() -> list[str]:
+    """ENTRYPOINT + CMD as the exec-form lists they are written in."""
+    text = DOCKERFILE.read_text()
+    entry = yaml.safe_load(re.search(r"^ENTRYPOINT (\[.*\])$", text, re.M).group(1))  # type: ignore[union-attr]
+    cmd = yaml.safe_load(re.search(r"^CMD (\[.*\])$", text, re.M).group(1))  # type: ignore[union-attr]
+    return entry + cmd
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_dockerfile_lints_clean() -> None:
+    hadolint = shutil.which("hadolint") or str(Path(sys.executable).parent / "hadolint")
+    if not Path(hadolint).exists():
+        pytest.skip("hadolint is not installed")
+    result = subprocess.run([hadolint, str(DOCKERFILE)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_compose_file_runs_api_and_worker_on_one_volume() -> None:
+    compose = yaml.safe_load((REPO / "docker" / "compose.yaml").read_text())
+    api, worker = compose["services"]["api"], compose["services"]["worker"]
+    assert api["command"] == ["serve", "--no-worker"] and worker["command"] == ["worker"]
+    assert api["volumes"] == worker["volumes"] == ["vnps-data:/data"]
+    assert "vnps-data" in compose["volumes"]
+
+
+def test_image_entry_command_serves_health(tmp_path: Path, model_dir: Path) -> None:
+    """`vnps serve` with the image's environment (data dir and paths mapped to this checkout)."""
+    env = dockerfile_env()
+    assert env["VNPS_DATA_DIR"] == "/data" and env["VNPS_HOST"] == "0.0.0.0"
+    command = entry_command()
+    assert command == ["vnps", "serve"]
+    port = free_port()
+    run_env = {**os.environ, **env, "VNPS_DATA_DIR": str(tmp_path), "VNPS_HOST": "127.0.0.1",
+               "VNPS_PORT": str(port), "VNPS_MIGRATIONS_DIR": str(REPO / "migrations"),
+               "VNPS_STATIC_DIR": str(REPO / "static"), "VNPS_MODEL_DIR": str(model_dir)}
+    vnps = str(Path(sys.executable).parent / command[0])
+    proc = subprocess.Popen([vnps, *command[1:]], env=run_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                health = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).json()
+                break
+            except httpx.HTTPError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise AssertionError(proc.stdout.read().decode() if proc.stdout else "server exited")  # noqa: B904
+                time.sleep(0.3)
+        assert health["status"] == "ok" and health["worker"] is True
+        assert (tmp_path / "vnps.db").exists()
+        # auth is on in the image: the API refuses a request without a key
+        assert httpx.get(f"http://127.0.0.1:{port}/v1/regions", timeout=5).status_code == 401
+    finally:
+        proc.terminate()
+        proc.wait(20)
