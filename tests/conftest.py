@@ -7,15 +7,22 @@ from pathlib import Path
 
 import pytest
 from affine import Affine
+from support import (
+    DEMO_ALTITUDES,
+    NAIP_2012,
+    SHIPPED_MODELS,
+    build_tiny_encoders,
+    ingest,
+    make_settings,
+    naip_rgb,
+    shipped_models_present,
+    write_geotiff,
+)
 
 from app.config import Settings
 from app.runtime.encoder import Encoders
 from app.store import Stores, open_stores
 from app.store.models import Region
-from support import (
-    DEMO_ALTITUDES, NAIP_2012, SHIPPED_MODELS, build_tiny_encoders, ingest, make_settings, naip_rgb,
-    shipped_models_present, write_geotiff,
-)
 
 
 @pytest.fixture(scope="session")
@@ -65,7 +72,7 @@ def small_geotiff(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def naip_region(tmp_path_factory: pytest.TempPathFactory, model_dir: Path, encoders: Encoders) -> tuple[Settings, Region]:
     """The bundled 2012 NAIP map ingested once per session (default layout plus altitudes 380-480 m).
 
-    Tests must only read this data dir (they open their own stores, apps or servers on it).
+    Tests must not change its regions (they open their own stores, apps or servers on it; adding API keys is fine).
     """
     settings = make_settings(tmp_path_factory.mktemp("naip-data"), model_dir)
     opened = open_stores(settings)

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 from affine import Affine
-
 from support import naip_rgb, write_geotiff
 
 UTM_1M = Affine(1.0, 0, 487400.0, 0, -1.0, 5208000.0)

@@ -12,7 +12,7 @@ from typing import Any
 
 from fastapi import APIRouter, Request, Response
 
-from app.api.deps import ServicesDep, StationDep
+from app.api.deps import Services, ServicesDep, StationDep
 from app.errors import NotFound, NotReady
 from app.geo.tiles import TileRenderer, tile_overlaps, valid_tile, zoom_range
 from app.store.models import Region
@@ -36,7 +36,7 @@ def renderer(request: Request) -> TileRenderer:
     return state.tile_renderer
 
 
-def _published(services: ServicesDep, region_id: str) -> Region:
+def _published(services: Services, region_id: str) -> Region:
     region = services.stores.regions.get_region(region_id)
     if region.state != "ready" or region.raster_path is None or region.bounds is None or region.gsd_m is None:
         raise NotReady(f"region {region_id!r} is {region.state}; it has no imagery to show yet")
@@ -75,13 +75,15 @@ def get_tile(region_id: str, z: int, x: int, y: int, request: Request, services:
 
 @router.get("/{region_id}/tilejson.json")
 def get_tilejson(region_id: str, request: Request, services: ServicesDep) -> dict[str, Any]:
-    """TileJSON 3.0 of the region's tiles: URL template, zoom range, bounds, generation."""
+    """TileJSON 3.0 of the region's tiles: URL template (root-relative), zoom range, bounds, generation."""
     region = _published(services, region_id)
     assert region.bounds is not None and region.gsd_m is not None
     low, high = zoom_range(region.gsd_m, region.bounds)
     b = region.bounds
-    url = str(request.url_for("get_tile", region_id=region.id, z="0", x="0", y="0"))
-    template = url.replace("/0/0/0.png", "/{z}/{x}/{y}.png") + f"?g={region.generation}"
+    # a root-relative URL: right behind any proxy that serves the viewer and the API from one origin
+    path = request.scope.get("root_path", "") + request.app.url_path_for(
+        "get_tile", region_id=region.id, z="0", x="0", y="0")
+    template = path.replace("/0/0/0.png", "/{z}/{x}/{y}.png") + f"?g={region.generation}"
     return {
         "tilejson": "3.0.0", "name": region.name, "tiles": [template], "minzoom": low, "maxzoom": high,
         "bounds": [b.west, b.south, b.east, b.north], "generation": region.generation, "tile_size": 256,

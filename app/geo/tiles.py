@@ -17,12 +17,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import rasterio
+from affine import Affine
 from rasterio.crs import CRS
 from rasterio.enums import Resampling
-from rasterio.transform import from_bounds
+from rasterio.errors import RasterioIOError
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import transform_bounds
 
+from app.errors import NotFound
 from app.store.models import Bounds
 
 TILE_SIZE = 256
@@ -95,23 +97,24 @@ def _overview_level(ds: rasterio.DatasetReader, tile_bounds: tuple[float, float,
 def render_tile(path: Path | str, z: int, x: int, y: int, size: int = TILE_SIZE) -> np.ndarray:
     """Tile z/x/y of an RGBA working raster as a size x size x 4 uint8 array (alpha 0 outside data)."""
     tile_bounds = tile_bounds_mercator(z, x, y)
-    with rasterio.open(path) as ds:
-        level = _overview_level(ds, tile_bounds)
-    opened = rasterio.open(path) if level is None else rasterio.open(path, overview_level=level)
+    try:
+        with rasterio.open(path) as ds:
+            level = _overview_level(ds, tile_bounds)
+        opened = rasterio.open(path) if level is None else rasterio.open(path, overview_level=level)
+    except RasterioIOError as exc:  # the region was deleted or re-ingested meanwhile
+        raise NotFound(f"the imagery at {path} is gone: {exc}") from exc
     with opened as src:
         left, bottom, right, top = transform_bounds(WEB_MERCATOR, src.crs, *tile_bounds)
         shrink = min(right - left, top - bottom) / size / abs(src.transform.a)
+        res = (tile_bounds[2] - tile_bounds[0]) / size
         with WarpedVRT(
-            src, crs=WEB_MERCATOR, transform=from_bounds(*tile_bounds, size, size), width=size, height=size,
+            src, crs=WEB_MERCATOR, transform=Affine(res, 0, tile_bounds[0], 0, -res, tile_bounds[3]),
+            width=size, height=size, add_alpha=src.count != 4,  # RGBA working rasters bring their own alpha
             resampling=Resampling.average if shrink > 1.25 else Resampling.bilinear,
         ) as vrt:
             data = vrt.read()
-    if data.shape[0] == 4:
-        rgba = data
-    else:  # no alpha band: derive one from the dataset mask
-        rgb = np.repeat(data[:1], 3, axis=0) if data.shape[0] < 3 else data[:3]
-        rgba = np.concatenate([rgb, ((rgb > 0).any(axis=0) * 255).astype(np.uint8)[None]])
-    return np.ascontiguousarray(rgba.transpose(1, 2, 0))
+    colour = data[:3] if data.shape[0] >= 4 else np.repeat(data[:1], 3, axis=0)
+    return np.ascontiguousarray(np.concatenate([colour, data[-1:]]).transpose(1, 2, 0))
 
 
 def encode_png(rgba: np.ndarray) -> bytes:
@@ -123,11 +126,12 @@ def encode_png(rgba: np.ndarray) -> bytes:
 
 
 class TileRenderer:
-    """Renders PNG tiles, keeps the most recent in an LRU cache, and caps concurrent renders."""
+    """Renders PNG tiles, keeps the most recent in an LRU cache (bounded in bytes), caps concurrent renders."""
 
-    def __init__(self, max_items: int = 1024, max_parallel: int = 2) -> None:
-        self.max_items = max_items
+    def __init__(self, max_bytes: int = 64 * 2**20, max_parallel: int = 2) -> None:
+        self.max_bytes = max_bytes
         self._cache: OrderedDict[Hashable, bytes] = OrderedDict()
+        self._bytes = 0
         self._lock = threading.Lock()
         self._slots = threading.BoundedSemaphore(max_parallel)
         self.hits = 0
@@ -144,10 +148,18 @@ class TileRenderer:
         with self._slots:
             data = encode_png(render_tile(path, z, x, y))
         with self._lock:
-            self._cache[key] = data
-            while len(self._cache) > self.max_items:
-                self._cache.popitem(last=False)
+            if key not in self._cache:
+                self._cache[key] = data
+                self._bytes += len(data)
+            while self._bytes > self.max_bytes and self._cache:
+                _, dropped = self._cache.popitem(last=False)
+                self._bytes -= len(dropped)
         return data
 
     def __len__(self) -> int:
         return len(self._cache)
+
+    @property
+    def bytes(self) -> int:
+        """Size of the cached PNGs."""
+        return self._bytes

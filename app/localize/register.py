@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from app.localize.context import RegionContext
@@ -12,6 +13,8 @@ from app.localize.correlate import Peak, match, orientation_field
 from app.localize.frame import Hypothesis, north_up
 
 MAX_TEMPLATE_PX = 384
+COARSE_ABOVE_PX = 160  # larger templates are matched coarse-to-fine
+COARSE_TEMPLATE_PX = 80  # template side at the coarse level
 
 
 @dataclass(frozen=True)
@@ -38,16 +41,51 @@ def template_of(hyp: Hypothesis) -> np.ndarray:
 def place(
     ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, cx: float, cy: float, radius: float
 ) -> Placement | None:
-    """Best placement of the frame centre within `radius` px of (cx, cy)."""
+    """Best placement of the frame centre within `radius` px of (cx, cy).
+
+    Large templates over wide windows are matched on a coarser level first (the doubled-angle field
+    averages correctly), then at full resolution within a few pixels of the coarse peak.
+    """
     side = template.shape[0]
-    half = side / 2.0
-    x0, y0 = int(math.floor(cx - radius - half)), int(math.floor(cy - radius - half))
-    x1, y1 = int(math.ceil(cx + radius + half)) + 1, int(math.ceil(cy + radius + half)) + 1
-    field, ox, oy = ctx.field(x0, y0, x1, y1)
+    factor = side / COARSE_TEMPLATE_PX
+    if side > COARSE_ABOVE_PX and radius > 2 * factor:
+        return _place_coarse_to_fine(ctx, hyp, template, cx, cy, radius, factor)
+    field, ox, oy = _window(ctx, cx, cy, radius, side)
     peak = match(field, template)
     if peak is None:
         return None
-    return Placement(ox + peak.x + half, oy + peak.y + half, peak, hyp, side)
+    return Placement(ox + peak.x + side / 2.0, oy + peak.y + side / 2.0, peak, hyp, side)
+
+
+def _window(ctx: RegionContext, cx: float, cy: float, radius: float, side: int) -> tuple[np.ndarray, int, int]:
+    half = side / 2.0
+    x0, y0 = int(math.floor(cx - radius - half)), int(math.floor(cy - radius - half))
+    x1, y1 = int(math.ceil(cx + radius + half)) + 1, int(math.ceil(cy + radius + half)) + 1
+    return ctx.field(x0, y0, x1, y1)
+
+
+def _place_coarse_to_fine(
+    ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, cx: float, cy: float, radius: float, factor: float
+) -> Placement | None:
+    side = template.shape[0]
+    field, ox, oy = _window(ctx, cx, cy, radius, side)
+    small = max(8, round(side / factor))
+    coarse_t = cv2.resize(template, (small, small), interpolation=cv2.INTER_AREA)
+    fh, fw = field.shape[:2]
+    coarse_f = cv2.resize(field, (max(1, round(fw / factor)), max(1, round(fh / factor))), interpolation=cv2.INTER_AREA)
+    coarse = match(coarse_f, coarse_t)
+    if coarse is None:
+        return None
+    sx, sy = fw / coarse_f.shape[1], fh / coarse_f.shape[0]
+    gx, gy = ox + (coarse.x + small / 2.0) * sx, oy + (coarse.y + small / 2.0) * sy
+    fine_field, fx, fy = _window(ctx, gx, gy, 2.0 * factor, side)
+    fine = match(fine_field, template)
+    if fine is None:
+        return None
+    # distinctness comes from the coarse search, which saw the whole window
+    second = fine.score * coarse.second / max(coarse.score, 1e-6)
+    peak = Peak(fine.x, fine.y, fine.score, second, fine.width_px, fine.curvature)
+    return Placement(fx + fine.x + side / 2.0, fy + fine.y + side / 2.0, peak, hyp, side)
 
 
 def place_global(ctx: RegionContext, hyp: Hypothesis, template: np.ndarray) -> Placement | None:

@@ -19,13 +19,14 @@ from app.nn.pyramid import MultiScaleStage, PyramidExtractionBlock
 class GeM(nn.Module):
     """Generalised-mean pooling with a learned exponent."""
 
-    def __init__(self, p: float = 3.0) -> None:
+    def __init__(self, p: float = 3.0, eps: float = 1e-3) -> None:
         super().__init__()
         self.p = nn.Parameter(torch.tensor(p))
+        self.eps = eps  # keeps the gradient of m ** (1/p) finite where a channel is ~0 everywhere
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        p = self.p.clamp(1.0, 6.0)
-        return x.clamp(min=1e-6).pow(p).mean(dim=(2, 3)).pow(1.0 / p)
+        p = self.p.clamp(1.0, 5.0)
+        return x.clamp(min=self.eps).pow(p).mean(dim=(2, 3)).pow(1.0 / p)
 
 
 class AggregationHead(nn.Module):
@@ -35,7 +36,8 @@ class AggregationHead(nn.Module):
         super().__init__()
         self.pools = nn.ModuleList(GeM() for _ in widths)
         dim = sum(widths)
-        self.norm = nn.LayerNorm(dim)
+        # batch-centred: pooled CNN features share a large common component that LayerNorm keeps
+        self.norm = nn.BatchNorm1d(dim)
         self.context = (
             nn.Sequential(nn.Linear(dim, dim // 4), nn.ReLU(), nn.Linear(dim // 4, dim))
             if cfg.global_context

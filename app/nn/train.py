@@ -166,11 +166,14 @@ def train(
             g["lr"] = lr_at(step, tc)
         loss, parts = train_step(net, sampler.sample(tc.batch), bank, tc, step)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
-        opt.step()
         step += 1
-        running = {k: 0.95 * running.get(k, v) + 0.05 * v for k, v in parts.items()}
+        if torch.isfinite(loss):
+            loss.backward()
+            if torch.isfinite(torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)):
+                opt.step()
+                running = {k: 0.95 * running.get(k, v) + 0.05 * v for k, v in parts.items()}
+        if not running or not all(math.isfinite(v) for v in parts.values()):
+            tqdm.write(f"step {step}: non-finite loss or gradient, update skipped")
         bar.update(1)
         bar.set_postfix({k: f"{v:.3f}" for k, v in running.items()})
         if step % tc.checkpoint_every == 0 or step == tc.steps:

@@ -9,10 +9,9 @@ ground station would use); one-shot counts a fix when match is "ok" or "ambiguou
 from __future__ import annotations
 
 import math
-import resource
 import time
 import tracemalloc
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -63,18 +62,6 @@ class MethodRun:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def rss_mb() -> float:
-    """Current resident set size of this process."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return math.nan
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
 def map_for_baselines(tif: Path, gsd_m: float) -> tuple[np.ndarray, Affine]:
     """The map's RGB resampled to `gsd_m` (the region's working GSD) and its transform."""
     with rasterio.open(tif) as ds:
@@ -94,11 +81,7 @@ def _model_mb(model_dir: Path) -> float:
 
 
 def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method: str, mode: str) -> MethodRun:
-    """The service as shipped (or with one ablation switch off) on one flight."""
-    from app.localize.session import StreamConfig
-
-    engine = svc.engine
-    shipped = engine.stream_config
+    """The service (as shipped, or the ablation its server runs) on one flight."""
     if mode == "oneshot":
         lonlat, ms = [], []
         for f in flight:
@@ -111,15 +94,11 @@ def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method
             ms.append(t)
         extra: dict[str, Any] = {}
     else:
-        engine.stream_config = replace(StreamConfig(), **ABLATIONS[method])
-        try:
-            res, raw = svc.stream(region["id"], flight, telemetry)
-        finally:
-            engine.stream_config = shipped
+        res, _ = svc.stream(region["id"], flight, telemetry)
         lonlat, ms = res.xy, res.ms
         extra = {"states": res.states}
     xy = _to_crs(flight.crs, lonlat)
-    return MethodRun(method, xy, ms, rss_mb(), _model_mb(svc.settings.model_dir), extra)
+    return MethodRun(method, xy, ms, math.nan, _model_mb(svc.settings.model_dir), extra)
 
 
 def _to_crs(crs: str, lonlat: list[tuple[float, float]]) -> np.ndarray:
@@ -158,39 +137,68 @@ def run_baseline(name: str, map_rgb: np.ndarray, transform: Affine, flight: Flig
 
 
 def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progress: bool = True) -> list[dict]:
-    """Run every scenario; returns one record per (scenario, flight, telemetry, method)."""
+    """Run every scenario; returns one record per (scenario, flight, telemetry, method).
+
+    Each "ours" variant gets its own server process (ablation switches are per server), so its memory is
+    the server's peak RSS (VmHWM) over that scenario's flights; the region is ingested once, by a server
+    of its own, and reused.
+    """
     records: list[dict] = []
-    with Service(data_dir, model_dir) as svc:
-        for sc in scenarios:
-            t0 = time.perf_counter()
-            region = svc.ingest(sc.map_tif, f"eval-{sc.name}", sc.altitude_m)
-            ingest_s = time.perf_counter() - t0
-            map_rgb, transform = map_for_baselines(sc.map_tif, float(region["gsd_m"]))
-            conf = {"altitude_m": sc.altitude_m}
-            jobs = [(fd, tel, m) for fd in sc.flights for tel in sc.telemetry for m in sc.methods]
-            bar = tqdm(jobs, desc=f"eval {sc.name}", disable=not progress, unit="run")
-            flights = {fd: read_flight(fd) for fd in sc.flights}
-            for fd, tel, m in bar:
-                flight = flights[fd]
-                bar.set_postfix_str(f"{flight.name} {'tel' if tel else 'no-tel'} {m}")
-                if m.startswith("ours"):
-                    if sc.mode == "oneshot" and m != "ours":
-                        continue
-                    run = run_ours(svc, region, flight, tel, m, sc.mode)
-                else:
-                    run = run_baseline(m, map_rgb, transform, flight, tel, sc.mode, conf)
-                truth = flight.truth_xy()
-                err = errors_m(truth, run.xy)
-                met = compute_metrics(err, run.ms)
-                records.append({
-                    "scenario": sc.name, "flight": flight.name, "flight_dir": str(fd), "telemetry": tel,
-                    "method": m, "mode": sc.mode, "metrics": met.to_dict(),
-                    "memory_mb": round(run.memory_mb, 1), "model_mb": round(run.model_mb, 2),
-                    "errors_m": [None if not math.isfinite(e) else round(float(e), 2) for e in err],
-                    "xy": [[None, None] if not np.isfinite(p).all() else [round(float(p[0]), 2), round(float(p[1]), 2)]
-                           for p in run.xy],
-                    "region": {"id": region["id"], "gsd_m": region["gsd_m"], "cell_size_m": region["cell_size_m"],
-                               "cells": region["cells"], "ingest_s": round(ingest_s, 1)},
-                    "notes": sc.notes, **({"states": run.extra["states"]} if "states" in run.extra else {}),
-                })
+    for sc in scenarios:
+        flights = {fd: read_flight(fd) for fd in sc.flights}
+        ours = [m for m in sc.methods if m.startswith("ours") and (sc.mode == "stream" or m == "ours")]
+        runs: dict[tuple[Path, bool, str], MethodRun] = {}
+        region: dict | None = None
+        ingest_s = 0.0
+        jobs = [(fd, tel, m) for m in sc.methods for fd in sc.flights for tel in sc.telemetry
+                if not m.startswith("ours") or m in ours]
+        bar = tqdm(total=len(jobs), desc=f"eval {sc.name}", disable=not progress, unit="run")
+        for m in [None, *ours]:  # None: a server that only ingests (its peak RSS is the worker's, not ours)
+            with Service(data_dir, model_dir, ABLATIONS[m] if m else {}) as svc:
+                t0 = time.perf_counter()
+                region = svc.ingest(sc.map_tif, f"eval-{sc.name}", sc.altitude_m)
+                if m is None:
+                    ingest_s = time.perf_counter() - t0
+                    continue
+                done = []
+                for fd in sc.flights:
+                    for tel in sc.telemetry:
+                        bar.set_postfix_str(f"{flights[fd].name} {'tel' if tel else 'no-tel'} {m}")
+                        runs[(fd, tel, m)] = run_ours(svc, region, flights[fd], tel, m, sc.mode)
+                        done.append(runs[(fd, tel, m)])
+                        bar.update()
+                peak = svc.memory_mb()[1]
+                for r in done:
+                    r.memory_mb = peak
+        assert region is not None
+        map_rgb, transform = map_for_baselines(sc.map_tif, float(region["gsd_m"]))
+        conf = {"altitude_m": sc.altitude_m}
+        for m in sc.methods:
+            if m.startswith("ours"):
+                continue
+            for fd in sc.flights:
+                for tel in sc.telemetry:
+                    bar.set_postfix_str(f"{flights[fd].name} {'tel' if tel else 'no-tel'} {m}")
+                    runs[(fd, tel, m)] = run_baseline(m, map_rgb, transform, flights[fd], tel, sc.mode, conf)
+                    bar.update()
+        bar.close()
+        for fd, tel, m in [(fd, tel, m) for fd in sc.flights for tel in sc.telemetry for m in sc.methods]:
+            if (fd, tel, m) in runs:
+                records.append(_record(sc, flights[fd], fd, tel, runs[(fd, tel, m)], region, ingest_s))
     return records
+
+
+def _record(sc: Scenario, flight: Flight, fd: Path, tel: bool, run: MethodRun, region: dict, ingest_s: float) -> dict:
+    err = errors_m(flight.truth_xy(), run.xy)
+    met = compute_metrics(err, run.ms)
+    return {
+        "scenario": sc.name, "flight": flight.name, "flight_dir": str(fd), "telemetry": tel,
+        "method": run.method, "mode": sc.mode, "metrics": met.to_dict(),
+        "memory_mb": round(run.memory_mb, 1), "model_mb": round(run.model_mb, 2),
+        "errors_m": [None if not math.isfinite(e) else round(float(e), 2) for e in err],
+        "xy": [[None, None] if not np.isfinite(p).all() else [round(float(p[0]), 2), round(float(p[1]), 2)]
+               for p in run.xy],
+        "region": {"id": region["id"], "gsd_m": region["gsd_m"], "cell_size_m": region["cell_size_m"],
+                   "cells": region["cells"], "ingest_s": round(ingest_s, 1)},
+        "notes": sc.notes, **({"states": run.extra["states"]} if "states" in run.extra else {}),
+    }

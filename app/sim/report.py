@@ -52,6 +52,37 @@ def row(rec: dict) -> list[str]:
             _f(rec["memory_mb"], 0), _f(rec["model_mb"], 2)]
 
 
+def summary(records: list[dict]) -> list[str]:
+    """The main table (RMSE m / share of frames with a fix, per flight and method) and the ablation table."""
+    methods = list(dict.fromkeys(r["method"] for r in records))
+    keys = list(dict.fromkeys((r["scenario"], r["flight"], r["telemetry"]) for r in records))
+    cell = {(r["scenario"], r["flight"], r["telemetry"], r["method"]): r for r in records}
+    out = ["## Summary: RMSE (m) and share of frames with a fix", "",
+           "| scenario | flight | telemetry | " + " | ".join(methods) + " |", "|---|---|---|" + "---|" * len(methods)]
+    for sc, fl, tel in keys:
+        vals = []
+        for m in methods:
+            r = cell.get((sc, fl, tel, m))
+            vals.append("" if r is None else f"{_f(r['metrics']['rmse_m'], 1)} ({_pct(r['metrics']['fix_rate'])})")
+        out.append(f"| {sc} | {fl} | {'yes' if tel else 'no'} | " + " | ".join(vals) + " |")
+    out.append("")
+    abl = [m for m in methods if m.startswith("ours -")]
+    if abl:
+        out += ["## Ablations (the paper's Tables 2-4: each switch of the matcher off), RMSE m / <=10 m", "",
+                "| scenario | flight | ours | " + " | ".join(abl) + " |", "|---|---|---|" + "---|" * len(abl)]
+        for sc, fl, tel in keys:
+            if (sc, fl, tel, abl[0]) not in cell:
+                continue
+            vals = []
+            for m in ["ours", *abl]:
+                r = cell.get((sc, fl, tel, m))
+                vals.append("" if r is None else f"{_f(r['metrics']['rmse_m'], 1)} / {_pct(r['metrics']['within_10m'])}")
+            out.append(f"| {sc} | {fl} | " + " | ".join(vals) + " |")
+        out += ["", "Paper (Route 3): full 7.76 m; without sparse matching up to 9.13 m; without the similarity "
+                "matrix or the sliding window 'significant increases' (Table 4).", ""]
+    return out
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").lower()
 
@@ -68,9 +99,11 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
              "Errors are horizontal distances to the ground truth over the frames with a fix; the <=X m shares "
              "are over ALL frames (a frame without a fix counts as a miss). `fixed`: frames with a fix. Times "
              "are per frame (ours: server-side latency from frame received to fix sent; baselines: decode + "
-             "step). Memory: ours = RSS of the eval process (server in-process, so an upper bound); baselines "
-             "= tracemalloc peak of the run. Model: ours = real-time ONNX encoder file; baselines = what they "
+             "step). Memory: ours = peak RSS (VmHWM) of the server process (its own process; "
+             "region loaded, flights streamed; ingestion ran in another server); baselines = tracemalloc peak of "
+             "the run (Python/numpy allocations; OpenCV-internal and torch buffers are not seen). Model: ours = real-time ONNX encoder file; baselines = what they "
              "keep (map descriptors / templates).", ""]
+    lines += summary(records)
     by_sc = {sc.name: sc for sc in scenarios}
     for sc_name in dict.fromkeys(r["scenario"] for r in records):
         sc = by_sc[sc_name]
@@ -81,7 +114,7 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
                   f"ingested in {reg['ingest_s']:g} s.", ""]
         for fd in dict.fromkeys(r["flight_dir"] for r in recs):
             flight = read_flight(Path(fd))
-            lines += [f"### {flight.name}: {describe_scaling(flight)}", ""]
+            lines += [f"### {flight.name}", "", describe_scaling(flight) + ".", ""]
             if flight.name in PAPER_TABLE1:
                 p = PAPER_TABLE1[flight.name]
                 lines += [f"Paper Table 1, Mamba-VNPS on {flight.name}: RMSE {p[0]} m, max {p[1]} m, std {p[2]} m.", ""]

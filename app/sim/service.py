@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
+import os
 import socket
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,28 +38,55 @@ class StreamResult:
 
 
 class Service:
-    """Starts `create_app(settings)` in a thread (like app/demo.py) and talks to it over HTTP/WebSocket."""
+    """The service in a subprocess (`python -m app.sim.server`), talked to over HTTP/WebSocket.
 
-    def __init__(self, data_dir: Path, model_dir: Path) -> None:
-        from app.demo import ServerThread
+    `switches` turns StreamConfig ablation switches off; the database in `data_dir` persists across servers,
+    so a region ingested once is reused by the next server (ablations restart the server, not ingestion).
+    """
 
+    def __init__(self, data_dir: Path, model_dir: Path, switches: dict[str, bool] | None = None,
+                 ort_threads: int = 1) -> None:
         self.settings = Settings(data_dir=data_dir, model_dir=model_dir, auth=False, host="127.0.0.1",
-                                 port=free_port(), run_worker=True, ort_threads=1, session_idle_s=600)
-        self.thread = ServerThread(self.settings)
+                                 port=free_port(), run_worker=True, ort_threads=ort_threads, session_idle_s=600)
+        self.switches = switches or {}
         self.base = f"http://127.0.0.1:{self.settings.port}"
+        self.proc: subprocess.Popen | None = None
 
     def __enter__(self) -> Service:
-        self.thread.start()
+        env = {**os.environ, "VNPS_DATA_DIR": str(self.settings.data_dir), "VNPS_MODEL_DIR": str(self.settings.model_dir),
+               "VNPS_AUTH": "false", "VNPS_HOST": "127.0.0.1", "VNPS_PORT": str(self.settings.port),
+               "VNPS_ORT_THREADS": str(self.settings.ort_threads), "VNPS_SESSION_IDLE_S": "600",
+               "VNPS_EVAL_STREAM": json.dumps(self.switches)}
+        self.proc = subprocess.Popen([sys.executable, "-m", "app.sim.server"], env=env)
         self.client = httpx.Client(base_url=self.base, timeout=600)
-        return self
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                self.client.get("/v1/regions").raise_for_status()
+                return self
+            except httpx.TransportError:
+                if self.proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError("the evaluation server did not start") from None
+                time.sleep(0.2)
 
     def __exit__(self, *exc: object) -> None:
         self.client.close()
-        self.thread.stop()
+        if self.proc is not None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
 
-    @property
-    def engine(self) -> Any:
-        return self.thread.server.config.app.state.services.engine  # type: ignore[union-attr]
+    def memory_mb(self) -> tuple[float, float]:
+        """(current RSS, peak RSS) of the server process in MiB."""
+        vals = {"VmRSS": math.nan, "VmHWM": math.nan}
+        if self.proc is not None:
+            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+                key = line.split(":")[0]
+                if key in vals:
+                    vals[key] = int(line.split()[1]) / 1024
+        return vals["VmRSS"], vals["VmHWM"]
 
     def ingest(self, tif: Path, name: str, altitude_m: tuple[float, float], timeout_s: float = 3600) -> dict:
         """Upload a GeoTIFF through POST /v1/regions and wait for its ingestion job (reused when present)."""

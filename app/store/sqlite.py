@@ -186,8 +186,8 @@ class SqliteRegionStore:
 
     def load_pca(self, region_id: str) -> Pca:
         """The PCA of the published generation."""
-        region = self._published(region_id)
-        with self.db.read() as c:
+        with self.db.tx(immediate=False) as c:  # one snapshot: a publish cannot slip in between
+            region = self._published(region_id)
             row = c.execute(
                 "SELECT input_dim, output_dim, mean, components, explained FROM region_pca"
                 " WHERE region_id = ? AND generation = ?",
@@ -208,16 +208,17 @@ class SqliteRegionStore:
         cols: tuple[int, int] | None = None,
     ) -> list[Neighbour]:
         """The k nearest cells (cosine) of the published generation, optionally inside a row/col box."""
-        region = self._published(region_id)
-        sql = "SELECT cell_id, distance FROM cell_vectors WHERE embedding MATCH ? AND k = ? AND part = ?"
-        args: list[Any] = [np.asarray(query, dtype=np.float32).tobytes(), int(k), _part(region_id, region.generation)]
-        if rows is not None:
-            sql += " AND cell_row >= ? AND cell_row <= ?"
-            args += list(rows)
-        if cols is not None:
-            sql += " AND cell_col >= ? AND cell_col <= ?"
-            args += list(cols)
-        with self.db.read() as c:
+        with self.db.tx(immediate=False) as c:  # one snapshot: a publish cannot slip in between
+            region = self._published(region_id)
+            sql = "SELECT cell_id, distance FROM cell_vectors WHERE embedding MATCH ? AND k = ? AND part = ?"
+            args: list[Any] = [np.asarray(query, dtype=np.float32).tobytes(), int(k),
+                               _part(region_id, region.generation)]
+            if rows is not None:
+                sql += " AND cell_row >= ? AND cell_row <= ?"
+                args += list(rows)
+            if cols is not None:
+                sql += " AND cell_col >= ? AND cell_col <= ?"
+                args += list(cols)
             hits = c.execute(sql, args).fetchall()
             if not hits:
                 return []
@@ -231,8 +232,8 @@ class SqliteRegionStore:
 
     def cells(self, region_id: str) -> list[Cell]:
         """Every cell of the published generation, in row-major order."""
-        region = self._published(region_id)
-        with self.db.read() as c:
+        with self.db.tx(immediate=False) as c:  # one snapshot: a publish cannot slip in between
+            region = self._published(region_id)
             rows = c.execute(
                 f"SELECT {CELL_COLUMNS} FROM cells WHERE region_id = ? AND generation = ? ORDER BY cell_row, cell_col",
                 (region_id, region.generation),

@@ -7,9 +7,10 @@ import { badge, el, facts, fixed } from "./ui.js";
 const COLOURS = { initializing: "#f2b21c", tracking: "#22c55e", lost: "#ef4444", closed: "#8b96a3" };
 
 function arrowIcon(heading, colour) {
-  const svg = `<svg viewBox="-14 -14 28 28"><path d="M0,-13 L7,8 L0,4 L-7,8 Z" fill="${colour}"
+  // a chevron just ahead of the position dot, so the dot stays visible
+  const svg = `<svg viewBox="-20 -20 40 40"><path d="M0,-19 L7,-8 L0,-11 L-7,-8 Z" fill="${colour}"
     transform="rotate(${heading.toFixed(1)})"/></svg>`;
-  return L.divIcon({ className: "heading-arrow", html: svg, iconSize: [28, 28], iconAnchor: [14, 14] });
+  return L.divIcon({ className: "heading-arrow", html: svg, iconSize: [40, 40], iconAnchor: [20, 20] });
 }
 
 export class Sessions {
@@ -88,7 +89,10 @@ export class Sessions {
       };
     }
     const { layers } = entry;
-    layers.line.setLatLngs(entry.points);
+    if (layers.line.getLatLngs().length !== entry.points.length) {
+      if (layers.line.getLatLngs().length === entry.points.length - 1) layers.line.addLatLng(entry.points.at(-1));
+      else layers.line.setLatLngs(entry.points);
+    }
     layers.line.setStyle({ color: colour, dashArray: entry.live ? null : "6 6" });
     layers.line.getElement()?.setAttribute("data-session-id", entry.id);
     layers.line.getElement()?.setAttribute("data-state", entry.state);
@@ -104,7 +108,9 @@ export class Sessions {
     layers.circle.setLatLng(at).setRadius(radius).setStyle({ color: colour });
     layers.dot.setLatLng(at).setStyle({ fillColor: colour });
     layers.dot.getElement()?.setAttribute("data-session-id", entry.id);
-    layers.dot.bindTooltip(`session ${entry.id}: ${entry.state}`);
+    const label = `session ${entry.id}: ${entry.state}`;
+    if (layers.dot.getTooltip()) layers.dot.setTooltipContent(label);
+    else layers.dot.bindTooltip(label);
     if (typeof last.heading_deg === "number") {
       if (!layers.arrow) layers.arrow = L.marker(at, { interactive: false, keyboard: false }).addTo(this.map);
       layers.arrow.setLatLng(at).setIcon(arrowIcon(last.heading_deg, colour));

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 from pydantic import ValidationError
+from support import VNPS, api_client, make_settings
 
 from app.config import Settings
 from app.store import open_stores
-from support import VNPS, api_client, make_settings
 
 
 @pytest.fixture

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-
 import cv2
 import numpy as np
 import pytest
+from support import NAIP_2020, api_client
 
 from app.config import Settings
 from app.geo.camera import footprint_m
@@ -13,7 +13,6 @@ from app.sim.flight import load_rgb
 from app.sim.render import render_view
 from app.store import open_stores
 from app.store.models import Region
-from support import NAIP_2020, api_client
 
 
 def frame_jpeg(x: float, y: float, heading_deg: float, altitude_m: float, size: int = 256) -> bytes:

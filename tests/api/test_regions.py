@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 from rasterio.warp import transform_bounds
-
-from app.config import Settings
 from rasters import all_nodata, good_tiff, no_crs, no_geotransform, text_file, truncated, zero_bytes
 from support import api_client, wait_job
+
+from app.config import Settings
 
 
 def upload(client, path: Path, **fields: object):  # noqa: ANN001, ANN201 - thin test helper
@@ -46,12 +46,35 @@ def test_upload_ingest_list_get_delete(tmp_path: Path, settings: Settings) -> No
         assert [j["id"] for j in client.get(f"/v1/regions/{region['id']}/jobs").json()] == [job["id"]]
         raster_dir = settings.rasters_dir / region["id"]
         assert list(raster_dir.glob("*.tif")) == [raster_dir / "g1.tif"]
+        assert uploads_left(settings) == []  # the working raster replaces the upload
         assert client.delete(f"/v1/regions/{region['id']}").status_code == 204
         missing = client.get(f"/v1/regions/{region['id']}")
         assert missing.status_code == 404 and missing.json()["code"] == "not_found"
         assert not raster_dir.exists()
         assert client.get(f"/v1/jobs/{job['id']}").status_code == 404
         assert client.delete(f"/v1/regions/{region['id']}").status_code == 404
+
+
+def test_reingest_through_the_api_switches_to_the_new_map(tmp_path: Path, settings: Settings) -> None:
+    settings = settings.model_copy(update={"run_worker": True})
+    with api_client(settings) as client:
+        first = upload(client, good_tiff(tmp_path / "map.tif"), cell_size_m=64, stride_m=32).json()
+        region_id = first["region"]["id"]
+        assert wait_job(client, first["job"]["id"])["state"] == "succeeded"
+        with (tmp_path / "map.tif").open("rb") as fh:
+            r = client.post(f"/v1/regions/{region_id}/ingest", files={"file": ("map.tif", fh, "image/tiff")},
+                            data={"stride_m": 16})
+        assert r.status_code == 202, r.text
+        assert r.json()["region"]["id"] == region_id and r.json()["region"]["state"] == "ready"
+        assert r.json()["region"]["cells"] == 49  # the published generation serves until the switch
+        assert wait_job(client, r.json()["job"]["id"])["state"] == "succeeded"
+        after = client.get(f"/v1/regions/{region_id}").json()
+        assert after["state"] == "ready" and after["cells"] == 13 * 13 and after["stride_m"] == 16.0
+        assert after["cell_size_m"] == 64.0  # kept from the first ingestion's parameters
+        raster_dir = settings.rasters_dir / region_id
+        assert [p.name for p in raster_dir.glob("*.tif")] == ["g2.tif"]
+        assert client.post("/v1/regions/nope/ingest", data={"source": "x"}).status_code == 404
+    assert uploads_left(settings) == []
 
 
 BAD_UPLOADS = {

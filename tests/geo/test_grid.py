@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from affine import Affine
 from rasterio.crs import CRS
+from support import ingest, naip_rgb, write_geotiff
 
 from app.config import Settings
 from app.geo.grid import Grid, from_wgs84, to_wgs84, utm_crs
 from app.geo.raster import read_working_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores
-from support import ingest, naip_rgb, write_geotiff
 
 SRC = Affine(1.3e-5, 0, -99.16, 0, -9e-6, 47.03)  # EPSG:4326, about 1 m/px: ingestion warps it to UTM
 MARKER = (170, 90)  # source pixel (col, row) of the top-left of a 3 x 3 white marker

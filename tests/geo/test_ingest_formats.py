@@ -11,13 +11,13 @@ import pytest
 import rasterio
 from affine import Affine
 from rasterio.warp import transform_bounds
+from support import ingest, write_geotiff
 
 from app.config import Settings
 from app.geo.grid import Grid, from_wgs84
 from app.geo.raster import read_working_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores
-from support import ingest, naip_rgb, write_geotiff
 from workers.ingest import plan_cells
 
 LON0, LAT0 = -99.16, 47.03  # top-left corner, inside the NAIP area (UTM zone 14)

@@ -26,12 +26,14 @@ def crop(map_2012: Raster) -> np.ndarray:
 
 
 def _encode(ext: str, image: np.ndarray) -> bytes:
+    """The image (OpenCV channel order) as file bytes of the format `ext`."""
     ok, buf = cv2.imencode(ext, image)
     assert ok
     return buf.tobytes()
 
 
 def _bgr(rgb: np.ndarray) -> np.ndarray:
+    """RGB -> BGR, the order cv2.imencode expects."""
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
 
 

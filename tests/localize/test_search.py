@@ -22,6 +22,7 @@ WITHIN_M = 25.0
 
 
 def _cell_crop(ctx: RegionContext, row: int, col: int) -> np.ndarray:
+    """The working-raster pixels of one grid cell (what ingestion encoded for it)."""
     x0, y0 = ctx.grid.cell_origin_px(row, col)
     n = ctx.grid.cell_px
     return ctx.rgb[y0 : y0 + n, x0 : x0 + n]

@@ -144,3 +144,30 @@ def test_delete_region_removes_cells_vectors_pca_and_jobs(stores: Stores) -> Non
     assert len(stores.regions.cells(kept)) == 4 and len(stores.jobs.list_jobs(kept)) == 1
     with pytest.raises(NotFound):
         stores.regions.delete_region(gone)
+
+
+def test_a_read_racing_the_switch_still_sees_one_whole_generation(stores: Stores, settings: Settings,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """A reader that looked up the published generation just before a publish still gets its cells."""
+    region = stores.regions.create_region("a", {}).id
+    add_generation(stores, region, 1, 10, 10, seed=5)
+    stores.regions.write_cells(region, 2, grid_cells(12, 10, 2), unit_vectors(120, 7))
+    stores.regions.save_pca(region, 2, pca())
+    reader = open_stores(settings)
+    lookup = reader.regions.get_region
+    switched: list[int] = []
+
+    def lookup_then_publish(region_id: str):  # noqa: ANN202 - same signature as get_region
+        found = lookup(region_id)
+        if not switched:  # the writer (another connection) switches right after the reader's lookup
+            switched.append(stores.regions.publish_generation(region, 2, "/r/g2.tif").generation)
+        return found
+
+    monkeypatch.setattr(reader.regions, "get_region", lookup_then_publish)
+    cells = reader.regions.cells(region)
+    assert switched == [2]
+    assert len(cells) == 100 and {int(c.x // GEN_OFFSET) for c in cells} == {1}
+    switched.clear()
+    hits = reader.regions.search(region, unit_vectors(1, 6)[0], k=3)
+    assert len(hits) == 3 and all(h.cell.x >= 2 * GEN_OFFSET for h in hits)  # the new one, after the switch
+    reader.close()

@@ -14,10 +14,10 @@ import websockets
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 from support import make_settings
-from viewer.flight import Flight, flight_frames
 
 from app.api.app import create_app
 from app.store import open_stores
+from viewer.flight import Flight, flight_frames
 
 
 async def collect(url: str, until: Any, timeout: float = 60.0) -> list[dict[str, Any]]:

@@ -16,7 +16,8 @@ from support import enqueue_ingest, make_settings, run_jobs
 
 from app.api.app import create_app
 from app.config import Settings
-from app.geo.tiles import lonlat_to_pixel, tile_bounds_wgs84, tile_overlaps, zoom_range
+from app.geo.raster import build_working_raster
+from app.geo.tiles import TileRenderer, lonlat_to_pixel, tile_bounds_wgs84, tile_overlaps, zoom_range
 from app.runtime.encoder import Encoders
 from app.store import open_stores
 from app.store.models import Bounds
@@ -156,3 +157,18 @@ def test_not_ready_is_409_and_a_new_generation_changes_the_etag(
         second = api.get(url, headers={"If-None-Match": first.headers["etag"]})
         assert second.status_code == 200 and second.headers["etag"] != first.headers["etag"]
         assert math.isfinite(decode(second.content)[..., 3].mean())
+
+
+def test_renderer_caches_by_key_within_a_byte_budget(tmp_path: Path, small_geotiff: Path) -> None:
+    cog = build_working_raster(small_geotiff, tmp_path / "w.tif", 1.0, 10**8)
+    b = cog.bounds_wgs84
+    x, y, _, _ = tile_at((b.west + b.east) / 2, (b.south + b.north) / 2, 18)
+    one = len(TileRenderer().png("probe", cog.path, 18, x, y))
+    renderer = TileRenderer(max_bytes=int(one * 2.5))
+    first = renderer.png(("r", 1, 18, x, y), cog.path, 18, x, y)
+    assert renderer.png(("r", 1, 18, x, y), cog.path, 18, x, y) is first and renderer.hits == 1
+    for generation in (2, 3, 4):  # a new generation is a new key: rendered again
+        renderer.png(("r", generation, 18, x, y), cog.path, 18, x, y)
+    assert len(renderer) == 2 and renderer.bytes <= renderer.max_bytes
+    renderer.png(("r", 1, 18, x, y), cog.path, 18, x, y)  # evicted: rendered again
+    assert renderer.misses == 5

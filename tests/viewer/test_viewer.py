@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import shutil
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
 from affine import Affine
-from support import REPO, naip_rgb, write_geotiff
+from support import REPO, ServerThread, make_settings, naip_rgb, write_geotiff
 
+from app.store import open_stores
 from viewer.flight import Flight, flight_frames
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -129,3 +131,47 @@ def test_viewer_end_to_end(browser, base_url: str, live_server, sample_region: d
     finally:
         page.close()
     assert not errors, errors
+
+
+def test_viewer_sends_the_api_key_when_auth_is_on(browser, tmp_path: Path, model_dir: Path, small_geotiff: Path) -> None:
+    settings = make_settings(tmp_path / "data", model_dir, auth=True, run_worker=True, worker_poll_s=0.2)
+    stores = open_stores(settings)
+    _, key = stores.keys.create_key("viewer", "operator")
+    stores.close()
+    with ServerThread(settings) as server:
+        base = f"http://127.0.0.1:{server.port}"
+        with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=60) as api:
+            region = ensure_small_region(api, small_geotiff)
+        page = browser.new_page()
+        errors: list[str] = []
+        try:
+            page.goto(base + "/")
+            page.wait_for_selector("#feed-status[data-state=refused]")
+            page.wait_for_selector("#notice:has-text('API key')")
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.fill("#api-key", key)
+            with page.expect_navigation():
+                page.press("#api-key", "Enter")
+            page.wait_for_selector("#feed-status[data-state=live]")
+            page.wait_for_selector(f".region[data-region-id='{region['id']}'][data-state=ready]")
+            page.wait_for_selector(".region-tiles img.leaflet-tile-loaded")
+            src = page.get_attribute(".region-tiles img.leaflet-tile-loaded", "src")
+            assert src and f"token={key}" in src
+            assert page.evaluate("localStorage.getItem('vnps.apiKey')") == key
+            assert page.locator(".job[data-state=succeeded]").count() == 1  # jobs: an operator key
+        finally:
+            page.close()
+    assert not errors, errors
+
+
+def ensure_small_region(api: httpx.Client, geotiff: Path) -> dict:
+    with geotiff.open("rb") as fh:
+        created = api.post("/v1/regions", files={"file": ("small.tif", fh, "image/tiff")},
+                           data={"name": "small"}).raise_for_status().json()
+    deadline = time.monotonic() + 120
+    while (job := api.get(f"/v1/jobs/{created['job']['id']}").json())["state"] not in ("succeeded", "failed"):
+        assert time.monotonic() < deadline, job
+        time.sleep(0.2)
+    assert job["state"] == "succeeded", job["error"]
+    return api.get(f"/v1/regions/{created['region']['id']}").json()

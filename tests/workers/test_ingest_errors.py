@@ -5,12 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from rasters import BAD_RASTERS
+from support import enqueue_ingest, run_jobs
 
 from app.config import Settings
 from app.runtime.encoder import Encoders
 from app.store import Stores
-from rasters import BAD_RASTERS
-from support import enqueue_ingest, run_jobs
+
 
 @pytest.mark.parametrize("case", list(BAD_RASTERS))
 def test_bad_raster_fails_the_job_cleanly(case: str, tmp_path: Path, settings: Settings, stores: Stores,

@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import NAIP_2012, VNPS, build_tiny_encoders, enqueue_ingest, ingest, make_settings
 
 from app.config import Settings
 from app.geo.grid import Grid
 from app.geo.raster import read_working_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores, open_stores
-from support import NAIP_2012, VNPS, build_tiny_encoders, enqueue_ingest, ingest, make_settings
 from workers.ingest import plan_cells
 from workers.runner import Worker
 
@@ -103,20 +103,21 @@ def test_reingest_replaces_a_ready_region_atomically(small_geotiff: Path, settin
     job2 = stores.jobs.enqueue("ingest", region.id, {"source": str(small_geotiff), "generation": 2,
                                                      "cell_size_m": 64, "stride_m": 16})
     reader = open_stores(settings)  # a separate connection, as the API process would have
-    during: list[tuple[float, str, int, int, int]] = []
+    during: list[tuple[float, str, int, bool, bool, bool]] = []
     probe = np.random.default_rng(0).normal(size=128).astype(np.float32)
 
-    def check(_: object, fraction: float, message: str) -> None:
+    def look(_: object, fraction: float, message: str) -> None:
         r = reader.regions.get_region(region.id)
-        cells = reader.regions.cells(region.id)
-        hits = reader.regions.search(region.id, probe, k=3)
-        assert {c.id for c in cells} == old_ids and {h.cell.id for h in hits} <= old_ids
-        during.append((fraction, r.state, r.generation, len(cells), int(old_raster.exists())))
+        cells = {c.id for c in reader.regions.cells(region.id)}
+        hits = {h.cell.id for h in reader.regions.search(region.id, probe, k=3)}
+        during.append((fraction, r.state, r.generation, cells == old_ids, hits <= old_ids, old_raster.exists()))
 
-    worker = Worker(settings, stores, encoders, on_progress=check)
+    worker = Worker(settings, stores, encoders, on_progress=look)
     assert worker.run_once().state == "succeeded"  # type: ignore[union-attr]
-    encoding = [d for d in during if 0.1 < d[0] < 1.0]
-    assert encoding and all(d[1:] == ("ready", 1, 49, 1) for d in encoding), during
+    before_switch = [d for d in during if d[0] < 1.0]  # encoding and writing the new vectors
+    assert len(before_switch) >= 5 and max(d[0] for d in before_switch) > 0.9
+    assert all(d[1:] == ("ready", 1, True, True, True) for d in before_switch), during
+    assert during[-1][:3] == (1.0, "ready", 2) and not during[-1][3]
     after = reader.regions.get_region(region.id)
     assert after.generation == 2 and after.cells == 13 * 13 and after.state == "ready"
     assert after.stride_m == 16.0 and stores.jobs.get_job(job2.id).attempts == 1

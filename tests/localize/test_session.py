@@ -1,0 +1,176 @@
+"""Streaming sessions over the ingested 2012 map with a simulated 2020 flight; frame-to-frame odometry."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from app.localize.engine import Engine
+from app.localize.frame import Telemetry, decode_image, north_up
+from app.localize.odometry import relative_shift
+from app.localize.session import StreamFix, StreamSession
+from app.sim.flight import Camera, render_flight
+from app.sim.render import render_view
+from app.sim.route import Pose, RouteSpec, make_route
+
+from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster, noise_image
+
+SEED = 3  # the demo's flight
+FRAMES = 28
+NOISE = range(12, 20)  # frames replaced by pure noise in the relocalization test
+
+
+@dataclass(frozen=True)
+class Shot:
+    """One streamed frame: the true pose, the decoded image and the telemetry sent with it."""
+
+    pose: Pose
+    rgb: np.ndarray
+    telemetry: Telemetry
+
+
+@pytest.fixture(scope="module")
+def flight(map_2020: Raster) -> list[Shot]:
+    """28 frames of the demo route (30 m/s, 2 fps, 380-480 m, 256 px, HFOV 60) rendered from 2020."""
+    t = map_2020.transform
+    w, h = map_2020.rgb.shape[1] * t.a, map_2020.rgb.shape[0] * -t.e
+    spec = RouteSpec((t.c + 400, t.c + w - 400), (t.f - h + 400, t.f - 400), length_m=FRAMES * 15.0,
+                     speed_mps=30.0, fps=2.0, altitude_m=FRAME_ALTITUDES, seed=SEED)
+    poses = make_route(spec)[:FRAMES]
+    camera = Camera(width_px=256, hfov_deg=HFOV_DEG)
+    return [Shot(f.pose, decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, HFOV_DEG))
+            for f in render_flight(map_2020.rgb, map_2020.transform, poses, camera, seed=SEED)]
+
+
+def _error(result: StreamFix, pose: Pose) -> float:
+    """Distance (m) of the reported position from the true one; inf when none was reported."""
+    fix = result.fix
+    return math.hypot(fix.x - pose.x, fix.y - pose.y) if fix.x is not None and fix.y is not None else math.inf
+
+
+def _open(engine: Engine, region_id: str) -> tuple[str, StreamSession]:
+    """A fresh streaming session over the region."""
+    session_id, session = engine.open_session(region_id)
+    assert session.state == "initializing"
+    return session_id, session
+
+
+@dataclass(frozen=True)
+class Tracked:
+    """The first 12 frames of the flight streamed through one session."""
+
+    results: list[StreamFix]
+    odometry: np.ndarray
+    moved: np.ndarray  # the route's true displacement over those frames, metres east / north
+
+
+@pytest.fixture(scope="module")
+def tracked(engine: Engine, region_id: str, flight: list[Shot]) -> Tracked:
+    """Stream frames 0-11 with telemetry through a fresh session."""
+    session_id, session = _open(engine, region_id)
+    try:
+        results = [session.process(s.rgb, s.telemetry, s.pose.t) for s in flight[: NOISE.start]]
+    finally:
+        engine.close_session(session_id)
+    first, last = flight[0].pose, flight[NOISE.start - 1].pose
+    return Tracked(results, session.odometry.copy(), np.array([last.x - first.x, last.y - first.y]))
+
+
+def test_a_stream_locks_within_three_frames_and_tracks(tracked: Tracked, flight: list[Shot]) -> None:
+    results = tracked.results
+    states = [r.state for r in results]
+    locked = states.index("tracking")
+    errors = [_error(r, s.pose) for r, s in zip(results, flight, strict=False) if r.state == "tracking"]
+    rmse = math.sqrt(float(np.mean(np.square(errors))))
+    accepted = sum(r.accepted for r in results)
+    print(f"locked at frame {locked}; tracking RMSE {rmse:.1f} m, max {max(errors):.1f} m over {len(errors)} "
+          f"frames; {accepted}/{len(results)} frames accepted")
+    assert locked <= 2
+    assert states[locked:] == ["tracking"] * (len(states) - locked)  # it never drops the track
+    assert rmse < 25.0
+    assert all(r.fix.lat is not None and r.fix.uncertainty_m for r in results[locked:])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "StreamSession._odometry_step skips every step whose normalised frames differ in size "
+    "(relative_shift returns None on a shape mismatch), and north_up's side changes with each "
+    "frame's heading and altitude: on the demo flight 10 of 11 steps are skipped"))
+def test_session_odometry_follows_the_route(tracked: Tracked) -> None:
+    drift = float(np.hypot(*(tracked.odometry - tracked.moved)))
+    print(f"odometry {tracked.odometry.round(1)} m vs truth {tracked.moved.round(1)} m: drift {drift:.1f} m")
+    assert drift < 0.2 * float(np.hypot(*tracked.moved))
+
+
+def test_a_lost_track_relocalizes(engine: Engine, region_id: str, flight: list[Shot]) -> None:
+    session_id, session = _open(engine, region_id)
+    rng = np.random.default_rng(9)
+    try:
+        results = []
+        for i, s in enumerate(flight):
+            rgb = noise_image(rng) if i in NOISE else s.rgb
+            results.append(session.process(rgb, s.telemetry, s.pose.t))
+    finally:
+        engine.close_session(session_id)
+    states = [r.state for r in results]
+    print("states:", " ".join(f"{i}:{st[0]}" for i, st in enumerate(states)))
+    assert states[NOISE.start - 1] == "tracking"
+    assert states[NOISE.stop - 1] == "lost"  # eight frames of noise lose the track
+    assert not any(r.accepted for r in results[NOISE.start : NOISE.stop])
+    back = next(i for i in range(NOISE.stop, FRAMES) if states[i] == "tracking")
+    after = [_error(r, s.pose) for r, s in zip(results[back:], flight[back:], strict=True)]
+    print(f"relocalized {back - NOISE.stop + 1} frames after the noise; errors then {np.round(after, 1).tolist()} m")
+    assert back - NOISE.stop < 4
+    assert states[back:] == ["tracking"] * (FRAMES - back)
+    assert max(after) < 25.0
+
+
+ODD_DFT = pytest.mark.xfail(strict=True, reason=(
+    "cv2.phaseCorrelate pads to getOptimalDFTSize, and when that size is odd (sides 73-75, 81, 121-125...) "
+    "its shift is biased by about +0.5 px on both axes: relative_shift reports (-0.5, -0.5) px too little"))
+
+
+@pytest.mark.parametrize(("heading", "shift"), [
+    (0.0, (5.0, 0.0)), (0.0, (0.0, -5.0)), (90.0, (-4.0, 3.0)),
+    pytest.param(37.0, (3.0, 4.0), marks=ODD_DFT),  # its north-up square is 73 px
+])
+def test_relative_shift_recovers_a_known_camera_motion(map_2020: Raster, heading: float,
+                                                       shift: tuple[float, float]) -> None:
+    """Two renders 5 map px apart, normalised north-up at the working GSD, as the session compares them."""
+    centre = (467.0, 361.0)
+    ratio = 0.4
+    frames = [render_view(map_2020.rgb, (centre[0] + dx, centre[1] + dy), heading, ratio, 256)
+              for dx, dy in ((0.0, 0.0), shift)]
+    a, b = (north_up(f, heading, ratio) for f in frames)
+    result = relative_shift(a, b)
+    assert result is not None
+    dx, dy, response = result
+    err = math.hypot(dx - shift[0], dy - shift[1])
+    print(f"camera moved {shift} px at heading {heading:g}: measured ({dx:.2f}, {dy:.2f}), "
+          f"error {err:.2f} px, response {response:.2f}")
+    assert err < 0.5
+    assert response > 0.05  # the session's threshold for trusting a step
+
+
+@pytest.mark.parametrize("side", [64, 72, 80, 99, 100, 128, pytest.param(73, marks=ODD_DFT),
+                                  pytest.param(75, marks=ODD_DFT), pytest.param(81, marks=ODD_DFT),
+                                  pytest.param(125, marks=ODD_DFT)])
+def test_relative_shift_is_unbiased_for_every_frame_side(map_2020: Raster, side: int) -> None:
+    x0, y0 = 400, 300
+    a = map_2020.rgb[y0 : y0 + side, x0 : x0 + side]
+    b = map_2020.rgb[y0 - 3 : y0 - 3 + side, x0 + 4 : x0 + 4 + side]  # camera 4 px east, 3 px north
+    result = relative_shift(a, b)
+    assert result is not None
+    assert math.hypot(result[0] - 4.0, result[1] + 3.0) < 0.3
+
+
+def test_relative_shift_of_large_frames_and_mismatched_sizes(map_2020: Raster) -> None:
+    a = render_view(map_2020.rgb, (467.0, 361.0), 0.0, 1.0, 256)  # above ODOMETRY_PX: measured downscaled
+    b = render_view(map_2020.rgb, (472.0, 361.0), 0.0, 1.0, 256)
+    result = relative_shift(a, b)
+    assert result is not None
+    print(f"256 px frames, 5 px east: measured ({result[0]:.2f}, {result[1]:.2f})")
+    assert math.hypot(result[0] - 5.0, result[1]) < 1.0
+    assert relative_shift(a, b[:200, :200]) is None
