@@ -126,6 +126,7 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
         _, secret = stores.keys.create_key("demo", "operator")
         stores.close()
         headers = {"Authorization": f"Bearer {secret}"}
+        print(f"auth is on: the demo created an operator key for the viewer's key field:\n  {secret}")
     print(f"VNPS demo: server on {base}")
     with httpx.Client(base_url=base, headers=headers, timeout=60) as client:
         region = ensure_sample_region(client)

@@ -151,6 +151,7 @@ class ServerThread:
 
     @property
     def ws_url(self) -> str:
+        """Base WebSocket URL of the server."""
         return f"ws://127.0.0.1:{self.port}"
 
     def __enter__(self) -> ServerThread:

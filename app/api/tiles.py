@@ -15,7 +15,7 @@ from fastapi import APIRouter, Request, Response
 from app.api.deps import Services, ServicesDep, StationDep
 from app.errors import NotFound, NotReady
 from app.geo.tiles import TileRenderer, tile_overlaps, valid_tile, zoom_range
-from app.store.models import Region
+from app.store.models import Bounds, Region
 
 router = APIRouter(prefix="/v1/regions", tags=["tiles"], dependencies=[StationDep])
 
@@ -36,11 +36,12 @@ def renderer(request: Request) -> TileRenderer:
     return state.tile_renderer
 
 
-def _published(services: Services, region_id: str) -> Region:
+def _published(services: Services, region_id: str) -> tuple[Region, Bounds, float, str]:
+    """The region with its footprint, GSD and working raster; NotReady until a generation is published."""
     region = services.stores.regions.get_region(region_id)
     if region.state != "ready" or region.raster_path is None or region.bounds is None or region.gsd_m is None:
         raise NotReady(f"region {region_id!r} is {region.state}; it has no imagery to show yet")
-    return region
+    return region, region.bounds, region.gsd_m, region.raster_path
 
 
 def etag_of(region: Region) -> str:
@@ -58,28 +59,25 @@ def _matches(if_none_match: str | None, etag: str) -> bool:
 @router.get("/{region_id}/tiles/{z}/{x}/{y}.png", response_class=Response, responses=PNG_RESPONSES)
 def get_tile(region_id: str, z: int, x: int, y: int, request: Request, services: ServicesDep) -> Response:
     """A Web Mercator XYZ tile of the region's imagery (`?token=` may carry the API key)."""
-    region = _published(services, region_id)
-    assert region.bounds is not None and region.gsd_m is not None  # checked by _published
-    low, high = zoom_range(region.gsd_m, region.bounds)
+    region, bounds, gsd_m, raster = _published(services, region_id)
+    low, high = zoom_range(gsd_m, bounds)
     if not low <= z <= high:
         raise NotFound(f"zoom {z} is outside the region's range {low}..{high}")
-    if not valid_tile(z, x, y) or not tile_overlaps(region.bounds, z, x, y):
+    if not valid_tile(z, x, y) or not tile_overlaps(bounds, z, x, y):
         raise NotFound(f"tile {z}/{x}/{y} is outside region {region_id!r}")
     etag = etag_of(region)
     headers = {"ETag": etag, "Cache-Control": CACHE_CONTROL}
     if _matches(request.headers.get("if-none-match"), etag):
         return Response(status_code=304, headers=headers)
-    png = renderer(request).png((region.id, region.generation, z, x, y), region.raster_path, z, x, y)
+    png = renderer(request).png((region.id, region.generation, z, x, y), raster, z, x, y)
     return Response(png, media_type="image/png", headers=headers)
 
 
 @router.get("/{region_id}/tilejson.json")
 def get_tilejson(region_id: str, request: Request, services: ServicesDep) -> dict[str, Any]:
     """TileJSON 3.0 of the region's tiles: URL template (root-relative), zoom range, bounds, generation."""
-    region = _published(services, region_id)
-    assert region.bounds is not None and region.gsd_m is not None
-    low, high = zoom_range(region.gsd_m, region.bounds)
-    b = region.bounds
+    region, b, gsd_m, _ = _published(services, region_id)
+    low, high = zoom_range(gsd_m, b)
     # a root-relative URL: right behind any proxy that serves the viewer and the API from one origin
     path = request.scope.get("root_path", "") + request.app.url_path_for(
         "get_tile", region_id=region.id, z="0", x="0", y="0")

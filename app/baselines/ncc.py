@@ -29,7 +29,8 @@ class NCCTracker:
         """NCC starts global: it ignores the known start position (only keeps the heading)."""
         self.heading = heading_deg
 
-    def _match(self, rgb: np.ndarray, heading: float, scale: float, box: tuple[int, int, int, int]) -> tuple[float, float, float]:
+    def _match(self, rgb: np.ndarray, heading: float, scale: float,
+               box: tuple[int, int, int, int]) -> tuple[float, float, float]:
         tpl = gray(north_up_square(rgb, heading, scale))
         x0, y0, x1, y1 = box
         area = self.map[y0:y1, x0:x1]

@@ -22,7 +22,8 @@ from affine import Affine
 from app.baselines.common import frame_scale, north_up_square, px_to_xy, xy_to_px
 from app.geo.camera import footprint_m
 
-DEFAULTS = {"input_px": 64, "stride_fraction": 0.25, "train_s": 45.0, "batch": 32, "latent": 128,
+_TRAINED: dict[tuple, tuple[Any, np.ndarray, np.ndarray, np.ndarray, int]] = {}  # one training per map and kind
+DEFAULTS = {"input_px": 64, "stride_fraction": 0.1, "train_s": 45.0, "batch": 32, "latent": 128,
             "window_m": 200.0, "seed": 0}
 
 
@@ -64,13 +65,18 @@ class _Retrieval:
         lo, hi = self.conf.get("altitude_m", (60.0, 120.0))
         self.cell_px = max(16, int(footprint_m(math.sqrt(lo * hi), self.conf.get("hfov_deg", 60.0)) / self.gsd))
         size = int(self.conf["input_px"])
-        self.tiles, self.centres = _cells(map_rgb, self.cell_px, max(1, int(self.cell_px * self.conf["stride_fraction"])), size)
         self.rng = np.random.default_rng(int(self.conf["seed"]))
-        torch.manual_seed(int(self.conf["seed"]))
-        self.net = self._build()
-        self._train()
-        self.net.eval()
-        self.latents = self._encode(self.tiles)
+        key = (type(self).__name__, map_rgb.shape, float(map_rgb[::7, ::7].mean()), tuple(transform), self.cell_px,
+               size, float(self.conf["train_s"]))
+        if key not in _TRAINED:  # flights over the same map share one training (what a deployment would do)
+            self.tiles, self.centres = _cells(map_rgb, self.cell_px,
+                                              max(1, int(self.cell_px * self.conf["stride_fraction"])), size)
+            torch.manual_seed(int(self.conf["seed"]))
+            self.net = self._build()
+            self._train()
+            self.net.eval()
+            _TRAINED[key] = (self.net, self.tiles, self.centres, self._encode(self.tiles), self.steps)
+        self.net, self.tiles, self.centres, self.latents, self.steps = _TRAINED[key]
         params = sum(p.numel() for p in self.net.parameters()) * 4
         self.model_bytes = int(params + self.latents.nbytes)
         self.last: tuple[float, float] | None = None

@@ -35,6 +35,7 @@ class Peak:
     second: float  # best score at least `exclusion` px away from the peak
     width_px: float  # half width of the peak at half its height above the background, in px
     curvature: tuple[float, float, float] = (0.0, 0.0, 0.0)  # -d2r/dx2, -d2r/dy2, -d2r/dxdy at the peak
+    psr: float = 0.0  # peak-to-sidelobe ratio: (peak - mean) / std of the response away from the peak
 
     def covariance_px(self, noise: float) -> np.ndarray:
         """2x2 position covariance (px^2): the inverse curvature of the peak scaled by `noise`.
@@ -62,8 +63,10 @@ def match(field: np.ndarray, template: np.ndarray, exclusion: int | None = None)
     masked = response.copy()
     masked[max(0, py - radius) : py + radius + 1, max(0, px - radius) : px + radius + 1] = -1.0
     second = float(masked.max()) if masked.size else -1.0
+    side = masked[masked > -1.0]
+    psr = (best - float(side.mean())) / max(float(side.std()), 1e-6) if side.size > 8 else 0.0
     return Peak(px + dx, py + dy, float(best), second, _peak_width(response, px, py, second),
-                _curvature(response, px, py))
+                _curvature(response, px, py), float(psr))
 
 
 def _subpixel(r: np.ndarray, x: int, y: int) -> tuple[float, float]:

@@ -76,9 +76,10 @@ def north_up(rgb: np.ndarray, heading_deg: float, scale: float) -> np.ndarray:
     half = min(w, h) / 2.0 / (abs(math.cos(theta)) + abs(math.sin(theta)))
     side = max(MIN_SIDE_PX, int(2 * half * scale))
     # rotate content clockwise by the heading about the frame centre, scale, centre in the output
-    m = cv2.getRotationMatrix2D((w / 2.0, h / 2.0), -heading_deg, scale)
-    m[0, 2] += side / 2.0 - w / 2.0
-    m[1, 2] += side / 2.0 - h / 2.0
+    # pixel centres are integers: the frame's centre is ((w-1)/2, (h-1)/2), the output's (side-1)/2
+    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), -heading_deg, scale)
+    m[0, 2] += (side - 1) / 2.0 - (w - 1) / 2.0
+    m[1, 2] += (side - 1) / 2.0 - (h - 1) / 2.0
     if scale < 1.0:  # pre-blur against aliasing when shrinking
         sigma = 0.5 / scale
         rgb = cv2.GaussianBlur(rgb, (0, 0), sigma) if sigma > 0.6 else rgb

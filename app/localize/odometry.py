@@ -5,14 +5,21 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-ODOMETRY_PX = 128
+# comparison sizes whose DFT needs no padding and is even (an odd DFT size biases the shift by 0.5 px)
+DFT_SIDES = (128, 96, 64, 48, 32, 16)
+MIN_SIDE_PX = 16
 
 
-def _prepare(img: np.ndarray) -> np.ndarray:
-    gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    side = gray.shape[0]
-    if side > ODOMETRY_PX:
-        gray = cv2.resize(gray, (ODOMETRY_PX, ODOMETRY_PX), interpolation=cv2.INTER_AREA)
+def _centre_square(img: np.ndarray, side: int) -> np.ndarray:
+    h, w = img.shape[:2]
+    y0, x0 = (h - side) // 2, (w - side) // 2
+    return img[y0 : y0 + side, x0 : x0 + side]
+
+
+def _prepare(img: np.ndarray, side: int, size: int) -> np.ndarray:
+    gray = cv2.cvtColor(_centre_square(img, side), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    if side != size:
+        gray = cv2.resize(gray, (size, size), interpolation=cv2.INTER_AREA)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1)
     return np.sqrt(gx * gx + gy * gy)
@@ -21,13 +28,18 @@ def _prepare(img: np.ndarray) -> np.ndarray:
 def relative_shift(previous: np.ndarray, current: np.ndarray) -> tuple[float, float, float] | None:
     """Ground motion (dx, dy) in working pixels from `previous` to `current`, with its response.
 
-    Both are north-up frames at the working GSD (same size). The frame content shifts opposite to
-    the camera: a camera moving east sees the ground move west.
+    Both are north-up frames at the working GSD; their sizes may differ (heading and altitude change
+    the normalised square): the common centred square is compared, resampled to a size with an even, unpadded DFT. The
+    frame content shifts opposite to the camera: a camera moving east sees the ground move west.
     """
-    if previous.shape != current.shape:
+    side = min(previous.shape[0], previous.shape[1], current.shape[0], current.shape[1])
+    if side < MIN_SIDE_PX:
         return None
-    scale = previous.shape[0] / min(previous.shape[0], ODOMETRY_PX)
-    a, b = _prepare(previous), _prepare(current)
-    window = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
+    size = next(n for n in DFT_SIDES if n <= side)
+    if side < DFT_SIDES[0]:  # small frames: crop to the DFT size rather than resample (no interpolation error)
+        side = size
+    scale = side / size
+    a, b = _prepare(previous, side, size), _prepare(current, side, size)
+    window = cv2.createHanningWindow((size, size), cv2.CV_32F)
     (sx, sy), response = cv2.phaseCorrelate(a, b, window)
     return -sx * scale, -sy * scale, float(response)

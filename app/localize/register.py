@@ -84,7 +84,7 @@ def _place_coarse_to_fine(
         return None
     # distinctness comes from the coarse search, which saw the whole window
     second = fine.score * coarse.second / max(coarse.score, 1e-6)
-    peak = Peak(fine.x, fine.y, fine.score, second, fine.width_px, fine.curvature)
+    peak = Peak(fine.x, fine.y, fine.score, second, fine.width_px, fine.curvature, coarse.psr)
     return Placement(fx + fine.x + side / 2.0, fy + fine.y + side / 2.0, peak, hyp, side)
 
 

@@ -69,11 +69,12 @@ class SlidingWindow:
     def push(self, entry: WindowEntry) -> None:
         """Add the newest frame, widening the window if the motion changed sharply."""
         if self.entries:
-            last = self.entries[-1]
-            turn = abs((entry.heading_deg - last.heading_deg + 180.0) % 360.0 - 180.0)
-            zoom = abs(np.log(max(entry.scale, 1e-9) / max(last.scale, 1e-9)))
-            if turn >= self.config.turn_deg or zoom >= self.config.altitude_change:
-                self._wide_for = self.config.w_max
+            # compare with the oldest frame of the narrow window: a gradual turn counts too
+            ref = list(self.entries)[-self.config.w_min] if len(self.entries) >= self.config.w_min else self.entries[0]
+            turn = abs((entry.heading_deg - ref.heading_deg + 180.0) % 360.0 - 180.0)
+            zoom = abs(np.log(max(entry.scale, 1e-9) / max(ref.scale, 1e-9)))
+            if (turn >= self.config.turn_deg or zoom >= self.config.altitude_change) and self._wide_for == 0:
+                self._wide_for = self.config.w_max  # counted from the start of the manoeuvre
         self._wide_for = max(0, self._wide_for - 1)
         self.entries.append(entry)
 

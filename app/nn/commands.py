@@ -41,7 +41,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", type=Path, default=None, help="checkpoint to continue from")
     p.add_argument("--checkpoint-every", type=int, default=200, help="steps between checkpoints")
     p.add_argument("--val-fraction", type=float, default=0.25, help="eastern share of the scene held out")
-    p.add_argument("--lr", type=float, default=2e-3, help="peak learning rate")
+    p.add_argument("--lr", type=float, default=1e-3, help="peak learning rate")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--mamba-blocks", type=int, default=4, choices=(0, 1, 2, 4), help="Mamba blocks")
     p.add_argument("--input-size", type=int, default=96, help="encoder input size S (multiple of 32)")

@@ -30,6 +30,20 @@ def mine_hardest(anchor: torch.Tensor, cands: torch.Tensor, far: torch.Tensor) -
     return sim.masked_fill(~far, -4.0).argmax(dim=1)
 
 
+def mine_semihard(
+    anchor: torch.Tensor, positives: torch.Tensor, cands: torch.Tensor, far: torch.Tensor
+) -> torch.Tensor:
+    """Hardest far candidate that is still less similar than the anchor's least similar positive
+    (FaceNet's semi-hard rule: plain hardest-negative mining collapses the embedding); a random
+    far candidate where there is none."""
+    sim = anchor.detach() @ cands.detach().t()
+    floor = (anchor.detach()[:, None, :] * positives.detach()).sum(-1).amin(dim=1, keepdim=True)
+    ok = far & (sim < floor)
+    semi = sim.masked_fill(~ok, -4.0).argmax(dim=1)
+    rand = torch.rand(far.shape).masked_fill(~far, -1.0).argmax(dim=1)
+    return torch.where(ok.any(dim=1), semi, rand)
+
+
 def info_nce(
     anchor: torch.Tensor, target: torch.Tensor, cands: torch.Tensor, far: torch.Tensor, tau: float
 ) -> torch.Tensor:

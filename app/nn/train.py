@@ -15,7 +15,7 @@ from tqdm import tqdm
 
 from app.nn.config import ModelConfig
 from app.nn.data import TripletSampler, is_excluded, load_rgb, normalise
-from app.nn.losses import distillation, far_mask, info_nce, mine_hardest, triplet_loss
+from app.nn.losses import distillation, far_mask, info_nce, mine_semihard, triplet_loss
 from app.nn.networks import VNPSNet
 from app.nn.validate import ValidationSet, build_validation_set, evaluate_net
 
@@ -29,14 +29,14 @@ class TrainConfig:
     steps: int = 2000
     batch: int = 24
     seed: int = 0
-    lr: float = 2e-3
+    lr: float = 1e-3
     weight_decay: float = 1e-4
     warmup: int = 100
     margin: float = 0.4
     tau: float = 0.07
-    w_triplet: float = 1.0
+    w_triplet: float = 0.5
     w_nce: float = 1.0
-    mine_after: int = 300
+    mine_after: int = 200
     w_distill: float = 1.0
     bank_size: int = 512
     val_fraction: float = 0.25
@@ -88,8 +88,8 @@ def train_step(
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one batch: triplet (3 positives, mined far negative) + InfoNCE + distillation.
 
-    The negative is a random far cell for the first ``mine_after`` steps (hardest-negative mining
-    on a random network collapses it), then the hardest far cell of the batch and the bank.
+    The negative is a random far cell for the first ``mine_after`` steps, then the semi-hard far
+    cell of the batch and the bank (see ``mine_semihard``).
     """
     cfg = net.cfg
     b, s = batch["anchors"].shape[0], cfg.input_size
@@ -105,7 +105,7 @@ def train_step(
     if step < tc.mine_after:
         idx = torch.rand(far.shape).masked_fill(~far, -1.0).argmax(dim=1)
     else:
-        idx = mine_hardest(anchor, cands, far)
+        idx = mine_semihard(anchor, pos, cands, far)
     negative = cands[idx]
     l_tri = triplet_loss(anchor, pos, negative, tc.margin)
     l_nce = info_nce(anchor, pos[:, 0], cands, far, tc.tau)

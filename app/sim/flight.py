@@ -133,7 +133,8 @@ def _draw_occluders(view: np.ndarray, world: _World, t: float, occ: Occluders, t
         u, v = project(x, y)
         if not (0 <= u < w and 0 <= v < h):
             continue
-        ua, va = project(x + occ.car_size_m[0] * vx / (math.hypot(vx, vy) or 1), y + occ.car_size_m[0] * vy / (math.hypot(vx, vy) or 1))
+        speed = math.hypot(vx, vy) or 1.0
+        ua, va = project(x + occ.car_size_m[0] * vx / speed, y + occ.car_size_m[0] * vy / speed)
         length = math.hypot(ua - u, va - v)
         if length < 1.0:
             continue

@@ -10,7 +10,8 @@ import numpy as np
 import rasterio
 from rasterio.crs import CRS
 from rasterio.transform import from_bounds, from_origin
-from rasterio.warp import Resampling, reproject, transform as warp_transform
+from rasterio.warp import Resampling, reproject
+from rasterio.warp import transform as warp_transform
 
 from app.sim.evaluate import ABLATIONS, Scenario
 from app.sim.odm import convert_odm
@@ -19,6 +20,7 @@ from app.sim.scenarios import NAIP_FRAMES, NAIP_MAP, synthetic_geotiff
 from app.sim.simulate import SimConfig, simulate
 
 BASELINES = ("ncc", "sift", "vo")
+LEARNED = ("ae", "cnn")  # reduced retrieval baselines, trained on each map for ~45 s (NAIP and Turku only)
 ALL_OURS = tuple(ABLATIONS)
 
 
@@ -40,9 +42,9 @@ def naip(data: Path, cache: Path) -> list[Scenario]:
              "(346-693 m) so the lowest footprint spans 80 map px; 10 m/s; R1/R2 at 1 frame/s, R3 at 0.5 frame/s.")
     return [
         Scenario("naip-cross-year", m, (346.0, 693.0), list(flights.values()), telemetry=(True,),
-                 methods=ALL_OURS + BASELINES, notes=notes + " With telemetry (altitude + heading, noisy)."),
+                 methods=ALL_OURS + BASELINES + LEARNED, notes=notes + " With telemetry (altitude + heading, noisy)."),
         Scenario("naip-cross-year-notel", m, (346.0, 693.0), list(flights.values()), telemetry=(False,),
-                 methods=("ours",) + BASELINES, notes=notes + " Without telemetry (no altitude, no heading)."),
+                 methods=("ours",) + BASELINES + LEARNED, notes=notes + " Without telemetry (no altitude, no heading)."),
     ]
 
 
@@ -104,7 +106,7 @@ def turku(data: Path, cache: Path) -> list[Scenario]:
                        SimConfig(route=r, seed=5, camera=_cam(fps=0.5 if r == "R3" else 1.0)))
                for r in ("R1", "R3")]
     return [Scenario(
-        "turku-hires", m, (60.0, 120.0), flights, methods=("ours",) + BASELINES,
+        "turku-hires", m, (60.0, 120.0), flights, methods=("ours",) + BASELINES + LEARNED,
         notes="WildNav Turku tiles 00-05 mosaicked into one transverse-Mercator GeoTIFF at 0.135 m/px (~600 x 340 m; tiles "
               "07/09/10 are missing, so only the complete southern block is used). Paper altitudes 60-120 m "
               "unchanged. No second date exists: the frames come from the map itself, with the camera model "

@@ -92,7 +92,7 @@ def error_along_route_png(path: Path, errors: dict[str, np.ndarray], title: str,
     n = max((len(e) for e in errors.values()), default=1)
     _axes(img, box, n, ymax, "frame", "error (m)", title)
     x0, y0, x1, y1 = box
-    for i, (name, e) in enumerate(errors.items()):
+    for i, (_name, e) in enumerate(errors.items()):
         c = PALETTE[i % len(PALETTE)]
         pts = [(int(x0 + (x1 - x0) * k / max(n - 1, 1)), int(y1 - (y1 - y0) * min(v, ymax) / ymax))
                if math.isfinite(v) else None for k, v in enumerate(e)]

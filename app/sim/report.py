@@ -101,8 +101,9 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
              "are per frame (ours: server-side latency from frame received to fix sent; baselines: decode + "
              "step). Memory: ours = peak RSS (VmHWM) of the server process (its own process; "
              "region loaded, flights streamed; ingestion ran in another server); baselines = tracemalloc peak of "
-             "the run (Python/numpy allocations; OpenCV-internal and torch buffers are not seen). Model: ours = real-time ONNX encoder file; baselines = what they "
-             "keep (map descriptors / templates).", ""]
+             "the run (Python/numpy allocations; OpenCV-internal and torch buffers are not seen). Model: ours = "
+             "real-time ONNX encoder file; baselines = what they keep (map descriptors / templates / weights + "
+             "cell latents).", ""]
     lines += summary(records)
     by_sc = {sc.name: sc for sc in scenarios}
     for sc_name in dict.fromkeys(r["scenario"] for r in records):

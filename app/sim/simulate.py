@@ -35,12 +35,12 @@ def flight_box(map_path: Path, frames_path: Path, max_alt_m: float, hfov_deg: fl
     with rasterio.open(map_path) as a, rasterio.open(frames_path) as b:
         if a.crs != b.crs:
             raise ValueError(f"map CRS {a.crs} differs from frames CRS {b.crs}; reproject one of them first")
-        l, bt = max(a.bounds.left, b.bounds.left), max(a.bounds.bottom, b.bounds.bottom)
+        left, bt = max(a.bounds.left, b.bounds.left), max(a.bounds.bottom, b.bounds.bottom)
         r, t = min(a.bounds.right, b.bounds.right), min(a.bounds.top, b.bounds.top)
     margin = 0.6 * footprint_m(max_alt_m, hfov_deg)
-    if r - l <= 2 * margin or t - bt <= 2 * margin:
-        margin = 0.25 * min(r - l, t - bt)
-    return l + margin, bt + margin, r - margin, t - margin
+    if r - left <= 2 * margin or t - bt <= 2 * margin:
+        margin = 0.25 * min(r - left, t - bt)
+    return left + margin, bt + margin, r - margin, t - margin
 
 
 def simulate(map_path: Path, frames_path: Path, out: Path, config: SimConfig, progress: bool = True) -> Flight:

@@ -30,6 +30,12 @@ export class Jobs {
     this.render();
   }
 
+  /** Drop the jobs of a deleted region (the server deletes them with it). */
+  forgetRegion(regionId) {
+    for (const [id, job] of this.jobs) if (job.region_id === regionId) this.jobs.delete(id);
+    this.render();
+  }
+
   render() {
     if (!this.allowed) {
       this.list.replaceChildren(el("li", { class: "empty" }, "jobs need an operator key"));

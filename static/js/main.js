@@ -13,7 +13,7 @@ const map = L.map("map", { zoomControl: true, minZoom: 2, worldCopyJump: true })
 map.attributionControl.setPrefix('<a href="https://leafletjs.com">Leaflet</a>');
 L.control.scale({ imperial: false }).addTo(map);
 
-const regions = new Regions(map);
+const regions = new Regions(map, { onDeleted: (id) => jobs.forgetRegion(id) });
 const jobs = new Jobs(regions);
 const sessions = new Sessions(map, regions);
 new OneShot(map);
@@ -40,7 +40,10 @@ const feed = new Feed({
   onEvent(event) {
     if (event.type === "job") jobs.upsert(event.job);
     else if (event.type === "region") regions.upsert(event.region).catch((err) => notify(err.message));
-    else if (event.type === "region_deleted") regions.remove(event.region_id);
+    else if (event.type === "region_deleted") {
+      regions.remove(event.region_id);
+      jobs.forgetRegion(event.region_id);
+    }
     else sessions.handle(event);
   },
   onHello: loadAll, // (re)load everything each time the feed (re)connects: nothing is missed in between

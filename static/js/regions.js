@@ -10,8 +10,10 @@ function latLngBounds(b) {
 }
 
 export class Regions {
-  constructor(map) {
+  /** onDeleted(id) after the page deleted a region. */
+  constructor(map, { onDeleted } = {}) {
     this.map = map;
+    this.onDeleted = onDeleted;
     this.regions = new Map(); // id -> {region, footprint, tiles, generation}
     this.list = document.getElementById("regions");
     this.select = document.getElementById("oneshot-region");
@@ -140,6 +142,7 @@ export class Regions {
     try {
       await api(`/v1/regions/${region.id}`, { method: "DELETE" });
       this.remove(region.id);
+      if (this.onDeleted) this.onDeleted(region.id);
     } catch (err) {
       notify(`could not delete ${region.name}: ${err.message}`);
     }

@@ -29,6 +29,7 @@ def keys(settings: Settings) -> dict[str, tuple[str, str]]:
 
 
 def bearer(secret: str) -> dict[str, str]:
+    """The Authorization header for a key."""
     return {"Authorization": f"Bearer {secret}"}
 
 

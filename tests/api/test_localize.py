@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import cv2
+import httpx
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 from support import NAIP_2020, api_client
 
 from app.config import Settings
@@ -32,7 +34,7 @@ def png_bytes(side: int) -> bytes:
     return cv2.imencode(".png", img)[1].tobytes()
 
 
-def post(client, image: bytes, **fields: object):  # noqa: ANN001, ANN201 - thin test helper
+def post(client: TestClient, image: bytes, **fields: object) -> httpx.Response:
     """POST an image to /v1/localize."""
     return client.post("/v1/localize", files={"image": ("frame.jpg", image, "image/jpeg")}, data=fields)
 

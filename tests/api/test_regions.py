@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import httpx
 import pytest
+from fastapi.testclient import TestClient
 from rasterio.warp import transform_bounds
 from rasters import all_nodata, good_tiff, no_crs, no_geotransform, text_file, truncated, zero_bytes
 from support import api_client, wait_job
@@ -12,7 +14,7 @@ from support import api_client, wait_job
 from app.config import Settings
 
 
-def upload(client, path: Path, **fields: object):  # noqa: ANN001, ANN201 - thin test helper
+def upload(client: TestClient, path: Path, **fields: object) -> httpx.Response:
     """POST a GeoTIFF as `file` with form fields."""
     with path.open("rb") as fh:
         return client.post("/v1/regions", files={"file": (path.name, fh, "image/tiff")},

@@ -71,6 +71,7 @@ def wait_no_sessions(server: ServerThread, timeout_s: float = 5.0) -> bool:
 
 
 def stream_url(server: ServerThread, region: Region, query: str = "") -> str:
+    """The stream endpoint of the server for a region, with extra query text."""
     return f"{server.ws_url}/v1/stream?region_id={region.id}{query}"
 
 

@@ -11,7 +11,7 @@ import pytest
 import rasterio
 from affine import Affine
 from rasterio.warp import transform_bounds
-from support import ingest, write_geotiff
+from support import NAIP_2012, ingest, write_geotiff
 
 from app.config import Settings
 from app.geo.grid import Grid, from_wgs84
@@ -49,7 +49,7 @@ def transform_for(crs: str) -> Affine:
 
 def pixels(case: Case) -> np.ndarray:
     """Real NAIP pixels in the case's band count and dtype (bands x 256 x 256)."""
-    with rasterio.open(Path(__file__).resolve().parents[2] / "data/naip/m_4709963_se_14_1_20120731.tif") as src:
+    with rasterio.open(NAIP_2012) as src:
         data = src.read([1, 2, 3, 4][: case.bands] if case.bands != 1 else [2],
                         window=rasterio.windows.Window(300, 250, 256, 256))
     if case.dtype == "uint16":
@@ -118,6 +118,8 @@ def test_ingest_geotiff_variant(case: Case, tmp_path: Path, stores: Stores, sett
     grid = Grid(transform, crs, rgb.shape[1], rgb.shape[0], round(region.cell_size_m / region.gsd_m),
                 round(region.stride_m / region.gsd_m))
     assert region.cells == len(plan_cells(grid, valid).positions)
+    lo, hi = np.percentile(rgb[valid], [2, 98])
+    assert hi - lo > 100, "the working raster lost the image's contrast"  # uint16/float32 stretched to 8 bit
     if case.crs != "EPSG:4326":  # same grid orientation: the valid share is the source's
         expected = 0.75 if (case.nodata_strip or case.mask_strip) else 1.0
         assert valid.mean() == pytest.approx(expected, abs=0.03)

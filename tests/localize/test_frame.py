@@ -108,10 +108,6 @@ def test_north_up_undoes_the_render(map_2012: Raster, centre: tuple[float, float
     assert offset < 1.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "north_up rotates about (w/2, h/2) and places it at side/2, but OpenCV pixel centres put the "
-    "frame centre at ((w-1)/2, (h-1)/2) and the output centre at ((side-1)/2): the normalised frame "
-    "is shifted by 0.5 px * (1 - R(heading) * scale), up to 1.4 map px (7 m) at heading 180"))
 @pytest.mark.parametrize("heading", [37.0, 90.0, 180.0, 215.0])
 def test_north_up_keeps_the_frame_centre_at_unit_scale(map_2012: Raster, heading: float) -> None:
     _, offset = _round_trip(map_2012, (467.0, 361.0), heading, 1.0)

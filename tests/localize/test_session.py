@@ -94,10 +94,6 @@ def test_a_stream_locks_within_three_frames_and_tracks(tracked: Tracked, flight:
     assert all(r.fix.lat is not None and r.fix.uncertainty_m for r in results[locked:])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "StreamSession._odometry_step skips every step whose normalised frames differ in size "
-    "(relative_shift returns None on a shape mismatch), and north_up's side changes with each "
-    "frame's heading and altitude: on the demo flight 10 of 11 steps are skipped"))
 def test_session_odometry_follows_the_route(tracked: Tracked) -> None:
     drift = float(np.hypot(*(tracked.odometry - tracked.moved)))
     print(f"odometry {tracked.odometry.round(1)} m vs truth {tracked.moved.round(1)} m: drift {drift:.1f} m")
@@ -127,9 +123,7 @@ def test_a_lost_track_relocalizes(engine: Engine, region_id: str, flight: list[S
     assert max(after) < 25.0
 
 
-ODD_DFT = pytest.mark.xfail(strict=True, reason=(
-    "cv2.phaseCorrelate pads to getOptimalDFTSize, and when that size is odd (sides 73-75, 81, 121-125...) "
-    "its shift is biased by about +0.5 px on both axes: relative_shift reports (-0.5, -0.5) px too little"))
+ODD_DFT = pytest.mark.odd_dft_size  # formerly biased by +0.5 px (odd DFT sizes); now cropped to even
 
 
 @pytest.mark.parametrize(("heading", "shift"), [
@@ -173,4 +167,5 @@ def test_relative_shift_of_large_frames_and_mismatched_sizes(map_2020: Raster) -
     assert result is not None
     print(f"256 px frames, 5 px east: measured ({result[0]:.2f}, {result[1]:.2f})")
     assert math.hypot(result[0] - 5.0, result[1]) < 1.0
-    assert relative_shift(a, b[:200, :200]) is None
+    centred = relative_shift(a, b[28:228, 28:228])  # a smaller frame about the same centre
+    assert centred is not None and math.hypot(centred[0] - 5.0, centred[1]) < 1.0

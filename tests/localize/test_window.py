@@ -107,10 +107,6 @@ def test_window_widens_on_an_altitude_change() -> None:
     assert window.size == window.config.w_max
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "SlidingWindow.push compares each heading with the previous frame's only: a 40 degree turn flown at "
-    "10 degrees per frame (make_route rate-limits turns to 15 per step) never reaches turn_deg=25, "
-    "so the window stays narrow through the turn"))
 def test_window_widens_after_a_gradual_40_degree_turn() -> None:
     window = SlidingWindow()
     for heading in (0.0, 0.0, 0.0, 10.0, 20.0, 30.0, 40.0):

@@ -10,7 +10,7 @@ import pytest
 from app.config import Settings
 from app.errors import NotFound, NotReady
 from app.store import Stores, open_stores
-from app.store.models import VECTOR_DIM, Cell, Pca
+from app.store.models import VECTOR_DIM, Cell, Pca, Region
 
 GEN_OFFSET = 100_000.0  # cell x of generation g lies in [g * GEN_OFFSET, (g + 1) * GEN_OFFSET)
 
@@ -157,7 +157,7 @@ def test_a_read_racing_the_switch_still_sees_one_whole_generation(stores: Stores
     lookup = reader.regions.get_region
     switched: list[int] = []
 
-    def lookup_then_publish(region_id: str):  # noqa: ANN202 - same signature as get_region
+    def lookup_then_publish(region_id: str) -> Region:
         found = lookup(region_id)
         if not switched:  # the writer (another connection) switches right after the reader's lookup
             switched.append(stores.regions.publish_generation(region, 2, "/r/g2.tif").generation)

@@ -12,7 +12,7 @@ import pytest
 import rasterio
 from fastapi.testclient import TestClient
 from rasterio.warp import transform as warp_transform
-from support import enqueue_ingest, make_settings, run_jobs
+from support import make_settings, run_jobs
 
 from app.api.app import create_app
 from app.config import Settings
@@ -150,8 +150,10 @@ def test_not_ready_is_409_and_a_new_generation_changes_the_etag(
             url = f"/v1/regions/{rid}/tiles/17/{x}/{y}.png"
             first = api.get(url)
             assert first.status_code == 200
-            _, job = enqueue_ingest(stores, small_geotiff, generation=2, region_id=rid)
-            assert run_jobs(stores, settings, encoders, job.id).state == "succeeded"
+            with small_geotiff.open("rb") as fh:  # replace the map: a new generation
+                again = api.post(f"/v1/regions/{rid}/ingest", files={"file": ("small.tif", fh, "image/tiff")})
+            assert api.get(url, headers={"If-None-Match": first.headers["etag"]}).status_code == 304  # not yet
+            assert run_jobs(stores, settings, encoders, again.raise_for_status().json()["job"]["id"]).state == "succeeded"
         finally:
             stores.close()
         second = api.get(url, headers={"If-None-Match": first.headers["etag"]})

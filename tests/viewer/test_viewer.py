@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from collections.abc import Iterator
@@ -99,8 +100,9 @@ def test_viewer_end_to_end(browser, base_url: str, live_server, sample_region: d
         assert page.locator(f"{card} dd").count() >= 3  # position, frames, confidence, latency...
         page.wait_for_timeout(800)  # let the zoomed-in tiles arrive
         page.screenshot(path=str(tmp_path / "viewer-live.png"))
-        DOCS_SCREENSHOT.parent.mkdir(exist_ok=True)
-        shutil.copy(tmp_path / "viewer-live.png", DOCS_SCREENSHOT)
+        if os.environ.get("VNPS_UPDATE_DOCS") == "1":  # refresh the README's screenshot on request only
+            DOCS_SCREENSHOT.parent.mkdir(exist_ok=True)
+            shutil.copy(tmp_path / "viewer-live.png", DOCS_SCREENSHOT)
 
         # a one-shot fix: drop one of the frames on the page
         header, jpeg = frames[FRAMES // 2]
@@ -126,6 +128,7 @@ def test_viewer_end_to_end(browser, base_url: str, live_server, sample_region: d
         page.click(button)
         page.click(button)
         page.wait_for_selector(f".region[data-region-id='{new_region}']", state="detached")
+        page.wait_for_selector(f".job[data-job-id='{job_id}']", state="detached")  # its jobs go with it
         assert client.get(f"/v1/regions/{new_region}").status_code == 404
         page.screenshot(path=str(tmp_path / "viewer-end.png"))
     finally:
