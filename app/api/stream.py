@@ -15,7 +15,7 @@ from pydantic import ValidationError
 from app.api.deps import Services, authenticate_ws
 from app.api.errors import status_of
 from app.api.schemas import FixPublic, FrameHeader
-from app.errors import VNPSError
+from app.errors import TooLarge, VNPSError
 from app.localize.frame import Telemetry, decode_image
 from app.localize.session import StreamSession
 
@@ -129,7 +129,7 @@ async def _process(ws: WebSocket, services: Services, session_id: str, session: 
         h = item.header
         try:
             if len(item.data) > max_bytes:
-                raise VNPSError(f"frame larger than {services.settings.max_image_mb:g} MiB")
+                raise TooLarge(f"frame larger than {services.settings.max_image_mb:g} MiB")
             telemetry = Telemetry(altitude_m=h.altitude_m, heading_deg=h.heading_deg, hfov_deg=h.hfov_deg)
             result = await run_in_threadpool(_localize_frame, session, item.data, telemetry, h.t)
         except VNPSError as exc:

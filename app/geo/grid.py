@@ -77,3 +77,43 @@ def utm_crs(lon: float, lat: float) -> CRS:
     """The WGS84 UTM zone CRS containing (lon, lat)."""
     zone = int((lon + 180.0) // 6.0) % 60 + 1
     return CRS.from_epsg((32600 if lat >= 0 else 32700) + zone)
+
+
+class FastWgs84:
+    """Working CRS -> (lon, lat) over one region, as a fitted cubic polynomial.
+
+    Exact transforms cost a PROJ pipeline per call (milliseconds for custom CRSs); over a few
+    kilometres a map projection is smooth enough for a cubic to agree to well under a millimetre.
+    The fit is checked on held-out points and `exact` is used when it is not good enough.
+    """
+
+    MAX_ERROR_DEG = 1e-8  # ~1 mm
+
+    def __init__(self, crs: CRS, x_range: tuple[float, float], y_range: tuple[float, float]) -> None:
+        self.crs = crs
+        self.x0, self.sx = (x_range[0] + x_range[1]) / 2, max((x_range[1] - x_range[0]) / 2, 1.0)
+        self.y0, self.sy = (y_range[0] + y_range[1]) / 2, max((y_range[1] - y_range[0]) / 2, 1.0)
+        u = np.linspace(-1, 1, 9)
+        gx, gy = np.meshgrid(u, u)
+        lon, lat = to_wgs84(crs, self.x0 + gx.ravel() * self.sx, self.y0 + gy.ravel() * self.sy)
+        basis = self._basis(gx.ravel(), gy.ravel())
+        self.coef_lon = np.linalg.lstsq(basis, lon, rcond=None)[0]
+        self.coef_lat = np.linalg.lstsq(basis, lat, rcond=None)[0]
+        v = np.array([-0.77, -0.31, 0.13, 0.58, 0.93])
+        tx, ty = np.meshgrid(v, v[::-1])
+        want_lon, want_lat = to_wgs84(crs, self.x0 + tx.ravel() * self.sx, self.y0 + ty.ravel() * self.sy)
+        got = self._basis(tx.ravel(), ty.ravel())
+        error = max(np.abs(got @ self.coef_lon - want_lon).max(), np.abs(got @ self.coef_lat - want_lat).max())
+        self.exact = bool(error > self.MAX_ERROR_DEG)
+
+    @staticmethod
+    def _basis(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.stack([u**i * v**j for i in range(4) for j in range(4 - i)], axis=1)
+
+    def __call__(self, x: float, y: float) -> tuple[float, float]:
+        """(lon, lat) of one working-CRS point."""
+        if self.exact:
+            lon, lat = to_wgs84(self.crs, [x], [y])
+            return float(lon[0]), float(lat[0])
+        b = self._basis(np.array([(x - self.x0) / self.sx]), np.array([(y - self.y0) / self.sy]))
+        return float((b @ self.coef_lon)[0]), float((b @ self.coef_lat)[0])

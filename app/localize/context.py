@@ -11,7 +11,7 @@ import numpy as np
 from rasterio.crs import CRS
 
 from app.errors import NotReady
-from app.geo.grid import Grid, to_wgs84
+from app.geo.grid import FastWgs84, Grid
 from app.geo.raster import read_working_raster
 from app.localize.correlate import orientation_field
 from app.store.models import Pca, Region
@@ -34,6 +34,7 @@ class RegionContext:
     cell_xy: np.ndarray  # n x 2 cell centres, working CRS metres
     cell_vectors: np.ndarray  # n x VECTOR_DIM stored vectors
     cell_norms: np.ndarray  # n encoder-output magnitudes
+    wgs84: FastWgs84
 
     @property
     def crs(self) -> CRS:
@@ -50,8 +51,8 @@ class RegionContext:
     def px_to_world(self, px: float, py: float) -> tuple[float, float, float, float]:
         """Working-raster pixel -> (x, y, lat, lon)."""
         x, y = self.grid.px_to_crs(px, py)
-        lon, lat = to_wgs84(self.grid.crs, [float(x)], [float(y)])
-        return float(x), float(y), float(lat[0]), float(lon[0])
+        lon, lat = self.wgs84(float(x), float(y))
+        return float(x), float(y), lat, lon
 
 
 class RegionCache:
@@ -100,8 +101,10 @@ class RegionCache:
         xy = np.array([[c.x, c.y] for c in cells], np.float64).reshape(-1, 2)
         vectors = self.store.cell_vectors(region.id, [c.id for c in cells])
         norms = np.array([c.norm for c in cells], np.float32)
+        (x0, x1), (y0, y1) = (grid.px_to_crs(np.array([0, grid.width]), np.array([grid.height, 0])))
+        wgs84 = FastWgs84(crs, (float(x0), float(x1)), (float(y0), float(y1)))
         return RegionContext(
-            region, grid, rgb, valid, self.store.load_pca(region.id), field, alts, xy, vectors, norms
+            region, grid, rgb, valid, self.store.load_pca(region.id), field, alts, xy, vectors, norms, wgs84
         )
 
     def drop(self, region_id: str) -> None:

@@ -63,8 +63,7 @@ def match(field: np.ndarray, template: np.ndarray, exclusion: int | None = None)
     masked = response.copy()
     masked[max(0, py - radius) : py + radius + 1, max(0, px - radius) : px + radius + 1] = -1.0
     second = float(masked.max()) if masked.size else -1.0
-    side = masked[masked > -1.0]
-    psr = (best - float(side.mean())) / max(float(side.std()), 1e-6) if side.size > 8 else 0.0
+    psr = _psr(response, px, py, best)
     return Peak(px + dx, py + dy, float(best), second, _peak_width(response, px, py, second),
                 _curvature(response, px, py), float(psr))
 
@@ -80,6 +79,20 @@ def _subpixel(r: np.ndarray, x: int, y: int) -> tuple[float, float]:
     dx = fit(r[y, x - 1], r[y, x], r[y, x + 1]) if 0 < x < w - 1 else 0.0
     dy = fit(r[y - 1, x], r[y, x], r[y + 1, x]) if 0 < y < h - 1 else 0.0
     return dx, dy
+
+
+PSR_EXCLUSION_PX = 3
+
+
+def _psr(r: np.ndarray, x: int, y: int, best: float) -> float:
+    """(peak - mean) / std of the response outside a small box around the peak."""
+    keep = np.ones(r.shape, bool)
+    e = PSR_EXCLUSION_PX
+    keep[max(0, y - e) : y + e + 1, max(0, x - e) : x + e + 1] = False
+    side = r[keep]
+    if side.size < 16:
+        return 0.0
+    return (best - float(side.mean())) / max(float(side.std()), 1e-6)
 
 
 def _curvature(r: np.ndarray, x: int, y: int) -> tuple[float, float, float]:

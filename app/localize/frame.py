@@ -69,12 +69,17 @@ def decode_image(data: bytes) -> np.ndarray:
     return img
 
 
-def north_up(rgb: np.ndarray, heading_deg: float, scale: float) -> np.ndarray:
-    """Rotate by the heading (so north is up) and scale; returns the largest centred square inside."""
+def north_up(rgb: np.ndarray, heading_deg: float, scale: float, crop: int | None = None) -> np.ndarray:
+    """Rotate by the heading (so north is up) and scale; returns the largest centred square inside.
+
+    `crop` renders only the central `crop` x `crop` pixels of that square (cheaper, same centre).
+    """
     h, w = rgb.shape[:2]
     theta = math.radians(heading_deg)
     half = min(w, h) / 2.0 / (abs(math.cos(theta)) + abs(math.sin(theta)))
     side = max(MIN_SIDE_PX, int(2 * half * scale))
+    if crop is not None and crop < side:
+        side = crop if (side - crop) % 2 == 0 else crop + 1  # keep the same centre
     # rotate content clockwise by the heading about the frame centre, scale, centre in the output
     # pixel centres are integers: the frame's centre is ((w-1)/2, (h-1)/2), the output's (side-1)/2
     m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), -heading_deg, scale)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.localize.context import RegionContext
+from app.localize.correlate import Peak
 from app.localize.fix import Candidate, Fix
 from app.localize.frame import Hypothesis
 from app.localize.register import Placement, place, place_global, refine, template_of
@@ -23,7 +24,13 @@ class OneShotConfig:
 
     k: int = 10  # neighbours retrieved per hypothesis
     verify: int = 12  # candidate cells verified densely (all hypotheses together)
-    accept_score: float = 0.16  # orientation NCC below this is no match
+    accept_score: float = 0.16  # orientation NCC at or above this is a match...
+    accept_psr: float = 6.0  # ... and so is a weaker peak that stands this far out of its response
+    min_score: float = 0.04  # (but never below this): low-texture imagery gives low but sharp peaks
+
+    def accepts(self, peak: Peak) -> bool:
+        """Whether a correlation peak counts as a match."""
+        return peak.score >= self.accept_score or (peak.psr >= self.accept_psr and peak.score >= self.min_score)
     global_fallback: bool = True  # small maps: also try a whole-map correlation when retrieval is weak
     global_max_hypotheses: int = 4
     ambiguous_ratio: float = 0.94  # a distinct second place this close to the best is ambiguous
@@ -110,7 +117,7 @@ def localize_once(
                 placements.append(placed)
         best = max(placements, key=lambda p: p.peak.score, default=None)
     t_verify = time.perf_counter()
-    if best is not None and conf.refine and best.peak.score >= conf.accept_score:
+    if best is not None and conf.refine and conf.accepts(best.peak):
         best = refine(ctx, rgb, best)
     t_refine = time.perf_counter()
     candidates = [c for _, _, c in hits[: conf.k]]
@@ -132,7 +139,7 @@ def fix_from(
     """Turn the best placement into a Fix with status, confidence and uncertainty."""
     region = ctx.region
     crs = ctx.crs.to_string()
-    if best is None or best.peak.score < conf.accept_score:
+    if best is None or not conf.accepts(best.peak):
         return Fix("no_match", region.id, crs, candidates=candidates, timing_ms=timing,
                    score=best.peak.score if best else 0.0)
     gsd = ctx.grid.gsd_m
@@ -141,7 +148,7 @@ def fix_from(
     rivals = [p.peak.score for p in placements if math.hypot(p.cx - best.cx, p.cy - best.cy) > far]
     second = max([best.peak.second, *rivals])
     distinct = (best.peak.score - second) / max(best.peak.score, 1e-6)
-    confidence = _confidence(best.peak.score, distinct)
+    confidence = _confidence(best.peak.score, best.peak.psr, distinct)
     status = "ok" if distinct >= 1.0 - conf.ambiguous_ratio else "ambiguous"
     # radius expected to hold the truth: grows with the peak's width and shrinks with its lead over rivals;
     # scale measured on cross-year NAIP one-shots (of fixes with confidence >= 0.9, all within it)
@@ -153,8 +160,9 @@ def fix_from(
     )
 
 
-def _confidence(score: float, distinct: float) -> float:
-    """0..1 from the peak's height and its lead over the best rival."""
-    s = 1.0 / (1.0 + math.exp(-(score - 0.22) / 0.04))
-    d = 1.0 / (1.0 + math.exp(-(distinct - 0.12) / 0.04))
-    return float(s * d)
+def _confidence(score: float, psr: float, distinct: float) -> float:
+    """0..1 from the peak's height (or, for low-texture imagery, its sharpness) and its lead over rivals."""
+    height = 1.0 / (1.0 + math.exp(-(score - 0.22) / 0.04))
+    sharpness = 1.0 / (1.0 + math.exp(-(psr - 8.0) / 1.0))
+    lead = 1.0 / (1.0 + math.exp(-(distinct - 0.12) / 0.04))
+    return float(max(height, sharpness) * lead)

@@ -12,9 +12,11 @@ from app.localize.context import RegionContext
 from app.localize.correlate import Peak, match, orientation_field
 from app.localize.frame import Hypothesis, north_up
 
-MAX_TEMPLATE_PX = 384
+MAX_TEMPLATE_PX = 256
+REFINE_TEMPLATE_PX = 128  # heading and scale are polished on a central crop this large
 COARSE_ABOVE_PX = 160  # larger templates are matched coarse-to-fine
 COARSE_TEMPLATE_PX = 80  # template side at the coarse level
+COARSE_RADIUS_PX = 64  # ... over search radii larger than this (tracking windows are matched directly)
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,7 @@ def place(
     """
     side = template.shape[0]
     factor = side / COARSE_TEMPLATE_PX
-    if side > COARSE_ABOVE_PX and radius > 2 * factor:
+    if side > COARSE_ABOVE_PX and radius > COARSE_RADIUS_PX:
         return _place_coarse_to_fine(ctx, hyp, template, cx, cy, radius, factor)
     field, ox, oy = _window(ctx, cx, cy, radius, side)
     peak = match(field, template)
@@ -95,21 +97,29 @@ def place_global(ctx: RegionContext, hyp: Hypothesis, template: np.ndarray) -> P
 
 
 def refine(ctx: RegionContext, rgb: np.ndarray, best: Placement) -> Placement:
-    """Polish heading and scale around a placement (coordinate descent, parabolic in each)."""
-    current = best
-    steps = [(4.0 if not best.hypothesis.heading_known else 2.0, 0.04 if not best.hypothesis.scale_known else 0.02)]
-    steps.append((steps[0][0] / 2, steps[0][1] / 2))
-    for dh, ds in steps:
+    """Polish heading and scale around a placement (coordinate descent on a central crop), then re-place."""
+    known_h, known_s = best.hypothesis.heading_known, best.hypothesis.scale_known
+
+    def trial(heading: float, scale: float, cx: float, cy: float) -> tuple[float, float, Placement | None]:
+        hyp = Hypothesis(north_up(rgb, heading, scale, crop=REFINE_TEMPLATE_PX), heading % 360.0, scale,
+                         known_h, known_s)
+        template = orientation_field(hyp.image)
+        return heading, scale, place(ctx, hyp, template, cx, cy, 3.0)
+
+    current = trial(best.hypothesis.heading_deg, best.hypothesis.scale, best.cx, best.cy)
+    if current[2] is None:
+        return best
+    dh, ds = (2.0 if known_h else 4.0), (0.02 if known_s else 0.04)
+    for step_h, step_s in ((dh, ds), (dh / 2, ds / 2)):
         for axis in ("heading", "scale"):
+            h0, s0, p0 = current
             trials = [current]
             for sign in (-1.0, 1.0):
-                hyp = current.hypothesis
-                heading = hyp.heading_deg + (sign * dh if axis == "heading" else 0.0)
-                scale = hyp.scale * ((1.0 + sign * ds) if axis == "scale" else 1.0)
-                trial_hyp = Hypothesis(north_up(rgb, heading, scale), heading % 360.0, scale,
-                                       hyp.heading_known, hyp.scale_known)
-                placed = place(ctx, trial_hyp, template_of(trial_hyp), current.cx, current.cy, 4.0)
-                if placed is not None:
-                    trials.append(placed)
-            current = max(trials, key=lambda p: p.peak.score)
-    return current
+                heading = h0 + (sign * step_h if axis == "heading" else 0.0)
+                scale = s0 * ((1.0 + sign * step_s) if axis == "scale" else 1.0)
+                trials.append(trial(heading, scale, p0.cx, p0.cy))  # type: ignore[union-attr]
+            current = max((t for t in trials if t[2] is not None), key=lambda t: t[2].peak.score)  # type: ignore[union-attr]
+    heading, scale, placed = current
+    final_hyp = Hypothesis(north_up(rgb, heading, scale), heading % 360.0, scale, known_h, known_s)
+    final = place(ctx, final_hyp, template_of(final_hyp), placed.cx, placed.cy, 2.0)  # type: ignore[union-attr]
+    return final if final is not None and final.peak.score >= best.peak.score * 0.98 else best

@@ -24,6 +24,8 @@ from app.store.sqlite import SqliteRegionStore
 TrackState = Literal["initializing", "tracking", "lost"]
 TRACK_HEADING_STEPS = (-10.0, -5.0, 0.0, 5.0, 10.0)  # tried around the track's heading when none is sent
 TRACK_SCALE_STEPS = (0.94, 1.0, 1.06)  # and around its scale when no altitude is sent
+ODOMETRY_MIN_RESPONSE = 0.05  # phase-correlation response below which a step is not trusted
+ODOMETRY_SIGMA_PX = 1.0  # 1-sigma error of one odometry step, working pixels
 LOCK_ALONE_CONFIDENCE = 0.9  # a relocalization this confident locks without a second, consistent one
 
 
@@ -35,7 +37,6 @@ class StreamConfig:
     sliding_window: bool = True  # vote over the last W frames (off: W = 1)
     refine: bool = True  # polish heading/scale each frame
     use_filter: bool = True  # Kalman filter with outlier gating (off: raw measurements)
-    accept_score: float = 0.16
     lock_confidence: float = 0.5  # two consecutive consistent relocalizations this confident lock
     lost_after: int = 6  # consecutive rejected frames before the track is lost
     min_radius_m: float = 15.0
@@ -75,6 +76,7 @@ class StreamSession:
         self.frames = 0
         self.odometry = np.zeros(2)
         self._previous: Hypothesis | None = None
+        self._previous_t: float | None = None
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
         self.track: list[dict[str, float | str | None]] = []
         self.last_active = time.monotonic()
@@ -89,7 +91,7 @@ class StreamSession:
         hyps = self._hypotheses(ctx, rgb, telemetry)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         t_norm = time.perf_counter()
-        self._odometry_step(ctx, main)
+        self._odometry_step(ctx, main, t)
         t_odo = time.perf_counter()
         vectors = self.encoder.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
         unit = l2_normalise(project(ctx.pca, vectors))[0][0]
@@ -120,15 +122,21 @@ class StreamSession:
         scales = tuple(self.scale_est * f for f in TRACK_SCALE_STEPS)
         return hypotheses(*args, headings=headings, scales=scales)
 
-    def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis) -> None:
-        prev = self._previous
-        self._previous = hyp
-        if prev is None:
+    def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
+        """Integrate frame-to-frame motion; while tracking it also feeds the filter a velocity."""
+        prev, prev_t = self._previous, self._previous_t
+        self._previous, self._previous_t = hyp, t
+        if prev is None or prev_t is None:
             return
         shift = relative_shift(prev.image, hyp.image)
-        if shift is not None and shift[2] > 0.05:
-            gsd = ctx.grid.gsd_m
-            self.odometry += np.array([shift[0] * gsd, -shift[1] * gsd])
+        if shift is None or shift[2] <= ODOMETRY_MIN_RESPONSE:
+            return
+        gsd = ctx.grid.gsd_m
+        step = np.array([shift[0] * gsd, -shift[1] * gsd])
+        self.odometry += step
+        if self.config.use_filter and self.state == "tracking" and self.filter.initialised and t > prev_t:
+            self.filter.predict(t)
+            self.filter.update_velocity(step / (t - prev_t), ODOMETRY_SIGMA_PX * gsd / (t - prev_t))
 
     def _track(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg = self.config
@@ -143,7 +151,7 @@ class StreamSession:
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
         placements = [place(ctx, h, template_of(h), float(px), float(py), radius_px) for h in hyps]
         placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
-        if placement is not None and cfg.refine and placement.peak.score >= cfg.accept_score:
+        if placement is not None and cfg.refine and cfg.oneshot.accepts(placement.peak):
             placement = refine(ctx, rgb, placement)
         if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
             placement = None  # the best score sits on the window's edge: the true place is not inside

@@ -74,6 +74,21 @@ class ConstantVelocityFilter:
         self.cov = (np.eye(4) - k @ h) @ self.cov
         return True
 
+    def update_velocity(self, v: np.ndarray, sigma_mps: float) -> bool:
+        """Fuse a velocity measurement (e.g. visual odometry); gated like positions."""
+        if self.state is None:
+            return False
+        h = np.zeros((2, 4))
+        h[0, 2] = h[1, 3] = 1.0
+        s = h @ self.cov @ h.T + np.eye(2) * sigma_mps**2
+        d = v - h @ self.state
+        if float(np.sqrt(d @ np.linalg.solve(s, d))) > self.config.gate_sigma:
+            return False
+        k = self.cov @ h.T @ np.linalg.inv(s)
+        self.state = self.state + k @ d
+        self.cov = (np.eye(4) - k @ h) @ self.cov
+        return True
+
     @property
     def position_sigma(self) -> float:
         """1-sigma position uncertainty (metres, the larger axis)."""

@@ -129,6 +129,9 @@ def test_bad_frames_get_errors_and_the_stream_goes_on(server: ServerThread, naip
             out.append(await recv(ws))
             await ws.send(flight[6].jpeg)
             out.append(await recv(ws))
+            await ws.send(json.dumps({"type": "frame", "seq": 11, "t": 9.0, "altitude_m": 0.1}))
+            await ws.send(flight[7].jpeg)
+            out.append(await recv(ws))
         return out
 
     out = asyncio.run(fly())
@@ -141,6 +144,7 @@ def test_bad_frames_get_errors_and_the_stream_goes_on(server: ServerThread, naip
                       "message": "send a frame header (text) before each image"}
     assert out[9]["code"] == "missing_image" and out[9]["seq"] == 9
     assert out[10]["type"] == "fix" and out[10]["seq"] == 10
+    assert out[11]["code"] == "invalid_input" and out[11]["seq"] == 11 and "altitude_m must be" in out[11]["message"]
 
 
 def test_newest_frame_wins_when_frames_come_faster_than_fixes(
@@ -243,3 +247,26 @@ def test_auth_on_refuses_a_stream_without_a_key(naip_region: tuple[Settings, Reg
     assert wrong["code"] == "unauthorized" and wrong_code == 1008
     assert by_token["type"] == "session" and by_header["type"] == "session"
     assert unknown["code"] == "not_found" and unknown_code == 1008
+
+
+def test_frame_over_the_image_limit_gets_too_large(naip_region: tuple[Settings, Region],
+                                                   flight: list[SimFrame]) -> None:
+    settings, region = naip_region
+    big, small = flight[0], flight[1]
+    limit_mb = 0.01  # 10 KiB
+    assert len(big.jpeg) > limit_mb * 2**20
+
+    async def fly(running: ServerThread) -> list[dict[str, Any]]:
+        async with websockets.connect(stream_url(running, region), max_size=2**24) as ws:
+            await recv(ws)
+            await ws.send(header(0, big))
+            await ws.send(big.jpeg)
+            refused = await recv(ws)
+            await ws.send(header(1, small))
+            await ws.send(b"\xff\xd8 tiny but broken")
+            return [refused, await recv(ws)]
+
+    with ServerThread(settings.model_copy(update={"max_image_mb": limit_mb})) as running:
+        refused, next_one = asyncio.run(fly(running))
+    assert refused["seq"] == 0 and refused["code"] == "too_large" and "0.01 MiB" in refused["message"]
+    assert next_one["seq"] == 1 and next_one["code"] == "bad_image"  # the stream stayed open

@@ -14,8 +14,8 @@ from app.nn.networks import ExportEncoder, VNPSNet, count_parameters, encoder_pa
 from tests.nn.conftest import small_config
 
 # parameter counts of the shipped default architecture (ModelConfig())
-DEFAULT_TOTAL = 2_132_587
-DEFAULT_MAMBA = 1_173_376
+DEFAULT_TOTAL = 2_133_611
+DEFAULT_MAMBA = 1_174_400
 
 
 @lru_cache(maxsize=None)

@@ -55,7 +55,8 @@ def test_killed_worker_process_job_is_reclaimed_and_finished(tmp_path: Path, slo
     stores = open_stores(settings)
     region_id, job = enqueue_ingest(stores, NAIP_2012, "naip", cell_size_m=320, stride_m=160)
     env = os.environ | {"VNPS_DATA_DIR": str(settings.data_dir), "VNPS_MODEL_DIR": str(slow_model_dir),
-                        "VNPS_ENCODE_BATCH": "4", "VNPS_JOB_TIMEOUT_S": "2", "VNPS_ORT_THREADS": "1"}
+                        "VNPS_ENCODE_BATCH": "4", "VNPS_JOB_TIMEOUT_S": "2", "VNPS_ORT_THREADS": "1",
+                        "VNPS_JOB_HEARTBEAT_S": "0.2"}  # fine-grained progress, so the kill lands mid-encoding
     proc = subprocess.Popen([str(VNPS), "worker"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         seen = wait_progress(stores, job.id, 0.3, proc)
