@@ -11,7 +11,7 @@ import uuid
 from collections.abc import Callable
 
 from app.config import Settings
-from app.errors import VNPSError
+from app.errors import NotFound, VNPSError
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.jobs import LeaseLost
@@ -64,7 +64,10 @@ class Worker:
         except Exception as exc:  # an unexpected bug: record it so the job does not hang
             log.exception("job %s crashed", job.id)
             self._fail(job, f"internal error: {type(exc).__name__}: {exc}")
-        return self.stores.jobs.get_job(job.id)
+        try:
+            return self.stores.jobs.get_job(job.id)
+        except NotFound:  # its region (and with it the job) was deleted while it ran
+            return job
 
     def _fail(self, job: Job, error: str) -> None:
         try:

@@ -192,7 +192,8 @@ def _record(sc: Scenario, flight: Flight, fd: Path, tel: bool, run: MethodRun, r
     err = errors_m(flight.truth_xy(), run.xy)
     met = compute_metrics(err, run.ms)
     return {
-        "scenario": sc.name, "flight": flight.name, "flight_dir": str(fd), "telemetry": tel,
+        "scenario": sc.name, "map": str(sc.map_tif), "altitude_m": list(sc.altitude_m), "flight": flight.name,
+        "flight_dir": str(fd), "telemetry": tel,
         "method": run.method, "mode": sc.mode, "metrics": met.to_dict(),
         "memory_mb": round(run.memory_mb, 1), "model_mb": round(run.model_mb, 2),
         "errors_m": [None if not math.isfinite(e) else round(float(e), 2) for e in err],

@@ -103,7 +103,8 @@ def turku(data: Path, cache: Path) -> list[Scenario]:
     """UAV-resolution map (0.135 m/px), paper altitudes unchanged; frames from the same map (one date only)."""
     m = turku_mosaic(data, cache)
     flights = [_flight(m, m, cache / "turku" / f"flight_{r}",
-                       SimConfig(route=r, seed=5, camera=_cam(fps=0.5 if r == "R3" else 1.0)))
+                       SimConfig(route=r, seed=5, camera=_cam(fps=0.5 if r == "R3" else 1.0),
+                                 length_factor=0.5 if r == "R3" else 1.0))
                for r in ("R1", "R3")]
     return [Scenario(
         "turku-hires", m, (60.0, 120.0), flights, methods=("ours",) + BASELINES + LEARNED,
@@ -111,7 +112,8 @@ def turku(data: Path, cache: Path) -> list[Scenario]:
               "07/09/10 are missing, so only the complete southern block is used). Paper altitudes 60-120 m "
               "unchanged. No second date exists: the frames come from the map itself, with the camera model "
               "(tilt, distortion, blur, exposure/white balance, noise, JPEG, cars and cloud shadows) as the only "
-              "change. R1 (0.8 km) and R3 (6.8 km at 0.5 frame/s) are folded: they loop inside the small map.")]
+              "change. R1 (0.8 km) and R3 (at half length, 3.4 km, 0.5 frame/s, to fit the CPU budget) "
+              "are folded: they loop inside the small map.")]
 
 
 def aero_vloc(data: Path, cache: Path) -> list[Scenario]:

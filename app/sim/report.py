@@ -150,3 +150,16 @@ def _plots(out: Path, sc: Scenario, flight: Any, fd: str, recs: list[dict]) -> l
 def header_for(command: str, models: str, quick: bool) -> dict[str, Any]:
     return {"command": command, "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
             "models": models, "quick": quick}
+
+
+def rerender(out: Path, plots: bool = True) -> None:
+    """Rewrite report.md (and the plots) from an existing report.json, without re-running anything."""
+    doc = json.loads((out / "report.json").read_text())
+    records = doc["records"]
+    scenarios: dict[str, Scenario] = {}
+    for r in records:
+        sc = scenarios.setdefault(r["scenario"], Scenario(r["scenario"], Path(r["map"]), tuple(r["altitude_m"]), [],
+                                                          mode=r["mode"], notes=r["notes"]))
+        if Path(r["flight_dir"]) not in sc.flights:
+            sc.flights.append(Path(r["flight_dir"]))
+    write_report(out, records, list(scenarios.values()), doc["header"], plots=plots)

@@ -184,14 +184,14 @@ def test_max_sessions_refuses_the_next_connection(naip_region: tuple[Settings, R
                 code = await close_code(second)
             return hello, refusal, code
 
+    async def connect_one(running: ServerThread) -> dict[str, Any]:
+        async with websockets.connect(stream_url(running, region)) as ws:
+            return await recv(ws)
+
     with ServerThread(settings.model_copy(update={"max_sessions": 1})) as running:
         hello, refusal, code = asyncio.run(connect_two(running))
         assert wait_no_sessions(running)
-
-        async def third() -> dict[str, Any]:
-            async with websockets.connect(stream_url(running, region)) as ws:
-                return await recv(ws)
-        again = asyncio.run(third())  # the first session closed: there is room again
+        again = asyncio.run(connect_one(running))  # the first session closed: there is room again
     assert hello["type"] == "session"
     assert refusal["type"] == "error" and refusal["code"] == "busy"
     assert "already runs 1 sessions (VNPS_MAX_SESSIONS)" in refusal["message"]

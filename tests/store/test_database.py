@@ -5,7 +5,10 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import pytest
+
 from app.config import REPO_DIR
+from app.errors import VNPSError
 from app.store.database import Database
 from app.store.db import connect, migrate
 
@@ -15,18 +18,35 @@ MIGRATIONS = REPO_DIR / "migrations"
 def test_migrations_apply_in_order_are_recorded_and_rerun_is_a_noop(tmp_path: Path) -> None:
     mig = tmp_path / "migrations"
     shutil.copytree(MIGRATIONS, mig)
-    # a later migration that only works after 001 (it alters a table 001 creates)
-    (mig / "002_region_notes.sql").write_text("ALTER TABLE regions ADD COLUMN notes TEXT;\n")
-    (mig / "010_notes_index.sql").write_text("CREATE INDEX regions_notes ON regions(notes);\n")
+    # each later migration only works after the one before; "10_" sorts before "9_" as text, not as a number
+    (mig / "9_region_notes.sql").write_text("-- a column\nALTER TABLE regions ADD COLUMN notes TEXT;\n")
+    (mig / "10_notes_index.sql").write_text("CREATE INDEX regions_notes ON regions(notes);\n")
     conn = connect(tmp_path / "a.db")
-    assert migrate(conn, mig) == [1, 2, 10]
+    assert migrate(conn, mig) == [1, 9, 10]
     rows = conn.execute("SELECT version, name FROM schema_migrations ORDER BY version").fetchall()
-    assert [tuple(r) for r in rows] == [(1, "001_initial.sql"), (2, "002_region_notes.sql"),
-                                        (10, "010_notes_index.sql")]
+    assert [tuple(r) for r in rows] == [(1, "001_initial.sql"), (9, "9_region_notes.sql"),
+                                        (10, "10_notes_index.sql")]
     assert migrate(conn, mig) == []
     assert conn.execute("SELECT COUNT(*) FROM schema_migrations").fetchone()[0] == 3
     columns = {r[1] for r in conn.execute("PRAGMA table_info(regions)")}
     assert "notes" in columns
+    conn.close()
+
+
+def test_failed_migration_is_rolled_back_and_badly_named_files_refused(tmp_path: Path) -> None:
+    mig = tmp_path / "migrations"
+    shutil.copytree(MIGRATIONS, mig)
+    (mig / "002_broken.sql").write_text("CREATE TABLE extra (id INTEGER);\nINSERT INTO missing VALUES (1);\n")
+    conn = connect(tmp_path / "a.db")
+    with pytest.raises(Exception, match="no such table: missing"):
+        migrate(conn, mig)
+    tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    assert "regions" in tables and "extra" not in tables  # 001 applied, 002 rolled back as a whole
+    assert [r[0] for r in conn.execute("SELECT version FROM schema_migrations")] == [1]
+    (mig / "002_broken.sql").unlink()
+    (mig / "notes.sql").write_text("SELECT 1;")
+    with pytest.raises(VNPSError, match="notes.sql is not named NNN_name.sql"):
+        migrate(conn, mig)
     conn.close()
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from rasters import BAD_RASTERS
+from rasters import BAD_RASTERS, all_nodata
 from support import enqueue_ingest, run_jobs
 
 from app.config import Settings
@@ -32,3 +32,22 @@ def test_bad_raster_fails_the_job_cleanly(case: str, tmp_path: Path, settings: S
     leftovers = list((settings.rasters_dir / region_id).glob("*")) if (settings.rasters_dir / region_id).exists() else []
     assert leftovers == [], f"working raster left behind: {leftovers}"
     assert not (settings.data_dir / "scratch" / job.id).exists()
+
+
+def test_failed_reingest_keeps_the_published_generation(tmp_path: Path, small_geotiff: Path, settings: Settings,
+                                                        stores: Stores, encoders: Encoders) -> None:
+    region_id, job = enqueue_ingest(stores, small_geotiff, cell_size_m=64, stride_m=32)
+    assert run_jobs(stores, settings, encoders, job.id).state == "succeeded"
+    before = stores.regions.get_region(region_id)
+    old_cells = stores.regions.cells(region_id)
+    blank = all_nodata(tmp_path / "blank.tif")
+    _, again = enqueue_ingest(stores, blank, region_id=region_id, generation=2)
+    failed = run_jobs(stores, settings, encoders, again.id)
+    assert failed.state == "failed" and "no valid pixels" in (failed.error or "")
+    region = stores.regions.get_region(region_id)
+    assert region.state == "ready" and region.generation == 1 and region.cells == before.cells == 49
+    assert region.error == f"re-ingest failed: {failed.error}"
+    assert stores.regions.cells(region_id) == old_cells
+    assert [p.name for p in (settings.rasters_dir / region_id).iterdir()] == ["g1.tif"]
+    with stores.db.read() as c:
+        assert c.execute("SELECT COUNT(*) FROM cells WHERE generation = 2").fetchone()[0] == 0

@@ -5,11 +5,12 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from support import enqueue_ingest
+
 from app.config import Settings
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job
-from support import enqueue_ingest
 from workers.runner import HANDLERS, Worker
 
 
@@ -59,4 +60,23 @@ def test_unexpected_exception_is_recorded_as_an_internal_error(settings: Setting
     assert done.error == "internal error: ZeroDivisionError: division by zero"
     failed = stores.regions.get_region(region.id)
     assert failed.state == "failed" and failed.error == done.error
+    assert Worker(settings, stores, encoders).run_once() is None
+
+
+def test_deleting_a_region_mid_ingestion_stops_its_job(small_geotiff: Path, settings: Settings, stores: Stores,
+                                                       encoders: Encoders) -> None:
+    settings = settings.model_copy(update={"job_heartbeat_s": 0.001, "encode_batch": 4})
+    region_id, job = enqueue_ingest(stores, small_geotiff, cell_size_m=64, stride_m=32)
+    deleted: list[float] = []
+
+    def delete(_: Job, fraction: float, message: str) -> None:
+        if message.startswith("encoded") and not deleted:
+            stores.regions.delete_region(region_id)  # what DELETE /v1/regions/{id} does in the store
+            deleted.append(fraction)
+
+    outcome = Worker(settings, stores, encoders, on_progress=delete).run_once()
+    assert deleted and outcome is not None and outcome.id == job.id  # the worker stopped without raising
+    assert stores.regions.list_regions() == [] and stores.jobs.list_jobs() == []
+    with stores.db.read() as c:
+        assert c.execute("SELECT COUNT(*) FROM cells").fetchone()[0] == 0
     assert Worker(settings, stores, encoders).run_once() is None
