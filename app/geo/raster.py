@@ -50,7 +50,11 @@ class WorkingRaster:
 
 
 def _is_metric(crs: CRS) -> bool:
-    return bool(crs.is_projected and crs.linear_units_factor[1] == 1.0)
+    """Projected in metres that are ground metres: Mercator's "metres" grow with latitude (x1.47 at 47 deg)."""
+    if not (crs.is_projected and crs.linear_units_factor[1] == 1.0):
+        return False
+    wkt = crs.to_wkt().lower()
+    return "mercator" not in wkt.replace("transverse_mercator", "").replace("transverse mercator", "")
 
 
 def inspect_source(path: Path) -> SourceInfo:

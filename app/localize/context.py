@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +14,8 @@ from app.errors import NotReady
 from app.geo.grid import FastWgs84, Grid
 from app.geo.raster import read_working_raster
 from app.localize.correlate import orientation_field
+from app.localize.keypoints import MAX_MAP_PX as KEYPOINT_MAX_PX
+from app.localize.keypoints import MapKeypoints
 from app.store.models import Pca, Region
 from app.store.sqlite import SqliteRegionStore
 
@@ -35,6 +37,17 @@ class RegionContext:
     cell_vectors: np.ndarray  # n x VECTOR_DIM stored vectors
     cell_norms: np.ndarray  # n encoder-output magnitudes
     wgs84: FastWgs84
+    _keypoints: MapKeypoints | None = None
+    _keypoints_lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def keypoints(self) -> MapKeypoints | None:
+        """The map's keypoint index, built on first use (None for maps too large to index)."""
+        if self.grid.width * self.grid.height > KEYPOINT_MAX_PX:
+            return None
+        with self._keypoints_lock:
+            if self._keypoints is None:
+                self._keypoints = MapKeypoints(self.rgb)
+            return self._keypoints
 
     @property
     def crs(self) -> CRS:

@@ -11,7 +11,7 @@ import numpy as np
 from app.localize.context import RegionContext
 from app.localize.correlate import Peak
 from app.localize.fix import Candidate, Fix
-from app.localize.frame import Hypothesis
+from app.localize.frame import Hypothesis, north_up
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
@@ -35,6 +35,7 @@ class OneShotConfig:
     global_max_hypotheses: int = 4
     ambiguous_ratio: float = 0.94  # a distinct second place this close to the best is ambiguous
     refine: bool = True
+    keypoints: bool = True  # without heading or altitude, let map keypoints propose them
 
 
 UNCERTAINTY_SCALE = 0.6
@@ -107,7 +108,11 @@ def localize_once(
         placed = place(ctx, hyps[i], templates[i], float(px), float(py), radius)
         if placed is not None:
             placements.append(placed)
-    best = max(placements, key=lambda p: p.peak.score, default=None)
+    if conf.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
+        guessed = keypoint_placement(ctx, rgb, hyps[0], prior)
+        if guessed is not None:
+            placements.append(guessed)
+    best = max(placements, key=lambda p: (conf.accepts(p.peak), p.peak.score), default=None)
     weak = best is None or best.peak.score < conf.accept_score * 1.5
     if conf.global_fallback and ctx.global_field is not None and weak and prior is None:
         order = sorted({i for _, i, _ in hits[: conf.global_max_hypotheses * 3]} or {0})
@@ -126,6 +131,23 @@ def localize_once(
         "refine": (t_refine - t_verify) * 1e3, "total": (t_refine - t0) * 1e3,
     }
     return fix_from(ctx, best, placements, candidates, timing, conf), best
+
+
+def keypoint_placement(
+    ctx: RegionContext, rgb: np.ndarray, like: Hypothesis, prior: tuple[float, float, float] | None
+) -> Placement | None:
+    """A placement from the keypoint similarity, verified densely (None when keypoints disagree)."""
+    index = ctx.keypoints()
+    guess = index.guess(rgb) if index is not None else None
+    if guess is None:
+        return None
+    if prior is not None:
+        px, py = ctx.grid.crs_to_px(prior[0], prior[1])
+        if math.hypot(guess.cx - float(px), guess.cy - float(py)) * ctx.grid.gsd_m > prior[2]:
+            return None
+    hyp = Hypothesis(north_up(rgb, guess.heading_deg, guess.scale), guess.heading_deg, guess.scale,
+                     like.heading_known, like.scale_known)
+    return place(ctx, hyp, template_of(hyp), guess.cx, guess.cy, 6.0)
 
 
 def fix_from(

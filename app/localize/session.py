@@ -13,7 +13,7 @@ from app.localize.context import RegionCache, RegionContext
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.odometry import relative_shift
-from app.localize.oneshot import OneShotConfig, fix_from, localize_once, retrieval_crop
+from app.localize.oneshot import OneShotConfig, fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.register import Placement, place, refine, template_of
 from app.localize.tracker import ConstantVelocityFilter
 from app.localize.window import SlidingWindow, WindowConfig, WindowEntry
@@ -24,6 +24,8 @@ from app.store.sqlite import SqliteRegionStore
 TrackState = Literal["initializing", "tracking", "lost"]
 TRACK_HEADING_STEPS = (-10.0, -5.0, 0.0, 5.0, 10.0)  # tried around the track's heading when none is sent
 TRACK_SCALE_STEPS = (0.94, 1.0, 1.06)  # and around its scale when no altitude is sent
+MAX_TURN_RATE_DPS = 60.0  # clamp of the predicted turn rate
+MAX_ZOOM_RATE = 0.5  # ... and of the predicted rate of log scale (altitude) change, per second
 ODOMETRY_MIN_RESPONSE = 0.05  # phase-correlation response below which a step is not trusted
 ODOMETRY_SIGMA_PX = 1.0  # 1-sigma error of one odometry step, working pixels
 LOCK_ALONE_CONFIDENCE = 0.9  # a relocalization this confident locks without a second, consistent one
@@ -71,6 +73,9 @@ class StreamSession:
         self.window = SlidingWindow(self.config.window if self.config.sliding_window
                                     else replace(self.config.window, w_min=1, w_max=1))
         self.heading_est: float | None = None
+        self._est_t: float | None = None
+        self._heading_rate = 0.0  # deg/s
+        self._log_scale_rate = 0.0  # 1/s
         self.scale_est: float | None = None
         self.misses = 0
         self.frames = 0
@@ -88,7 +93,7 @@ class StreamSession:
         self.frames += 1
         ctx = self.cache.get(self.region_id)
         telemetry = telemetry.validate()
-        hyps = self._hypotheses(ctx, rgb, telemetry)
+        hyps = self._hypotheses(ctx, rgb, telemetry, t)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         t_norm = time.perf_counter()
         self._odometry_step(ctx, main, t)
@@ -113,13 +118,14 @@ class StreamSession:
                            "confidence": result.fix.confidence})
         return result
 
-    def _hypotheses(self, ctx: RegionContext, rgb: np.ndarray, telemetry: Telemetry) -> list[Hypothesis]:
+    def _hypotheses(self, ctx: RegionContext, rgb: np.ndarray, telemetry: Telemetry, t: float) -> list[Hypothesis]:
         """Hypotheses for this frame: what telemetry leaves open, narrowed by the track's estimates."""
         args = (rgb, telemetry, ctx.grid.gsd_m, self.default_hfov, ctx.altitude_range_m)
         if self.state != "tracking" or self.heading_est is None or self.scale_est is None:
             return hypotheses(*args)
-        headings = tuple(self.heading_est + d for d in TRACK_HEADING_STEPS)
-        scales = tuple(self.scale_est * f for f in TRACK_SCALE_STEPS)
+        heading, scale = self._predicted_pose(t)
+        headings = tuple(heading + d for d in TRACK_HEADING_STEPS)
+        scales = tuple(scale * f for f in TRACK_SCALE_STEPS)
         return hypotheses(*args, headings=headings, scales=scales)
 
     def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
@@ -149,8 +155,13 @@ class StreamSession:
         radius_m = max(cfg.min_radius_m, 3.0 * sigma) if cfg.sparse else 1e9
         radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
-        placements = [place(ctx, h, template_of(h), float(px), float(py), radius_px) for h in hyps]
-        placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
+        placement = None
+        if cfg.oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
+            # no heading or altitude from the station: keypoints measure both, for one dense placement
+            placement = keypoint_placement(ctx, rgb, hyps[0], (float(pred[0]), float(pred[1]), radius_m))
+        if placement is None or not cfg.oneshot.accepts(placement.peak):
+            placements = [place(ctx, h, template_of(h), float(px), float(py), radius_px) for h in hyps]
+            placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
         if placement is not None and cfg.refine and cfg.oneshot.accepts(placement.peak):
             placement = refine(ctx, rgb, placement)
         if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
@@ -166,7 +177,7 @@ class StreamSession:
                 self.filter.reset(fix.x, fix.y, t, sigma_m)
         if accepted and placement is not None:
             self.misses = 0
-            self._remember(placement)
+            self._remember(placement, t)
         else:
             self.misses += 1
             if self.misses >= cfg.lost_after:
@@ -183,12 +194,25 @@ class StreamSession:
         _, _, lat, lon = ctx.px_to_world(float(px), float(py))
         conf = fix.confidence if accepted else fix.confidence * 0.5 ** self.misses
         return replace(fix, x=x, y=y, lat=lat, lon=lon, confidence=float(conf),
-                       uncertainty_m=max(self.filter.position_sigma * 2.0, 0.5 * ctx.grid.gsd_m),
+                       uncertainty_m=max(self.filter.position_sigma * 2.0, 0.5 * ctx.grid.gsd_m,
+                                         float(fix.uncertainty_m or 0.0) if accepted else 0.0),
                        status=fix.status if accepted else "no_match")
 
-    def _remember(self, placement: Placement) -> None:
-        self.scale_est = placement.hypothesis.scale
-        self.heading_est = placement.hypothesis.heading_deg
+    def _remember(self, placement: Placement, t: float) -> None:
+        """Keep the matched heading and scale, and their rates of change (to predict the next frame)."""
+        heading, scale = placement.hypothesis.heading_deg, placement.hypothesis.scale
+        if self.heading_est is not None and self.scale_est is not None and self._est_t is not None and t > self._est_t:
+            dt = t - self._est_t
+            turn = (heading - self.heading_est + 180.0) % 360.0 - 180.0
+            self._heading_rate = float(np.clip(turn / dt, -MAX_TURN_RATE_DPS, MAX_TURN_RATE_DPS))
+            self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -MAX_ZOOM_RATE, MAX_ZOOM_RATE))
+        self.scale_est, self.heading_est, self._est_t = scale, heading, t
+
+    def _predicted_pose(self, t: float) -> tuple[float, float]:
+        """Heading and scale expected at time t from the last match and its rates."""
+        dt = max(0.0, t - (self._est_t or t))
+        return (self.heading_est or 0.0) + self._heading_rate * dt, (self.scale_est or 1.0) * math.exp(
+            self._log_scale_rate * dt)
 
     def _relocalize(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg = self.config
@@ -216,5 +240,5 @@ class StreamSession:
             self.filter.reset(fix.x, fix.y, t, max(float(fix.uncertainty_m or 1.0), grid.gsd_m))
             if previous is not None and t > previous[2]:
                 self.filter.set_velocity((position - previous[0]) / (t - previous[2]))
-            self._remember(placement)
+            self._remember(placement, t)
         return StreamFix(self.state, fix, confirmed)

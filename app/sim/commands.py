@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -59,6 +60,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=cmd_eval)
 
+    p = sub.add_parser(
+        "replay", help="Stream a flight directory to a running server and print each fix's error.",
+        description="Stream DIR/flight.json + frames to /v1/stream of a running server (simulated or recorded "
+                    "flights).\n\nexample:\n  vnps replay /tmp/flight_r1 --region 1a2b3c4d5e6f --url ws://127.0.0.1:8000 "
+                    "--api-key $KEY",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("flight", type=Path)
+    p.add_argument("--region", required=True)
+    p.add_argument("--url", default="ws://127.0.0.1:8000")
+    p.add_argument("--api-key", default=os.environ.get("VNPS_API_KEY"))
+    p.add_argument("--no-telemetry", action="store_true", help="send neither altitude nor heading")
+    p.set_defaults(func=cmd_replay)
+
 
 def cmd_simulate(args: argparse.Namespace, settings: Settings) -> int:
     from app.sim.flight import Camera, Occluders, TelemetryNoise
@@ -74,6 +88,14 @@ def cmd_simulate(args: argparse.Namespace, settings: Settings) -> int:
     return 0
 
 
+def cmd_replay(args: argparse.Namespace, settings: Settings) -> int:
+    from app.sim.recording import read_flight
+    from app.sim.replay import replay
+
+    errors = replay(args.url.rstrip("/"), args.region, read_flight(args.flight), not args.no_telemetry, args.api_key)
+    return 0 if errors else 1
+
+
 def resolve_models(settings: Settings, cache: Path) -> tuple[Path, str]:
     """The shipped encoders when present, else a tiny random pair built in the cache (development only)."""
     import json
@@ -81,8 +103,14 @@ def resolve_models(settings: Settings, cache: Path) -> tuple[Path, str]:
     from app.sim.tiny_models import build_tiny_models, shipped_models_present
 
     if shipped_models_present(settings.model_dir):
+        # a snapshot: the models may be re-exported while a long eval runs (every server must load the same ones)
         manifest = json.loads((settings.model_dir / "manifest.json").read_text())
-        return settings.model_dir, f"{settings.model_dir} (version {manifest.get('version', '?')})"
+        version = str(manifest.get("version", "unknown"))
+        snap = cache / "models" / version
+        if not (snap / "manifest.json").exists():
+            shutil.rmtree(snap, ignore_errors=True)
+            shutil.copytree(settings.model_dir, snap)
+        return snap, f"{settings.model_dir} (version {version}, snapshot {snap})"
     out = build_tiny_models(cache / "tiny_models")
     print(f"warning: no encoders in {settings.model_dir}; using tiny RANDOM ones from {out} (numbers are "
           "not the shipped service's)", file=sys.stderr)
@@ -116,7 +144,10 @@ def cmd_eval(args: argparse.Namespace, settings: Settings) -> int:
         scenarios = [Scenario(**{**s.__dict__, "methods": methods}) for s in scenarios]
     out = args.out or (REPO_DIR / "docs" / "eval" if args.full else Path(tempfile.mkdtemp(prefix="vnps-eval-")))
     work = Path(tempfile.mkdtemp(prefix="vnps-eval-db-"))
-    records = evaluate(scenarios, work, model_dir)
+    try:
+        records = evaluate(scenarios, work, model_dir)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     header = header_for(_command_line(args), models, not args.full)
     header["runtime_s"] = time.perf_counter() - t0
     write_report(out, records, scenarios, header, plots=not args.no_plots)
@@ -126,7 +157,7 @@ def cmd_eval(args: argparse.Namespace, settings: Settings) -> int:
 
 def _command_line(args: argparse.Namespace) -> str:
     """The eval command as typed (rebuilt from the parsed arguments, so it is right under pytest too)."""
-    parts = ["vnps eval", "--full" if args.full else "--quick"]
+    parts = ["vnps eval", "--full" if args.full else ("" if args.flight else "--quick")]
     if args.full:
         parts.append(f"--data {args.data}")
     for name in ("scenarios", "methods", "map"):
@@ -135,4 +166,4 @@ def _command_line(args: argparse.Namespace) -> str:
     parts += [f"--flight {f}" for f in args.flight or []]
     if args.out:
         parts.append(f"--out {args.out}")
-    return " ".join(parts)
+    return " ".join(p for p in parts if p)

@@ -69,7 +69,8 @@ def summary(records: list[dict]) -> list[str]:
     abl = [m for m in methods if m.startswith("ours -")]
     if abl:
         out += ["## Ablations (the paper's Tables 2-4: each switch of the matcher off), RMSE m / <=10 m", "",
-                "| scenario | flight | ours | " + " | ".join(abl) + " |", "|---|---|---|" + "---|" * len(abl)]
+                "| scenario | flight | telemetry | ours | " + " | ".join(abl) + " |",
+                "|---|---|---|---|" + "---|" * len(abl)]
         for sc, fl, tel in keys:
             if (sc, fl, tel, abl[0]) not in cell:
                 continue
@@ -77,7 +78,7 @@ def summary(records: list[dict]) -> list[str]:
             for m in ["ours", *abl]:
                 r = cell.get((sc, fl, tel, m))
                 vals.append("" if r is None else f"{_f(r['metrics']['rmse_m'], 1)} / {_pct(r['metrics']['within_10m'])}")
-            out.append(f"| {sc} | {fl} | " + " | ".join(vals) + " |")
+            out.append(f"| {sc} | {fl} | {'yes' if tel else 'no'} | " + " | ".join(vals) + " |")
         out += ["", "Paper (Route 3): full 7.76 m; without sparse matching up to 9.13 m; without the similarity "
                 "matrix or the sliding window 'significant increases' (Table 4).", ""]
     return out

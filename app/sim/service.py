@@ -12,13 +12,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import httpx
-import websockets
 
 from app.config import Settings
 from app.sim.recording import Flight
+from app.sim.replay import stream_flight
 
 
 def free_port() -> int:
@@ -114,27 +113,16 @@ class Service:
         return asyncio.run(self._stream(region_id, flight, telemetry))
 
     async def _stream(self, region_id: str, flight: Flight, telemetry: bool) -> tuple[StreamResult, list[dict]]:
-        out, raw = StreamResult(), []
         url = f"ws://127.0.0.1:{self.settings.port}/v1/stream?region_id={region_id}"
-        async with websockets.connect(url, max_size=2**24) as ws:
-            json.loads(await ws.recv())  # the session message
-            for f in flight:
-                header: dict[str, Any] = {"type": "frame", "seq": f.seq, "t": f.t}
-                if f.telemetry.get("hfov_deg") is not None:
-                    header["hfov_deg"] = f.telemetry["hfov_deg"]
-                if telemetry:
-                    header |= {k: f.telemetry[k] for k in ("altitude_m", "heading_deg")
-                               if f.telemetry.get(k) is not None}
-                await ws.send(json.dumps(header))
-                await ws.send(flight.jpeg(f))
-                fix = json.loads(await ws.recv())
-                raw.append({k: v for k, v in fix.items() if k != "candidates"})
-                ok = fix.get("type") == "fix" and fix.get("status") == "tracking" and fix.get("lat") is not None
-                out.xy.append((fix["lon"], fix["lat"]) if ok else (float("nan"), float("nan")))
-                out.ms.append(float(fix.get("latency_ms", float("nan"))))
-                out.states.append(fix.get("status", fix.get("type", "?")))
-                out.confidence.append(float(fix.get("confidence") or 0.0))
-        return out, raw
+        raw = await stream_flight(url, flight, telemetry)
+        out = StreamResult()
+        for fix in raw:
+            ok = fix.get("type") == "fix" and fix.get("status") == "tracking" and fix.get("lat") is not None
+            out.xy.append((fix["lon"], fix["lat"]) if ok else (float("nan"), float("nan")))
+            out.ms.append(float(fix.get("latency_ms", float("nan"))))
+            out.states.append(fix.get("status", fix.get("type", "?")))
+            out.confidence.append(float(fix.get("confidence") or 0.0))
+        return out, [{k: v for k, v in f.items() if k != "candidates"} for f in raw]
 
     def localize(self, region_id: str, jpeg: bytes, telemetry: dict[str, float | None]) -> tuple[dict, float]:
         """One-shot POST /v1/localize; returns the fix and the round-trip milliseconds."""

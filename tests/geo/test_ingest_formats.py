@@ -61,13 +61,13 @@ def pixels(case: Case) -> np.ndarray:
 
 CASES = [
     Case("4326-rgb-u8-striped", "EPSG:4326", 3, "uint8", "EPSG:32614"),
-    Case("3857-gray-u16-tiled-ovr", "EPSG:3857", 1, "uint16", "EPSG:3857",
+    Case("3857-gray-u16-tiled-ovr", "EPSG:3857", 1, "uint16", "EPSG:32614",  # Mercator metres are not ground metres
          dict(tiled=True, blockxsize=128, blockysize=128), overviews=True),
     Case("utm-4band-f32-nodata", "EPSG:32614", 4, "float32", "EPSG:32614", dict(nodata=-9999.0), nodata_strip=True),
     Case("utm-rgb-u8-mask-tiled", "EPSG:32614", 3, "uint8", "EPSG:32614",
          dict(tiled=True, blockxsize=64, blockysize=64, compress="deflate"), mask_strip=True),
     Case("4326-4band-u16-ovr", "EPSG:4326", 4, "uint16", "EPSG:32614", overviews=True),
-    Case("3857-rgb-f32-nan-nodata", "EPSG:3857", 3, "float32", "EPSG:3857", dict(nodata=float("nan")),
+    Case("3857-rgb-f32-nan-nodata", "EPSG:3857", 3, "float32", "EPSG:32614", dict(nodata=float("nan")),
          nodata_strip=True),
 ]
 

@@ -1,0 +1,77 @@
+"""Heading and scale hypotheses without telemetry, from SIFT keypoints matched against the map.
+
+Dense registration needs the frame's heading and scale; when the station sends neither, keypoints
+(rotation- and scale-invariant) propose them: a robust similarity fit between the frame's keypoints
+and the map's gives heading, scale and a position, which dense registration then verifies. This works
+where the map and the frame look alike (same source, high resolution); across years or sensors it
+mostly finds nothing, and the engine falls back to its hypothesis grid.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+MAX_MAP_PX = 16_000_000  # larger maps get no keypoint index (too slow to build)
+MAP_FEATURES = 40_000
+FRAME_FEATURES = 1500
+RATIO = 0.8  # Lowe's ratio test
+MIN_INLIERS = 12
+RANSAC_PX = 4.0
+
+
+@dataclass(frozen=True)
+class PoseGuess:
+    """A frame-to-map similarity: heading (deg), scale (map px per frame px), frame centre on the map."""
+
+    heading_deg: float
+    scale: float
+    cx: float
+    cy: float
+    inliers: int
+
+
+class MapKeypoints:
+    """SIFT keypoints of a working raster, built once, matched with FLANN."""
+
+    def __init__(self, rgb: np.ndarray) -> None:
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        self._sift = cv2.SIFT_create(nfeatures=MAP_FEATURES)
+        keypoints, descriptors = self._sift.detectAndCompute(gray, None)
+        self.points = np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2)
+        self.descriptors = descriptors if descriptors is not None else np.zeros((0, 128), np.float32)
+        self._matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
+        if len(self.descriptors):
+            self._matcher.add([self.descriptors])
+            self._matcher.train()
+        self._lock = threading.Lock()
+
+    def guess(self, frame_rgb: np.ndarray) -> PoseGuess | None:
+        """The best similarity between the frame and the map, or None when too few keypoints agree."""
+        if len(self.descriptors) < MIN_INLIERS:
+            return None
+        gray = cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2GRAY)
+        sift = cv2.SIFT_create(nfeatures=FRAME_FEATURES)
+        keypoints, descriptors = sift.detectAndCompute(gray, None)
+        if descriptors is None or len(keypoints) < MIN_INLIERS:
+            return None
+        with self._lock:
+            pairs = self._matcher.knnMatch(descriptors, k=2)
+        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < RATIO * p[1].distance]
+        if len(good) < MIN_INLIERS:
+            return None
+        src = np.array([keypoints[m.queryIdx].pt for m in good], np.float32)
+        dst = self.points[[m.trainIdx for m in good]]
+        m, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=RANSAC_PX,
+                                                 maxIters=4000, confidence=0.999)
+        if m is None or inliers is None or int(inliers.sum()) < MIN_INLIERS:
+            return None
+        scale = math.hypot(m[0, 0], m[1, 0])
+        heading = math.degrees(math.atan2(m[1, 0], m[0, 0])) % 360.0
+        h, w = gray.shape
+        cx, cy = m @ np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])
+        return PoseGuess(heading, scale, float(cx) + 0.5, float(cy) + 0.5, int(inliers.sum()))
