@@ -45,6 +45,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--mamba-blocks", type=int, default=4, choices=(0, 1, 2, 4), help="Mamba blocks")
     p.add_argument("--input-size", type=int, default=96, help="encoder input size S (multiple of 32)")
+    p.add_argument("--orientation-stem", action="store_true",
+                   help="fixed gradient-orientation input stage + pooled orientation descriptor")
     p.set_defaults(func=run_train)
 
 
@@ -76,7 +78,8 @@ def run_train(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every, threads=args.threads,
         command="vnps " + shlex.join(sys.argv[1:]),
     )
-    mc = ModelConfig(mamba_blocks=args.mamba_blocks, input_size=args.input_size)
+    mc = ModelConfig(mamba_blocks=args.mamba_blocks, input_size=args.input_size,
+                     orientation_stem=args.orientation_stem)
     history = train(list(args.maps), args.out, tc, mc, resume=args.resume)
     last = history["validation"][-1] if history["validation"] else history["untrained"]
     print(f"done: recall@1 {last['recall_at_1']:.3f}, recall@5 {last['recall_at_5']:.3f}, "

@@ -20,6 +20,10 @@ class ModelConfig:
     - ``adaptive_weighting``: input-dependent selective step delta (off: a learned fixed delta).
     - ``global_context``: squeeze-excitation gates in the Mamba blocks and a context gate on the
       pooled descriptor (off: neither).
+    - ``spatial_grid``: also pool the final map onto an n x n grid of ``spatial_channels`` reduced
+      channels, keeping the layout of the cell (0: global pooling only).
+    - ``orientation_stem``: the network sees the doubled-angle gradient-orientation field instead of
+      RGB, and the embedding keeps the pooled field as its last 128 dimensions (see app/nn/orientation.py).
     """
 
     input_size: int = 96
@@ -30,6 +34,8 @@ class ModelConfig:
     state_dim: int = 16
     ssm_heads: int = 8
     mlp_ratio: float = 2.0
+    spatial_grid: int = 0  # 0: global pooling only; n: also an n x n layout grid of the final map
+    spatial_channels: int = 64
     gaussian_pyramid: bool = True
     residual_network: bool = True
     cross_scale_fusion: bool = True
@@ -37,6 +43,8 @@ class ModelConfig:
     ssm_state: bool = True
     adaptive_weighting: bool = True
     global_context: bool = True
+    orientation_stem: bool = False  # fixed gradient-orientation input stage + pooled orientation descriptor
+    orientation_weight: float = 1.0  # share of the pooled orientation descriptor in the embedding
     mean: tuple[float, float, float] = field(default=(0.485, 0.456, 0.406))
     std: tuple[float, float, float] = field(default=(0.229, 0.224, 0.225))
 

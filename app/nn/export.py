@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,10 @@ INT8_MAX_RECALL_DROP = 0.03
 def load_checkpoint(path: Path) -> tuple[VNPSNet, dict[str, Any]]:
     """Network (eval mode) and the raw checkpoint dict."""
     ck = torch.load(path, weights_only=False, map_location="cpu")
-    net = VNPSNet(ModelConfig.from_dict(ck["model_config"]))
+    cfg = ModelConfig.from_dict(ck["model_config"])
+    if cfg.spatial_grid and "head.reduce.0.weight" not in ck["model"]:
+        cfg = replace(cfg, spatial_grid=0)  # trained before the layout grid existed
+    net = VNPSNet(cfg)
     net.load_state_dict(ck["model"])
     return net.eval(), ck
 

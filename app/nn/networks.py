@@ -13,6 +13,8 @@ from torch import nn
 
 from app.nn.config import ModelConfig
 from app.nn.mamba import MambaBlock
+from app.nn.orientation import GRID as ORIENTATION_GRID
+from app.nn.orientation import OrientationStem, pooled_orientation
 from app.nn.pyramid import MultiScaleStage, PyramidExtractionBlock
 
 
@@ -30,12 +32,25 @@ class GeM(nn.Module):
 
 
 class AggregationHead(nn.Module):
-    """Multi-scale aggregation: GeM of every stage and of the final map, context gate, projection."""
+    """Multi-scale aggregation: a spatial pyramid of the final map (global GeM and, unless
+    ``spatial_grid`` is 0, a ``spatial_grid`` x ``spatial_grid`` average grid of reduced channels,
+    which keeps the layout of the cell: fields look alike, their arrangement does not), GeM of the
+    earlier stages, a global-context gate and the projection to the embedding."""
 
-    def __init__(self, widths: list[int], cfg: ModelConfig) -> None:
+    def __init__(self, widths: list[int], cfg: ModelConfig, out_dim: int | None = None) -> None:
         super().__init__()
         self.pools = nn.ModuleList(GeM() for _ in widths)
-        dim = sum(widths)
+        self.grid = cfg.spatial_grid
+        self.reduce = (
+            nn.Sequential(
+                nn.Conv2d(widths[-1], cfg.spatial_channels, 1, bias=False),
+                nn.BatchNorm2d(cfg.spatial_channels),
+                nn.ReLU(inplace=True),
+            )
+            if cfg.spatial_grid > 0
+            else None
+        )
+        dim = sum(widths) + (cfg.spatial_channels * cfg.spatial_grid**2 if self.reduce is not None else 0)
         # batch-centred: pooled CNN features share a large common component that LayerNorm keeps
         self.norm = nn.BatchNorm1d(dim)
         self.context = (
@@ -43,10 +58,13 @@ class AggregationHead(nn.Module):
             if cfg.global_context
             else None
         )
-        self.proj = nn.Linear(dim, cfg.embedding_dim)
+        self.proj = nn.Linear(dim, out_dim or cfg.embedding_dim)
 
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
-        v = self.norm(torch.cat([pool(f) for pool, f in zip(self.pools, feats, strict=True)], dim=1))
+        pooled = [pool(f) for pool, f in zip(self.pools, feats, strict=True)]
+        if self.reduce is not None:
+            pooled.append(F.adaptive_avg_pool2d(self.reduce(feats[-1]), self.grid).flatten(1))
+        v = self.norm(torch.cat(pooled, dim=1))
         if self.context is not None:
             v = v * torch.sigmoid(self.context(v))
         return F.normalize(self.proj(v), dim=1)
@@ -58,6 +76,7 @@ class VNPSNet(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
+        self.stem = OrientationStem(cfg.mean, cfg.std) if cfg.orientation_stem else None
         self.pyramid = PyramidExtractionBlock(cfg)
         widths = [cfg.stem_channels, *cfg.stage_channels]
         self.stages = nn.ModuleList(
@@ -67,28 +86,40 @@ class VNPSNet(nn.Module):
         self.mamba = nn.ModuleList(
             MambaBlock(c, stride=2 if i == 0 else 1, cfg=cfg) for i in range(cfg.mamba_blocks)
         )
-        self.head = AggregationHead([*cfg.stage_channels, c], cfg)
+        keep = 2 * ORIENTATION_GRID**2 if cfg.orientation_stem else 0
+        self.head = AggregationHead([*cfg.stage_channels, c], cfg, cfg.embedding_dim - keep)
 
     def trunk(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Feature maps of the residual stages (shared by both encoders)."""
-        f = self.pyramid(x)
+        f = self.pyramid(self.stem(x) if self.stem is not None else x)
         feats = []
         for stage in self.stages:
             f = stage(f)
             feats.append(f)
         return feats
 
-    def head_from_trunk(self, feats: list[torch.Tensor], realtime: bool) -> torch.Tensor:
+    def fixed_descriptor(self, x: torch.Tensor) -> torch.Tensor | None:
+        """The pooled orientation descriptor kept in the embedding (None without the orientation stem)."""
+        if self.stem is None:
+            return None
+        return pooled_orientation(self.stem(x), self.cfg.input_size) * self.cfg.orientation_weight
+
+    def head_from_trunk(
+        self, feats: list[torch.Tensor], realtime: bool, fixed: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Embeddings from trunk features; the Mamba blocks run unless ``realtime``."""
         final = feats[-1]
         if not realtime:
             for block in self.mamba:
                 final = block(final)
-        return self.head([*feats, final])
+        learned = self.head([*feats, final])
+        if fixed is None:
+            return learned
+        return F.normalize(torch.cat([learned, fixed], dim=1), dim=1)
 
     def embed(self, x: torch.Tensor, realtime: bool = False) -> torch.Tensor:
         """(N, 3, S, S) normalised images -> (N, embedding_dim) unit vectors."""
-        return self.head_from_trunk(self.trunk(x), realtime)
+        return self.head_from_trunk(self.trunk(x), realtime, self.fixed_descriptor(x))
 
 
 class ExportEncoder(nn.Module):

@@ -94,10 +94,16 @@ def train_step(
     cfg = net.cfg
     b, s = batch["anchors"].shape[0], cfg.input_size
     images = np.concatenate([batch["anchors"], batch["positives"].reshape(3 * b, s, s, 3)])
-    feats = net.trunk(torch.from_numpy(normalise(images, cfg.mean, cfg.std)))
-    anchor = net.head_from_trunk([f[:b] for f in feats], realtime=True)
-    pos = net.head_from_trunk([f[b:] for f in feats], realtime=False).view(b, 3, -1)
-    high_rt = net.head_from_trunk([f[b : 4 * b : 3] for f in feats], realtime=True)
+    inputs = torch.from_numpy(normalise(images, cfg.mean, cfg.std))
+    feats = net.trunk(inputs)
+    fixed = net.fixed_descriptor(inputs)
+
+    def part(sl: slice) -> torch.Tensor | None:
+        return fixed[sl] if fixed is not None else None
+
+    anchor = net.head_from_trunk([f[:b] for f in feats], realtime=True, fixed=part(slice(0, b)))
+    pos = net.head_from_trunk([f[b:] for f in feats], realtime=False, fixed=part(slice(b, None))).view(b, 3, -1)
+    high_rt = net.head_from_trunk([f[b : 4 * b : 3] for f in feats], realtime=True, fixed=part(slice(b, 4 * b, 3)))
     xy = torch.from_numpy(batch["centres"]).float()
     cands = torch.cat([pos.reshape(3 * b, -1), bank.emb])
     cand_xy = torch.cat([xy.reshape(3 * b, 2), bank.xy])

@@ -20,10 +20,10 @@ from app.nn.networks import VNPSNet, encoder_parameters
 from tests.nn.conftest import MODELS, REPO
 
 
-@pytest.mark.parametrize("realtime", [True, False])
-def test_default_architecture_parity(realtime: bool, tmp_path: Path) -> None:
+@pytest.mark.parametrize(("realtime", "orientation"), [(True, False), (False, False), (True, True), (False, True)])
+def test_default_architecture_parity(realtime: bool, orientation: bool, tmp_path: Path) -> None:
     torch.manual_seed(0)
-    net = VNPSNet(ModelConfig()).eval()
+    net = VNPSNet(ModelConfig(orientation_stem=orientation, spatial_grid=3 if orientation else 0)).eval()
     path = tmp_path / "enc.onnx"
     export_onnx(net, realtime, path)
     assert parity(net, realtime, path) <= 1e-4

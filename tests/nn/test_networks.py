@@ -70,6 +70,8 @@ SWITCHES = [
     ("ssm_state", False),
     ("adaptive_weighting", False),
     ("global_context", False),
+    ("spatial_grid", 2),
+    ("orientation_stem", True),
 ]
 
 
