@@ -6,7 +6,7 @@ import shutil
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, UploadFile
+from fastapi import APIRouter, Depends, File, Form, UploadFile
 from fastapi.concurrency import run_in_threadpool
 
 from app.api.deps import OperatorDep, Services, ServicesDep, StationDep
@@ -60,42 +60,43 @@ def create_region(
     return RegionCreated(region=RegionPublic.of(region), job=JobPublic.of(job))
 
 
+def grid_params(
+    gsd_m: Annotated[float | None, Form(gt=0, description="working GSD, m/px (default: the layout rule)")] = None,
+    cell_size_m: Annotated[float | None, Form(gt=0)] = None,
+    stride_m: Annotated[float | None, Form(gt=0)] = None,
+    altitude_m_min: Annotated[float | None, Form(gt=0, description="lowest expected flight altitude")] = None,
+    altitude_m_max: Annotated[float | None, Form(gt=0, description="highest expected flight altitude")] = None,
+) -> dict[str, float | None]:
+    """The optional grid fields shared by upload and re-ingest."""
+    return dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
+                altitude_m_max=altitude_m_max)
+
+
+GridParams = Annotated[dict[str, float | None], Depends(grid_params)]
+FileField = Annotated[UploadFile | None, File(description="GeoTIFF")]
+SourceField = Annotated[str | None, Form(description="server-side path inside VNPS_IMPORT_DIR")]
+
+
 @router.post("", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
 async def upload_region(
     services: ServicesDep,
     name: Annotated[str, Form(min_length=1, max_length=200)],
-    file: Annotated[UploadFile | None, File(description="GeoTIFF")] = None,
-    source: Annotated[str | None, Form(description="server-side path inside VNPS_IMPORT_DIR")] = None,
-    gsd_m: Annotated[float | None, Form(gt=0)] = None,
-    cell_size_m: Annotated[float | None, Form(gt=0)] = None,
-    stride_m: Annotated[float | None, Form(gt=0)] = None,
-    altitude_m_min: Annotated[float | None, Form(gt=0)] = None,
-    altitude_m_max: Annotated[float | None, Form(gt=0)] = None,
+    params: GridParams,
+    file: FileField = None,
+    source: SourceField = None,
 ) -> RegionCreated:
     """Add a region from an uploaded GeoTIFF (or a server-side `source`); ingestion runs as a job."""
-    params = dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
-                  altitude_m_max=altitude_m_max)
     return await _ingest_from(services, file, source, name, params, None)
 
 
 @router.post("/{region_id}/ingest", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
 async def reingest_region(
-    region_id: str,
-    services: ServicesDep,
-    file: Annotated[UploadFile | None, File(description="GeoTIFF")] = None,
-    source: Annotated[str | None, Form(description="server-side path inside VNPS_IMPORT_DIR")] = None,
-    gsd_m: Annotated[float | None, Form(gt=0)] = None,
-    cell_size_m: Annotated[float | None, Form(gt=0)] = None,
-    stride_m: Annotated[float | None, Form(gt=0)] = None,
-    altitude_m_min: Annotated[float | None, Form(gt=0)] = None,
-    altitude_m_max: Annotated[float | None, Form(gt=0)] = None,
+    region_id: str, services: ServicesDep, params: GridParams, file: FileField = None, source: SourceField = None,
 ) -> RegionCreated:
     """Replace a region's map: the new generation is switched in atomically when its job succeeds."""
     region = services.stores.regions.get_region(region_id)
-    given = dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
-                 altitude_m_max=altitude_m_max)
-    params = {**region.params, **{k: v for k, v in given.items() if v is not None}}
-    return await _ingest_from(services, file, source, region.name, params, region_id)
+    merged = {**region.params, **{k: v for k, v in params.items() if v is not None}}
+    return await _ingest_from(services, file, source, region.name, merged, region_id)
 
 
 async def _ingest_from(

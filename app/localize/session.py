@@ -41,6 +41,7 @@ class StreamConfig:
     use_filter: bool = True  # Kalman filter with outlier gating (off: raw measurements)
     lock_confidence: float = 0.5  # two consecutive consistent relocalizations this confident lock
     lost_after: int = 6  # consecutive rejected frames before the track is lost
+    window_every_tracking: int = 4  # while tracking, the window takes every n-th frame (dense matching leads)
     min_radius_m: float = 15.0
     window: WindowConfig = field(default_factory=WindowConfig)
     oneshot: OneShotConfig = field(default_factory=OneShotConfig)
@@ -98,10 +99,12 @@ class StreamSession:
         t_norm = time.perf_counter()
         self._odometry_step(ctx, main, t)
         t_odo = time.perf_counter()
-        vectors = self.encoder.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
-        unit = l2_normalise(project(ctx.pca, vectors))[0][0]
-        odometry = (float(self.odometry[0]), float(self.odometry[1]))
-        self.window.push(WindowEntry(unit, float(np.linalg.norm(vectors[0])), odometry, main.heading_deg, main.scale))
+        if self.state != "tracking" or self.frames % self.config.window_every_tracking == 0:
+            vectors = self.encoder.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
+            unit = l2_normalise(project(ctx.pca, vectors))[0][0]
+            odometry = (float(self.odometry[0]), float(self.odometry[1]))
+            self.window.push(WindowEntry(unit, float(np.linalg.norm(vectors[0])), odometry, main.heading_deg,
+                                         main.scale))
         t_enc = time.perf_counter()
         if self.state == "tracking":
             result = self._track(ctx, rgb, hyps, t)

@@ -17,8 +17,8 @@ The 2012-07-31 and 2020-08-31 NAIP dates are skipped (acceptance test); the east
 --val-fraction of the scene is held out and used for the validation figures at each checkpoint.
 
 example:
-  vnps train data/naip/*.tif --out runs/default --steps 2400 --batch 24 --seed 0
-  vnps train data/naip/*.tif --out runs/default --steps 3000 --resume runs/default/last.pt
+  vnps train data/naip/*.tif --out runs/default --steps 1200 --batch 20 --orientation-stem --spatial-grid 3
+  vnps train data/naip/*.tif --out runs/default --steps 1500 --resume runs/default/last.pt
 """
 
 EXPORT_HELP = """Export a checkpoint to baseline.onnx + realtime.onnx + manifest.json (opset 17).
@@ -45,6 +45,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--mamba-blocks", type=int, default=4, choices=(0, 1, 2, 4), help="Mamba blocks")
     p.add_argument("--input-size", type=int, default=96, help="encoder input size S (multiple of 32)")
+    p.add_argument("--spatial-grid", type=int, default=0,
+                   help="also pool the final map onto an n x n layout grid (0: global pooling only)")
     p.add_argument("--orientation-stem", action="store_true",
                    help="fixed gradient-orientation input stage + pooled orientation descriptor")
     p.set_defaults(func=run_train)
@@ -79,7 +81,7 @@ def run_train(args: argparse.Namespace) -> int:
         command="vnps " + shlex.join(sys.argv[1:]),
     )
     mc = ModelConfig(mamba_blocks=args.mamba_blocks, input_size=args.input_size,
-                     orientation_stem=args.orientation_stem)
+                     orientation_stem=args.orientation_stem, spatial_grid=args.spatial_grid)
     history = train(list(args.maps), args.out, tc, mc, resume=args.resume)
     last = history["validation"][-1] if history["validation"] else history["untrained"]
     print(f"done: recall@1 {last['recall_at_1']:.3f}, recall@5 {last['recall_at_5']:.3f}, "

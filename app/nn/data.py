@@ -98,7 +98,9 @@ class TripletSampler:
         positives = np.empty((batch, 3, s, s, 3), np.uint8)
         centres = np.empty((batch, 3, 2))
         anchor_centres = np.empty((batch, 2))
-        cells = rng.uniform(*self.cell_px, size=batch)
+        # one cell size per batch: with a size per sample, anchor and positives share a texture
+        # scale that the in-batch negatives lack, and the network learns that shortcut instead
+        cells = np.full(batch, rng.uniform(*self.cell_px))
         for i in range(batch):
             cell = float(cells[i])
             margin = 0.75 * cell * 1.2 + 0.5 * cell  # rotated, scaled footprint + largest offset

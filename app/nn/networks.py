@@ -63,7 +63,9 @@ class AggregationHead(nn.Module):
     def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
         pooled = [pool(f) for pool, f in zip(self.pools, feats, strict=True)]
         if self.reduce is not None:
-            pooled.append(F.adaptive_avg_pool2d(self.reduce(feats[-1]), self.grid).flatten(1))
+            r = self.reduce(feats[-1])
+            k = int(r.shape[-1]) // self.grid  # a static kernel (adaptive pooling does not export)
+            pooled.append(F.avg_pool2d(r, k, stride=k).flatten(1))
         v = self.norm(torch.cat(pooled, dim=1))
         if self.context is not None:
             v = v * torch.sigmoid(self.context(v))

@@ -139,7 +139,12 @@ def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
 def train(
     paths: list[Path], out: Path, tc: TrainConfig, mc: ModelConfig, resume: Path | None = None, progress: bool = True
 ) -> dict[str, Any]:
-    """Train, validating and checkpointing every ``checkpoint_every`` steps; returns the history."""
+    """Train, validating and checkpointing every ``checkpoint_every`` steps; returns the history.
+
+    With ``resume`` the model configuration is the checkpoint's (``mc`` is ignored)."""
+    ck = torch.load(resume, weights_only=False) if resume is not None else None
+    if ck is not None:
+        mc = ModelConfig.from_dict(ck["model_config"])
     torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
     out.mkdir(parents=True, exist_ok=True)
@@ -153,8 +158,7 @@ def train(
     bank = EmbeddingBank(tc.bank_size, mc.embedding_dim)
     history: dict[str, Any] = {"validation": [], "untrained": None}
     step = 0
-    if resume is not None:
-        ck = torch.load(resume, weights_only=False)
+    if ck is not None:
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sampler.rng.bit_generator.state = ck["sampler_rng"]

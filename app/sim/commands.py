@@ -143,12 +143,16 @@ def cmd_eval(args: argparse.Namespace, settings: Settings) -> int:
         methods = tuple(m.strip() for m in args.methods.split(","))
         scenarios = [Scenario(**{**s.__dict__, "methods": methods}) for s in scenarios]
     out = args.out or (REPO_DIR / "docs" / "eval" if args.full else Path(tempfile.mkdtemp(prefix="vnps-eval-")))
+    from app.sim.service import snapshot_code
+
     work = Path(tempfile.mkdtemp(prefix="vnps-eval-db-"))
+    code_dir, code = snapshot_code(work / "code")
     try:
-        records = evaluate(scenarios, work, model_dir)
+        records = evaluate(scenarios, work / "db", model_dir, code_dir=code_dir)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     header = header_for(_command_line(args), models, not args.full)
+    header["code"] = f"service code {code} (one snapshot for every server of this run)"
     header["runtime_s"] = time.perf_counter() - t0
     write_report(out, records, scenarios, header, plots=not args.no_plots)
     print(f"report: {out}/report.md ({header['runtime_s']:.0f} s)")

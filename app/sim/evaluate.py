@@ -115,8 +115,12 @@ def run_baseline(name: str, map_rgb: np.ndarray, transform: Affine, flight: Flig
                  mode: str, conf: dict[str, Any]) -> MethodRun:
     """One baseline on one flight; memory is its tracemalloc peak (numpy buffers included)."""
     cls = get_baseline(name)
+    trains = getattr(cls, "trains", False)
+    if trains:  # train outside tracemalloc (it would slow the timed training loop); torch memory is not traced anyway
+        method = cls(map_rgb, transform, conf)
     tracemalloc.start()
-    method = cls(map_rgb, transform, conf)
+    if not trains:
+        method = cls(map_rgb, transform, conf)
     first = flight.frames[0]
     xy, ms = [], []
     for f in flight:
@@ -133,10 +137,12 @@ def run_baseline(name: str, map_rgb: np.ndarray, transform: Affine, flight: Flig
         xy.append(est if est is not None else (math.nan, math.nan))
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return MethodRun(name, np.array(xy, float).reshape(-1, 2), ms, peak / 2**20, method.model_bytes / 2**20)
+    extra = {"train_steps": method.steps} if trains else {}
+    return MethodRun(name, np.array(xy, float).reshape(-1, 2), ms, peak / 2**20, method.model_bytes / 2**20, extra)
 
 
-def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progress: bool = True) -> list[dict]:
+def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progress: bool = True,
+             code_dir: Path | None = None) -> list[dict]:
     """Run every scenario; returns one record per (scenario, flight, telemetry, method).
 
     Each "ours" variant gets its own server process (ablation switches are per server), so its memory is
@@ -154,7 +160,7 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
                 if not m.startswith("ours") or m in ours]
         bar = tqdm(total=len(jobs), desc=f"eval {sc.name}", disable=not progress, unit="run")
         for m in [None, *ours]:  # None: a server that only ingests (its peak RSS is the worker's, not ours)
-            with Service(data_dir, model_dir, ABLATIONS[m] if m else {}) as svc:
+            with Service(data_dir, model_dir, ABLATIONS[m] if m else {}, code_dir=code_dir) as svc:
                 t0 = time.perf_counter()
                 region = svc.ingest(sc.map_tif, f"eval-{sc.name}", sc.altitude_m)
                 if m is None:
@@ -201,5 +207,5 @@ def _record(sc: Scenario, flight: Flight, fd: Path, tel: bool, run: MethodRun, r
                for p in run.xy],
         "region": {"id": region["id"], "gsd_m": region["gsd_m"], "cell_size_m": region["cell_size_m"],
                    "cells": region["cells"], "ingest_s": round(ingest_s, 1)},
-        "notes": sc.notes, **({"states": run.extra["states"]} if "states" in run.extra else {}),
+        "notes": sc.notes, **{k: v for k, v in run.extra.items() if k in ("states", "train_steps")},
     }

@@ -26,7 +26,7 @@ def _legend(img: np.ndarray, names: list[str], colors: list[tuple[int, int, int]
 
 
 def trajectory_png(path: Path, map_rgb: np.ndarray, transform: Affine, truth: np.ndarray,
-                   tracks: dict[str, np.ndarray], size: int = 900) -> None:
+                   tracks: dict[str, np.ndarray], size: int = 720) -> None:
     """Figure-8-like overlay: ground truth (green) and each method's fixes on the map, cropped to the route."""
     inv = ~transform
     px = np.array([inv @ tuple(p) for p in truth])
@@ -35,7 +35,8 @@ def trajectory_png(path: Path, map_rgb: np.ndarray, transform: Affine, truth: np
     crop = cv2.cvtColor(map_rgb[lo[1]:hi[1], lo[0]:hi[0]], cv2.COLOR_RGB2BGR)
     f = size / max(crop.shape[:2])
     img = cv2.resize(crop, None, fx=f, fy=f, interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_LINEAR)
-    img = (0.6 * img + 0.4 * 255).astype(np.uint8)  # pale map so the lines read
+    pale = (0.55 * cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) + 0.45 * 255).astype(np.uint8)  # pale gray: lines read,
+    img = cv2.cvtColor(pale // 8 * 8, cv2.COLOR_GRAY2BGR)  # and the PNG stays small
 
     def to_img(xy: np.ndarray) -> np.ndarray:
         p = np.array([inv @ tuple(q) if np.isfinite(q).all() else (np.nan, np.nan) for q in xy])
@@ -63,7 +64,7 @@ def trajectory_png(path: Path, map_rgb: np.ndarray, transform: Affine, truth: np
     y = img.shape[0] - 15
     cv2.line(img, (10, y), (10 + bar, y), (0, 0, 0), 3)
     cv2.putText(img, f"{scale_m:g} m", (14, y - 6), FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.imwrite(str(path), img)
+    cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def _axes(img: np.ndarray, box: tuple[int, int, int, int], xmax: float, ymax: float, xlabel: str,
@@ -100,7 +101,7 @@ def error_along_route_png(path: Path, errors: dict[str, np.ndarray], title: str,
             if a is not None and b is not None:
                 cv2.line(img, a, b, c, 1, cv2.LINE_AA)
     _legend(img, list(errors), [PALETTE[i % len(PALETTE)] for i in range(len(errors))], x1 - 170, y0 + 20)
-    cv2.imwrite(str(path), img)
+    cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def cdf_png(path: Path, errors: dict[str, np.ndarray], title: str, xmax: float = 50.0) -> None:
@@ -117,4 +118,4 @@ def cdf_png(path: Path, errors: dict[str, np.ndarray], title: str, xmax: float =
         pts = np.stack([x0 + (x1 - x0) * grid / xmax, y1 - (y1 - y0) * s], 1).astype(np.int32)
         cv2.polylines(img, [pts], False, c, 2, cv2.LINE_AA)
     _legend(img, list(errors), [PALETTE[i % len(PALETTE)] for i in range(len(errors))], x1 - 170, y1 - 18 * len(errors) - 10)
-    cv2.imwrite(str(path), img)
+    cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])

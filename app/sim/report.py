@@ -20,7 +20,8 @@ from app.sim.recording import read_flight
 from app.sim.simulate import describe_scaling
 
 PAPER_TABLE1 = {"R1": (6.23, 9.58, 2.15), "R2": (7.14, 10.23, 2.94), "R3": (7.76, 12.67, 3.65)}
-COLUMNS = ("RMSE m", "max m", "std m", "<=5 m", "<=10 m", "<=25 m", "fixed", "p50 ms", "p95 ms", "mem MB", "model MB")
+COLUMNS = ("RMSE m", "max m", "std m", "median m", "<=5 m", "<=10 m", "<=25 m", "fixed", "p50 ms", "p95 ms", "mem MB",
+           "model MB")
 
 
 def machine() -> str:
@@ -32,7 +33,9 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return f"{socket.gethostname()}: {cpu}, {os.cpu_count()} cores visible, Python {platform.python_version()}"
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    return (f"{socket.gethostname()}: {cpu}, {os.cpu_count()} cores visible, Python {platform.python_version()}, "
+            f"load average at the start {load} (other jobs share these cores: timings are upper bounds)")
 
 
 def _f(v: Any, digits: int = 2) -> str:
@@ -47,7 +50,7 @@ def _pct(v: Any) -> str:
 
 def row(rec: dict) -> list[str]:
     m = rec["metrics"]
-    return [_f(m["rmse_m"]), _f(m["max_m"]), _f(m["std_m"]), _pct(m["within_5m"]), _pct(m["within_10m"]),
+    return [_f(m["rmse_m"]), _f(m["max_m"]), _f(m["std_m"]), _f(m["median_m"]), _pct(m["within_5m"]), _pct(m["within_10m"]),
             _pct(m["within_25m"]), f"{m['fixes']}/{m['frames']}", _f(m["p50_ms"], 1), _f(m["p95_ms"], 1),
             _f(rec["memory_mb"], 0), _f(rec["model_mb"], 2)]
 
@@ -66,6 +69,19 @@ def summary(records: list[dict]) -> list[str]:
             vals.append("" if r is None else f"{_f(r['metrics']['rmse_m'], 1)} ({_pct(r['metrics']['fix_rate'])})")
         out.append(f"| {sc} | {fl} | {'yes' if tel else 'no'} | " + " | ".join(vals) + " |")
     out.append("")
+    paper = [r for r in records if r["method"] == "ours" and r["flight"] in PAPER_TABLE1]
+    if paper:
+        out += ["## Against the paper's Table 1 (Mamba-VNPS: RMSE / max / std, m)", "",
+                "| route | paper | scenario | telemetry | ours RMSE / max / std | ours median | <=10 m | fixed |",
+                "|---|---|---|---|---|---|---|---|"]
+        for r in paper:
+            p, m = PAPER_TABLE1[r["flight"]], r["metrics"]
+            out.append(f"| {r['flight']} | {p[0]} / {p[1]} / {p[2]} | {r['scenario']} | {'yes' if r['telemetry'] else 'no'} "
+                       f"| {_f(m['rmse_m'])} / {_f(m['max_m'])} / {_f(m['std_m'])} | {_f(m['median_m'])} "
+                       f"| {_pct(m['within_10m'])} | {_pct(m['fix_rate'])} |")
+        out += ["", "The paper's numbers are on its own real Chengdu flights (map and frames from the same campaign); "
+                "ours are simulated flights over other maps (see each scenario), so the comparison is of "
+                "magnitude, not a reproduction.", ""]
     abl = [m for m in methods if m.startswith("ours -")]
     if abl:
         out += ["## Ablations (the paper's Tables 2-4: each switch of the matcher off), RMSE m / <=10 m", "",
@@ -96,7 +112,8 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
     (out / "report.json").write_text(json.dumps(doc, indent=1))
     lines = [f"# VNPS accuracy benchmark{' (quick mode)' if header.get('quick') else ''}", "",
              f"- command: `{header['command']}`", f"- date: {header['date']}", f"- machine: {header['machine']}",
-             f"- models: {header['models']}", f"- runtime: {header.get('runtime_s', 0):.0f} s", "",
+             f"- models: {header['models']}", f"- code: {header.get('code', '?')}",
+             f"- runtime: {header.get('runtime_s', 0):.0f} s", "",
              "Errors are horizontal distances to the ground truth over the frames with a fix; the <=X m shares "
              "are over ALL frames (a frame without a fix counts as a miss). `fixed`: frames with a fix. Times "
              "are per frame (ours: server-side latency from frame received to fix sent; baselines: decode + "
@@ -125,6 +142,10 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
             for r in frecs:
                 lines.append(f"| {r['method']} | {'yes' if r['telemetry'] else 'no'} | " + " | ".join(row(r)) + " |")
             lines.append("")
+            trained = {r["method"]: r["train_steps"] for r in frecs if "train_steps" in r}
+            if trained:
+                lines += ["Learned retrieval baselines, trained on this map: " + ", ".join(
+                    f"{m} {n} steps" for m, n in trained.items()) + ".", ""]
             if plots:
                 lines += _plots(out, sc, flight, fd, frecs)
     (out / "report.md").write_text("\n".join(lines) + "\n")
@@ -138,11 +159,13 @@ def _plots(out: Path, sc: Scenario, flight: Any, fd: str, recs: list[dict]) -> l
     base = _slug(f"{sc.name}_{flight.name}")
     gsd = float(tel[0]["region"]["gsd_m"])
     map_rgb, transform = map_for_baselines(sc.map_tif, gsd)
-    tracks = {r["method"]: np.array([[np.nan if v is None else v for v in p] for p in r["xy"]], float) for r in tel}
+    main = [r for r in tel if not r["method"].startswith("ours -")]  # ablations: in the tables and the CDF only
+    tracks = {r["method"]: np.array([[np.nan if v is None else v for v in p] for p in r["xy"]], float) for r in main}
     errors = {r["method"]: np.array([np.nan if e is None else e for e in r["errors_m"]], float) for r in tel}
     label = "with telemetry" if tel[0]["telemetry"] else "without telemetry"
     trajectory_png(out / f"{base}_trajectory.png", map_rgb, transform, flight.truth_xy(), tracks)
-    error_along_route_png(out / f"{base}_error.png", errors, f"{sc.name} {flight.name}, {label}")
+    error_along_route_png(out / f"{base}_error.png", {k: v for k, v in errors.items() if k in tracks},
+                          f"{sc.name} {flight.name}, {label}")
     cdf_png(out / f"{base}_cdf.png", errors, f"{sc.name} {flight.name}, {label}")
     return [f"![trajectory]({base}_trajectory.png)", "", f"![error along the route]({base}_error.png) "
             f"![error CDF]({base}_cdf.png)", ""]

@@ -6,6 +6,7 @@ import asyncio
 import json
 import math
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -26,6 +27,25 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def snapshot_code(out: Path) -> tuple[Path, str]:
+    """Copy the service code (app/, workers/, migrations/) to `out` so every server of one eval run runs the
+    same code while colleagues keep committing; returns the copy and a `git describe`-like label."""
+    from app.config import REPO_DIR
+
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=REPO_DIR, capture_output=True, text=True, timeout=20).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    shutil.rmtree(out, ignore_errors=True)
+    for name in ("app", "workers", "migrations"):
+        shutil.copytree(REPO_DIR / name, out / name, ignore=shutil.ignore_patterns("__pycache__", "assets"))
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", "app", "workers", "migrations")
+    return out, f"{head}{' + uncommitted changes' if dirty else ''}"
+
+
 @dataclass
 class StreamResult:
     """Per-frame answers of one method on one flight (x/y NaN where there is no fix)."""
@@ -44,10 +64,11 @@ class Service:
     """
 
     def __init__(self, data_dir: Path, model_dir: Path, switches: dict[str, bool] | None = None,
-                 ort_threads: int = 1) -> None:
+                 ort_threads: int = 1, code_dir: Path | None = None) -> None:
         self.settings = Settings(data_dir=data_dir, model_dir=model_dir, auth=False, host="127.0.0.1",
                                  port=free_port(), run_worker=True, ort_threads=ort_threads, session_idle_s=600)
         self.switches = switches or {}
+        self.code_dir = code_dir  # a snapshot of the service code (see snapshot_code); None: this checkout
         self.base = f"http://127.0.0.1:{self.settings.port}"
         self.proc: subprocess.Popen | None = None
 
@@ -56,7 +77,10 @@ class Service:
                "VNPS_AUTH": "false", "VNPS_HOST": "127.0.0.1", "VNPS_PORT": str(self.settings.port),
                "VNPS_ORT_THREADS": str(self.settings.ort_threads), "VNPS_SESSION_IDLE_S": "600",
                "VNPS_EVAL_STREAM": json.dumps(self.switches)}
-        self.proc = subprocess.Popen([sys.executable, "-m", "app.sim.server"], env=env)
+        if self.code_dir is not None:
+            env["PYTHONPATH"] = str(self.code_dir)
+        self.proc = subprocess.Popen([sys.executable, "-m", "app.sim.server"], env=env,
+                                     cwd=str(self.code_dir) if self.code_dir else None)
         self.client = httpx.Client(base_url=self.base, timeout=600)
         deadline = time.monotonic() + 120
         while True:

@@ -21,6 +21,7 @@ def test_sampler_geometry(crop_rasters: list[np.ndarray]) -> None:
     sampler = TripletSampler(crop_rasters, (0.0, 192.0), 32, seed=3, cell_px=(24.0, 32.0))
     b = sampler.sample(6)
     assert b["anchors"].shape == (6, 32, 32, 3) and b["positives"].shape == (6, 3, 32, 32, 3)
+    assert np.all(b["cell_px"] == b["cell_px"][0])  # one scale per batch: no scale shortcut
     offsets = np.linalg.norm(b["centres"] - b["anchor_centres"][:, None], axis=-1) / b["cell_px"][:, None]
     for j, (lo, hi) in enumerate(POSITIVE_OFFSETS):
         assert np.all((offsets[:, j] >= lo - 1e-9) & (offsets[:, j] <= hi + 1e-9))
