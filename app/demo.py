@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import json
 import math
+import sys
 import threading
 import time
 
@@ -66,10 +67,13 @@ def ensure_sample_region(client: httpx.Client) -> dict:
             data={"name": SAMPLE_NAME, "altitude_m_min": DEMO_ALTITUDES[0], "altitude_m_max": DEMO_ALTITUDES[1]},
         ).raise_for_status().json()
     job_id = created["job"]["id"]
+    shown = ""
     while True:
         job = client.get(f"/v1/jobs/{job_id}").raise_for_status().json()
-        print(f"\r  ingesting the sample region: {job['progress'] * 100:5.1f}%  {job['message'] or ''}   ",
-              end="", flush=True)
+        line = f"  ingesting the sample region: {job['progress'] * 100:5.1f}%  {job['message'] or ''}"
+        if line != shown:
+            print(("\r" if sys.stdout.isatty() else "\n") + line.ljust(len(shown)), end="", flush=True)
+            shown = line
         if job["state"] in ("succeeded", "failed"):
             print()
             if job["state"] == "failed":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -44,12 +45,14 @@ def main() -> None:
     frame = rng.normal(size=(1, 3, s, s)).astype(np.float32)
     for _ in range(20):
         sess.run(None, {"image": frame})
-    times = []
+    times, cpu = [], []
     for _ in range(args.frames):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         sess.run(None, {"image": frame})
         times.append((time.perf_counter() - t) * 1000)
+        cpu.append((time.process_time() - c) * 1000)
     p50, p95 = np.percentile(times, [50, 95])
+    cpu50 = float(np.percentile(cpu, 50))
 
     base = manifest["encoders"]["baseline"]
     sb = base["input_size"]
@@ -57,17 +60,19 @@ def main() -> None:
     cells = rng.normal(size=(32, 3, sb, sb)).astype(np.float32)
     for _ in range(2):
         sess_b.run(None, {"image": cells})
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for _ in range(args.batches):
         sess_b.run(None, {"image": cells})
     cells_per_s = 32 * args.batches / (time.perf_counter() - t)
+    cpu_per_cell = (time.process_time() - c) * 1000 / (32 * args.batches)
 
     fps_1thread = 1000.0 / p50
     print(f"models: {args.models} (version {manifest['version']})")
     print(f"{args.encoder}: {rt['file']} {rt['size_bytes'] / 1e6:.2f} MB, input {s}x{s}, 1 thread, batch 1: "
-          f"p50 {p50:.2f} ms, p95 {p95:.2f} ms per frame ({fps_1thread:.0f} frames/s)")
+          f"p50 {p50:.2f} ms, p95 {p95:.2f} ms per frame ({fps_1thread:.0f} frames/s); CPU time p50 {cpu50:.2f} ms")
     print(f"baseline: {base['file']} {base['size_bytes'] / 1e6:.2f} MB, input {sb}x{sb}, 2 threads, batch 32: "
-          f"{cells_per_s:.0f} cells/s ({1000.0 / cells_per_s:.2f} ms per cell)")
+          f"{cells_per_s:.0f} cells/s ({1000.0 / cells_per_s:.2f} ms per cell); CPU time {cpu_per_cell:.2f} ms per cell")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (wall-clock figures assume an idle machine)")
     print(f"ratio: real-time frames/s (1 thread) / baseline cells/s (2 threads, batch 32) = "
           f"{fps_1thread / cells_per_s:.2f}")
 

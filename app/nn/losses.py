@@ -24,12 +24,6 @@ def triplet_loss(
     return F.relu(d_pos - d_neg[:, None] + margin).sum(dim=1).mean()
 
 
-def mine_hardest(anchor: torch.Tensor, cands: torch.Tensor, far: torch.Tensor) -> torch.Tensor:
-    """Index of the most similar candidate among the spatially far ones, per anchor."""
-    sim = anchor.detach() @ cands.detach().t()
-    return sim.masked_fill(~far, -4.0).argmax(dim=1)
-
-
 def mine_semihard(
     anchor: torch.Tensor, positives: torch.Tensor, cands: torch.Tensor, far: torch.Tensor
 ) -> torch.Tensor:

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from app.nn.data import POSITIVE_OFFSETS, TripletSampler, is_excluded
-from app.nn.losses import far_mask, triplet_loss
+from app.nn.losses import far_mask, info_nce, mine_semihard, triplet_loss
 from app.nn.networks import VNPSNet
 from app.nn.train import EmbeddingBank, TrainConfig, train, train_step
 from tests.nn.conftest import small_config
@@ -42,6 +42,18 @@ def test_triplet_loss_numbers() -> None:
     assert float(triplet_loss(a, p, n, 0.5)) == pytest.approx(3.0)
     far = far_mask(torch.tensor([[0.0, 0.0]]), torch.tensor([[10.0, 0.0], [100.0, 0.0]]), torch.tensor([32.0]))
     assert far.tolist() == [[False, True]]
+
+
+def test_semihard_mining_and_info_nce() -> None:
+    a = torch.tensor([[1.0, 0.0]])
+    pos = torch.tensor([[[1.0, 0.0], [0.8, 0.6], [0.6, 0.8]]])  # least similar positive: cos 0.6
+    cands = torch.tensor([[0.9, 0.436], [0.5, 0.866], [0.0, 1.0], [0.55, 0.835]])
+    far = torch.tensor([[True, True, True, False]])
+    # cand 0 is more similar than a positive (too hard), cand 3 is near: the semi-hard one is 1
+    assert mine_semihard(a, pos, cands, far).tolist() == [1]
+    target = torch.tensor([[1.0, 0.0]])
+    expected = np.log(np.exp(1 / 0.5) + np.exp(0.9 / 0.5) + np.exp(0.5 / 0.5) + 1.0) - 1 / 0.5
+    assert float(info_nce(a, target, cands, far, 0.5)) == pytest.approx(expected, rel=1e-4)
 
 
 def test_a_few_steps_lower_the_loss(crop_rasters: list[np.ndarray]) -> None:
