@@ -23,6 +23,7 @@ from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
 from app.store import open_stores
 from app.store.database import Database
+from app.store.ivf import NPROBE, assign, list_count, train_centroids
 from app.store.models import VECTOR_DIM, Cell
 from app.store.sqlite import SqliteRegionStore
 from workers.runner import Worker
@@ -95,32 +96,45 @@ def ncc_baseline(frames: list, map_rgb: np.ndarray, transform, gsd: float) -> tu
 
 
 def search_scaling(sizes: list[int]) -> None:
-    """k-NN cost in sqlite-vec as the region grows (synthetic unit vectors)."""
+    """k-NN cost in sqlite-vec as the region grows: exhaustive vs the inverted-file index ingestion builds.
+
+    Vectors are synthetic (a mixture of 2,000 clusters, like map cells that resemble their neighbours);
+    recall@10 of the IVF search is measured against the exhaustive search on the same queries.
+    """
     rng = np.random.default_rng(0)
-    with tempfile.TemporaryDirectory() as tmp:
-        store = SqliteRegionStore(Database(Path(tmp) / "s.db", REPO_DIR / "migrations"))
-        done = 0
-        region = store.create_region("scale", {})
-        for size in sizes:
-            while done < size:
-                n = min(20000, size - done)
-                vec = rng.normal(size=(n, VECTOR_DIM)).astype(np.float32)
-                cells = [Cell(0, (done + i) // 1000, (done + i) % 1000, 0.0, 0.0, 0.0, 0.0) for i in range(n)]
-                store.write_cells(region.id, 1, cells, vec)
-                done += n
-            store.db._conn.execute("UPDATE regions SET generation = 1 WHERE id = ?", (region.id,))
-            q = rng.normal(size=VECTOR_DIM).astype(np.float32)
-            times = []
-            for _ in range(5):
-                t0 = time.perf_counter()
-                store.search(region.id, q, 10)
-                times.append((time.perf_counter() - t0) * 1e3)
-            boxed = []
-            for _ in range(5):
-                t0 = time.perf_counter()
-                store.search(region.id, q, 10, rows=(10, 14), cols=(100, 140))
-                boxed.append((time.perf_counter() - t0) * 1e3)
-            print(f"  {size:>9,d} cells: global k-NN p50 {pct(times, 50):8.1f} ms   prior-box k-NN p50 {pct(boxed, 50):8.1f} ms")
+    centres = rng.normal(size=(2000, VECTOR_DIM)).astype(np.float32)
+    for size in sizes:
+        with tempfile.TemporaryDirectory() as tmp:
+            noise = 0.6 * rng.normal(size=(size, VECTOR_DIM))
+            vec = (centres[rng.integers(0, len(centres), size)] + noise).astype(np.float32)
+            queries = vec[rng.choice(size, 20, replace=False)] + 0.2 * rng.normal(size=(20, VECTOR_DIM)).astype(np.float32)
+            results = {}
+            for mode in ("exhaustive", "ivf"):
+                store = SqliteRegionStore(Database(Path(tmp) / f"{mode}.db", REPO_DIR / "migrations"))
+                region = store.create_region("scale", {})
+                lists = None
+                if mode == "ivf":
+                    centroids = train_centroids(vec, max(1, list_count(max(size, 20_000))))
+                    lists = assign(vec, centroids)
+                    store.save_ivf(region.id, 1, centroids)
+                for start in range(0, size, 20000):
+                    ids = range(start, min(size, start + 20000))
+                    cells = [Cell(0, i // 1000, i % 1000, 0.0, 0.0, 0.0, 0.0) for i in ids]
+                    store.write_cells(region.id, 1, cells, vec[start : start + 20000],
+                                      None if lists is None else lists[start : start + 20000])
+                store.publish_generation(region.id, 1, "")
+                times, hits = [], []
+                for q in queries:
+                    t0 = time.perf_counter()
+                    hits.append({n.cell.id for n in store.search(region.id, q, 10)})
+                    times.append((time.perf_counter() - t0) * 1e3)
+                results[mode] = (pct(times, 50), hits)
+                store.db.close()
+            pairs = zip(results["ivf"][1], results["exhaustive"][1], strict=True)
+            recall = np.mean([len(a & b) / 10 for a, b in pairs])
+            print(f"  {size:>9,d} cells: exhaustive k-NN p50 {results['exhaustive'][0]:8.1f} ms   IVF"
+                  f" ({list_count(max(size, 20_000))} lists, {NPROBE} probed) p50 {results['ivf'][0]:7.1f} ms,"
+                  f" recall@10 {recall:.2f}")
 
 
 def main() -> None:
@@ -177,7 +191,7 @@ def main() -> None:
               f" ours/NCC latency ratio {pct(tracked, 50) / max(pct(n_times, 50), 1e-9):.2f},"
               f" RMSE ratio {rmse / n_rmse:.2f}")
         stores.close()
-    print("k-NN scaling (sqlite-vec, 128-d, brute force):")
+    print("k-NN scaling (sqlite-vec, 128-d):")
     search_scaling([int(s) for s in args.search_cells.split(",")])
 
 

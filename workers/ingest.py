@@ -18,6 +18,7 @@ from app.geo.raster import build_working_raster, inspect_source, read_working_ra
 from app.runtime.encoder import Encoders
 from app.runtime.pca import fit_pca, l2_normalise, project
 from app.store import Stores
+from app.store.ivf import assign, list_count, train_centroids
 from app.store.models import Cell, Job
 
 MIN_VALID_FRACTION = 0.5  # cells with less valid (non-nodata) area are skipped
@@ -135,9 +136,16 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     _, norms = l2_normalise(raw)
     cells = _cells(grid, plan, norms)
     stores.regions.clear_generation(region_id, generation)
+    lists = None
+    if n_lists := list_count(len(cells)):  # a large region: an inverted-file index keeps search sublinear
+        progress(0.9, f"indexing {len(cells)} cells in {n_lists} lists")
+        centroids = train_centroids(stored, n_lists)
+        lists = assign(stored, centroids)
+        stores.regions.save_ivf(region_id, generation, centroids)
     for start in range(0, len(cells), WRITE_BATCH):
         stores.regions.write_cells(
-            region_id, generation, cells[start : start + WRITE_BATCH], stored[start : start + WRITE_BATCH]
+            region_id, generation, cells[start : start + WRITE_BATCH], stored[start : start + WRITE_BATCH],
+            None if lists is None else lists[start : start + WRITE_BATCH],
         )
         progress(0.9 + 0.09 * min(1.0, (start + WRITE_BATCH) / len(cells)), "writing vectors")
     stores.regions.save_pca(region_id, generation, pca)

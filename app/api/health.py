@@ -22,7 +22,7 @@ def healthz(services: ServicesDep) -> Health:
     except VNPSError as exc:  # the service runs, but cannot encode: say so
         models = {"error": str(exc)}
     return Health(
-        status="degraded" if "error" in models else "ok", version=__version__, regions=len(services.stores.regions.list_regions()),
-        sessions=len(services.engine.sessions), worker=services.worker is not None,
-        models=models,
+        status="degraded" if "error" in models else "ok", version=__version__,
+        regions=len(services.stores.regions.list_regions()), sessions=len(services.engine.sessions),
+        worker=services.worker is not None, models=models,
     )

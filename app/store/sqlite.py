@@ -12,13 +12,15 @@ import numpy as np
 
 from app.errors import NotFound, NotReady
 from app.store.database import Database, utcnow
+from app.store.ivf import probe
 from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
 
 
-def _part(region_id: str, generation: int) -> str:
-    return f"{region_id}/{generation}"
+def _part(region_id: str, generation: int, ivf_list: int | None = None) -> str:
+    """The cell_vectors partition of a generation (or of one inverted list of it)."""
+    return f"{region_id}/{generation}" if ivf_list is None else f"{region_id}/{generation}/{ivf_list}"
 
 
 def _cell(row: sqlite3.Row) -> Cell:
@@ -42,6 +44,7 @@ class SqliteRegionStore:
 
     def __init__(self, db: Database) -> None:
         self.db = db
+        self._ivf_cache: dict[tuple[str, int], np.ndarray | None] = {}
 
     def create_region(self, name: str, params: dict[str, Any]) -> Region:
         """Insert a new region in state `pending`."""
@@ -119,15 +122,38 @@ class SqliteRegionStore:
             )
             c.execute("DELETE FROM cells WHERE region_id = ? AND generation = ?", (region_id, generation))
             c.execute("DELETE FROM region_pca WHERE region_id = ? AND generation = ?", (region_id, generation))
+            c.execute("DELETE FROM region_ivf WHERE region_id = ? AND generation = ?", (region_id, generation))
 
-    def write_cells(self, region_id: str, generation: int, cells: Sequence[Cell], vectors: np.ndarray) -> None:
-        """Insert cells and their stored vectors (N x VECTOR_DIM) in one transaction."""
+    def save_ivf(self, region_id: str, generation: int, centroids: np.ndarray) -> None:
+        """Store the inverted-file centroids of one generation (its cells were written with `lists`)."""
+        cents = np.ascontiguousarray(centroids, dtype=np.float32)
+        with self.db.tx() as c:
+            c.execute("INSERT OR REPLACE INTO region_ivf VALUES (?, ?, ?, ?)",
+                      (region_id, generation, len(cents), cents.tobytes()))
+
+    def _centroids(self, c: sqlite3.Connection, region_id: str, generation: int) -> np.ndarray | None:
+        key = (region_id, generation)
+        if key not in self._ivf_cache:
+            row = c.execute("SELECT lists, centroids FROM region_ivf WHERE region_id = ? AND generation = ?",
+                            key).fetchone()
+            self._ivf_cache[key] = None if row is None else np.frombuffer(row[1], np.float32).reshape(row[0], -1)
+        return self._ivf_cache[key]
+
+    def write_cells(
+        self, region_id: str, generation: int, cells: Sequence[Cell], vectors: np.ndarray,
+        lists: Sequence[int] | None = None,
+    ) -> None:
+        """Insert cells and their stored vectors (N x VECTOR_DIM) in one transaction.
+
+        `lists` gives each cell's inverted list when the region has an IVF index (see save_ivf).
+        """
         vectors = np.ascontiguousarray(vectors, dtype=np.float32)
         if vectors.shape != (len(cells), VECTOR_DIM):
             raise ValueError(f"vectors must be {len(cells)} x {VECTOR_DIM}, got {vectors.shape}")
-        part = _part(region_id, generation)
+        parts = [_part(region_id, generation)] * len(cells) if lists is None else [
+            _part(region_id, generation, int(i)) for i in lists]
         with self.db.tx() as c:
-            for cell, vec in zip(cells, vectors, strict=True):
+            for cell, vec, part in zip(cells, vectors, parts, strict=True):
                 cur = c.execute(
                     "INSERT INTO cells (region_id, generation, cell_row, cell_col, x, y, lat, lon, norm)"
                     " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -176,6 +202,7 @@ class SqliteRegionStore:
             )
             c.execute("DELETE FROM cells WHERE region_id = ? AND generation != ?", (region_id, generation))
             c.execute("DELETE FROM region_pca WHERE region_id = ? AND generation != ?", (region_id, generation))
+            c.execute("DELETE FROM region_ivf WHERE region_id = ? AND generation != ?", (region_id, generation))
         return self.get_region(region_id)
 
     def _published(self, region_id: str) -> Region:
@@ -210,16 +237,22 @@ class SqliteRegionStore:
         """The k nearest cells (cosine) of the published generation, optionally inside a row/col box."""
         with self.db.tx(immediate=False) as c:  # one snapshot: a publish cannot slip in between
             region = self._published(region_id)
+            q = np.asarray(query, dtype=np.float32)
+            centroids = self._centroids(c, region_id, region.generation)
+            parts = [_part(region_id, region.generation)] if centroids is None else [
+                _part(region_id, region.generation, i) for i in probe(q, centroids)]
             sql = "SELECT cell_id, distance FROM cell_vectors WHERE embedding MATCH ? AND k = ? AND part = ?"
-            args: list[Any] = [np.asarray(query, dtype=np.float32).tobytes(), int(k),
-                               _part(region_id, region.generation)]
+            filters: list[Any] = []
             if rows is not None:
                 sql += " AND cell_row >= ? AND cell_row <= ?"
-                args += list(rows)
+                filters += list(rows)
             if cols is not None:
                 sql += " AND cell_col >= ? AND cell_col <= ?"
-                args += list(cols)
-            hits = c.execute(sql, args).fetchall()
+                filters += list(cols)
+            hits = sorted(
+                (hit for part in parts for hit in c.execute(sql, [q.tobytes(), int(k), part, *filters]).fetchall()),
+                key=lambda h: h[1],
+            )[:k]
             if not hits:
                 return []
             ids = [h[0] for h in hits]
