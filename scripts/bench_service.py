@@ -23,7 +23,7 @@ from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
 from app.store import open_stores
 from app.store.database import Database
-from app.store.ivf import NPROBE, assign, list_count, train_centroids
+from app.store.ivf import IVF_MIN_CELLS, NPROBE, assign, list_count, train_centroids
 from app.store.models import VECTOR_DIM, Cell
 from app.store.sqlite import SqliteRegionStore
 from workers.runner import Worker
@@ -104,6 +104,9 @@ def search_scaling(sizes: list[int]) -> None:
     rng = np.random.default_rng(0)
     centres = rng.normal(size=(2000, VECTOR_DIM)).astype(np.float32)
     for size in sizes:
+        if list_count(size) == 0:
+            print(f"  {size:>9,d} cells: below {IVF_MIN_CELLS:,d} cells regions are searched exhaustively (no index)")
+            continue
         with tempfile.TemporaryDirectory() as tmp:
             noise = 0.6 * rng.normal(size=(size, VECTOR_DIM))
             vec = (centres[rng.integers(0, len(centres), size)] + noise).astype(np.float32)
@@ -114,7 +117,7 @@ def search_scaling(sizes: list[int]) -> None:
                 region = store.create_region("scale", {})
                 lists = None
                 if mode == "ivf":
-                    centroids = train_centroids(vec, max(1, list_count(max(size, 20_000))))
+                    centroids = train_centroids(vec, list_count(size))
                     lists = assign(vec, centroids)
                     store.save_ivf(region.id, 1, centroids)
                 for start in range(0, size, 20000):
@@ -133,7 +136,7 @@ def search_scaling(sizes: list[int]) -> None:
             pairs = zip(results["ivf"][1], results["exhaustive"][1], strict=True)
             recall = np.mean([len(a & b) / 10 for a, b in pairs])
             print(f"  {size:>9,d} cells: exhaustive k-NN p50 {results['exhaustive'][0]:8.1f} ms   IVF"
-                  f" ({list_count(max(size, 20_000))} lists, {NPROBE} probed) p50 {results['ivf'][0]:7.1f} ms,"
+                  f" ({list_count(size)} lists, {NPROBE} probed) p50 {results['ivf'][0]:7.1f} ms,"
                   f" recall@10 {recall:.2f}")
 
 
@@ -141,7 +144,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads for localization")
-    parser.add_argument("--search-cells", default="10000,100000", help="sizes for the k-NN scaling run")
+    parser.add_argument("--search-cells", default="100000,1000000", help="sizes for the k-NN scaling run")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp), auth=False)

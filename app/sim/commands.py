@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import shutil
 import sys
@@ -104,13 +105,17 @@ def resolve_models(settings: Settings, cache: Path) -> tuple[Path, str]:
 
     if shipped_models_present(settings.model_dir):
         # a snapshot: the models may be re-exported while a long eval runs (every server must load the same ones)
-        manifest = json.loads((settings.model_dir / "manifest.json").read_text())
+        raw = (settings.model_dir / "manifest.json").read_bytes()
+        manifest = json.loads(raw)
         version = str(manifest.get("version", "unknown"))
-        snap = cache / "models" / version
+        digest = hashlib.sha1(raw).hexdigest()[:10]  # versions repeat across training runs: key by content
+        snap = cache / "models" / f"{version}-{digest}"
         if not (snap / "manifest.json").exists():
             shutil.rmtree(snap, ignore_errors=True)
             shutil.copytree(settings.model_dir, snap)
-        return snap, f"{settings.model_dir} (version {version}, snapshot {snap})"
+        trained = manifest.get("training", {})
+        return snap, (f"{settings.model_dir} (version {version}, created {manifest.get('created_at', '?')}, "
+                      f"{trained.get('steps', '?')} training steps, snapshot {snap})")
     out = build_tiny_models(cache / "tiny_models")
     print(f"warning: no encoders in {settings.model_dir}; using tiny RANDOM ones from {out} (numbers are "
           "not the shipped service's)", file=sys.stderr)
