@@ -9,6 +9,7 @@ from typing import Literal
 
 import numpy as np
 
+from app.geo.camera import footprint_m
 from app.localize.context import RegionCache, RegionContext
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
@@ -24,6 +25,8 @@ from app.store.sqlite import SqliteRegionStore
 TrackState = Literal["initializing", "tracking", "lost"]
 TRACK_HEADING_STEPS = (-10.0, -5.0, 0.0, 5.0, 10.0)  # tried around the track's heading when none is sent
 TRACK_SCALE_STEPS = (0.94, 1.0, 1.06)  # and around its scale when no altitude is sent
+SCALE_MARGIN = (0.5, 2.0)  # tracked altitudes may leave the region's range by this much
+MAX_SPEED_MPS = 120.0  # faster than any drone we serve: the track is wrong
 MAX_TURN_RATE_DPS = 60.0  # clamp of the predicted turn rate
 MAX_ZOOM_RATE = 0.5  # ... and of the predicted rate of log scale (altitude) change, per second
 ODOMETRY_MIN_RESPONSE = 0.05  # phase-correlation response below which a step is not trusted
@@ -77,6 +80,9 @@ class StreamSession:
         self._est_t: float | None = None
         self._heading_rate = 0.0  # deg/s
         self._log_scale_rate = 0.0  # 1/s
+        self._scale_bounds: tuple[float, float] = (0.0, math.inf)
+        self._frame_width: int | None = None
+        self._hfov = default_hfov_deg
         self.scale_est: float | None = None
         self.misses = 0
         self.frames = 0
@@ -94,6 +100,8 @@ class StreamSession:
         self.frames += 1
         ctx = self.cache.get(self.region_id)
         telemetry = telemetry.validate()
+        self._frame_width = rgb.shape[1]
+        self._hfov = telemetry.hfov_deg or self.default_hfov
         hyps = self._hypotheses(ctx, rgb, telemetry, t)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         t_norm = time.perf_counter()
@@ -183,9 +191,9 @@ class StreamSession:
             self._remember(placement, t)
         else:
             self.misses += 1
-            if self.misses >= cfg.lost_after:
-                self.state = "lost"
-                self._pending = None
+        if self.misses >= cfg.lost_after or self.filter.speed > MAX_SPEED_MPS:
+            self.state = "lost"  # too many rejected frames, or a filter that no aircraft could follow
+            self._pending = None
         return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
 
     def _filtered_fix(self, ctx: RegionContext, fix: Fix, accepted: bool) -> Fix:
@@ -210,12 +218,29 @@ class StreamSession:
             self._heading_rate = float(np.clip(turn / dt, -MAX_TURN_RATE_DPS, MAX_TURN_RATE_DPS))
             self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -MAX_ZOOM_RATE, MAX_ZOOM_RATE))
         self.scale_est, self.heading_est, self._est_t = scale, heading, t
+        self._scale_bounds = self._scale_range(placement)
 
     def _predicted_pose(self, t: float) -> tuple[float, float]:
-        """Heading and scale expected at time t from the last match and its rates."""
+        """Heading and scale expected at time t from the last match and its rates (scale kept in range)."""
         dt = max(0.0, t - (self._est_t or t))
-        return (self.heading_est or 0.0) + self._heading_rate * dt, (self.scale_est or 1.0) * math.exp(
-            self._log_scale_rate * dt)
+        scale = (self.scale_est or 1.0) * math.exp(self._log_scale_rate * dt)
+        lo, hi = self._scale_bounds
+        return (self.heading_est or 0.0) + self._heading_rate * dt, float(np.clip(scale, lo, hi))
+
+    def _scale_range(self, placement: Placement) -> tuple[float, float]:
+        """Scales (working px per frame px) of the region's altitude range, with a wide margin.
+
+        Without altitude telemetry the scale is only known from matching; this keeps it from drifting
+        to an altitude the region was never meant for.
+        """
+        hyp = placement.hypothesis
+        if hyp.scale_known:
+            return (0.0, math.inf)
+        ctx = self.cache.get(self.region_id)
+        width = self._frame_width or 1
+        lo_alt, hi_alt = ctx.altitude_range_m
+        per_metre = footprint_m(1.0, self._hfov) / width / ctx.grid.gsd_m
+        return lo_alt * SCALE_MARGIN[0] * per_metre, hi_alt * SCALE_MARGIN[1] * per_metre
 
     def _relocalize(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg = self.config
@@ -231,17 +256,22 @@ class StreamSession:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
         confirmed = fix.confidence >= LOCK_ALONE_CONFIDENCE and fix.status == "ok"
+        consistent = False
         if self._pending is not None and fix.confidence >= cfg.lock_confidence:
             moved = self.odometry - self._pending[1]
             expected = self._pending[0] + moved
-            confirmed |= float(np.hypot(*(position - expected))) <= max(3 * grid.stride_px * grid.gsd_m, 30.0)
+            consistent = float(np.hypot(*(position - expected))) <= max(3 * grid.stride_px * grid.gsd_m, 30.0)
+        confirmed |= consistent
         previous = self._pending
         self._pending = (position, self.odometry.copy(), t)
         if confirmed:
             self.state = "tracking"
             self.misses = 0
             self.filter.reset(fix.x, fix.y, t, max(float(fix.uncertainty_m or 1.0), grid.gsd_m))
-            if previous is not None and t > previous[2]:
-                self.filter.set_velocity((position - previous[0]) / (t - previous[2]))
+            if consistent and previous is not None and t > previous[2]:  # only a consistent pair gives a velocity
+                velocity = (position - previous[0]) / (t - previous[2])
+                speed = float(np.hypot(*velocity))
+                if speed <= MAX_SPEED_MPS:
+                    self.filter.set_velocity(velocity)
             self._remember(placement, t)
         return StreamFix(self.state, fix, confirmed)

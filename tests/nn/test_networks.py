@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from collections import Counter
-from functools import lru_cache
 from dataclasses import replace
+from functools import cache
 
 import pytest
 import torch
@@ -18,7 +18,7 @@ DEFAULT_TOTAL = 2_133_611
 DEFAULT_MAMBA = 1_174_400
 
 
-@lru_cache(maxsize=None)
+@cache
 def traced_ops(cfg: ModelConfig, realtime: bool = False) -> Counter[str]:
     """Multiset of aten op kinds in the traced graph of one encoder."""
     enc = ExportEncoder(VNPSNet(cfg), realtime).eval()
