@@ -62,6 +62,8 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--maps", nargs="*", type=Path, default=None, help="dates for the validation figures "
                    "(default: the checkpoint's training data under data/naip)")
     p.add_argument("--int8", action="store_true", help="also try realtime_int8.onnx (kept if recall holds)")
+    p.add_argument("--untrained", action="store_true",
+                   help="export the checkpoint's architecture with fresh weights (seed 0), for comparisons")
     p.set_defaults(func=run_export)
 
 
@@ -93,7 +95,7 @@ def run_export(args: argparse.Namespace) -> int:
     """Entry point of `vnps export`."""
     from app.nn.export import export_checkpoint
 
-    manifest = export_checkpoint(args.checkpoint, args.out, maps=args.maps, int8=args.int8)
+    manifest = export_checkpoint(args.checkpoint, args.out, maps=args.maps, int8=args.int8, untrained=args.untrained)
     print(f"wrote {args.out}: version {manifest['version']}, validation {manifest['validation']}")
     return 0
 

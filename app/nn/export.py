@@ -88,9 +88,19 @@ def _encoder_entry(path: Path, net: VNPSNet, realtime: bool) -> dict[str, Any]:
     }
 
 
-def export_checkpoint(checkpoint: Path, out: Path, maps: list[Path] | None = None, int8: bool = False) -> dict[str, Any]:
-    """Export both encoders of ``checkpoint`` into ``out`` and write ``manifest.json``."""
+def export_checkpoint(
+    checkpoint: Path, out: Path, maps: list[Path] | None = None, int8: bool = False, untrained: bool = False
+) -> dict[str, Any]:
+    """Export both encoders of ``checkpoint`` into ``out`` and write ``manifest.json``.
+
+    ``untrained`` exports the checkpoint's architecture with fresh weights (seed 0): the baseline a
+    trained model is compared with.
+    """
     net, ck = load_checkpoint(checkpoint)
+    if untrained:
+        torch.manual_seed(0)
+        net = VNPSNet(net.cfg).eval()
+        ck = {**ck, "step": 0}
     tc = TrainConfig(**{k: v for k, v in ck["train_config"].items() if k in TrainConfig.__dataclass_fields__})
     out.mkdir(parents=True, exist_ok=True)
     files = {"baseline": out / "baseline.onnx", "realtime": out / "realtime.onnx"}
