@@ -81,6 +81,7 @@ class StreamSession:
         self._heading_rate = 0.0  # deg/s
         self._log_scale_rate = 0.0  # 1/s
         self._scale_bounds: tuple[float, float] = (0.0, math.inf)
+        self._last_good: tuple[np.ndarray, float] | None = None  # last accepted position and its time
         self._frame_width: int | None = None
         self._hfov = default_hfov_deg
         self.scale_est: float | None = None
@@ -189,6 +190,7 @@ class StreamSession:
         if accepted and placement is not None:
             self.misses = 0
             self._remember(placement, t)
+            self._last_good = (np.array([fix.x, fix.y]), t)
         else:
             self.misses += 1
         if self.misses >= cfg.lost_after or self.filter.speed > MAX_SPEED_MPS:
@@ -208,6 +210,14 @@ class StreamSession:
                        uncertainty_m=max(self.filter.position_sigma * 2.0, 0.5 * ctx.grid.gsd_m,
                                          float(fix.uncertainty_m or 0.0) if accepted else 0.0),
                        status=fix.status if accepted else "no_match")
+
+    def _reachable(self, position: np.ndarray, uncertainty_m: float, t: float) -> bool:
+        """Whether a relocalization is within flying distance of the last accepted fix."""
+        if self._last_good is None:
+            return True
+        last, when = self._last_good
+        reach = MAX_SPEED_MPS * max(0.0, t - when) + 3.0 * uncertainty_m + 50.0
+        return float(np.hypot(*(position - last))) <= reach
 
     def _remember(self, placement: Placement, t: float) -> None:
         """Keep the matched heading and scale, and their rates of change (to predict the next frame)."""
@@ -255,7 +265,10 @@ class StreamSession:
         if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
-        confirmed = fix.confidence >= LOCK_ALONE_CONFIDENCE and fix.status == "ok"
+        if not self._reachable(position, float(fix.uncertainty_m or 0.0), t):
+            return StreamFix(self.state, fix, False)  # farther than the aircraft can have flown since it was lost
+        # a lone confident fix may start a track, but a lost track needs two consistent ones to resume
+        confirmed = self.state == "initializing" and fix.confidence >= LOCK_ALONE_CONFIDENCE and fix.status == "ok"
         consistent = False
         if self._pending is not None and fix.confidence >= cfg.lock_confidence:
             moved = self.odometry - self._pending[1]
@@ -274,4 +287,5 @@ class StreamSession:
                 if speed <= MAX_SPEED_MPS:
                     self.filter.set_velocity(velocity)
             self._remember(placement, t)
+            self._last_good = (position, t)
         return StreamFix(self.state, fix, confirmed)
