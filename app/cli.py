@@ -127,8 +127,6 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
     stores = open_stores(settings)
     params = {k: getattr(args, k) for k in ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max")}
     params = {k: v for k, v in params.items() if v is not None}
-    region = stores.regions.create_region(args.name, params)
-    job = stores.jobs.enqueue("ingest", region.id, {**params, "source": str(args.file.resolve()), "generation": 1})
     bar = tqdm(total=100, desc=f"ingest {args.name}", unit="%", bar_format="{l_bar}{bar}| {n:.0f}% {postfix}")
 
     def show(j: object, fraction: float, message: str) -> None:
@@ -136,11 +134,8 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
         bar.set_postfix_str(message)
 
     worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads), on_progress=show)
-    while (done := worker.run_once()) is not None and done.id != job.id:
-        pass
+    region, job = worker.ingest_here(args.file.resolve(), args.name, params)
     bar.close()
-    job = stores.jobs.get_job(job.id)
-    region = stores.regions.get_region(region.id)
     print(json.dumps({"region": region.id, "state": region.state, "cells": region.cells, "error": job.error}))
     return 0 if job.state == "succeeded" else 1
 

@@ -40,18 +40,14 @@ def pct(values: list[float], q: float) -> float:
 
 def ingest(settings: Settings) -> tuple[str, float, int]:
     stores = open_stores(settings)
-    region = stores.regions.create_region("bench", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
-    stores.jobs.enqueue("ingest", region.id, {"source": str(MAP), "generation": 1,
-                                             "altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
     worker = Worker(settings, stores, Encoders(settings.model_dir, 2))
     t0 = time.perf_counter()
-    job = worker.run_once()
+    region, job = worker.ingest_here(MAP, "bench", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
     elapsed = time.perf_counter() - t0
-    if job is None or job.state != "succeeded":
-        raise SystemExit(f"ingestion failed: {job.error if job else 'no job'}")
-    cells = stores.regions.get_region(region.id).cells
+    if job.state != "succeeded":
+        raise SystemExit(f"ingestion failed: {job.error}")
     stores.close()
-    return region.id, elapsed, cells
+    return region.id, elapsed, region.cells
 
 
 def flight(n: int, seed: int = 3):  # noqa: ANN201

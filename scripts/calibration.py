@@ -36,9 +36,7 @@ def collect(map_tif: Path, frames_tif: Path, altitudes: tuple[float, float], spe
         stores = open_stores(settings)
         encoders = Encoders(settings.model_dir, 1)
         params = {"altitude_m_min": altitudes[0], "altitude_m_max": altitudes[1]}
-        region = stores.regions.create_region("calibration", params)
-        stores.jobs.enqueue("ingest", region.id, {"source": str(map_tif), "generation": 1, **params})
-        Worker(settings, stores, encoders).run_once()
+        region, _ = Worker(settings, stores, encoders).ingest_here(map_tif, "calibration", params)
         engine = Engine(settings, stores.regions, encoders)
         image, transform = load_rgb(frames_tif)
         w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e

@@ -34,10 +34,8 @@ def evaluate(model_dir: Path, places: int, telemetry: bool, fallback: bool) -> t
         settings = Settings(data_dir=Path(tmp), model_dir=model_dir, auth=False)
         stores = open_stores(settings)
         params = {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]}
-        region = stores.regions.create_region("naip", params)
-        stores.jobs.enqueue("ingest", region.id, {"source": str(NAIP / "m_4709963_se_14_1_20120731.tif"),
-                                                 "generation": 1, **params})
-        Worker(settings, stores, Encoders(model_dir, 2)).run_once()
+        worker = Worker(settings, stores, Encoders(model_dir, 2))
+        region, _ = worker.ingest_here(NAIP / "m_4709963_se_14_1_20120731.tif", "naip", params)
         engine = Engine(settings, stores.regions, Encoders(model_dir, 1))
         if not fallback:
             engine.oneshot_config = OneShotConfig(global_fallback=False, keypoints=False)

@@ -43,9 +43,7 @@ def main() -> None:
         settings = Settings(data_dir=Path(tmp), auth=False)
         stores = open_stores(settings)
         params = {"altitude_m_min": args.altitudes[0], "altitude_m_max": args.altitudes[1]}
-        region = stores.regions.create_region("stream", params)
-        stores.jobs.enqueue("ingest", region.id, {"source": str(args.map), "generation": 1, **params})
-        Worker(settings, stores, Encoders(settings.model_dir, 2)).run_once()
+        region, _ = Worker(settings, stores, Encoders(settings.model_dir, 2)).ingest_here(args.map, "stream", params)
         engine = Engine(settings, stores.regions, Encoders(settings.model_dir, 1))
         image, transform = load_rgb(args.frames_from or args.map)
         w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e

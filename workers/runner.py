@@ -9,13 +9,15 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 from app.config import Settings
 from app.errors import NotFound, VNPSError
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.jobs import LeaseLost
-from app.store.models import Job
+from app.store.models import Job, Region
 from workers.ingest import discard_partial_ingest, run_ingest
 
 log = logging.getLogger("vnps.worker")
@@ -97,6 +99,14 @@ class Worker:
                 job = None
             if job is None:
                 self.stop_event.wait(self.settings.worker_poll_s)
+
+    def ingest_here(self, source: Path, name: str, params: dict[str, Any]) -> tuple[Region, Job]:
+        """Create a region from `source`, queue its ingestion and run jobs here until that one ends."""
+        region = self.stores.regions.create_region(name, params)
+        job = self.stores.jobs.enqueue("ingest", region.id, {**params, "source": str(source), "generation": 1})
+        while (done := self.run_once()) is not None and done.id != job.id:
+            pass
+        return self.stores.regions.get_region(region.id), self.stores.jobs.get_job(job.id)
 
     def start_thread(self) -> threading.Thread:
         """Run the loop in a daemon thread."""

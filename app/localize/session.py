@@ -124,8 +124,6 @@ class StreamSession:
             "normalise": (t_norm - t0) * 1e3, "odometry": (t_odo - t_norm) * 1e3, "encode": (t_enc - t_odo) * 1e3,
             "match": (t_end - t_enc) * 1e3, "total": (t_end - t0) * 1e3,
         })
-        if result.fix.heading_deg is not None and result.accepted:
-            self.heading_est = result.fix.heading_deg
         self.track.append({"t": t, "lat": result.fix.lat, "lon": result.fix.lon, "state": result.state,
                            "confidence": result.fix.confidence})
         return result
