@@ -45,6 +45,17 @@ def _parser() -> argparse.ArgumentParser:
     for flag in ("gsd-m", "cell-size-m", "stride-m", "altitude-m-min", "altitude-m-max"):
         p.add_argument(f"--{flag}", type=float)
 
+    p = add("adapt", "Fine-tune the encoders on a region's own map and switch the region to them if they do better.",
+            "vnps adapt 1a2b3c4d5e6f --steps 300", cmd_adapt)
+    p.add_argument("region_id")
+    p.add_argument("--steps", type=int, default=300, help="optimisation steps (default 300)")
+    p.add_argument("--batch", type=int, default=16, help="anchors per step (default 16)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate (default 3e-4)")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="eastern share held out (default 0.2)")
+    p.add_argument("--force", action="store_true", help="switch even when validation does not improve")
+    p.add_argument("--queue", action="store_true", help="only queue the job for a running `vnps worker`")
+
     p = add("localize", "One-shot fix of an image in a region (prints JSON).",
             "vnps localize frame.jpg --region 1a2b3c4d5e6f --altitude-m 120 --heading-deg 35", cmd_localize)
     p.add_argument("image", type=Path)
@@ -137,6 +148,43 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
     region, job = worker.ingest_here(args.file.resolve(), args.name, params)
     bar.close()
     print(json.dumps({"region": region.id, "state": region.state, "cells": region.cells, "error": job.error}))
+    return 0 if job.state == "succeeded" else 1
+
+
+def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
+    from pydantic import ValidationError
+    from tqdm import tqdm
+
+    from app.api.schemas import AdaptRequest
+    from app.runtime.encoder import Encoders
+    from app.store import open_stores
+    from workers.adapt import TORCH_MISSING, queue_adaptation
+    from workers.runner import Worker, available_kinds
+
+    try:
+        request = AdaptRequest(steps=args.steps, batch=args.batch, seed=args.seed, lr=args.lr,
+                               val_fraction=args.val_fraction, force=args.force)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise VNPSError(f"{first['loc'][0]}: {first['msg']}") from exc
+    if not args.queue and "adapt" not in available_kinds():
+        raise VNPSError(f"{TORCH_MISSING} (or give --queue for a worker that has it)")
+    stores = open_stores(settings)
+    job = queue_adaptation(stores, args.region_id, request.model_dump())
+    if args.queue:
+        print(json.dumps({"job": job.id, "state": job.state}))
+        return 0
+    bar = tqdm(total=100, desc=f"adapt {args.region_id}", unit="%", bar_format="{l_bar}{bar}| {n:.0f}% {postfix}")
+
+    def show(j: object, fraction: float, message: str) -> None:
+        bar.n = round(fraction * 100, 1)
+        bar.set_postfix_str(message)
+
+    worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads), on_progress=show)
+    region, job = worker.run_until(job)
+    bar.close()
+    result = {k: v for k, v in (job.result or {}).items() if k != "history"}
+    print(json.dumps({"region": region.id, "job": job.id, "state": job.state, "error": job.error, **result}))
     return 0 if job.state == "succeeded" else 1
 
 

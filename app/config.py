@@ -40,6 +40,7 @@ class Settings(BaseSettings):
     pca_dim: int = Field(128, description="Stored vector size after the per-region PCA.")
     encode_batch: int = 32
     ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
+    train_threads: int = Field(2, description="torch threads of an adaptation job.")
 
     run_worker: bool = Field(True, description="`vnps serve` runs one ingestion worker in process.")
     job_heartbeat_s: float = 5.0
@@ -64,3 +65,8 @@ class Settings(BaseSettings):
     @property
     def uploads_dir(self) -> Path:
         return self.data_dir / "uploads"
+
+    @property
+    def region_models_dir(self) -> Path:
+        """Adapted encoder pairs, one folder per region and adaptation job."""
+        return self.data_dir / "models"

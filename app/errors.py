@@ -39,5 +39,13 @@ class Forbidden(VNPSError):
     """The key is valid but its role may not do this."""
 
 
+class Conflict(VNPSError):
+    """The request clashes with work in progress (a job already running on the region)."""
+
+
 class Busy(VNPSError):
     """A capacity limit (sessions) is reached."""
+
+
+class Unavailable(VNPSError):
+    """The server cannot do this at all in its current setup (a missing optional component)."""

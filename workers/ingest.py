@@ -40,6 +40,13 @@ def raster_path(settings: Settings, region_id: str, generation: int) -> Path:
     return settings.rasters_dir / region_id / f"g{generation}.tif"
 
 
+def next_generation(stores: Stores, region_id: str) -> int:
+    """The generation number a new job on the region writes (above the published and the queued ones)."""
+    region = stores.regions.get_region(region_id)
+    queued = [int(j.params.get("generation", 0)) for j in stores.jobs.list_jobs(region_id)]
+    return max([region.generation, *queued]) + 1
+
+
 def plan_cells(grid: Grid, valid: np.ndarray) -> CellPlan:
     """Every grid cell that is at least half valid data."""
     integral = np.pad(valid.astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
@@ -55,9 +62,11 @@ def plan_cells(grid: Grid, valid: np.ndarray) -> CellPlan:
 
 
 def encode_cells(
-    plan: CellPlan, rgb: np.ndarray, encoders: Encoders, scratch: Path, batch: int, progress: Progress
+    plan: CellPlan, rgb: np.ndarray, encoders: Encoders, scratch: Path, batch: int, progress: Progress,
+    span: tuple[float, float] = (0.1, 0.9),
 ) -> np.ndarray:
-    """Encode every planned cell with the baseline encoder, resumable through `scratch`."""
+    """Encode every planned cell with the baseline encoder, resumable through `scratch`; progress
+    moves across `span`."""
     n = plan.grid.cell_px
     scratch.mkdir(parents=True, exist_ok=True)
     state_path, vec_path = scratch / "state.json", scratch / "vectors.npy"
@@ -82,7 +91,7 @@ def encode_cells(
         vectors.flush()
         done = start + len(chunk)
         state_path.write_text(json.dumps({"signature": signature, "done": done}))
-        progress(0.1 + 0.8 * done / len(plan.positions), f"encoded {done}/{len(plan.positions)} cells")
+        progress(span[0] + (span[1] - span[0]) * done / len(plan.positions), f"encoded {done}/{len(plan.positions)} cells")
     return np.asarray(vectors)
 
 
@@ -129,8 +138,26 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     if region.generation == 0:
         stores.regions.set_region_layout(region_id, **grid_layout)
     scratch = settings.data_dir / "scratch" / job.id
-    raw = encode_cells(plan, rgb, encoders, scratch, settings.encode_batch, progress)
-    progress(0.9, "fitting the PCA")
+    model = encoders.for_model(region.model_dir)  # a re-ingest keeps the region's adapted encoders
+    raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, progress)
+    count = store_generation(stores, region_id, generation, grid, plan, raw, progress)
+    stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir)
+    remove_other_rasters(out)
+    shutil.rmtree(scratch, ignore_errors=True)
+    if not params.get("keep_source", True):  # an upload: the working raster replaces it
+        source.unlink(missing_ok=True)
+    progress(1.0, f"ready: {count} cells")
+
+
+def store_generation(
+    stores: Stores, region_id: str, generation: int, grid: Grid, plan: CellPlan, raw: np.ndarray, progress: Progress,
+    span: tuple[float, float] = (0.9, 0.99),
+) -> int:
+    """PCA-compress the encoder vectors and write the generation's cells (and its IVF lists); returns the count.
+
+    The generation stays invisible to readers until it is published; progress moves across `span`.
+    """
+    progress(span[0], "fitting the PCA")
     pca = fit_pca(raw)
     stored = project(pca, raw)
     _, norms = l2_normalise(raw)
@@ -138,7 +165,7 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     stores.regions.clear_generation(region_id, generation)
     lists = None
     if n_lists := list_count(len(cells)):  # a large region: an inverted-file index keeps search sublinear
-        progress(0.9, f"indexing {len(cells)} cells in {n_lists} lists")
+        progress(span[0], f"indexing {len(cells)} cells in {n_lists} lists")
         centroids = train_centroids(stored, n_lists)
         lists = assign(stored, centroids)
         stores.regions.save_ivf(region_id, generation, centroids)
@@ -147,14 +174,9 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
             region_id, generation, cells[start : start + WRITE_BATCH], stored[start : start + WRITE_BATCH],
             None if lists is None else lists[start : start + WRITE_BATCH],
         )
-        progress(0.9 + 0.09 * min(1.0, (start + WRITE_BATCH) / len(cells)), "writing vectors")
+        progress(span[0] + (span[1] - span[0]) * min(1.0, (start + WRITE_BATCH) / len(cells)), "writing vectors")
     stores.regions.save_pca(region_id, generation, pca)
-    stores.regions.publish_generation(region_id, generation, str(out), grid_layout)
-    _remove_other_rasters(out)
-    shutil.rmtree(scratch, ignore_errors=True)
-    if not params.get("keep_source", True):  # an upload: the working raster replaces it
-        source.unlink(missing_ok=True)
-    progress(1.0, f"ready: {len(cells)} cells")
+    return len(cells)
 
 
 def discard_partial_ingest(settings: Settings, stores: Stores, job: Job, published: int) -> None:
@@ -177,7 +199,8 @@ def _cells(grid: Grid, plan: CellPlan, norms: np.ndarray) -> list[Cell]:
     ]
 
 
-def _remove_other_rasters(keep: Path) -> None:
+def remove_other_rasters(keep: Path) -> None:
+    """Delete the region's working rasters of other generations."""
     for path in keep.parent.glob("g*.tif"):
         if path != keep:
             path.unlink(missing_ok=True)

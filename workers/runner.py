@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 import socket
@@ -18,22 +19,32 @@ from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.jobs import LeaseLost
 from app.store.models import Job, Region
+from workers.adapt import discard_partial_adapt, run_adapt
 from workers.ingest import discard_partial_ingest, run_ingest
 
 log = logging.getLogger("vnps.worker")
 
-Handler = Callable[[Job, Settings, Stores, Encoders, Callable[[float, str], None]], None]
-HANDLERS: dict[str, Handler] = {"ingest": run_ingest}
+Handler = Callable[[Job, Settings, Stores, Encoders, Callable[[float, str], None]], dict[str, Any] | None]
+Cleanup = Callable[[Settings, Stores, Job, int], None]
+HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt}
+CLEANUP: dict[str, Cleanup] = {"ingest": discard_partial_ingest, "adapt": discard_partial_adapt}
+WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation"}
+
+
+def available_kinds() -> tuple[str, ...]:
+    """The job kinds this process can run: adaptation only where torch is installed."""
+    return ("ingest", "adapt") if importlib.util.find_spec("torch") is not None else ("ingest",)
 
 
 class Worker:
-    """Runs jobs one at a time until stopped."""
+    """Runs jobs one at a time until stopped; claims only the kinds it can run (`kinds`)."""
 
     def __init__(
         self, settings: Settings, stores: Stores, encoders: Encoders,
-        on_progress: Callable[[Job, float, str], None] | None = None,
+        on_progress: Callable[[Job, float, str], None] | None = None, kinds: tuple[str, ...] | None = None,
     ) -> None:
         self.on_progress = on_progress
+        self.kinds = kinds if kinds is not None else available_kinds()
         self.settings = settings
         self.stores = stores
         self.encoders = encoders
@@ -42,7 +53,7 @@ class Worker:
 
     def run_once(self) -> Job | None:
         """Claim and run one job; returns it (finished or failed), or None when the queue is empty."""
-        job = self.stores.jobs.claim(self.worker_id)
+        job = self.stores.jobs.claim(self.worker_id, self.kinds)
         if job is None:
             return None
         log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.worker_id, job.attempts)
@@ -57,8 +68,8 @@ class Worker:
                 last_beat[0] = now
 
         try:
-            HANDLERS[job.kind](job, self.settings, self.stores, self.encoders, progress)
-            self.stores.jobs.finish(job.id, self.worker_id)
+            result = HANDLERS[job.kind](job, self.settings, self.stores, self.encoders, progress)
+            self.stores.jobs.finish(job.id, self.worker_id, result)
         except LeaseLost:
             log.warning("job %s was taken over by another worker; stopping it here", job.id)
         except VNPSError as exc:
@@ -82,12 +93,13 @@ class Worker:
             region = self.stores.regions.get_region(job.region_id)
         except VNPSError:  # deleted meanwhile
             return
-        if job.kind == "ingest":
-            discard_partial_ingest(self.settings, self.stores, job, region.generation)
+        if job.kind in CLEANUP:
+            CLEANUP[job.kind](self.settings, self.stores, job, region.generation)
         if region.generation == 0:
             self.stores.regions.set_region_state(job.region_id, "failed", error)
-        else:  # a re-ingest failed: the published data stays in service
-            self.stores.regions.set_region_state(job.region_id, "ready", f"re-ingest failed: {error}")
+        else:  # a re-ingest or adaptation failed: the published data stays in service
+            what = WHAT_FAILED.get(job.kind, job.kind)
+            self.stores.regions.set_region_state(job.region_id, "ready", f"{what} failed: {error}")
 
     def run_forever(self) -> None:
         """Poll the queue until `stop_event` is set."""
@@ -104,9 +116,14 @@ class Worker:
         """Create a region from `source`, queue its ingestion and run jobs here until that one ends."""
         region = self.stores.regions.create_region(name, params)
         job = self.stores.jobs.enqueue("ingest", region.id, {**params, "source": str(source), "generation": 1})
+        return self.run_until(job)
+
+    def run_until(self, job: Job) -> tuple[Region, Job]:
+        """Run queued jobs here until `job` has ended; returns its region and the job afterwards."""
         while (done := self.run_once()) is not None and done.id != job.id:
             pass
-        return self.stores.regions.get_region(region.id), self.stores.jobs.get_job(job.id)
+        job = self.stores.jobs.get_job(job.id)
+        return self.stores.regions.get_region(str(job.region_id)), job
 
     def start_thread(self) -> threading.Thread:
         """Run the loop in a daemon thread."""

@@ -17,7 +17,9 @@ STATUS: dict[type[errors.VNPSError], int] = {
     errors.InvalidInput: 422,
     errors.Unauthorized: 401,
     errors.Forbidden: 403,
+    errors.Conflict: 409,
     errors.Busy: 503,
+    errors.Unavailable: 503,
 }
 CODE: dict[type[errors.VNPSError], str] = {
     errors.NotFound: "not_found",
@@ -28,7 +30,9 @@ CODE: dict[type[errors.VNPSError], str] = {
     errors.InvalidInput: "invalid_input",
     errors.Unauthorized: "unauthorized",
     errors.Forbidden: "forbidden",
+    errors.Conflict: "conflict",
     errors.Busy: "busy",
+    errors.Unavailable: "unavailable",
 }
 
 

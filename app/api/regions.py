@@ -1,4 +1,4 @@
-"""Regions: upload a GeoTIFF, list, inspect, delete."""
+"""Regions: upload a GeoTIFF, re-ingest, adapt, list, inspect, delete."""
 
 from __future__ import annotations
 
@@ -10,11 +10,14 @@ from fastapi import APIRouter, Depends, File, Form, UploadFile
 from fastapi.concurrency import run_in_threadpool
 
 from app.api.deps import OperatorDep, Services, ServicesDep, StationDep
-from app.api.schemas import JobPublic, RegionCreated, RegionPublic
+from app.api.schemas import AdaptRequest, JobPublic, RegionCreated, RegionPublic
 from app.api.uploads import save_upload
-from app.errors import Forbidden, InvalidInput
+from app.errors import Forbidden, InvalidInput, Unavailable, VNPSError
 from app.geo.layout import choose_layout
 from app.geo.raster import inspect_source, working_size
+from app.store.models import Region
+from workers.adapt import TORCH_MISSING, queue_adaptation
+from workers.ingest import next_generation
 
 router = APIRouter(prefix="/v1/regions", tags=["regions"])
 
@@ -51,9 +54,7 @@ def create_region(
     if region_id is None:
         region, generation = stores.regions.create_region(name, clean), 1
     else:  # a new generation; the published one keeps serving until the job switches it atomically
-        region = stores.regions.get_region(region_id)
-        queued = [int(j.params.get("generation", 0)) for j in stores.jobs.list_jobs(region_id)]
-        generation = max([region.generation, *queued]) + 1
+        region, generation = stores.regions.get_region(region_id), next_generation(stores, region_id)
     job = stores.jobs.enqueue(
         "ingest", region.id, {**clean, "source": str(source), "generation": generation, "keep_source": keep_source}
     )
@@ -117,16 +118,36 @@ async def _ingest_from(
     return await run_in_threadpool(create_region, services, path, name, params, True, region_id)
 
 
+@router.post("/{region_id}/adapt", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
+def adapt_region(region_id: str, services: ServicesDep, body: AdaptRequest | None = None) -> RegionCreated:
+    """Fine-tune the encoders on the region's own map; the region switches to them when the job
+    shows a gain on its held-out strip (or with `force`), re-encoded in one atomic step."""
+    worker = services.worker
+    if worker is not None and "adapt" not in worker.kinds:
+        raise Unavailable(f"{TORCH_MISSING}; or run `vnps serve --no-worker` beside a `vnps worker` that has it")
+    request = body or AdaptRequest()
+    job = queue_adaptation(services.stores, region_id, request.model_dump())
+    return RegionCreated(region=_public(services, services.stores.regions.get_region(region_id)), job=JobPublic.of(job))
+
+
+def _public(services: Services, region: Region) -> RegionPublic:
+    try:
+        version = services.encoders.for_model(region.model_dir).version
+    except (VNPSError, OSError, ValueError):
+        version = None
+    return RegionPublic.of(region, version)
+
+
 @router.get("", response_model=list[RegionPublic], dependencies=[StationDep])
 def list_regions(services: ServicesDep) -> list[RegionPublic]:
     """All regions, newest first."""
-    return [RegionPublic.of(r) for r in services.stores.regions.list_regions()]
+    return [_public(services, r) for r in services.stores.regions.list_regions()]
 
 
 @router.get("/{region_id}", response_model=RegionPublic, dependencies=[StationDep])
 def get_region(region_id: str, services: ServicesDep) -> RegionPublic:
     """One region."""
-    return RegionPublic.of(services.stores.regions.get_region(region_id))
+    return _public(services, services.stores.regions.get_region(region_id))
 
 
 @router.get("/{region_id}/jobs", response_model=list[JobPublic], dependencies=[OperatorDep])
@@ -139,6 +160,10 @@ def region_jobs(region_id: str, services: ServicesDep) -> list[JobPublic]:
 @router.delete("/{region_id}", status_code=204, dependencies=[OperatorDep])
 def delete_region(region_id: str, services: ServicesDep) -> None:
     """Delete a region, its vectors, jobs and working raster."""
+    region = services.stores.regions.get_region(region_id)
     services.stores.regions.delete_region(region_id)
     services.engine.forget_region(region_id)
+    if region.model_dir is not None:
+        services.encoders.forget(region.model_dir)
     shutil.rmtree(services.settings.rasters_dir / region_id, ignore_errors=True)
+    shutil.rmtree(services.settings.region_models_dir / region_id, ignore_errors=True)

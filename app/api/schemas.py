@@ -32,15 +32,18 @@ class RegionPublic(BaseModel):
     updated_at: str
     altitude_m_min: float | None = None
     altitude_m_max: float | None = None
+    adapted: bool = Field(False, description="its cells and frames use an encoder pair adapted to this region")
+    model_version: str | None = Field(None, description="version of the encoder pair the region uses")
 
     @classmethod
-    def of(cls, r: Region) -> RegionPublic:
+    def of(cls, r: Region, model_version: str | None = None) -> RegionPublic:
         bounds = BoundsPublic(**vars(r.bounds)) if r.bounds else None
         return cls(
             id=r.id, name=r.name, state=r.state, error=r.error, crs=r.crs, bounds=bounds, gsd_m=r.gsd_m,
             cell_size_m=r.cell_size_m, stride_m=r.stride_m, cells=r.cells, created_at=r.created_at,
             updated_at=r.updated_at, altitude_m_min=r.params.get("altitude_m_min"),
-            altitude_m_max=r.params.get("altitude_m_max"),
+            altitude_m_max=r.params.get("altitude_m_max"), adapted=r.model_dir is not None,
+            model_version=model_version,
         )
 
 
@@ -55,13 +58,30 @@ class JobPublic(BaseModel):
     attempts: int
     created_at: str
     updated_at: str
+    params: dict[str, Any] = Field(default_factory=dict, description="what the job was asked to do")
+    result: dict[str, Any] | None = Field(None, description="what a finished job reports (adaptation figures)")
 
     @classmethod
     def of(cls, j: Job) -> JobPublic:
+        params = {k: v for k, v in j.params.items() if k not in ("source", "keep_source")}  # no server paths
         return cls(
             id=j.id, kind=j.kind, region_id=j.region_id, state=j.state, progress=j.progress, message=j.message,
             error=j.error, attempts=j.attempts, created_at=j.created_at, updated_at=j.updated_at,
+            params=params, result=j.result,
         )
+
+
+class AdaptRequest(BaseModel):
+    """`POST /v1/regions/{id}/adapt`: how long and how to fine-tune on the region's map."""
+
+    model_config = {"extra": "forbid"}
+
+    steps: int = Field(300, ge=1, le=20000, description="optimisation steps")
+    batch: int = Field(16, ge=2, le=128, description="anchors per step (each with three positives)")
+    seed: int = Field(0, ge=0, description="random seed of sampling and initialisation")
+    lr: float = Field(3e-4, gt=0, le=1e-2, description="peak learning rate")
+    val_fraction: float = Field(0.2, ge=0.05, le=0.5, description="eastern share of the map held out for validation")
+    force: bool = Field(False, description="switch to the adapted encoders even when validation does not improve")
 
 
 class RegionCreated(BaseModel):

@@ -16,6 +16,7 @@ from app.geo.raster import read_working_raster
 from app.localize.correlate import orientation_field
 from app.localize.keypoints import MAX_MAP_PX as KEYPOINT_MAX_PX
 from app.localize.keypoints import MapKeypoints
+from app.runtime.encoder import Encoders, OnnxEncoder
 from app.store.models import Pca, Region
 from app.store.sqlite import SqliteRegionStore
 
@@ -37,6 +38,7 @@ class RegionContext:
     cell_vectors: np.ndarray  # n x VECTOR_DIM stored vectors
     cell_norms: np.ndarray  # n encoder-output magnitudes
     wgs84: FastWgs84
+    realtime: OnnxEncoder  # the frame encoder matching this generation's cell vectors
     _keypoints: MapKeypoints | None = None
     _keypoints_lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -71,8 +73,11 @@ class RegionContext:
 class RegionCache:
     """Contexts of recently used regions, reloaded when a region publishes a new generation."""
 
-    def __init__(self, store: SqliteRegionStore, default_altitudes: tuple[float, float], size: int = 4) -> None:
+    def __init__(
+        self, store: SqliteRegionStore, encoders: Encoders, default_altitudes: tuple[float, float], size: int = 4
+    ) -> None:
         self.store = store
+        self.encoders = encoders
         self.default_altitudes = default_altitudes
         self.size = size
         self._items: OrderedDict[tuple[str, int], RegionContext] = OrderedDict()
@@ -116,12 +121,15 @@ class RegionCache:
         norms = np.array([c.norm for c in cells], np.float32)
         (x0, x1), (y0, y1) = (grid.px_to_crs(np.array([0, grid.width]), np.array([grid.height, 0])))
         wgs84 = FastWgs84(crs, (float(x0), float(x1)), (float(y0), float(y1)))
+        realtime = self.encoders.for_model(region.model_dir).realtime
         return RegionContext(
-            region, grid, rgb, valid, self.store.load_pca(region.id), field, alts, xy, vectors, norms, wgs84
+            region, grid, rgb, valid, self.store.load_pca(region.id), field, alts, xy, vectors, norms, wgs84, realtime
         )
 
     def drop(self, region_id: str) -> None:
-        """Forget a deleted region."""
+        """Forget a deleted region (and its adapted encoders)."""
         with self._lock:
             for key in [k for k in self._items if k[0] == region_id]:
-                del self._items[key]
+                model_dir = self._items.pop(key).region.model_dir
+                if model_dir is not None:
+                    self.encoders.forget(model_dir)

@@ -38,7 +38,9 @@ class Engine:
         self.settings = settings
         self.store = store
         self.encoders = encoders
-        self.cache = RegionCache(store, (settings.default_altitude_min_m, settings.default_altitude_max_m))
+        self.cache = RegionCache(
+            store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m)
+        )
         self.oneshot_config = OneShotConfig()
         self.stream_config = StreamConfig()
         self.sessions: dict[str, StreamSession] = {}
@@ -58,7 +60,7 @@ class Engine:
                 raise InvalidInput("prior_radius_m must be positive")
             x, y = from_wgs84(ctx.crs, [prior.lon], [prior.lat])
             prior_xyr = (float(x[0]), float(y[0]), prior.radius_m)
-        fix, best = localize_once(ctx, self.store, self.encoders.realtime, rgb, hyps, self.oneshot_config, prior_xyr)
+        fix, best = localize_once(ctx, self.store, ctx.realtime, rgb, hyps, self.oneshot_config, prior_xyr)
         if best is not None and fix.x is not None:
             hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
             gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
@@ -75,7 +77,7 @@ class Engine:
                 raise Busy(f"the server already runs {len(self.sessions)} sessions (VNPS_MAX_SESSIONS)")
             session_id = uuid.uuid4().hex[:12]
             session = StreamSession(
-                region_id, self.cache, self.store, self.encoders.realtime, self.settings.default_hfov_deg,
+                region_id, self.cache, self.store, self.settings.default_hfov_deg,
                 self.stream_config,
             )
             self.sessions[session_id] = session

@@ -18,7 +18,6 @@ from app.localize.oneshot import OneShotConfig, fix_from, keypoint_placement, lo
 from app.localize.register import Placement, place, refine, template_of
 from app.localize.tracker import ConstantVelocityFilter
 from app.localize.window import SlidingWindow, WindowConfig, WindowEntry
-from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import l2_normalise, project
 from app.store.sqlite import SqliteRegionStore
 
@@ -63,13 +62,13 @@ class StreamSession:
     """State of one ground station's stream over one region."""
 
     def __init__(
-        self, region_id: str, cache: RegionCache, store: SqliteRegionStore, encoder: OnnxEncoder,
+        self, region_id: str, cache: RegionCache, store: SqliteRegionStore,
         default_hfov_deg: float, config: StreamConfig | None = None,
     ) -> None:
         self.region_id = region_id
         self.cache = cache
         self.store = store
-        self.encoder = encoder
+        self.generation = 0  # the region generation the sliding window's vectors belong to
         self.default_hfov = default_hfov_deg
         self.config = config or StreamConfig()
         self.state: TrackState = "initializing"
@@ -100,6 +99,9 @@ class StreamSession:
         self.last_active = time.monotonic()
         self.frames += 1
         ctx = self.cache.get(self.region_id)
+        if ctx.region.generation != self.generation:  # new vectors (re-ingest, adaptation): old ones do not compare
+            self.window.clear()
+            self.generation = ctx.region.generation
         telemetry = telemetry.validate()
         self._frame_width = rgb.shape[1]
         self._hfov = telemetry.hfov_deg or self.default_hfov
@@ -109,7 +111,7 @@ class StreamSession:
         self._odometry_step(ctx, main, t)
         t_odo = time.perf_counter()
         if self.state != "tracking" or self.frames % self.config.window_every_tracking == 0:
-            vectors = self.encoder.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
+            vectors = ctx.realtime.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
             unit = l2_normalise(project(ctx.pca, vectors))[0][0]
             odometry = (float(self.odometry[0]), float(self.odometry[1]))
             self.window.push(WindowEntry(unit, float(np.linalg.norm(vectors[0])), odometry, main.heading_deg,
@@ -257,9 +259,9 @@ class StreamSession:
         prior = None
         if vote is not None and vote.frames >= 2 and vote.share >= 0.3:
             prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
-        fix, placement = localize_once(ctx, self.store, self.encoder, rgb, hyps, cfg.oneshot, prior)
+        fix, placement = localize_once(ctx, self.store, ctx.realtime, rgb, hyps, cfg.oneshot, prior)
         if prior is not None and fix.status == "no_match":
-            fix, placement = localize_once(ctx, self.store, self.encoder, rgb, hyps, cfg.oneshot, None)
+            fix, placement = localize_once(ctx, self.store, ctx.realtime, rgb, hyps, cfg.oneshot, None)
         if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])

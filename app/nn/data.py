@@ -72,7 +72,11 @@ POSITIVE_OFFSETS = ((0.0, 0.1), (0.15, 0.3), (0.35, 0.5))
 
 class TripletSampler:
     """Self-supervised samples: anchor frame (date a) + 3 positive cells (date b != a) at high,
-    medium and low overlap. Negatives are mined later among the batch and a bank of recent cells."""
+    medium and low overlap. Negatives are mined later among the batch and a bank of recent cells.
+
+    With a single raster (a region's own map) anchor and positives come from the same date and the
+    frame's rendering (tilt, blur, noise, exposure, JPEG, occluders) is the only change between them.
+    """
 
     def __init__(
         self,
@@ -82,13 +86,23 @@ class TripletSampler:
         seed: int,
         cell_px: tuple[float, float] = (48.0, 80.0),
         jitter: FrameJitter = FrameJitter(),
+        valid: np.ndarray | None = None,
     ) -> None:
-        if len(rasters) < 2:
-            raise ValueError("need at least two dates")
+        if not rasters:
+            raise ValueError("need at least one raster")
         self.rasters, self.size, self.cell_px, self.jitter = rasters, size, cell_px, jitter
+        self.valid = valid  # H x W bool: anchors are centred on valid data only
         self.height, self.width = rasters[0].shape[:2]
         self.x_range = x_range
         self.rng = np.random.default_rng(seed)
+
+    def _centre(self, lo: float, hi: float, margin: float, tries: int = 100) -> tuple[float, float]:
+        """A random anchor centre in the training area, on valid data when a mask is given."""
+        for _ in range(tries):
+            cx, cy = self.rng.uniform(lo, hi), self.rng.uniform(margin, self.height - margin)
+            if self.valid is None or self.valid[int(cy), int(cx)]:
+                return cx, cy
+        raise ValueError("the training area holds almost no valid data")
 
     def sample(self, batch: int) -> dict[str, np.ndarray]:
         """``anchors`` (B,S,S,3), ``positives`` (B,3,S,S,3) uint8, ``centres`` (B,3,2) of the
@@ -105,8 +119,10 @@ class TripletSampler:
             cell = float(cells[i])
             margin = 0.75 * cell * 1.2 + 0.5 * cell  # rotated, scaled footprint + largest offset
             lo, hi = self.x_range[0] + margin, self.x_range[1] - margin
-            cx, cy = rng.uniform(lo, hi), rng.uniform(margin, self.height - margin)
-            a, b = rng.choice(len(self.rasters), size=2, replace=False)
+            if hi <= lo or self.height <= 2 * margin:
+                raise ValueError(f"the training area is smaller than a {cell:.0f} px cell and its margins")
+            cx, cy = self._centre(lo, hi, margin)
+            a, b = rng.choice(len(self.rasters), size=2, replace=len(self.rasters) < 2)
             anchors[i] = render_frame(self.rasters[a], (cx, cy), cell, s, rng, self.jitter)
             anchor_centres[i] = (cx, cy)
             for j, (r0, r1) in enumerate(POSITIVE_OFFSETS):

@@ -22,6 +22,8 @@ from app.nn.validate import Encoder, evaluate
 OPSET = 17
 REPO_DIR = Path(__file__).resolve().parents[2]
 INT8_MAX_RECALL_DROP = 0.03
+MAX_PARITY_DIFF = 1e-4
+WEIGHTS_FILE = "weights.pt"
 
 
 def load_checkpoint(path: Path) -> tuple[VNPSNet, dict[str, Any]]:
@@ -33,6 +35,47 @@ def load_checkpoint(path: Path) -> tuple[VNPSNet, dict[str, Any]]:
     net = VNPSNet(cfg)
     net.load_state_dict(ck["model"])
     return net.eval(), ck
+
+
+def save_weights(net: VNPSNet, out: Path) -> dict[str, Any]:
+    """Write the torch weights beside the ONNX files (float16, the start of a region's adaptation)."""
+    state = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
+    path = out / WEIGHTS_FILE
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": state, "model_config": net.cfg.to_dict()}, tmp)
+    tmp.replace(path)
+    return {"file": WEIGHTS_FILE, "dtype": "float16", "size_bytes": path.stat().st_size}
+
+
+def load_weights(model_dir: Path) -> VNPSNet:
+    """The torch network of a model folder (from its ``weights.pt``), in float32 eval mode."""
+    path = model_dir / WEIGHTS_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing: this model folder cannot be fine-tuned (re-export it)")
+    ck = torch.load(path, weights_only=False, map_location="cpu")
+    net = VNPSNet(ModelConfig.from_dict(ck["model_config"]))
+    net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["model"].items()})
+    return net.eval()
+
+
+def write_encoders(net: VNPSNet, out: Path) -> tuple[dict[str, Path], dict[str, float]]:
+    """Export both encoders into ``out``; returns their paths and the torch/onnxruntime parity.
+
+    Raises ValueError when an export differs from torch by more than ``MAX_PARITY_DIFF``.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"baseline": out / "baseline.onnx", "realtime": out / "realtime.onnx"}
+    for name, path in files.items():
+        export_onnx(net, name == "realtime", path)
+    diffs = {name: parity(net, name == "realtime", path) for name, path in files.items()}
+    if max(diffs.values()) > MAX_PARITY_DIFF:
+        raise ValueError(f"ONNX export differs from torch by {max(diffs.values()):.2e} (> {MAX_PARITY_DIFF})")
+    return files, diffs
+
+
+def encoder_entries(net: VNPSNet, files: dict[str, Path]) -> dict[str, Any]:
+    """The manifest's ``encoders`` section."""
+    return {name: _encoder_entry(path, net, name == "realtime") for name, path in files.items()}
 
 
 def export_onnx(net: VNPSNet, realtime: bool, path: Path) -> None:
@@ -102,11 +145,7 @@ def export_checkpoint(
         net = VNPSNet(net.cfg).eval()
         ck = {**ck, "step": 0}
     tc = TrainConfig(**{k: v for k, v in ck["train_config"].items() if k in TrainConfig.__dataclass_fields__})
-    out.mkdir(parents=True, exist_ok=True)
-    files = {"baseline": out / "baseline.onnx", "realtime": out / "realtime.onnx"}
-    for name, path in files.items():
-        export_onnx(net, name == "realtime", path)
-    diffs = {name: parity(net, name == "realtime", path) for name, path in files.items()}
+    files, diffs = write_encoders(net, out)
     paths = maps if maps else [REPO_DIR / "data" / "naip" / n for n in tc.data]
     rasters, names = load_training_rasters(list(paths))
     val = make_validation(rasters, names, tc, net.cfg.input_size)
@@ -127,7 +166,8 @@ def export_checkpoint(
         "version": f"{dt.date.today():%Y.%m.%d}-step{ck['step']}",
         "embedding_dim": cfg.embedding_dim,
         "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "encoders": {name: _encoder_entry(path, net, name == "realtime") for name, path in files.items()},
+        "encoders": encoder_entries(net, files),
+        "weights": save_weights(net, out),
         "training": {
             "command": tc.command, "data": tc.data, "seed": tc.seed, "steps": ck["step"],
             "config": {"model": cfg.to_dict(), "train": {k: v for k, v in ck["train_config"].items()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -147,26 +148,51 @@ def train(
         mc = ModelConfig.from_dict(ck["model_config"])
     torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
-    out.mkdir(parents=True, exist_ok=True)
     rasters, names = load_training_rasters(paths)
     tc.data = names
     train_x, _ = split_x(rasters[0].shape[1], tc.val_fraction)
     sampler = TripletSampler(rasters, train_x, mc.input_size, seed=tc.seed, cell_px=tuple(tc.cell_px))
     val = make_validation(rasters, names, tc, mc.input_size)
-    net = VNPSNet(mc)
+    return fit(VNPSNet(mc), sampler, val, tc, out, resume=ck, progress=progress)
+
+
+StepCallback = Callable[[int, dict[str, float]], None]
+
+
+def fit(
+    net: VNPSNet,
+    sampler: TripletSampler,
+    val: ValidationSet,
+    tc: TrainConfig,
+    out: Path,
+    resume: dict[str, Any] | None = None,
+    progress: bool = True,
+    on_step: StepCallback | None = None,
+    initial: dict[str, float] | None = None,
+) -> dict[str, Any]:
+    """The optimisation loop shared by ``vnps train`` and per-region adaptation.
+
+    Writes ``last.pt`` and ``best.pt`` (highest validation recall@1) into ``out`` every
+    ``checkpoint_every`` steps; ``resume`` is a checkpoint dict to continue from; ``on_step(step,
+    running losses)`` is called after every step; ``initial`` are the validation figures of the
+    starting weights when the caller has them already. Returns the history.
+    """
+    mc = net.cfg
+    out.mkdir(parents=True, exist_ok=True)
     opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     bank = EmbeddingBank(tc.bank_size, mc.embedding_dim)
-    history: dict[str, Any] = {"validation": [], "untrained": None}
+    history: dict[str, Any] = {"validation": [], "untrained": initial}
     step = 0
-    if ck is not None:
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sampler.rng.bit_generator.state = ck["sampler_rng"]
-        torch.set_rng_state(ck["torch_rng"])
-        history, step = ck["history"], ck["step"]
+    if resume is not None:
+        net.load_state_dict(resume["model"])
+        opt.load_state_dict(resume["optimizer"])
+        sampler.rng.bit_generator.state = resume["sampler_rng"]
+        torch.set_rng_state(resume["torch_rng"])
+        history, step = resume["history"], resume["step"]
     if history["untrained"] is None:
         history["untrained"] = evaluate_net(val, net)
-        tqdm.write(f"untrained: {json.dumps(history['untrained'])}")
+        if progress:
+            tqdm.write(f"untrained: {json.dumps(history['untrained'])}")
     net.train()
     bar = tqdm(total=tc.steps, initial=step, disable=not progress, desc="train", mininterval=5.0)
     running: dict[str, float] = {}
@@ -182,14 +208,17 @@ def train(
             if torch.isfinite(torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)):
                 opt.step()
                 running = {k: 0.95 * running.get(k, v) + 0.05 * v for k, v in parts.items()}
-        if not running or not all(math.isfinite(v) for v in parts.values()):
+        if progress and (not running or not all(math.isfinite(v) for v in parts.values())):
             tqdm.write(f"step {step}: non-finite loss or gradient, update skipped")
         bar.update(1)
         bar.set_postfix({k: f"{v:.3f}" for k, v in running.items()})
+        if on_step is not None:
+            on_step(step, running)
         if step % tc.checkpoint_every == 0 or step == tc.steps:
             metrics = {"step": step, "elapsed_s": round(time.time() - t0, 1), **running, **evaluate_net(val, net)}
             history["validation"].append(metrics)
-            tqdm.write(f"step {step}: {json.dumps(metrics)}")
+            if progress:
+                tqdm.write(f"step {step}: {json.dumps(metrics)}")
             state = {
                 "model": net.state_dict(),
                 "optimizer": opt.state_dict(),

@@ -87,13 +87,39 @@ class OnnxEncoder:
 
 
 class Encoders:
-    """The pair the service runs, loaded lazily once per process."""
+    """The pair the service runs, loaded lazily once per process.
+
+    The default pair also hands out the pairs of adapted regions (``for_model``), loaded once each.
+    """
 
     def __init__(self, model_dir: Path, threads: int = 1) -> None:
         self.model_dir = model_dir
         self.threads = threads
         self._loaded: dict[str, OnnxEncoder] = {}
+        self._others: dict[Path, Encoders] = {}
         self._lock = threading.Lock()
+
+    def for_model(self, model_dir: str | Path | None) -> Encoders:
+        """The pair in `model_dir` (a region's adapted model); None or this pair's own folder: this pair."""
+        if model_dir is None or Path(model_dir) == self.model_dir:
+            return self
+        path = Path(model_dir)
+        with self._lock:
+            if path not in self._others:
+                if not (path / "manifest.json").exists():
+                    raise VNPSError(f"the region's model folder {path} has no manifest.json")
+                self._others[path] = Encoders(path, self.threads)
+            return self._others[path]
+
+    def forget(self, model_dir: str | Path) -> None:
+        """Drop a pair loaded by ``for_model`` (its region was deleted or re-adapted)."""
+        with self._lock:
+            self._others.pop(Path(model_dir), None)
+
+    @property
+    def version(self) -> str:
+        """The manifest's model version."""
+        return str(load_manifest(self.model_dir).get("version", "unknown"))
 
     def get(self, name: str) -> OnnxEncoder:
         """The encoder `name`, loading it on first use."""

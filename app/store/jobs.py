@@ -6,6 +6,7 @@ import json
 import sqlite3
 import time
 import uuid
+from collections.abc import Sequence
 from typing import Any
 
 from app.errors import NotFound
@@ -19,6 +20,7 @@ def _job(row: sqlite3.Row) -> Job:
         progress=row["progress"], message=row["message"], error=row["error"], attempts=row["attempts"],
         worker_id=row["worker_id"], heartbeat_at=row["heartbeat_at"], params=json.loads(row["params"]),
         created_at=row["created_at"], updated_at=row["updated_at"],
+        result=json.loads(row["result"]) if row["result"] else None,
     )
 
 
@@ -63,8 +65,9 @@ class SqliteJobQueue:
             rows = c.execute(sql + " ORDER BY created_at DESC, rowid DESC", args).fetchall()
         return [_job(r) for r in rows]
 
-    def claim(self, worker_id: str) -> Job | None:
-        """Take the oldest queued job, or a running one whose heartbeat is older than the timeout."""
+    def claim(self, worker_id: str, kinds: Sequence[str] | None = None) -> Job | None:
+        """Take the oldest queued job (of one of `kinds`, default any), reclaiming jobs whose heartbeat
+        is older than the timeout."""
         now = time.time()
         with self.db.tx() as c:
             stale = c.execute(
@@ -79,8 +82,11 @@ class SqliteJobQueue:
                     )
                 else:
                     c.execute("UPDATE jobs SET state = 'queued', worker_id = NULL WHERE id = ?", (job_id,))
+            kind_sql, args = "", []
+            if kinds is not None:
+                kind_sql, args = f" AND kind IN ({', '.join('?' * len(kinds))})", list(kinds)
             row = c.execute(
-                "SELECT id FROM jobs WHERE state = 'queued' ORDER BY created_at, rowid LIMIT 1"
+                f"SELECT id FROM jobs WHERE state = 'queued'{kind_sql} ORDER BY created_at, rowid LIMIT 1", args
             ).fetchone()
             if row is None:
                 return None
@@ -102,9 +108,13 @@ class SqliteJobQueue:
             if cur.rowcount == 0:
                 raise LeaseLost(f"job {job_id} is no longer held by {worker_id}")
 
-    def finish(self, job_id: str, worker_id: str) -> None:
-        """Mark the job succeeded."""
-        self._end(job_id, worker_id, "succeeded", None)
+    def finish(self, job_id: str, worker_id: str, result: dict[str, Any] | None = None) -> None:
+        """Mark the job succeeded, with what it reports."""
+        self._end(job_id, worker_id, "succeeded", None, result)
+
+    def active(self, region_id: str) -> list[Job]:
+        """The region's queued and running jobs."""
+        return [j for j in self.list_jobs(region_id) if j.state in ("queued", "running")]
 
     def fail(self, job_id: str, worker_id: str, error: str, retry: bool = False) -> None:
         """Mark the job failed (or queue it again when `retry` and attempts remain)."""
@@ -114,13 +124,15 @@ class SqliteJobQueue:
         else:
             self._end(job_id, worker_id, "failed", error)
 
-    def _end(self, job_id: str, worker_id: str, state: str, error: str | None) -> None:
+    def _end(
+        self, job_id: str, worker_id: str, state: str, error: str | None, result: dict[str, Any] | None = None
+    ) -> None:
         progress_sql = ", progress = 1" if state == "succeeded" else ""
         with self.db.tx() as c:
             cur = c.execute(
-                f"UPDATE jobs SET state = ?, error = ?, updated_at = ?{progress_sql}"
+                f"UPDATE jobs SET state = ?, error = ?, result = ?, updated_at = ?{progress_sql}"
                 " WHERE id = ? AND worker_id = ? AND state = 'running'",
-                (state, error, utcnow(), job_id, worker_id),
+                (state, error, json.dumps(result) if result is not None else None, utcnow(), job_id, worker_id),
             )
             if cur.rowcount == 0:
                 raise LeaseLost(f"job {job_id} is no longer held by {worker_id}")

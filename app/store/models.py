@@ -38,6 +38,7 @@ class Region:
     generation: int = 0
     raster_path: str | None = None
     params: dict[str, Any] = field(default_factory=dict)
+    model_dir: str | None = None  # the published generation's encoder pair; None = the service default
 
 
 @dataclass
@@ -55,6 +56,7 @@ class Job:
     worker_id: str | None = None
     heartbeat_at: float | None = None
     params: dict[str, Any] = field(default_factory=dict)
+    result: dict[str, Any] | None = None  # what a finished job reports (an adaptation's validation figures)
 
 
 @dataclass(frozen=True)

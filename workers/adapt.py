@@ -1,0 +1,152 @@
+"""The adaptation job: fine-tune the encoders on a region's map, re-encode its cells, switch atomically.
+
+The region keeps serving its published generation throughout. The new generation (same working
+raster, new vectors, new PCA) and the adapted encoder pair become visible in one transaction, and only
+when the adapted pair does better than the current one on the region's held-out strip (or `force`).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from app.config import Settings
+from app.errors import Conflict, NotReady, VNPSError
+from app.geo.grid import Grid
+from app.geo.raster import read_working_raster
+from app.runtime.encoder import Encoders
+from app.store import Stores
+from app.store.models import Job, Region
+from workers.ingest import (
+    Progress,
+    encode_cells,
+    next_generation,
+    plan_cells,
+    raster_path,
+    remove_other_rasters,
+    store_generation,
+)
+
+TORCH_MISSING = "adaptation needs torch, which this worker lacks: pip install 'vnps[train]' (torch==2.13.0)"
+ADAPT_FIELDS = ("steps", "batch", "seed", "lr", "val_fraction")
+
+
+def queue_adaptation(stores: Stores, region_id: str, params: dict[str, Any]) -> Job:
+    """Queue an adaptation of a ready region with nothing else queued or running on it."""
+    region = stores.regions.get_region(region_id)
+    if region.generation == 0:
+        raise NotReady(f"region {region_id!r} is {region.state}: only a ready region can be adapted")
+    if busy := stores.jobs.active(region_id):
+        job = busy[0]
+        raise Conflict(f"region {region_id!r} already has a {job.state} {job.kind} job ({job.id}); "
+                       "adapt it when that one has ended")
+    return stores.jobs.enqueue("adapt", region_id, {**params, "generation": next_generation(stores, region_id)})
+
+
+def model_path(settings: Settings, region_id: str, job_id: str) -> Path:
+    """Where an adaptation job writes its encoder pair."""
+    return settings.region_models_dir / region_id / job_id
+
+
+def scratch_path(settings: Settings, job_id: str) -> Path:
+    """Checkpoints and partial cell vectors of a running job."""
+    return settings.data_dir / "scratch" / job_id
+
+
+def _link_raster(src: Path, dst: Path) -> None:
+    """The new generation shares the working raster: a hard link where possible, else a copy."""
+    dst.unlink(missing_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:
+        tmp = dst.with_suffix(".tmp")
+        shutil.copyfile(src, tmp)
+        tmp.replace(dst)
+
+
+def _grid(region: Region, raster: Path) -> tuple[Grid, Any, Any]:
+    rgb, valid, transform, crs = read_working_raster(raster)
+    gsd = float(transform.a)
+    grid = Grid(transform, crs, rgb.shape[1], rgb.shape[0],
+                round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd))
+    return grid, rgb, valid
+
+
+def _span(progress: Progress, lo: float, hi: float) -> Progress:
+    return lambda f, message: progress(lo + (hi - lo) * f, message)
+
+
+def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, progress: Progress) -> dict[str, Any]:
+    """Run one adaptation job; safe to re-run after a crash (training resumes from its checkpoint)."""
+    try:
+        from app.nn.adapt import AdaptConfig, RegionImagery, adapt_model
+    except ImportError as exc:
+        raise VNPSError(TORCH_MISSING) from exc
+    if job.region_id is None:
+        raise VNPSError("an adaptation job needs a region")
+    region = stores.regions.get_region(job.region_id)
+    if region.generation == 0 or region.raster_path is None:
+        raise NotReady(f"region {region.id!r} is {region.state}: only a ready region can be adapted")
+    generation = int(job.params["generation"])
+    ac = AdaptConfig(**{k: job.params[k] for k in ADAPT_FIELDS if k in job.params}, threads=settings.train_threads)
+    progress(0.01, "reading the region's map")
+    source = Path(region.raster_path)
+    grid, rgb, valid = _grid(region, source)
+    base = encoders.for_model(region.model_dir)
+    out_dir = model_path(settings, region.id, job.id)
+    scratch = scratch_path(settings, job.id)
+    imagery = RegionImagery(rgb, valid, grid.cell_px, grid.stride_px, grid.gsd_m)
+    try:
+        outcome = adapt_model(imagery, base.model_dir, out_dir, scratch / "train", ac, _span(progress, 0.02, 0.8))
+    except (ValueError, FileNotFoundError) as exc:
+        raise VNPSError(f"cannot adapt region {region.id!r}: {exc}") from exc
+    result: dict[str, Any] = {**outcome, "applied": False, "generation": region.generation}
+    if not (outcome["improved"] or job.params.get("force")):
+        shutil.rmtree(out_dir, ignore_errors=True)
+        shutil.rmtree(scratch, ignore_errors=True)
+        before, after = outcome["before"]["recall_at_1"], outcome["after"]["recall_at_1"]
+        progress(1.0, f"kept the current encoders: recall@1 {before:.3f} -> {after:.3f} on the held-out strip")
+        return result
+    adapted = encoders.for_model(out_dir)
+    plan = plan_cells(grid, valid)
+    raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, progress, span=(0.8, 0.95))
+    count = store_generation(stores, region.id, generation, grid, plan, raw, progress, span=(0.95, 0.99))
+    new_raster = raster_path(settings, region.id, generation)
+    _link_raster(source, new_raster)
+    stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir))
+    remove_other_rasters(new_raster)
+    shutil.rmtree(scratch, ignore_errors=True)
+    prune_models(settings, stores, region.id, job.id)
+    result.update(applied=True, generation=generation, cells=count)
+    gain = outcome["gain_recall_at_1"]
+    progress(1.0, f"adapted: recall@1 {outcome['before']['recall_at_1']:.3f} -> "
+                  f"{outcome['after']['recall_at_1']:.3f} ({gain:+.3f}), {count} cells re-encoded")
+    return result
+
+
+def prune_models(settings: Settings, stores: Stores, region_id: str, job_id: str) -> None:
+    """Remove the region's adapted pairs that nothing uses any more (none while other jobs run on it)."""
+    if any(j.id != job_id for j in stores.jobs.active(region_id)):
+        return
+    keep = stores.regions.get_region(region_id).model_dir
+    root = settings.region_models_dir / region_id
+    for path in root.glob("*") if root.is_dir() else []:
+        if keep is None or path != Path(keep):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def discard_partial_adapt(settings: Settings, stores: Stores, job: Job, published: int) -> None:
+    """After a failed adaptation: remove its generation, raster link, encoder pair and scratch."""
+    if job.region_id is None:
+        return
+    generation = int(job.params.get("generation", 0))
+    if generation and generation != published:
+        stores.regions.clear_generation(job.region_id, generation)
+        raster_path(settings, job.region_id, generation).unlink(missing_ok=True)
+    out_dir = model_path(settings, job.region_id, job.id)
+    region_model = stores.regions.get_region(job.region_id).model_dir
+    if region_model is None or Path(region_model) != out_dir:
+        shutil.rmtree(out_dir, ignore_errors=True)
+    shutil.rmtree(scratch_path(settings, job.id), ignore_errors=True)
