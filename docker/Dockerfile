@@ -1,5 +1,8 @@
 # VNPS service image: the API server and the ingestion worker run on onnxruntime (no torch).
+# Build with --build-arg WITH_TRAINING=true for a worker that also runs adaptation jobs (CPU torch).
 FROM python:3.11-slim-bookworm AS runtime
+
+ARG WITH_TRAINING=false
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
@@ -17,6 +20,11 @@ COPY pyproject.toml README.md ./
 COPY app ./app
 COPY workers ./workers
 RUN pip install "pip>=24,<27" && pip install .  # the package pins its own dependency ranges
+# the CPU build of torch from its own index: the default PyPI wheel pulls gigabytes of CUDA libraries
+RUN if [ "$WITH_TRAINING" = "true" ]; then \
+        pip install --index-url https://download.pytorch.org/whl/cpu "torch==2.13.0" \
+        && pip install "onnx==1.23.2"; \
+    fi
 
 COPY migrations ./migrations
 COPY static ./static

@@ -1,4 +1,5 @@
-# API server plus a separate ingestion worker sharing one data volume (one SQLite database).
+# API server plus a separate worker sharing one data volume (one SQLite database). The worker image
+# carries CPU torch, so it runs adaptation jobs as well as ingestion.
 services:
   api:
     build:
@@ -16,7 +17,12 @@ services:
     restart: unless-stopped
 
   worker:
-    image: vnps:latest
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      args:
+        WITH_TRAINING: "true"
+    image: vnps-worker:latest
     command: ["worker"]
     depends_on:
       - api

@@ -68,6 +68,17 @@ def small_geotiff(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_geotiff(out, naip_rgb(), "EPSG:32614", Affine(1.0, 0, 487400.0, 0, -1.0, 5208000.0))
 
 
+NAIP_CROP = (200, 150, 520, 420)  # col, row, width, height of the 2012 NAIP tile (5 m/px)
+
+
+@pytest.fixture(scope="session")
+def crop_tif(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 2.6 x 2.1 km crop of the bundled 2012 NAIP map (big enough to adapt on, quick to ingest)."""
+    col, row = NAIP_CROP[0], NAIP_CROP[1]
+    transform = Affine(5.0, 0, 485900.0 + 5.0 * col, 0, -5.0, 5209245.0 - 5.0 * row)
+    return write_geotiff(tmp_path_factory.mktemp("crop") / "crop.tif", naip_rgb(NAIP_CROP), "EPSG:26914", transform)
+
+
 @pytest.fixture(scope="session")
 def naip_region(tmp_path_factory: pytest.TempPathFactory, model_dir: Path, encoders: Encoders) -> tuple[Settings, Region]:
     """The bundled 2012 NAIP map ingested once per session (default layout plus altitudes 380-480 m).

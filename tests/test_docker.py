@@ -57,6 +57,8 @@ def test_compose_file_runs_api_and_worker_on_one_volume() -> None:
     assert api["command"] == ["serve", "--no-worker"] and worker["command"] == ["worker"]
     assert api["volumes"] == worker["volumes"] == ["vnps-data:/data"]
     assert "vnps-data" in compose["volumes"]
+    assert worker["build"]["args"] == {"WITH_TRAINING": "true"}  # the worker can run adaptation jobs
+    assert 'ARG WITH_TRAINING=false' in DOCKERFILE.read_text()
 
 
 def test_image_entry_command_serves_health(tmp_path: Path, model_dir: Path) -> None:

@@ -80,9 +80,11 @@ def validation_window(
 
 
 def region_validation_set(
-    img: RegionImagery, x_range: tuple[float, float], size: int, n_frames: int, max_cells: int, seed: int = 1234
+    img: RegionImagery, x_range: tuple[float, float], size: int, n_frames: int, max_cells: int, seed: int = 1234,
+    frames_from: np.ndarray | None = None,
 ) -> ValidationSet:
-    """Held-out cells on the region's own grid and frames rendered from the same map inside them."""
+    """Held-out cells on the region's own grid and frames rendered inside them, from the same map or
+    from ``frames_from`` (another date on the same pixel grid)."""
     h, w = img.rgb.shape[:2]
     xs, ys = validation_window(w, h, x_range, img.cell_px, img.stride_px, max_cells)
     half = img.cell_px // 2
@@ -105,7 +107,8 @@ def region_validation_set(
         if img.valid[int(y), int(x)]:
             frame_xy.append((x, y))
     jitter = FrameJitter(photometric=(0.3, 0.7))
-    frames = np.stack([render_frame(img.rgb, xy, img.cell_px, size, rng, jitter) for xy in frame_xy])
+    source = img.rgb if frames_from is None else frames_from
+    frames = np.stack([render_frame(source, xy, img.cell_px, size, rng, jitter) for xy in frame_xy])
     return ValidationSet(cells, cell_xy, frames, np.array(frame_xy), float(img.cell_px), img.gsd_m)
 
 

@@ -100,3 +100,27 @@ def test_fail_with_retry_requeues_until_attempts_run_out(stores: Stores) -> None
     stores.jobs.fail(job.id, "w1", "flaky again", retry=True)
     final = stores.jobs.get_job(job.id)
     assert final.state == "failed" and final.error == "flaky again" and final.attempts == 2
+
+
+def test_claim_by_kind_skips_jobs_this_worker_cannot_run(stores: Stores) -> None:
+    adapt = stores.jobs.enqueue("adapt", None, {})
+    ingest = stores.jobs.enqueue("ingest", None, {})
+    got = stores.jobs.claim("plain", ("ingest",))
+    assert got is not None and got.id == ingest.id
+    assert stores.jobs.claim("plain", ("ingest",)) is None
+    assert stores.jobs.get_job(adapt.id).state == "queued"
+    capable = stores.jobs.claim("trainer", ("ingest", "adapt"))
+    assert capable is not None and capable.id == adapt.id
+
+
+def test_finished_job_keeps_its_result_and_active_lists_unfinished_ones(stores: Stores) -> None:
+    region = stores.regions.create_region("r", {})
+    first = stores.jobs.enqueue("adapt", region.id, {"steps": 3})
+    second = stores.jobs.enqueue("ingest", region.id, {})
+    assert {j.id for j in stores.jobs.active(region.id)} == {first.id, second.id}
+    claimed = stores.jobs.claim("w")
+    assert claimed is not None and claimed.id == first.id and claimed.result is None
+    stores.jobs.finish(first.id, "w", {"applied": True, "before": {"recall_at_1": 0.5}})
+    done = stores.jobs.get_job(first.id)
+    assert done.state == "succeeded" and done.result == {"applied": True, "before": {"recall_at_1": 0.5}}
+    assert [j.id for j in stores.jobs.active(region.id)] == [second.id]

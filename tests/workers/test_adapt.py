@@ -8,8 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from affine import Affine
-from support import NAIP_2012, DEMO_ALTITUDES, ingest, make_settings, naip_rgb, run_jobs, write_geotiff
+from support import DEMO_ALTITUDES, ingest, make_settings, run_jobs
 
 from app.config import Settings
 from app.localize.context import RegionCache
@@ -23,19 +22,12 @@ from workers import adapt as adapt_job
 from workers.adapt import queue_adaptation
 
 FAST = {"steps": 3, "batch": 4, "seed": 0, "lr": 3e-4, "val_fraction": 0.2}
-CROP = (200, 150, 520, 420)  # col, row, width, height of the 2012 NAIP tile (5 m/px)
-
-
-@pytest.fixture(scope="module")
-def crop_tif(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 2.6 x 2.1 km crop of the bundled 2012 NAIP map, georeferenced."""
-    col, row = CROP[0], CROP[1]
-    transform = Affine(5.0, 0, 485900.0 + 5.0 * col, 0, -5.0, 5209245.0 - 5.0 * row)
-    return write_geotiff(tmp_path_factory.mktemp("crop") / "crop.tif", naip_rgb(CROP, NAIP_2012), "EPSG:26914", transform)
 
 
 @pytest.fixture
-def region_env(tmp_path: Path, shipped_model_dir: Path, crop_tif: Path) -> Iterator[tuple[Settings, Stores, Encoders, Region]]:
+def region_env(
+    tmp_path: Path, shipped_model_dir: Path, crop_tif: Path
+) -> Iterator[tuple[Settings, Stores, Encoders, Region]]:
     """A fresh data dir with the crop ingested as a ready region (the shipped encoders)."""
     settings = make_settings(tmp_path / "data", shipped_model_dir, encode_batch=32)
     stores = open_stores(settings)

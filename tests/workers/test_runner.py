@@ -53,7 +53,7 @@ def test_unexpected_exception_is_recorded_as_an_internal_error(settings: Setting
     try:
         region = stores.regions.create_region("r", {})
         job = stores.jobs.enqueue("broken", region.id, {})
-        done = Worker(settings, stores, encoders).run_once()
+        done = Worker(settings, stores, encoders, kinds=("broken",)).run_once()
     finally:
         del HANDLERS["broken"]
     assert done is not None and done.id == job.id and done.state == "failed"

@@ -1,0 +1,136 @@
+"""What per-region adaptation buys on cross-year NAIP: the 2012 map as the region, frames from 2020.
+
+Ingests the 2012 map with the shipped encoders, measures, runs one adaptation job through the worker
+(as `vnps adapt` does; `--force` so the after-figures exist even without a gain), measures again:
+- retrieval recall@1/@5 of 2020 frames against the region's 2012 cells (onnxruntime encoders, the
+  service's hit rule), on the held-out eastern strip the job never trained on and on the whole map;
+- one-shot fixes through the engine (telemetry given, retrieval-only windows verified by dense
+  registration: no whole-map fallback, no keypoints), share within 25 m, on the same 2020 places.
+The 2020 frames are never seen by the adaptation (it trains on the region's own 2012 map).
+Usage: python scripts/adapt_gain.py [--steps 300] [--batch 16] [--places 60] [--threads 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.warp import Resampling, reproject
+
+from app.config import REPO_DIR, Settings
+from app.geo.raster import read_working_raster
+from app.localize.engine import Engine
+from app.localize.frame import Telemetry
+from app.localize.oneshot import OneShotConfig
+from app.nn.adapt import RegionImagery, region_validation_set
+from app.nn.export import load_weights, onnx_encoder
+from app.nn.train import split_x
+from app.nn.validate import evaluate
+from app.runtime.encoder import Encoders
+from app.sim.render import perturb_photometric, render_view
+from app.store import open_stores
+from app.store.models import Region
+from workers.adapt import queue_adaptation
+from workers.runner import Worker
+
+NAIP = REPO_DIR / "data" / "naip"
+MAP, FRAMES = NAIP / "m_4709963_se_14_1_20120731.tif", NAIP / "m_4709963_se_14_1_20200831.tif"
+ALTITUDES = (380.0, 480.0)
+
+
+def frames_on_grid(region: Region) -> tuple[RegionImagery, np.ndarray]:
+    """The region's working raster and the 2020 map resampled onto the same pixel grid."""
+    rgb, valid, transform, crs = read_working_raster(Path(str(region.raster_path)))
+    other = np.zeros((3, *rgb.shape[:2]), np.uint8)
+    with rasterio.open(FRAMES) as ds:
+        reproject(ds.read([1, 2, 3]), other, src_transform=ds.transform, src_crs=ds.crs, dst_transform=transform,
+                  dst_crs=crs, resampling=Resampling.bilinear)
+    gsd = float(transform.a)
+    cell, stride = round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd)
+    return RegionImagery(rgb, valid, cell, stride, gsd), np.ascontiguousarray(other.transpose(1, 2, 0))
+
+
+def retrieval(model_dir: Path, img: RegionImagery, other: np.ndarray, val_fraction: float) -> dict[str, dict]:
+    """recall@1/@5 and median error of 2020 frames vs 2012 cells, held-out strip and whole map."""
+    cfg = load_weights(model_dir).cfg
+    frames_enc, cells_enc = onnx_encoder(model_dir / "realtime.onnx", cfg), onnx_encoder(model_dir / "baseline.onnx", cfg)
+    _, strip = split_x(img.rgb.shape[1], val_fraction)
+    out = {}
+    for name, x_range, cells in (("held_out", strip, 800), ("whole_map", (0.0, float(img.rgb.shape[1])), 1200)):
+        vs = region_validation_set(img, x_range, cfg.input_size, 300, cells, seed=7, frames_from=other)
+        m = evaluate(vs, frames_enc, cells_enc)
+        out[name] = {k: m[k] for k in ("recall_at_1", "recall_at_5", "median_error_m", "cells", "frames")}
+    return out
+
+
+def oneshot(engine: Engine, region_id: str, places: int) -> tuple[float, float]:
+    """(share within 25 m, median error m) of one-shot fixes of 2020 frames (seed 11 places)."""
+    with rasterio.open(FRAMES) as ds:
+        img, transform = ds.read([1, 2, 3]).transpose(1, 2, 0), ds.transform
+    rng = np.random.default_rng(11)
+    errors = []
+    for _ in range(places):
+        cx, cy = rng.uniform(60, img.shape[1] - 60), rng.uniform(60, img.shape[0] - 60)
+        heading, alt = rng.uniform(0, 360), rng.uniform(*ALTITUDES)
+        ratio = 2 * alt * math.tan(math.radians(30)) / 256 / abs(transform.a)
+        frame = perturb_photometric(render_view(img, (cx - 0.5, cy - 0.5), heading, ratio, 256, rng=rng), rng, 0.4)
+        fix = engine.localize(region_id, frame, Telemetry(alt * (1 + rng.normal(0, 0.03)), heading + rng.normal(0, 2), 60.0))
+        tx, ty = transform * (cx, cy)
+        ok = fix.x is not None and fix.y is not None and fix.status != "no_match"
+        errors.append(math.hypot(fix.x - tx, fix.y - ty) if ok else math.inf)  # type: ignore[operator]
+    e = np.array(errors)
+    return float(np.mean(e <= 25.0)), float(np.median(e))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--places", type=int, default=60)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads of the adaptation job")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(data_dir=Path(tmp), auth=False, train_threads=args.threads)
+        stores = open_stores(settings)
+        encoders = Encoders(settings.model_dir, 2)
+        worker = Worker(settings, stores, encoders)
+        region, _ = worker.ingest_here(MAP, "naip-2012", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
+        engine = Engine(settings, stores.regions, encoders)
+        engine.oneshot_config = OneShotConfig(global_fallback=False, keypoints=False)
+        img, other = frames_on_grid(region)
+        before = retrieval(settings.model_dir, img, other, 0.2)
+        rows = {"before": {**before, "oneshot": oneshot(engine, region.id, args.places)}}
+        t0 = time.perf_counter()
+        job = queue_adaptation(stores, region.id, {"steps": args.steps, "batch": args.batch, "seed": args.seed,
+                                                   "val_fraction": 0.2, "force": True})
+        region, job = worker.run_until(job)
+        elapsed = time.perf_counter() - t0
+        assert job.state == "succeeded" and job.result is not None, job.error
+        adapted = Path(str(region.model_dir))
+        rows["after"] = {**retrieval(adapted, img, other, 0.2), "oneshot": oneshot(engine, region.id, args.places)}
+        stores.close()
+    res = job.result
+    print(f"adaptation job: {args.steps} steps x batch {args.batch}, {elapsed:.0f} s, best step {res['best_step']}; "
+          f"its own same-date held-out figure recall@1 {res['before']['recall_at_1']:.3f} -> "
+          f"{res['after']['recall_at_1']:.3f}")
+    print(f"{'cross-year (2012 map, 2020 frames)':44s} {'before':>8s} {'after':>8s} {'after/before':>12s}")
+    for area in ("held_out", "whole_map"):
+        for k in ("recall_at_1", "recall_at_5", "median_error_m"):
+            b, a = rows["before"][area][k], rows["after"][area][k]
+            print(f"{area + ' ' + k:44s} {b:8.3f} {a:8.3f} {a / b if b else math.nan:12.2f}")
+    (b25, bmed), (a25, amed) = rows["before"]["oneshot"], rows["after"]["oneshot"]
+    label = f"one-shot within 25 m ({args.places} places)"
+    print(f"{label:44s} {b25:8.0%} {a25:8.0%} {a25 / b25 if b25 else math.nan:12.2f}")
+    print(f"{'one-shot median error m':44s} {bmed:8.1f} {amed:8.1f} {amed / bmed if bmed else math.nan:12.2f}")
+    print(json.dumps({"job_result": {k: v for k, v in res.items() if k != "history"}, **rows}))
+
+
+if __name__ == "__main__":
+    main()
