@@ -24,9 +24,15 @@ function authHeaders() {
   return key ? { Authorization: `Bearer ${key}` } : {};
 }
 
-/** fetch() a JSON API path with the key; throws ApiError with the server's `detail` on failure. */
-export async function api(path, { method = "GET", body } = {}) {
-  const response = await fetch(path, { method, body, headers: authHeaders() });
+/** fetch() a JSON API path with the key (`json`: a body sent as JSON); throws ApiError with the
+ * server's `detail` on failure. */
+export async function api(path, { method = "GET", body, json } = {}) {
+  const headers = authHeaders();
+  if (json !== undefined) {
+    headers["Content-Type"] = "application/json";
+    body = JSON.stringify(json);
+  }
+  const response = await fetch(path, { method, body, headers });
   if (response.status === 204) return null;
   const text = await response.text();
   const data = text ? JSON.parse(text) : null;

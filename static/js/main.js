@@ -13,7 +13,7 @@ const map = L.map("map", { zoomControl: true, minZoom: 2, worldCopyJump: true })
 map.attributionControl.setPrefix('<a href="https://leafletjs.com">Leaflet</a>');
 L.control.scale({ imperial: false }).addTo(map);
 
-const regions = new Regions(map, { onDeleted: (id) => jobs.forgetRegion(id) });
+const regions = new Regions(map, { onDeleted: (id) => jobs.forgetRegion(id), onJob: (job) => jobs.upsert(job) });
 const jobs = new Jobs(regions);
 const sessions = new Sessions(map, regions);
 new OneShot(map);

@@ -10,10 +10,11 @@ function latLngBounds(b) {
 }
 
 export class Regions {
-  /** onDeleted(id) after the page deleted a region. */
-  constructor(map, { onDeleted } = {}) {
+  /** onDeleted(id) after the page deleted a region; onJob(job) after it queued one. */
+  constructor(map, { onDeleted, onJob } = {}) {
     this.map = map;
     this.onDeleted = onDeleted;
+    this.onJob = onJob;
     this.regions = new Map(); // id -> {region, footprint, tiles, generation}
     this.list = document.getElementById("regions");
     this.select = document.getElementById("oneshot-region");
@@ -123,12 +124,37 @@ export class Regions {
   listItem(region) {
     const del = el("button", { class: "danger", title: "delete this region", onclick: () => this.confirmDelete(region, del) }, "delete");
     const zoom = el("button", { title: "zoom to the region", onclick: () => region.bounds && this.map.fitBounds(latLngBounds(region.bounds)) }, "zoom");
+    const adapt = region.state === "ready"
+      ? el("button", { class: "adapt", title: "fine-tune the encoders on this region's map (a job of several minutes)",
+                       onclick: () => this.confirmAdapt(region, adapt) }, "adapt")
+      : null;
     const meta = region.state === "ready"
       ? `${region.cells} cells · ${region.gsd_m?.toFixed(2)} m/px · cell ${region.cell_size_m?.toFixed(0)} m`
+        + (region.adapted ? " · adapted encoders" : "")
       : region.error || "waiting for ingestion";
-    return el("li", { class: "region", dataset: { regionId: region.id, state: region.state } },
-      el("div", { class: "title" }, el("strong", {}, region.name), badge(region.state), zoom, del),
-      el("div", { class: "meta" }, meta));
+    const problem = region.state === "ready" && region.error ? el("div", { class: "meta error" }, region.error) : null;
+    return el("li", { class: "region", dataset: { regionId: region.id, state: region.state, adapted: region.adapted ? "1" : "" } },
+      el("div", { class: "title" }, el("strong", {}, region.name), badge(region.state), zoom, adapt, del),
+      el("div", { class: "meta" }, meta), problem);
+  }
+
+  /** Queue an adaptation on a second click; its job then shows in the job list. */
+  async confirmAdapt(region, button) {
+    if (!button.dataset.armed) {
+      button.dataset.armed = "1";
+      button.textContent = "adapt?";
+      setTimeout(() => { delete button.dataset.armed; button.textContent = "adapt"; }, 4000);
+      return;
+    }
+    button.disabled = true;
+    try {
+      const created = await api(`/v1/regions/${region.id}/adapt`, { method: "POST", json: {} });
+      if (this.onJob) this.onJob(created.job);
+    } catch (err) {
+      notify(`could not adapt ${region.name}: ${err.message}`);
+    } finally {
+      button.disabled = false;
+    }
   }
 
   /** Delete on a second click (the first one arms the button for a few seconds). */

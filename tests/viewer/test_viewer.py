@@ -123,6 +123,15 @@ def test_viewer_end_to_end(browser, base_url: str, live_server, sample_region: d
         flight.land()
         page.wait_for_selector(f"{card}[data-live=false]")
 
+        # adapting the uploaded region (two clicks): its job shows, and fails saying why (the map is too
+        # small to hold out a validation strip); the region keeps serving
+        adapt = f".region[data-region-id='{new_region}'] button.adapt"
+        page.click(adapt)
+        page.click(adapt)
+        page.wait_for_selector(".job[data-state=failed]:has-text('adapt'):has-text('too small')")
+        page.wait_for_selector(f".region[data-region-id='{new_region}'][data-state=ready] .meta.error")
+        assert client.get(f"/v1/regions/{new_region}").json()["state"] == "ready"
+
         # deleting the uploaded region through the page (two clicks: arm, confirm)
         button = f".region[data-region-id='{new_region}'] button.danger"
         page.click(button)
