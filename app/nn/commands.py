@@ -28,6 +28,17 @@ example:
 """
 
 
+# the ablation switches of ModelConfig (Tables 2-3 of the paper), each on by default
+ABLATIONS = {
+    "gaussian_pyramid": "full-resolution level only, no Gaussian pyramid",
+    "residual_network": "plain conv stacks, no identity skips",
+    "cross_scale_fusion": "one branch, no learned scale weights",
+    "ssm_state": "memoryless per-token mixing instead of the SSM recurrence",
+    "adaptive_weighting": "a learned fixed step instead of the input-dependent one",
+    "global_context": "no squeeze-excitation or context gates",
+}
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train", help="train the encoders (example: vnps train data/naip/*.tif --out runs/default)",
@@ -49,6 +60,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                    help="also pool the final map onto an n x n layout grid (0: global pooling only)")
     p.add_argument("--orientation-stem", action="store_true",
                    help="fixed gradient-orientation input stage + pooled orientation descriptor")
+    for switch, what in ABLATIONS.items():
+        p.add_argument(f"--no-{switch.replace('_', '-')}", dest=switch, action="store_false", help=f"ablation: {what}")
     p.set_defaults(func=run_train)
 
 
@@ -73,7 +86,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_export(subparsers)
 
 
-def run_train(args: argparse.Namespace) -> int:
+def run_train(args: argparse.Namespace, settings: object = None) -> int:
     """Entry point of `vnps train`."""
     from app.nn.train import TrainConfig, train
 
@@ -83,7 +96,8 @@ def run_train(args: argparse.Namespace) -> int:
         command="vnps " + shlex.join(sys.argv[1:]),
     )
     mc = ModelConfig(mamba_blocks=args.mamba_blocks, input_size=args.input_size,
-                     orientation_stem=args.orientation_stem, spatial_grid=args.spatial_grid)
+                     orientation_stem=args.orientation_stem, spatial_grid=args.spatial_grid,
+                     **{switch: getattr(args, switch) for switch in ABLATIONS})
     history = train(list(args.maps), args.out, tc, mc, resume=args.resume)
     last = history["validation"][-1] if history["validation"] else history["untrained"]
     print(f"done: recall@1 {last['recall_at_1']:.3f}, recall@5 {last['recall_at_5']:.3f}, "
@@ -91,7 +105,7 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_export(args: argparse.Namespace) -> int:
+def run_export(args: argparse.Namespace, settings: object = None) -> int:
     """Entry point of `vnps export`."""
     from app.nn.export import export_checkpoint
 
