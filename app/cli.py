@@ -46,13 +46,16 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument(f"--{flag}", type=float)
 
     p = add("adapt", "Fine-tune the encoders on a region's own map and switch the region to them if they do better.",
-            "vnps adapt 1a2b3c4d5e6f --steps 300", cmd_adapt)
+            "vnps adapt 1a2b3c4d5e6f --steps 300 --date older_map.tif", cmd_adapt)
     p.add_argument("region_id")
     p.add_argument("--steps", type=int, default=300, help="optimisation steps (default 300)")
     p.add_argument("--batch", type=int, default=16, help="anchors per step (default 16)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lr", type=float, default=3e-4, help="peak learning rate (default 3e-4)")
     p.add_argument("--val-fraction", type=float, default=0.2, help="eastern share held out (default 0.2)")
+    p.add_argument("--date", dest="dates", action="append", type=Path, default=[], metavar="MAP.tif",
+                   help="another map (date) of the region to learn from; repeatable")
+    p.add_argument("--keep", type=float, default=0.0, help="pull towards the current encoders (default 0)")
     p.add_argument("--force", action="store_true", help="switch even when validation does not improve")
     p.add_argument("--queue", action="store_true", help="only queue the job for a running `vnps worker`")
 
@@ -163,7 +166,8 @@ def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
 
     try:
         request = AdaptRequest(steps=args.steps, batch=args.batch, seed=args.seed, lr=args.lr,
-                               val_fraction=args.val_fraction, force=args.force)
+                               val_fraction=args.val_fraction, force=args.force, keep=args.keep,
+                               sources=[str(p.resolve()) for p in args.dates])
     except ValidationError as exc:
         first = exc.errors()[0]
         raise VNPSError(f"{first['loc'][0]}: {first['msg']}") from exc

@@ -6,8 +6,10 @@ Ingests the 2012 map with the shipped encoders, measures, runs one adaptation jo
   service's hit rule), on the held-out eastern strip the job never trained on and on the whole map;
 - one-shot fixes through the engine (telemetry given, retrieval-only windows verified by dense
   registration: no whole-map fallback, no keypoints), share within 25 m, on the same 2020 places.
-The 2020 frames are never seen by the adaptation (it trains on the region's own 2012 map).
+The 2020 frames are never seen by the adaptation: it trains on the region's own 2012 map and, with
+`--dates`, on other NAIP dates of the scene given to the job as the region's other maps.
 Usage: python scripts/adapt_gain.py [--steps 300] [--batch 16] [--places 60] [--threads 2]
+       [--dates 20140720 20160816 20180716] [--keep 1.0]
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ def retrieval(model_dir: Path, img: RegionImagery, other: np.ndarray, val_fracti
     _, strip = split_x(img.rgb.shape[1], val_fraction)
     out = {}
     for name, x_range, cells in (("held_out", strip, 800), ("whole_map", (0.0, float(img.rgb.shape[1])), 1200)):
-        vs = region_validation_set(img, x_range, cfg.input_size, 300, cells, seed=7, frames_from=other)
+        vs = region_validation_set(img, x_range, cfg.input_size, 300, cells, seed=7, frames_from=[other])
         m = evaluate(vs, frames_enc, cells_enc)
         out[name] = {k: m[k] for k in ("recall_at_1", "recall_at_5", "median_error_m", "cells", "frames")}
     return out
@@ -95,6 +97,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--places", type=int, default=60)
     parser.add_argument("--threads", type=int, default=2, help="torch threads of the adaptation job")
+    parser.add_argument("--dates", nargs="*", default=[], help="other NAIP dates (YYYYMMDD) for the job")
+    parser.add_argument("--keep", type=float, default=0.0, help="the job's pull towards the shipped encoders")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp), auth=False, train_threads=args.threads)
@@ -108,8 +112,12 @@ def main() -> None:
         before = retrieval(settings.model_dir, img, other, 0.2)
         rows = {"before": {**before, "oneshot": oneshot(engine, region.id, args.places)}}
         t0 = time.perf_counter()
+        if "20200831" in args.dates:
+            raise SystemExit("2020 is the test date: it cannot be given to the adaptation")
+        sources = [str(next(NAIP.glob(f"*_{d}.tif"))) for d in args.dates]
         job = queue_adaptation(stores, region.id, {"steps": args.steps, "batch": args.batch, "seed": args.seed,
-                                                   "val_fraction": 0.2, "force": True})
+                                                   "val_fraction": 0.2, "force": True, "keep": args.keep,
+                                                   "sources": sources})
         region, job = worker.run_until(job)
         elapsed = time.perf_counter() - t0
         assert job.state == "succeeded" and job.result is not None, job.error
@@ -117,9 +125,9 @@ def main() -> None:
         rows["after"] = {**retrieval(adapted, img, other, 0.2), "oneshot": oneshot(engine, region.id, args.places)}
         stores.close()
     res = job.result
-    print(f"adaptation job: {args.steps} steps x batch {args.batch}, {elapsed:.0f} s, best step {res['best_step']}; "
-          f"its own same-date held-out figure recall@1 {res['before']['recall_at_1']:.3f} -> "
-          f"{res['after']['recall_at_1']:.3f}")
+    print(f"adaptation job: {args.steps} steps x batch {args.batch}, dates {args.dates or 'none'}, keep {args.keep}, "
+          f"{elapsed:.0f} s, best step {res['best_step']}; its own held-out figure recall@1 "
+          f"{res['before']['recall_at_1']:.3f} -> {res['after']['recall_at_1']:.3f}")
     print(f"{'cross-year (2012 map, 2020 frames)':44s} {'before':>8s} {'after':>8s} {'after/before':>12s}")
     for area in ("held_out", "whole_map"):
         for k in ("recall_at_1", "recall_at_5", "median_error_m"):

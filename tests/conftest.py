@@ -80,6 +80,16 @@ def crop_tif(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def crop_2016_tif(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same crop from the 2016 NAIP date: another map of that region."""
+    col, row = NAIP_CROP[0], NAIP_CROP[1]
+    transform = Affine(5.0, 0, 485900.0 + 5.0 * col, 0, -5.0, 5209245.0 - 5.0 * row)
+    path = next((NAIP_2012.parent).glob("*_20160816.tif"))
+    return write_geotiff(tmp_path_factory.mktemp("crop16") / "crop16.tif", naip_rgb(NAIP_CROP, path), "EPSG:26914",
+                         transform)
+
+
+@pytest.fixture(scope="session")
 def naip_region(tmp_path_factory: pytest.TempPathFactory, model_dir: Path, encoders: Encoders) -> tuple[Settings, Region]:
     """The bundled 2012 NAIP map ingested once per session (default layout plus altitudes 380-480 m).
 

@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from app.config import Settings
-from app.errors import Conflict, NotReady, VNPSError
+from app.errors import BadRaster, Conflict, NotReady, VNPSError
 from app.geo.grid import Grid
-from app.geo.raster import read_working_raster
+from app.geo.raster import inspect_source, read_onto_grid, read_working_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job, Region
@@ -30,12 +30,18 @@ from workers.ingest import (
 )
 
 TORCH_MISSING = "adaptation needs torch, which this worker lacks: pip install 'vnps[train]' (torch==2.13.0)"
-ADAPT_FIELDS = ("steps", "batch", "seed", "lr", "val_fraction")
+ADAPT_FIELDS = ("steps", "batch", "seed", "lr", "val_fraction", "keep")
+MIN_DATE_OVERLAP = 0.5  # another date must cover at least this share of the region's valid pixels
 
 
 def queue_adaptation(stores: Stores, region_id: str, params: dict[str, Any]) -> Job:
-    """Queue an adaptation of a ready region with nothing else queued or running on it."""
+    """Queue an adaptation of a ready region with nothing else queued or running on it.
+
+    `params["sources"]` may name other maps (dates) of the region; each is checked here like an upload.
+    """
     region = stores.regions.get_region(region_id)
+    for source in params.get("sources") or []:
+        inspect_source(Path(source))
     if region.generation == 0:
         raise NotReady(f"region {region_id!r} is {region.state}: only a ready region can be adapted")
     if busy := stores.jobs.active(region_id):
@@ -93,13 +99,25 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     ac = AdaptConfig(**{k: job.params[k] for k in ADAPT_FIELDS if k in job.params}, threads=settings.train_threads)
     progress(0.01, "reading the region's map")
     source = Path(region.raster_path)
-    grid, rgb, valid = _grid(region, source)
+    grid, rgb, region_valid = _grid(region, source)
+    valid = region_valid
     base = encoders.for_model(region.model_dir)
     out_dir = model_path(settings, region.id, job.id)
     scratch = scratch_path(settings, job.id)
+    dates = []
+    for i, source in enumerate(job.params.get("sources") or []):
+        progress(0.01, f"resampling date {i + 1} onto the region's grid")
+        other, other_valid = read_onto_grid(Path(source), grid.crs, grid.transform, grid.width, grid.height)
+        overlap = float((other_valid & valid).sum() / max(1, valid.sum()))
+        if overlap < MIN_DATE_OVERLAP:
+            raise BadRaster(f"{Path(source).name} covers {overlap:.0%} of the region's map "
+                            f"(at least {MIN_DATE_OVERLAP:.0%} needed)")
+        dates.append(other)
+        valid = valid & other_valid
     imagery = RegionImagery(rgb, valid, grid.cell_px, grid.stride_px, grid.gsd_m)
     try:
-        outcome = adapt_model(imagery, base.model_dir, out_dir, scratch / "train", ac, _span(progress, 0.02, 0.8))
+        outcome = adapt_model(imagery, base.model_dir, out_dir, scratch / "train", ac, _span(progress, 0.02, 0.8),
+                              dates=dates)
     except (ValueError, FileNotFoundError) as exc:
         raise VNPSError(f"cannot adapt region {region.id!r}: {exc}") from exc
     result: dict[str, Any] = {**outcome, "applied": False, "generation": region.generation}
@@ -110,7 +128,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
         progress(1.0, f"kept the current encoders: recall@1 {before:.3f} -> {after:.3f} on the held-out strip")
         return result
     adapted = encoders.for_model(out_dir)
-    plan = plan_cells(grid, valid)
+    plan = plan_cells(grid, region_valid)
     raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, progress, span=(0.8, 0.95))
     count = store_generation(stores, region.id, generation, grid, plan, raw, progress, span=(0.95, 0.99))
     new_raster = raster_path(settings, region.id, generation)

@@ -126,7 +126,9 @@ def adapt_region(region_id: str, services: ServicesDep, body: AdaptRequest | Non
     if worker is not None and "adapt" not in worker.kinds:
         raise Unavailable(f"{TORCH_MISSING}; or run `vnps serve --no-worker` beside a `vnps worker` that has it")
     request = body or AdaptRequest()
-    job = queue_adaptation(services.stores, region_id, request.model_dump())
+    params = request.model_dump()
+    params["sources"] = [str(_import_path(services, source)) for source in request.sources]
+    job = queue_adaptation(services.stores, region_id, params)
     return RegionCreated(region=_public(services, services.stores.regions.get_region(region_id)), job=JobPublic.of(job))
 
 

@@ -63,7 +63,9 @@ class JobPublic(BaseModel):
 
     @classmethod
     def of(cls, j: Job) -> JobPublic:
-        params = {k: v for k, v in j.params.items() if k not in ("source", "keep_source")}  # no server paths
+        params = {k: v for k, v in j.params.items() if k not in ("source", "keep_source", "sources")}  # no paths
+        if "sources" in j.params:
+            params["dates"] = len(j.params["sources"])
         return cls(
             id=j.id, kind=j.kind, region_id=j.region_id, state=j.state, progress=j.progress, message=j.message,
             error=j.error, attempts=j.attempts, created_at=j.created_at, updated_at=j.updated_at,
@@ -81,6 +83,9 @@ class AdaptRequest(BaseModel):
     seed: int = Field(0, ge=0, description="random seed of sampling and initialisation")
     lr: float = Field(3e-4, gt=0, le=1e-2, description="peak learning rate")
     val_fraction: float = Field(0.2, ge=0.05, le=0.5, description="eastern share of the map held out for validation")
+    keep: float = Field(0.0, ge=0.0, le=100.0, description="weight of the pull towards the current encoders' embeddings")
+    sources: list[str] = Field(default_factory=list, max_length=16,
+                               description="other maps (dates) of the region, paths inside VNPS_IMPORT_DIR")
     force: bool = Field(False, description="switch to the adapted encoders even when validation does not improve")
 
 

@@ -168,6 +168,30 @@ def build_working_raster(src: Path, out: Path, gsd_m: float, max_pixels: int) ->
     return WorkingRaster(out, info.working_crs, transform, width, height, Bounds(w, s, e, n), valid_fraction)
 
 
+def read_onto_grid(
+    src: Path, crs: CRS, transform: Affine, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Another map of the same area resampled onto a working raster's pixel grid, converted like an
+    ingestion (RGB bands, uint8 stretch, nodata and masks): (H x W x 3 uint8, H x W bool valid)."""
+    inspect_source(src)  # the same checks and messages as an upload
+    try:
+        with rasterio.open(src) as ds:
+            # without a nodata value only an alpha band marks the grid's pixels outside this map
+            with WarpedVRT(ds, crs=crs, transform=transform, width=width, height=height,
+                           resampling=Resampling.bilinear, add_alpha=ds.nodata is None) as vrt:
+                data = vrt.read(_rgb_bands(ds))
+                valid = vrt.dataset_mask() > 0
+    except RasterioIOError as exc:
+        raise BadRaster(f"{src.name} could not be read (corrupt or truncated?): {exc}") from exc
+    if data.dtype.kind == "f":
+        valid &= np.isfinite(data).all(axis=0)
+    if not valid.any():
+        raise BadRaster(f"{src.name} does not overlap the region's map")
+    rgb = _to_uint8(data, valid)
+    rgb[:, ~valid] = 0
+    return np.ascontiguousarray(rgb.transpose(1, 2, 0)), valid
+
+
 def _write_cog(out: Path, rgba: np.ndarray, crs: CRS, transform: Affine) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".partial")

@@ -42,13 +42,15 @@ class AdaptConfig:
     max_val_cells: int = 800
     checkpoint_every: int = 50
     threads: int = 2
+    keep: float = 0.0  # weight of the pull towards the starting model's embeddings
+
 
     def train_config(self) -> TrainConfig:
         """The optimiser settings of a fine-tuning run (short warm-up, mining from the start)."""
         return TrainConfig(
             steps=self.steps, batch=self.batch, seed=self.seed, lr=self.lr, warmup=min(20, self.steps // 5),
             mine_after=0, val_fraction=self.val_fraction, val_frames=self.val_frames,
-            checkpoint_every=min(self.checkpoint_every, self.steps), threads=self.threads,
+            checkpoint_every=min(self.checkpoint_every, self.steps), threads=self.threads, w_keep=self.keep,
         )
 
 
@@ -81,10 +83,10 @@ def validation_window(
 
 def region_validation_set(
     img: RegionImagery, x_range: tuple[float, float], size: int, n_frames: int, max_cells: int, seed: int = 1234,
-    frames_from: np.ndarray | None = None,
+    frames_from: list[np.ndarray] | None = None,
 ) -> ValidationSet:
-    """Held-out cells on the region's own grid and frames rendered inside them, from the same map or
-    from ``frames_from`` (another date on the same pixel grid)."""
+    """Held-out cells on the region's own grid and frames rendered inside them, from the same map or,
+    in turn, from the ``frames_from`` dates (other maps on the same pixel grid)."""
     h, w = img.rgb.shape[:2]
     xs, ys = validation_window(w, h, x_range, img.cell_px, img.stride_px, max_cells)
     half = img.cell_px // 2
@@ -107,8 +109,9 @@ def region_validation_set(
         if img.valid[int(y), int(x)]:
             frame_xy.append((x, y))
     jitter = FrameJitter(photometric=(0.3, 0.7))
-    source = img.rgb if frames_from is None else frames_from
-    frames = np.stack([render_frame(source, xy, img.cell_px, size, rng, jitter) for xy in frame_xy])
+    sources = frames_from or [img.rgb]
+    frames = np.stack([render_frame(sources[i % len(sources)], xy, img.cell_px, size, rng, jitter)
+                       for i, xy in enumerate(frame_xy)])
     return ValidationSet(cells, cell_xy, frames, np.array(frame_xy), float(img.cell_px), img.gsd_m)
 
 
@@ -124,13 +127,16 @@ def improved(before: dict[str, float], after: dict[str, float]) -> bool:
 
 
 def adapt_model(
-    img: RegionImagery, base_dir: Path, out_dir: Path, work_dir: Path, ac: AdaptConfig, progress: Progress
+    img: RegionImagery, base_dir: Path, out_dir: Path, work_dir: Path, ac: AdaptConfig, progress: Progress,
+    dates: list[np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Fine-tune the pair in ``base_dir`` on ``img``; write the adapted pair to ``out_dir``.
 
-    ``work_dir`` keeps the checkpoints, so a job restarted after a crash continues where it stopped.
-    Returns the validation figures before (the ONNX pair in ``base_dir``) and after (the ONNX pair
-    written to ``out_dir``) on the same held-out frames and cells.
+    ``dates`` are other maps of the region on its pixel grid (``img.valid`` then covers all of them):
+    frames and cells come from different dates, as in ``vnps train``, and the validation frames are
+    rendered from those dates. ``work_dir`` keeps the checkpoints, so a job restarted after a crash
+    continues where it stopped. Returns the validation figures before (the ONNX pair in ``base_dir``)
+    and after (the ONNX pair written to ``out_dir``) on the same held-out frames and cells.
     """
     torch.set_num_threads(ac.threads)
     torch.manual_seed(ac.seed)
@@ -139,11 +145,12 @@ def adapt_model(
     tc = ac.train_config()
     train_x, val_x = split_x(img.rgb.shape[1], ac.val_fraction)
     progress(0.0, "building the held-out validation set")
-    val = region_validation_set(img, val_x, cfg.input_size, ac.val_frames, ac.max_val_cells)
+    val = region_validation_set(img, val_x, cfg.input_size, ac.val_frames, ac.max_val_cells, frames_from=dates)
     before = evaluate(val, onnx_encoder(base_dir / "realtime.onnx", cfg, ac.threads),
                       onnx_encoder(base_dir / "baseline.onnx", cfg, ac.threads))
     cell_px = (0.8 * img.cell_px, 1.25 * img.cell_px)
-    sampler = TripletSampler([img.rgb], train_x, cfg.input_size, seed=ac.seed, cell_px=cell_px, valid=img.valid)
+    rasters = [img.rgb, *(dates or [])]
+    sampler = TripletSampler(rasters, train_x, cfg.input_size, seed=ac.seed, cell_px=cell_px, valid=img.valid)
     sampler.sample(1)  # fails here, before any training, when the training area is too small
     last = work_dir / "last.pt"
     resume = torch.load(last, weights_only=False) if last.exists() else None
@@ -152,7 +159,9 @@ def adapt_model(
         loss = losses.get("loss", math.nan)
         progress(0.05 + 0.85 * step / tc.steps, f"fine-tuning: step {step}/{tc.steps}, loss {loss:.3f}")
 
-    history = fit(net, sampler, val, tc, work_dir, resume=resume, progress=False, on_step=on_step, initial=before)
+    teacher = load_weights(base_dir).requires_grad_(False) if ac.keep > 0 else None
+    history = fit(net, sampler, val, tc, work_dir, resume=resume, progress=False, on_step=on_step, initial=before,
+                  teacher=teacher)
     best = torch.load(work_dir / "best.pt", weights_only=False)
     net.load_state_dict(best["model"])
     net.eval()
@@ -169,9 +178,11 @@ def adapt_model(
         "best_step": int(best["step"]),
         "steps": tc.steps,
         "base_version": base_manifest.get("version"),
+        "dates": 1 + len(dates or []),
         "protocol": (f"held-out eastern {ac.val_fraction:.0%} of the region's map; {len(val.cells)} cells of "
-                     f"{img.cell_px} px on the region's grid, {len(val.frames)} frames rendered from the same map "
-                     "(heading +-10 deg, scale +-15%, tilt, photometric noise); a hit is a cell centre within "
+                     f"{img.cell_px} px on the region's grid, {len(val.frames)} frames rendered from "
+                     + (f"the {len(dates)} other dates" if dates else "the same map")
+                     + " (heading +-10 deg, scale +-15%, tilt, photometric noise); a hit is a cell centre within "
                      "half a cell of the frame centre"),
         "history": [{k: m[k] for k in ("step", "loss", "recall_at_1", "median_error_m") if k in m}
                     for m in history["validation"]],

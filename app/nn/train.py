@@ -39,6 +39,7 @@ class TrainConfig:
     w_nce: float = 1.0
     mine_after: int = 200
     w_distill: float = 1.0
+    w_keep: float = 0.0  # fine-tuning: pull the embeddings towards the starting model's (needs a teacher)
     bank_size: int = 512
     val_fraction: float = 0.25
     val_frames: int = 300
@@ -85,9 +86,12 @@ class EmbeddingBank:
 
 
 def train_step(
-    net: VNPSNet, batch: dict[str, np.ndarray], bank: EmbeddingBank, tc: TrainConfig, step: int = 10**9
+    net: VNPSNet, batch: dict[str, np.ndarray], bank: EmbeddingBank, tc: TrainConfig, step: int = 10**9,
+    teacher: VNPSNet | None = None,
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Loss of one batch: triplet (3 positives, mined far negative) + InfoNCE + distillation.
+    """Loss of one batch: triplet (3 positives, mined far negative) + InfoNCE + distillation, and
+    with a ``teacher`` (the frozen starting model of a fine-tuning run) ``w_keep`` times the squared
+    distance of the embeddings to the teacher's, so that what the start already knew is kept.
 
     The negative is a random far cell for the first ``mine_after`` steps, then the semi-hard far
     cell of the batch and the bank (see ``mine_semihard``).
@@ -118,8 +122,16 @@ def train_step(
     l_nce = info_nce(anchor, pos[:, 0], cands, far, tc.tau)
     l_dis = distillation(high_rt, pos[:, 0])
     loss = tc.w_triplet * l_tri + tc.w_nce * l_nce + tc.w_distill * l_dis
+    parts = {"triplet": l_tri.item(), "nce": l_nce.item(), "distill": l_dis.item()}
+    if teacher is not None and tc.w_keep > 0:
+        with torch.no_grad():
+            t_anchor = teacher.embed(inputs[:b], realtime=True)
+            t_pos = teacher.embed(inputs[b:], realtime=False)
+        l_keep = ((anchor - t_anchor) ** 2).sum(1).mean() + ((pos.reshape(3 * b, -1) - t_pos) ** 2).sum(1).mean()
+        loss = loss + tc.w_keep * l_keep
+        parts["keep"] = l_keep.item()
     bank.push(pos[:, 0], xy[:, 0])
-    return loss, {"loss": loss.item(), "triplet": l_tri.item(), "nce": l_nce.item(), "distill": l_dis.item()}
+    return loss, {"loss": loss.item(), **parts}
 
 
 def lr_at(step: int, tc: TrainConfig) -> float:
@@ -169,13 +181,15 @@ def fit(
     progress: bool = True,
     on_step: StepCallback | None = None,
     initial: dict[str, float] | None = None,
+    teacher: VNPSNet | None = None,
 ) -> dict[str, Any]:
     """The optimisation loop shared by ``vnps train`` and per-region adaptation.
 
     Writes ``last.pt`` and ``best.pt`` (highest validation recall@1) into ``out`` every
     ``checkpoint_every`` steps; ``resume`` is a checkpoint dict to continue from; ``on_step(step,
     running losses)`` is called after every step; ``initial`` are the validation figures of the
-    starting weights when the caller has them already. Returns the history.
+    starting weights when the caller has them already; ``teacher`` a frozen model for the ``w_keep``
+    term. Returns the history.
     """
     mc = net.cfg
     out.mkdir(parents=True, exist_ok=True)
@@ -200,7 +214,7 @@ def fit(
     while step < tc.steps:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, tc)
-        loss, parts = train_step(net, sampler.sample(tc.batch), bank, tc, step)
+        loss, parts = train_step(net, sampler.sample(tc.batch), bank, tc, step, teacher)
         opt.zero_grad(set_to_none=True)
         step += 1
         if torch.isfinite(loss):

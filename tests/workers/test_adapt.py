@@ -168,3 +168,34 @@ def test_a_worker_without_torch_leaves_adaptation_jobs_to_one_that_has_it(
     job = queue_adaptation(stores, region.id, FAST)
     assert Worker(settings, stores, encoders, kinds=("ingest",)).run_once() is None
     assert stores.jobs.get_job(job.id).state == "queued"
+
+
+def test_adaptation_learns_from_other_dates_of_the_region(
+    region_env: tuple[Settings, Stores, Encoders, Region], crop_2016_tif: Path
+) -> None:
+    settings, stores, encoders, region = region_env
+    job = queue_adaptation(stores, region.id, {**FAST, "force": True, "keep": 0.5, "sources": [str(crop_2016_tif)]})
+    done = run_jobs(stores, settings, encoders, job.id)
+    assert done.state == "succeeded", done.error
+    assert done.result is not None and done.result["dates"] == 2 and done.result["applied"] is True
+    assert "frames rendered from the 1 other dates" in done.result["protocol"]
+    manifest = json.loads((Path(str(stores.regions.get_region(region.id).model_dir)) / "manifest.json").read_text())
+    assert manifest["adaptation"]["config"]["keep"] == 0.5
+
+
+def test_other_dates_are_checked_when_queued_and_must_cover_the_region(
+    region_env: tuple[Settings, Stores, Encoders, Region], tmp_path: Path
+) -> None:
+    from rasters import good_tiff, text_file
+
+    from app.errors import BadRaster
+
+    settings, stores, encoders, region = region_env
+    with pytest.raises(BadRaster):
+        queue_adaptation(stores, region.id, {**FAST, "sources": [str(text_file(tmp_path / "notes.tif"))]})
+    elsewhere = good_tiff(tmp_path / "elsewhere.tif")  # a valid GeoTIFF of another place (UTM 14N, 256 m)
+    job = queue_adaptation(stores, region.id, {**FAST, "sources": [str(elsewhere)]})
+    done = run_jobs(stores, settings, encoders, job.id)
+    assert done.state == "failed" and done.error is not None and "elsewhere.tif" in done.error
+    after = stores.regions.get_region(region.id)
+    assert (after.generation, after.model_dir, after.state) == (1, None, "ready")
