@@ -92,3 +92,18 @@ def test_a_server_whose_worker_lacks_torch_says_so(settings: Settings, monkeypat
         r = client.post(f"/v1/regions/{region_id}/adapt", json={})
         assert r.status_code == 503 and r.json()["code"] == "unavailable"
         assert "vnps[train]" in r.json()["detail"] and "--no-worker" in r.json()["detail"]
+
+
+def test_other_dates_must_be_rasters_inside_the_import_dir(settings: Settings, tmp_path: Path) -> None:
+    imports = tmp_path / "imports"
+    imports.mkdir()
+    (imports / "notes.tif").write_text("not a raster")
+    with api_client(settings.model_copy(update={"import_dir": imports})) as client:
+        region_id = client.app.state.services.stores.regions.create_region("x", {}).id  # type: ignore[attr-defined]
+        outside = client.post(f"/v1/regions/{region_id}/adapt", json={"sources": ["/etc/passwd"]})
+        assert outside.status_code == 403 and "import directory" in outside.json()["detail"]
+        missing = client.post(f"/v1/regions/{region_id}/adapt", json={"sources": ["absent.tif"]})
+        assert missing.status_code == 422 and "not a file" in missing.json()["detail"]
+        bad = client.post(f"/v1/regions/{region_id}/adapt", json={"sources": ["notes.tif"]})
+        assert bad.status_code == 422 and bad.json()["code"] == "bad_raster"
+        assert client.get("/v1/jobs").json() == []
