@@ -125,7 +125,8 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
         shutil.rmtree(out_dir, ignore_errors=True)
         shutil.rmtree(scratch, ignore_errors=True)
         before, after = outcome["before"]["recall_at_1"], outcome["after"]["recall_at_1"]
-        progress(1.0, f"kept the current encoders: recall@1 {before:.3f} -> {after:.3f} on the held-out strip")
+        progress(1.0, f"kept the current encoders: {outcome['validation']} recall@1 {before:.3f} -> {after:.3f} "
+                      "on the held-out strip")
         return result
     adapted = encoders.for_model(out_dir)
     plan = plan_cells(grid, region_valid)
@@ -139,7 +140,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     prune_models(settings, stores, region.id, job.id)
     result.update(applied=True, generation=generation, cells=count)
     gain = outcome["gain_recall_at_1"]
-    progress(1.0, f"adapted: recall@1 {outcome['before']['recall_at_1']:.3f} -> "
+    progress(1.0, f"adapted: {outcome['validation']} recall@1 {outcome['before']['recall_at_1']:.3f} -> "
                   f"{outcome['after']['recall_at_1']:.3f} ({gain:+.3f}), {count} cells re-encoded")
     return result
 

@@ -179,6 +179,7 @@ def adapt_model(
         "steps": tc.steps,
         "base_version": base_manifest.get("version"),
         "dates": 1 + len(dates or []),
+        "validation": "cross-date" if dates else "same-date",
         "protocol": (f"held-out eastern {ac.val_fraction:.0%} of the region's map; {len(val.cells)} cells of "
                      f"{img.cell_px} px on the region's grid, {len(val.frames)} frames rendered from "
                      + (f"the {len(dates)} other dates" if dates else "the same map")

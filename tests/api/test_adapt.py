@@ -42,7 +42,7 @@ def test_adapt_through_the_api_switches_the_region(tmp_path: Path, shipped_model
         result = done["result"]
         assert result["applied"] is True and result["generation"] == 2
         assert set(result["before"]) >= {"recall_at_1", "recall_at_5", "median_error_m", "frames", "cells"}
-        assert done["message"].startswith("adapted: recall@1")
+        assert done["message"].startswith("adapted: same-date recall@1") and result["validation"] == "same-date"
         after = client.get(f"/v1/regions/{region_id}").json()
         assert after["adapted"] is True and after["model_version"] == result["version"]
         assert after["model_version"].startswith(f"{shipped}+adapted-")

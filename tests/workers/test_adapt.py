@@ -178,6 +178,7 @@ def test_adaptation_learns_from_other_dates_of_the_region(
     done = run_jobs(stores, settings, encoders, job.id)
     assert done.state == "succeeded", done.error
     assert done.result is not None and done.result["dates"] == 2 and done.result["applied"] is True
+    assert done.result["validation"] == "cross-date"
     assert "frames rendered from the 1 other dates" in done.result["protocol"]
     manifest = json.loads((Path(str(stores.regions.get_region(region.id).model_dir)) / "manifest.json").read_text())
     assert manifest["adaptation"]["config"]["keep"] == 0.5
