@@ -134,7 +134,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     count = store_generation(stores, region.id, generation, grid, plan, raw, progress, span=(0.95, 0.99))
     new_raster = raster_path(settings, region.id, generation)
     _link_raster(source, new_raster)
-    stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir))
+    stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir), outcome["version"])
     remove_other_rasters(new_raster)
     shutil.rmtree(scratch, ignore_errors=True)
     prune_models(settings, stores, region.id, job.id)

@@ -141,7 +141,7 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     model = encoders.for_model(region.model_dir)  # a re-ingest keeps the region's adapted encoders
     raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, progress)
     count = store_generation(stores, region_id, generation, grid, plan, raw, progress)
-    stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir)
+    stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir, model.version)
     remove_other_rasters(out)
     shutil.rmtree(scratch, ignore_errors=True)
     if not params.get("keep_source", True):  # an upload: the working raster replaces it

@@ -133,8 +133,10 @@ def adapt_region(region_id: str, services: ServicesDep, body: AdaptRequest | Non
 
 
 def _public(services: Services, region: Region) -> RegionPublic:
-    try:
-        version = services.encoders.for_model(region.model_dir).version
+    if region.model_version is not None or region.generation == 0:
+        return RegionPublic.of(region, region.model_version)
+    try:  # published before versions were recorded
+        version: str | None = services.encoders.for_model(region.model_dir).version
     except (VNPSError, OSError, ValueError):
         version = None
     return RegionPublic.of(region, version)

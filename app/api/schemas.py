@@ -43,7 +43,7 @@ class RegionPublic(BaseModel):
             cell_size_m=r.cell_size_m, stride_m=r.stride_m, cells=r.cells, created_at=r.created_at,
             updated_at=r.updated_at, altitude_m_min=r.params.get("altitude_m_min"),
             altitude_m_max=r.params.get("altitude_m_max"), adapted=r.model_dir is not None,
-            model_version=model_version,
+            model_version=model_version or r.model_version,
         )
 
 

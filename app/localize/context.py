@@ -103,6 +103,12 @@ class RegionCache:
         return ctx
 
     def _load(self, region: Region) -> RegionContext:
+        default = self.encoders
+        if region.model_dir is None and region.model_version not in (None, default.version):
+            raise NotReady(
+                f"region {region.id!r} was encoded with models {region.model_version} but the service runs "
+                f"{default.version}: re-ingest it (POST /v1/regions/{region.id}/ingest) to use them"
+            )
         rgb, valid, transform, crs = read_working_raster(Path(str(region.raster_path)))
         gsd = float(transform.a)
         grid = Grid(

@@ -97,6 +97,7 @@ class Encoders:
         self.threads = threads
         self._loaded: dict[str, OnnxEncoder] = {}
         self._others: dict[Path, Encoders] = {}
+        self._version: str | None = None
         self._lock = threading.Lock()
 
     def for_model(self, model_dir: str | Path | None) -> Encoders:
@@ -118,8 +119,10 @@ class Encoders:
 
     @property
     def version(self) -> str:
-        """The manifest's model version."""
-        return str(load_manifest(self.model_dir).get("version", "unknown"))
+        """The manifest's model version (read once)."""
+        if self._version is None:
+            self._version = str(load_manifest(self.model_dir).get("version", "unknown"))
+        return self._version
 
     def get(self, name: str) -> OnnxEncoder:
         """The encoder `name`, loading it on first use."""

@@ -39,6 +39,7 @@ class Region:
     raster_path: str | None = None
     params: dict[str, Any] = field(default_factory=dict)
     model_dir: str | None = None  # the published generation's encoder pair; None = the service default
+    model_version: str | None = None  # the version of the pair its vectors were made with
 
 
 @dataclass

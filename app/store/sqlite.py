@@ -36,7 +36,7 @@ def _region(row: sqlite3.Row) -> Region:
         bounds=bounds, gsd_m=row["gsd_m"], cell_size_m=row["cell_size_m"], stride_m=row["stride_m"],
         cells=row["cells"], generation=row["generation"], raster_path=row["raster_path"],
         params=json.loads(row["params"]), created_at=row["created_at"], updated_at=row["updated_at"],
-        model_dir=row["model_dir"],
+        model_dir=row["model_dir"], model_version=row["model_version"],
     )
 
 
@@ -178,12 +178,13 @@ class SqliteRegionStore:
 
     def publish_generation(
         self, region_id: str, generation: int, raster_path: str, layout: dict[str, Any] | None = None,
-        model_dir: str | None = None,
+        model_dir: str | None = None, model_version: str | None = None,
     ) -> Region:
         """Atomically make `generation` the one readers see, mark the region ready, drop older ones.
 
-        `layout` (crs, bounds, gsd_m, cell_size_m, stride_m) and `model_dir` (the encoder pair the
-        generation's vectors were made with; None = the service default) switch in the same transaction.
+        `layout` (crs, bounds, gsd_m, cell_size_m, stride_m), `model_dir` (the encoder pair the
+        generation's vectors were made with; None = the service default) and `model_version` (that
+        pair's version) switch in the same transaction.
         """
         with self.db.tx() as c:
             if layout is not None:
@@ -195,9 +196,9 @@ class SqliteRegionStore:
             if old is None:
                 raise NotFound(f"region {region_id!r} does not exist")
             c.execute(
-                "UPDATE regions SET generation = ?, cells = ?, raster_path = ?, model_dir = ?, state = 'ready',"
-                " error = NULL, updated_at = ? WHERE id = ?",
-                (generation, count, raster_path, model_dir, utcnow(), region_id),
+                "UPDATE regions SET generation = ?, cells = ?, raster_path = ?, model_dir = ?, model_version = ?,"
+                " state = 'ready', error = NULL, updated_at = ? WHERE id = ?",
+                (generation, count, raster_path, model_dir, model_version, utcnow(), region_id),
             )
             c.execute(
                 "DELETE FROM cell_vectors WHERE cell_id IN (SELECT id FROM cells WHERE region_id = ? AND generation != ?)",
