@@ -7,13 +7,14 @@ when the adapted pair does better than the current one on the region's held-out 
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
 from typing import Any
 
 from app.config import Settings
-from app.errors import BadRaster, Conflict, NotReady, VNPSError
+from app.errors import BadRaster, NotReady, VNPSError
 from app.geo.grid import Grid
 from app.geo.raster import inspect_source, read_onto_grid, read_working_raster
 from app.runtime.encoder import Encoders
@@ -22,7 +23,6 @@ from app.store.models import Job, Region
 from workers.ingest import (
     Progress,
     encode_cells,
-    next_generation,
     plan_cells,
     raster_path,
     remove_other_rasters,
@@ -40,15 +40,11 @@ def queue_adaptation(stores: Stores, region_id: str, params: dict[str, Any]) -> 
     `params["sources"]` may name other maps (dates) of the region; each is checked here like an upload.
     """
     region = stores.regions.get_region(region_id)
-    for source in params.get("sources") or []:
-        inspect_source(Path(source))
     if region.generation == 0:
         raise NotReady(f"region {region_id!r} is {region.state}: only a ready region can be adapted")
-    if busy := stores.jobs.active(region_id):
-        job = busy[0]
-        raise Conflict(f"region {region_id!r} already has a {job.state} {job.kind} job ({job.id}); "
-                       "adapt it when that one has ended")
-    return stores.jobs.enqueue("adapt", region_id, {**params, "generation": next_generation(stores, region_id)})
+    for source in params.get("sources") or []:
+        inspect_source(Path(source))
+    return stores.jobs.enqueue_generation("adapt", region_id, params)  # one transaction: no two at once
 
 
 def model_path(settings: Settings, region_id: str, job_id: str) -> Path:
@@ -63,6 +59,8 @@ def scratch_path(settings: Settings, job_id: str) -> Path:
 
 def _link_raster(src: Path, dst: Path) -> None:
     """The new generation shares the working raster: a hard link where possible, else a copy."""
+    if src.resolve() == dst.resolve():
+        raise VNPSError(f"the new generation's raster {dst} is the published one")
     dst.unlink(missing_ok=True)
     try:
         os.link(src, dst)
@@ -93,31 +91,35 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     if job.region_id is None:
         raise VNPSError("an adaptation job needs a region")
     region = stores.regions.get_region(job.region_id)
+    generation = int(job.params["generation"])
+    out_dir = model_path(settings, region.id, job.id)
+    if region.generation >= generation:  # this job ran before and published, or a newer job did
+        if region.model_dir is not None and Path(region.model_dir) == out_dir:
+            return _published_result(out_dir, region)
+        raise VNPSError(f"superseded: the region already serves generation {region.generation}")
     if region.generation == 0 or region.raster_path is None:
         raise NotReady(f"region {region.id!r} is {region.state}: only a ready region can be adapted")
-    generation = int(job.params["generation"])
     ac = AdaptConfig(**{k: job.params[k] for k in ADAPT_FIELDS if k in job.params}, threads=settings.train_threads)
     progress(0.01, "reading the region's map")
-    source = Path(region.raster_path)
-    grid, rgb, region_valid = _grid(region, source)
+    working = Path(region.raster_path)
+    grid, rgb, region_valid = _grid(region, working)
     valid = region_valid
     base = encoders.for_model(region.model_dir)
-    out_dir = model_path(settings, region.id, job.id)
     scratch = scratch_path(settings, job.id)
     dates = []
-    for i, source in enumerate(job.params.get("sources") or []):
+    for i, date_path in enumerate(Path(p) for p in job.params.get("sources") or []):
         progress(0.01, f"resampling date {i + 1} onto the region's grid")
-        other, other_valid = read_onto_grid(Path(source), grid.crs, grid.transform, grid.width, grid.height)
+        other, other_valid = read_onto_grid(date_path, grid.crs, grid.transform, grid.width, grid.height)
         overlap = float((other_valid & valid).sum() / max(1, valid.sum()))
         if overlap < MIN_DATE_OVERLAP:
-            raise BadRaster(f"{Path(source).name} covers {overlap:.0%} of the region's map "
+            raise BadRaster(f"{date_path.name} covers {overlap:.0%} of the region's map "
                             f"(at least {MIN_DATE_OVERLAP:.0%} needed)")
         dates.append(other)
         valid = valid & other_valid
     imagery = RegionImagery(rgb, valid, grid.cell_px, grid.stride_px, grid.gsd_m)
     try:
         outcome = adapt_model(imagery, base.model_dir, out_dir, scratch / "train", ac, _span(progress, 0.02, 0.8),
-                              dates=dates)
+                              dates=dates, tag=job.id[:6])
     except (ValueError, FileNotFoundError) as exc:
         raise VNPSError(f"cannot adapt region {region.id!r}: {exc}") from exc
     result: dict[str, Any] = {**outcome, "applied": False, "generation": region.generation}
@@ -133,11 +135,11 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, progress, span=(0.8, 0.95))
     count = store_generation(stores, region.id, generation, grid, plan, raw, progress, span=(0.95, 0.99))
     new_raster = raster_path(settings, region.id, generation)
-    _link_raster(source, new_raster)
+    _link_raster(working, new_raster)
     stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir), outcome["version"])
     remove_other_rasters(new_raster)
     shutil.rmtree(scratch, ignore_errors=True)
-    prune_models(settings, stores, region.id, job.id)
+    prune_models(settings, stores, encoders, region.id, job.id)
     result.update(applied=True, generation=generation, cells=count)
     gain = outcome["gain_recall_at_1"]
     progress(1.0, f"adapted: {outcome['validation']} recall@1 {outcome['before']['recall_at_1']:.3f} -> "
@@ -145,7 +147,15 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     return result
 
 
-def prune_models(settings: Settings, stores: Stores, region_id: str, job_id: str) -> None:
+def _published_result(out_dir: Path, region: Region) -> dict[str, Any]:
+    """What a job that published before its worker died reports when it is run again."""
+    manifest = json.loads((out_dir / "manifest.json").read_text())
+    figures = {k: v for k, v in manifest["adaptation"].items() if k not in ("config", "parity_max_abs_diff")}
+    return {**figures, "version": manifest["version"], "applied": True, "generation": region.generation,
+            "cells": region.cells}
+
+
+def prune_models(settings: Settings, stores: Stores, encoders: Encoders, region_id: str, job_id: str) -> None:
     """Remove the region's adapted pairs that nothing uses any more (none while other jobs run on it)."""
     if any(j.id != job_id for j in stores.jobs.active(region_id)):
         return
@@ -153,6 +163,7 @@ def prune_models(settings: Settings, stores: Stores, region_id: str, job_id: str
     root = settings.region_models_dir / region_id
     for path in root.glob("*") if root.is_dir() else []:
         if keep is None or path != Path(keep):
+            encoders.forget(path)
             shutil.rmtree(path, ignore_errors=True)
 
 

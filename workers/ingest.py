@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from app.config import Settings
-from app.errors import BadRaster
+from app.errors import BadRaster, VNPSError
 from app.geo.grid import Grid, to_wgs84
 from app.geo.layout import choose_layout
 from app.geo.raster import build_working_raster, inspect_source, read_working_raster
@@ -104,6 +104,13 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     generation = int(params["generation"])
     source = Path(params["source"])
     region = stores.regions.get_region(region_id)
+    out = raster_path(settings, region_id, generation)
+    if region.generation >= generation:  # this job published before its worker died, or a newer one did
+        if region.generation == generation and region.raster_path == str(out):
+            shutil.rmtree(settings.data_dir / "scratch" / job.id, ignore_errors=True)
+            progress(1.0, f"ready: {region.cells} cells")
+            return
+        raise VNPSError(f"superseded: the region already serves generation {region.generation}")
     if region.generation == 0:
         stores.regions.set_region_state(region_id, "ingesting")
     progress(0.01, "inspecting the raster")
@@ -116,7 +123,6 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
         hfov_deg=settings.default_hfov_deg, cell_px_min=settings.grid_cell_px_min,
         stride_fraction=settings.grid_stride_fraction,
     )
-    out = raster_path(settings, region_id, generation)
     progress(0.02, "warping to the working raster")
     working = build_working_raster(source, out, layout.gsd_m, settings.max_raster_pixels)
     progress(0.1, "laying the grid")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import logging
 import os
+import shutil
 import socket
 import threading
 import time
@@ -57,30 +58,72 @@ class Worker:
         if job is None:
             return None
         log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.worker_id, job.attempts)
-        last_beat = [0.0]
+        state = {"fraction": 0.0, "beat": 0.0}
+        lost = threading.Event()
+        done = threading.Event()
+
+        def beat(fraction: float, message: str | None) -> None:
+            try:
+                self.stores.jobs.heartbeat(job.id, self.worker_id, fraction, message)
+            except LeaseLost:
+                lost.set()
+                raise
+            state["beat"] = time.monotonic()
+
+        quiet_s = self.settings.job_timeout_s / 4
+
+        def keep_alive() -> None:  # long steps without progress (validation, export) must not look dead
+            while not done.wait(quiet_s / 4):
+                if time.monotonic() - state["beat"] >= quiet_s:
+                    try:
+                        beat(state["fraction"], None)
+                    except LeaseLost:
+                        return
+                    except Exception:  # a transient database error: the next beat retries
+                        log.exception("heartbeat of job %s failed", job.id)
 
         def progress(fraction: float, message: str) -> None:
+            if lost.is_set():
+                raise LeaseLost(f"job {job.id} is no longer held by {self.worker_id}")
             if self.on_progress is not None:
                 self.on_progress(job, fraction, message)
+            state["fraction"] = fraction
             now = time.monotonic()
-            if now - last_beat[0] >= min(1.0, self.settings.job_heartbeat_s) or fraction >= 1.0:
-                self.stores.jobs.heartbeat(job.id, self.worker_id, fraction, message)
-                last_beat[0] = now
+            if now - state["beat"] >= min(1.0, self.settings.job_heartbeat_s) or fraction >= 1.0:
+                beat(fraction, message)
 
+        pulse = threading.Thread(target=keep_alive, name=f"vnps-heartbeat-{job.id}", daemon=True)
+        pulse.start()
         try:
             result = HANDLERS[job.kind](job, self.settings, self.stores, self.encoders, progress)
+            done.set()
             self.stores.jobs.finish(job.id, self.worker_id, result)
         except LeaseLost:
-            log.warning("job %s was taken over by another worker; stopping it here", job.id)
+            log.warning("job %s was taken over by another worker (or its region deleted); stopping it here", job.id)
+            self._after_region_deleted(job)
         except VNPSError as exc:
             self._fail(job, str(exc))
         except Exception as exc:  # an unexpected bug: record it so the job does not hang
             log.exception("job %s crashed", job.id)
             self._fail(job, f"internal error: {type(exc).__name__}: {exc}")
+        finally:
+            done.set()
+            pulse.join()
         try:
             return self.stores.jobs.get_job(job.id)
         except NotFound:  # its region (and with it the job) was deleted while it ran
             return job
+
+    def _after_region_deleted(self, job: Job) -> None:
+        """A job whose region was deleted under it: remove what it wrote outside the database."""
+        if job.region_id is None:
+            return
+        try:
+            self.stores.regions.get_region(job.region_id)
+        except NotFound:
+            shutil.rmtree(self.settings.data_dir / "scratch" / job.id, ignore_errors=True)
+            shutil.rmtree(self.settings.rasters_dir / job.region_id, ignore_errors=True)
+            shutil.rmtree(self.settings.region_models_dir / job.region_id, ignore_errors=True)
 
     def _fail(self, job: Job, error: str) -> None:
         try:

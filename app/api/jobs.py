@@ -1,4 +1,4 @@
-"""Jobs: progress and outcome of ingestion."""
+"""Jobs: progress and outcome of ingestion and adaptation; cancelling queued ones."""
 
 from __future__ import annotations
 
@@ -20,3 +20,9 @@ def list_jobs(services: ServicesDep) -> list[JobPublic]:
 def get_job(job_id: str, services: ServicesDep) -> JobPublic:
     """One job."""
     return JobPublic.of(services.stores.jobs.get_job(job_id))
+
+
+@router.delete("/{job_id}", status_code=204)
+def cancel_job(job_id: str, services: ServicesDep) -> None:
+    """Cancel a job no worker has started (409 once it runs or has ended)."""
+    services.stores.jobs.cancel(job_id)

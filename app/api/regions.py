@@ -17,7 +17,6 @@ from app.geo.layout import choose_layout
 from app.geo.raster import inspect_source, working_size
 from app.store.models import Region
 from workers.adapt import TORCH_MISSING, queue_adaptation
-from workers.ingest import next_generation
 
 router = APIRouter(prefix="/v1/regions", tags=["regions"])
 
@@ -51,13 +50,13 @@ def create_region(
     working_size(source, info, layout.gsd_m, settings.max_raster_pixels)
     stores = services.stores
     clean = {k: v for k, v in params.items() if v is not None}
+    params_out = {**clean, "source": str(source), "keep_source": keep_source}
     if region_id is None:
-        region, generation = stores.regions.create_region(name, clean), 1
+        region = stores.regions.create_region(name, clean)
+        job = stores.jobs.enqueue("ingest", region.id, {**params_out, "generation": 1})
     else:  # a new generation; the published one keeps serving until the job switches it atomically
-        region, generation = stores.regions.get_region(region_id), next_generation(stores, region_id)
-    job = stores.jobs.enqueue(
-        "ingest", region.id, {**clean, "source": str(source), "generation": generation, "keep_source": keep_source}
-    )
+        region = stores.regions.get_region(region_id)
+        job = stores.jobs.enqueue_generation("ingest", region.id, params_out, blocked_by=("adapt",))
     return RegionCreated(region=RegionPublic.of(region), job=JobPublic.of(job))
 
 
@@ -126,6 +125,7 @@ def adapt_region(region_id: str, services: ServicesDep, body: AdaptRequest | Non
     if worker is not None and "adapt" not in worker.kinds:
         raise Unavailable(f"{TORCH_MISSING}; or run `vnps serve --no-worker` beside a `vnps worker` that has it")
     request = body or AdaptRequest()
+    services.stores.regions.get_region(region_id)  # 404 before anything about the sources
     params = request.model_dump()
     params["sources"] = [str(_import_path(services, source)) for source in request.sources]
     job = queue_adaptation(services.stores, region_id, params)

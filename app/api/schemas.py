@@ -80,7 +80,7 @@ class AdaptRequest(BaseModel):
 
     steps: int = Field(300, ge=1, le=20000, description="optimisation steps")
     batch: int = Field(16, ge=2, le=128, description="anchors per step (each with three positives)")
-    seed: int = Field(0, ge=0, description="random seed of sampling and initialisation")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="random seed of sampling and initialisation")
     lr: float = Field(3e-4, gt=0, le=1e-2, description="peak learning rate")
     val_fraction: float = Field(0.2, ge=0.05, le=0.5, description="eastern share of the map held out for validation")
     keep: float = Field(0.0, ge=0.0, le=100.0, description="weight of the pull towards the current encoders' embeddings")

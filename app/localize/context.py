@@ -93,7 +93,14 @@ class RegionCache:
             if key in self._items:
                 self._items.move_to_end(key)
                 return self._items[key]
-        ctx = self._load(region)
+        for _ in range(3):  # a publish between reading the region and its cells: load the new one
+            ctx = self._load(region)
+            now = self.store.get_region(region_id)
+            if now.generation == region.generation:
+                break
+            region, key = now, (region_id, now.generation)
+        else:
+            raise NotReady(f"region {region_id!r} keeps changing; try again")
         with self._lock:
             self._items[key] = ctx
             for old in [k for k in self._items if k[0] == region_id and k != key]:

@@ -129,14 +129,18 @@ def improved(before: dict[str, float], after: dict[str, float]) -> bool:
 def adapt_model(
     img: RegionImagery, base_dir: Path, out_dir: Path, work_dir: Path, ac: AdaptConfig, progress: Progress,
     dates: list[np.ndarray] | None = None,
+    tag: str = "",
 ) -> dict[str, Any]:
     """Fine-tune the pair in ``base_dir`` on ``img``; write the adapted pair to ``out_dir``.
 
     ``dates`` are other maps of the region on its pixel grid (``img.valid`` then covers all of them):
     frames and cells come from different dates, as in ``vnps train``, and the validation frames are
     rendered from those dates. ``work_dir`` keeps the checkpoints, so a job restarted after a crash
-    continues where it stopped. Returns the validation figures before (the ONNX pair in ``base_dir``)
-    and after (the ONNX pair written to ``out_dir``) on the same held-out frames and cells.
+    continues where it stopped; ``tag`` ends the adapted pair's version (the job id).
+
+    Two sets of held-out frames over the same cells: one picks the best checkpoint, the other gives
+    the reported figures before (the ONNX pair in ``base_dir``) and after (the ONNX pair written to
+    ``out_dir``), so that the reported gain is not the best of several noisy draws.
     """
     torch.set_num_threads(ac.threads)
     torch.manual_seed(ac.seed)
@@ -146,8 +150,12 @@ def adapt_model(
     train_x, val_x = split_x(img.rgb.shape[1], ac.val_fraction)
     progress(0.0, "building the held-out validation set")
     val = region_validation_set(img, val_x, cfg.input_size, ac.val_frames, ac.max_val_cells, frames_from=dates)
-    before = evaluate(val, onnx_encoder(base_dir / "realtime.onnx", cfg, ac.threads),
-                      onnx_encoder(base_dir / "baseline.onnx", cfg, ac.threads))
+    report = region_validation_set(img, val_x, cfg.input_size, ac.val_frames, ac.max_val_cells, seed=4321,
+                                   frames_from=dates)
+    base_frames = onnx_encoder(base_dir / "realtime.onnx", cfg, ac.threads)
+    base_cells = onnx_encoder(base_dir / "baseline.onnx", cfg, ac.threads)
+    before = evaluate(report, base_frames, base_cells)
+    initial = evaluate(val, base_frames, base_cells)
     cell_px = (0.8 * img.cell_px, 1.25 * img.cell_px)
     rasters = [img.rgb, *(dates or [])]
     sampler = TripletSampler(rasters, train_x, cfg.input_size, seed=ac.seed, cell_px=cell_px, valid=img.valid)
@@ -160,14 +168,15 @@ def adapt_model(
         progress(0.05 + 0.85 * step / tc.steps, f"fine-tuning: step {step}/{tc.steps}, loss {loss:.3f}")
 
     teacher = load_weights(base_dir).requires_grad_(False) if ac.keep > 0 else None
-    history = fit(net, sampler, val, tc, work_dir, resume=resume, progress=False, on_step=on_step, initial=before,
+    history = fit(net, sampler, val, tc, work_dir, resume=resume, progress=False, on_step=on_step, initial=initial,
                   teacher=teacher)
     best = torch.load(work_dir / "best.pt", weights_only=False)
     net.load_state_dict(best["model"])
     net.eval()
     progress(0.92, "exporting the adapted encoders")
     files, diffs = write_encoders(net, out_dir)
-    after = evaluate(val, onnx_encoder(files["realtime"], cfg, ac.threads), onnx_encoder(files["baseline"], cfg, ac.threads))
+    after = evaluate(report, onnx_encoder(files["realtime"], cfg, ac.threads),
+                     onnx_encoder(files["baseline"], cfg, ac.threads))
     base_manifest = json.loads((base_dir / "manifest.json").read_text())
     outcome: dict[str, Any] = {
         "before": _figures(before),
@@ -178,19 +187,20 @@ def adapt_model(
         "best_step": int(best["step"]),
         "steps": tc.steps,
         "base_version": base_manifest.get("version"),
+        "root_version": base_manifest.get("adaptation", {}).get("root_version") or base_manifest.get("version"),
         "dates": 1 + len(dates or []),
         "validation": "cross-date" if dates else "same-date",
-        "protocol": (f"held-out eastern {ac.val_fraction:.0%} of the region's map; {len(val.cells)} cells of "
-                     f"{img.cell_px} px on the region's grid, {len(val.frames)} frames rendered from "
+        "protocol": (f"held-out eastern {ac.val_fraction:.0%} of the region's map; {len(report.cells)} cells of "
+                     f"{img.cell_px} px on the region's grid, {len(report.frames)} frames rendered from "
                      + (f"the {len(dates)} other dates" if dates else "the same map")
-                     + " (heading +-10 deg, scale +-15%, tilt, photometric noise); a hit is a cell centre within "
-                     "half a cell of the frame centre"),
+                     + " (heading +-10 deg, scale +-15%, tilt, photometric noise), not those that chose the "
+                     "checkpoint; a hit is a cell centre within half a cell of the frame centre"),
         "history": [{k: m[k] for k in ("step", "loss", "recall_at_1", "median_error_m") if k in m}
                     for m in history["validation"]],
     }
     manifest = {
         **{k: base_manifest[k] for k in ("embedding_dim",) if k in base_manifest},
-        "version": f"{base_manifest.get('version', 'model')}+adapted-{dt.date.today():%Y%m%d}",
+        "version": f"{outcome['root_version']}+adapted-{dt.date.today():%Y%m%d}" + (f"-{tag}" if tag else ""),
         "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "encoders": encoder_entries(net, files),
         "weights": save_weights(net, out_dir),

@@ -9,7 +9,7 @@ import uuid
 from collections.abc import Sequence
 from typing import Any
 
-from app.errors import NotFound
+from app.errors import Conflict, NotFound
 from app.store.database import Database, utcnow
 from app.store.models import Job
 
@@ -45,6 +45,34 @@ class SqliteJobQueue:
                 "INSERT INTO jobs (id, kind, region_id, state, params, created_at, updated_at)"
                 " VALUES (?, ?, ?, 'queued', ?, ?, ?)",
                 (job_id, kind, region_id, json.dumps(params), now, now),
+            )
+        return self.get_job(job_id)
+
+    def enqueue_generation(
+        self, kind: str, region_id: str, params: dict[str, Any], blocked_by: Sequence[str] | None = None
+    ) -> Job:
+        """Queue a job that writes a new generation of the region, in one transaction with its checks.
+
+        Refuses (Conflict) when the region has a queued or running job of a kind in `blocked_by`
+        (None: of any kind); `params["generation"]` is set above the published and queued ones.
+        """
+        now = utcnow()
+        job_id = uuid.uuid4().hex[:12]
+        with self.db.tx() as c:
+            region = c.execute("SELECT generation FROM regions WHERE id = ?", (region_id,)).fetchone()
+            if region is None:
+                raise NotFound(f"region {region_id!r} does not exist")
+            rows = c.execute("SELECT id, kind, state, params FROM jobs WHERE region_id = ?", (region_id,)).fetchall()
+            for other_id, kind_, state, _ in rows:
+                if state in ("queued", "running") and (blocked_by is None or kind_ in blocked_by):
+                    raise Conflict(f"region {region_id!r} already has a {state} {kind_} job ({other_id}); "
+                                   "try again when that one has ended")
+            queued = [int(json.loads(r[3]).get("generation", 0)) for r in rows]
+            generation = max([region[0], *queued]) + 1
+            c.execute(
+                "INSERT INTO jobs (id, kind, region_id, state, params, created_at, updated_at)"
+                " VALUES (?, ?, ?, 'queued', ?, ?, ?)",
+                (job_id, kind, region_id, json.dumps({**params, "generation": generation}), now, now),
             )
         return self.get_job(job_id)
 
@@ -111,6 +139,16 @@ class SqliteJobQueue:
     def finish(self, job_id: str, worker_id: str, result: dict[str, Any] | None = None) -> None:
         """Mark the job succeeded, with what it reports."""
         self._end(job_id, worker_id, "succeeded", None, result)
+
+    def cancel(self, job_id: str) -> None:
+        """Remove a job that no worker has claimed yet (Conflict once it runs or has ended)."""
+        with self.db.tx() as c:
+            row = c.execute("SELECT state FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            if row is None:
+                raise NotFound(f"job {job_id!r} does not exist")
+            if row[0] != "queued":
+                raise Conflict(f"job {job_id!r} is {row[0]}: only a queued job can be cancelled")
+            c.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
 
     def active(self, region_id: str) -> list[Job]:
         """The region's queued and running jobs."""

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from app.errors import NotFound, NotReady
+from app.errors import Conflict, NotFound, NotReady
 from app.store.database import Database, utcnow
 from app.store.ivf import probe
 from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
@@ -195,6 +195,8 @@ class SqliteRegionStore:
             old = c.execute("SELECT generation FROM regions WHERE id = ?", (region_id,)).fetchone()
             if old is None:
                 raise NotFound(f"region {region_id!r} does not exist")
+            if old[0] >= generation:  # a newer job published first: never go back
+                raise Conflict(f"region {region_id!r} already serves generation {old[0]}; {generation} is superseded")
             c.execute(
                 "UPDATE regions SET generation = ?, cells = ?, raster_path = ?, model_dir = ?, model_version = ?,"
                 " state = 'ready', error = NULL, updated_at = ? WHERE id = ?",

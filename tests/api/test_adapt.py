@@ -83,6 +83,14 @@ def test_adapt_is_refused_for_missing_unready_or_busy_regions(
         second = client.post(f"/v1/regions/{region_id}/adapt", json={"steps": 5})
         assert second.status_code == 409 and second.json()["code"] == "conflict"
         assert first.json()["job"]["id"] in second.json()["detail"]
+        # a queued job nobody can run may be cancelled; then the region accepts a new one
+        assert client.delete(f"/v1/jobs/{first.json()['job']['id']}").status_code == 204
+        assert client.delete(f"/v1/jobs/{first.json()['job']['id']}").status_code == 404
+        third = client.post(f"/v1/regions/{region_id}/adapt", json={"steps": 5})
+        assert third.status_code == 202
+        client.app.state.services.stores.jobs.claim("w")  # type: ignore[attr-defined]
+        running = client.delete(f"/v1/jobs/{third.json()['job']['id']}")
+        assert running.status_code == 409 and "only a queued job" in running.json()["detail"]
 
 
 def test_a_server_whose_worker_lacks_torch_says_so(settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -63,20 +63,37 @@ def _base_model(out: Path) -> Path:
     return out
 
 
+class Crash(Exception):
+    pass
+
+
 def test_adaptation_writes_a_pair_and_resumes_from_its_checkpoint(tmp_path: Path) -> None:
     base = _base_model(tmp_path / "base")
     ac = AdaptConfig(steps=4, batch=4, val_frames=30, max_val_cells=60, checkpoint_every=2, threads=1)
     messages: list[str] = []
+
+    def crash_at_step_3(fraction: float, message: str) -> None:
+        messages.append(message)
+        if message.startswith("fine-tuning: step 3/4"):
+            raise Crash  # the worker dies after the step-2 checkpoint
+
+    with pytest.raises(Crash):
+        adapt_model(_imagery(), base, tmp_path / "out", tmp_path / "work", ac, crash_at_step_3)
+    assert (tmp_path / "work" / "last.pt").exists() and not (tmp_path / "out" / "manifest.json").exists()
+
+    messages.clear()  # the job runs again: training continues after step 2
     first = adapt_model(_imagery(), base, tmp_path / "out", tmp_path / "work", ac, lambda f, m: messages.append(m))
-    assert any(m.startswith("fine-tuning: step 4/4") for m in messages)
-    assert first["steps"] == 4 and first["best_step"] in (2, 4) and first["base_version"] == "small-1"
+    steps = [m.split()[2] for m in messages if m.startswith("fine-tuning")]
+    assert steps == ["3/4,", "4/4,"]
+    assert first["steps"] == 4 and first["base_version"] == "small-1"
     assert [h["step"] for h in first["history"]] == [2, 4]
+    assert first["best_step"] == max(first["history"], key=lambda h: (h["recall_at_1"], -h["median_error_m"]))["step"]
     assert first["gain_recall_at_1"] == pytest.approx(first["after"]["recall_at_1"] - first["before"]["recall_at_1"])
     manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
     assert manifest["version"].startswith("small-1+adapted-") and manifest["adaptation"]["steps"] == 4
     assert {"baseline", "realtime"} <= set(manifest["encoders"]) and (tmp_path / "out" / "weights.pt").exists()
 
-    messages.clear()  # a restarted job: training is done, only export and validation run again
+    messages.clear()  # once more after it finished: only export and validation run again
     again = adapt_model(_imagery(), base, tmp_path / "out", tmp_path / "work", ac, lambda f, m: messages.append(m))
     assert not any(m.startswith("fine-tuning") for m in messages)
     assert again["best_step"] == first["best_step"] and again["after"] == first["after"]

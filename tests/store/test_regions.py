@@ -167,7 +167,19 @@ def test_a_read_racing_the_switch_still_sees_one_whole_generation(stores: Stores
     cells = reader.regions.cells(region)
     assert switched == [2]
     assert len(cells) == 100 and {int(c.x // GEN_OFFSET) for c in cells} == {1}
-    switched.clear()
     hits = reader.regions.search(region, unit_vectors(1, 6)[0], k=3)
     assert len(hits) == 3 and all(h.cell.x >= 2 * GEN_OFFSET for h in hits)  # the new one, after the switch
     reader.close()
+
+
+def test_an_older_generation_is_never_published_over_a_newer_one(stores: Stores) -> None:
+    from app.errors import Conflict
+
+    region = stores.regions.create_region("a", {}).id
+    add_generation(stores, region, 3, 2, 2, seed=1)
+    stores.regions.write_cells(region, 2, grid_cells(2, 2, 2), unit_vectors(4, 2))
+    with pytest.raises(Conflict, match="superseded"):
+        stores.regions.publish_generation(region, 2, "/r/g2.tif")
+    with pytest.raises(Conflict):
+        stores.regions.publish_generation(region, 3, "/r/g3.tif")
+    assert stores.regions.get_region(region).generation == 3

@@ -39,6 +39,13 @@ def region_env(
     stores.close()
 
 
+def _pixels(path: Path) -> np.ndarray:
+    import rasterio
+
+    with rasterio.open(path) as ds:
+        return ds.read()
+
+
 def _frame(region: Region) -> np.ndarray:
     """A north-up crop of the region's own working raster (a frame the engine can certainly place)."""
     import rasterio
@@ -98,7 +105,7 @@ def test_adaptation_re_encodes_and_switches_the_region(region_env: tuple[Setting
 
     # a live stream drops the window vectors of the old encoders and goes on with the new ones
     fix = session.process(frame, tel, 1.0)
-    assert session.generation == 2 and old_entry not in session.window.entries
+    assert session.generation == 2 and all(e is not old_entry for e in session.window.entries)
     assert fix.fix.status != "no_match"
 
 
@@ -174,10 +181,14 @@ def test_adaptation_learns_from_other_dates_of_the_region(
     region_env: tuple[Settings, Stores, Encoders, Region], crop_2016_tif: Path
 ) -> None:
     settings, stores, encoders, region = region_env
+    working = _pixels(Path(str(region.raster_path)))
     job = queue_adaptation(stores, region.id, {**FAST, "force": True, "keep": 0.5, "sources": [str(crop_2016_tif)]})
     done = run_jobs(stores, settings, encoders, job.id)
     assert done.state == "succeeded", done.error
     assert done.result is not None and done.result["dates"] == 2 and done.result["applied"] is True
+    after = stores.regions.get_region(region.id)  # it serves the region's own working raster, not the other date
+    assert Path(str(after.raster_path)).name == "g2.tif"
+    assert np.array_equal(_pixels(Path(str(after.raster_path))), working)
     assert done.result["validation"] == "cross-date"
     assert "frames rendered from the 1 other dates" in done.result["protocol"]
     manifest = json.loads((Path(str(stores.regions.get_region(region.id).model_dir)) / "manifest.json").read_text())
@@ -200,3 +211,34 @@ def test_other_dates_are_checked_when_queued_and_must_cover_the_region(
     assert done.state == "failed" and done.error is not None and "elsewhere.tif" in done.error
     after = stores.regions.get_region(region.id)
     assert (after.generation, after.model_dir, after.state) == (1, None, "ready")
+
+
+def test_a_job_run_again_after_it_published_reports_and_touches_nothing(
+    region_env: tuple[Settings, Stores, Encoders, Region],
+) -> None:
+    settings, stores, encoders, region = region_env
+    job = queue_adaptation(stores, region.id, {**FAST, "force": True})
+    first = run_jobs(stores, settings, encoders, job.id)
+    assert first.state == "succeeded" and first.result is not None
+    published = stores.regions.get_region(region.id)
+    pixels = _pixels(Path(str(published.raster_path)))
+    # the worker died between publishing and marking the job done: another worker runs it again
+    with stores.db.tx() as c:
+        c.execute("UPDATE jobs SET state = 'queued', worker_id = NULL WHERE id = ?", (job.id,))
+    again = run_jobs(stores, settings, encoders, job.id)
+    assert again.state == "succeeded" and again.result is not None
+    assert again.result["applied"] is True and again.result["version"] == first.result["version"]
+    assert again.result["after"] == first.result["after"] and again.result["generation"] == 2
+    now = stores.regions.get_region(region.id)
+    assert (now.generation, now.model_dir, now.cells) == (2, published.model_dir, published.cells)
+    assert (Path(str(now.model_dir)) / "realtime.onnx").exists()
+    assert np.array_equal(_pixels(Path(str(now.raster_path))), pixels)
+
+
+def test_re_ingest_waits_for_a_running_adaptation(region_env: tuple[Settings, Stores, Encoders, Region]) -> None:
+    from app.errors import Conflict
+
+    _, stores, _, region = region_env
+    adapt = queue_adaptation(stores, region.id, FAST)
+    with pytest.raises(Conflict, match=adapt.id):
+        stores.jobs.enqueue_generation("ingest", region.id, {"source": "x.tif"}, blocked_by=("adapt",))
