@@ -40,10 +40,10 @@ def queue_adaptation(stores: Stores, region_id: str, params: dict[str, Any]) -> 
     `params["sources"]` may name other maps (dates) of the region; each is checked here like an upload.
     """
     region = stores.regions.get_region(region_id)
-    if region.generation == 0:
-        raise NotReady(f"region {region_id!r} is {region.state}: only a ready region can be adapted")
     for source in params.get("sources") or []:
         inspect_source(Path(source))
+    if region.generation == 0:
+        raise NotReady(f"region {region_id!r} is {region.state}: only a ready region can be adapted")
     return stores.jobs.enqueue_generation("adapt", region_id, params)  # one transaction: no two at once
 
 
