@@ -1,4 +1,4 @@
-// Ingestion jobs with live progress bars (updated from the feed, never polled by the browser).
+// Ingestion and adaptation jobs with live progress bars (updated from the feed, never polled by the browser).
 
 import { api } from "./api.js";
 import { badge, el } from "./ui.js";
