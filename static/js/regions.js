@@ -140,12 +140,7 @@ export class Regions {
 
   /** Queue an adaptation on a second click; its job then shows in the job list. */
   async confirmAdapt(region, button) {
-    if (!button.dataset.armed) {
-      button.dataset.armed = "1";
-      button.textContent = "adapt?";
-      setTimeout(() => { delete button.dataset.armed; button.textContent = "adapt"; }, 4000);
-      return;
-    }
+    if (arm(button, "adapt?")) return;
     button.disabled = true;
     try {
       const created = await api(`/v1/regions/${region.id}/adapt`, { method: "POST", json: {} });
@@ -159,12 +154,7 @@ export class Regions {
 
   /** Delete on a second click (the first one arms the button for a few seconds). */
   async confirmDelete(region, button) {
-    if (!button.dataset.armed) {
-      button.dataset.armed = "1";
-      button.textContent = "confirm?";
-      setTimeout(() => { delete button.dataset.armed; button.textContent = "delete"; }, 4000);
-      return;
-    }
+    if (arm(button, "confirm?")) return;
     try {
       await api(`/v1/regions/${region.id}`, { method: "DELETE" });
       this.remove(region.id);
@@ -173,6 +163,16 @@ export class Regions {
       notify(`could not delete ${region.name}: ${err.message}`);
     }
   }
+}
+
+/** First click on a two-click button: show `question` for a few seconds; true when it just armed. */
+function arm(button, question) {
+  if (button.dataset.armed) return false;
+  const label = button.textContent;
+  button.dataset.armed = "1";
+  button.textContent = question;
+  setTimeout(() => { delete button.dataset.armed; button.textContent = label; }, 4000);
+  return true;
 }
 
 /** The "add a region" form: POST /v1/regions (multipart), then follow its job. */

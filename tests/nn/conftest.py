@@ -24,22 +24,26 @@ def small_config(**overrides: object) -> ModelConfig:
     return ModelConfig(**base)  # type: ignore[arg-type]
 
 
-@pytest.fixture(scope="session")
-def naip_crops(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    """Two dates of a real 256 x 200 px NAIP crop written as small GeoTIFFs."""
-    out = tmp_path_factory.mktemp("naip")
+def write_naip_crops(out: Path, window: tuple[int, int, int, int]) -> list[Path]:
+    """The CROP_DATES of one NAIP window (col, row, width, height) as small GeoTIFFs in `out`."""
     paths = []
     for date in CROP_DATES:
         src_path = next(NAIP.glob(f"*_{date}.tif"))
         with rasterio.open(src_path) as src:
-            win = rasterio.windows.Window(300, 250, 256, 200)
+            win = rasterio.windows.Window(*window)
             data = src.read(window=win)
-            profile = src.profile | {"width": 256, "height": 200, "transform": src.window_transform(win)}
+            profile = src.profile | {"width": window[2], "height": window[3], "transform": src.window_transform(win)}
         dst = out / src_path.name
         with rasterio.open(dst, "w", **profile) as ds:
             ds.write(data)
         paths.append(dst)
     return paths
+
+
+@pytest.fixture(scope="session")
+def naip_crops(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """Two dates of a real 256 x 200 px NAIP crop written as small GeoTIFFs."""
+    return write_naip_crops(tmp_path_factory.mktemp("naip"), (300, 250, 256, 200))
 
 
 @pytest.fixture(scope="session")

@@ -6,32 +6,16 @@ import json
 from pathlib import Path
 
 import numpy as np
-import rasterio
 import torch
 
 from app.cli import main
 from app.runtime.encoder import Encoders
-from tests.nn.conftest import CROP_DATES, NAIP
-
-
-def _crops(out: Path) -> list[str]:
-    """Two dates of a 440 x 400 px NAIP crop (room for the sampler's largest cells)."""
-    paths = []
-    for date in CROP_DATES:
-        src_path = next(NAIP.glob(f"*_{date}.tif"))
-        with rasterio.open(src_path) as src:
-            win = rasterio.windows.Window(200, 150, 440, 400)
-            data = src.read(window=win)
-            profile = src.profile | {"width": 440, "height": 400, "transform": src.window_transform(win)}
-        with rasterio.open(out / src_path.name, "w", **profile) as ds:
-            ds.write(data)
-        paths.append(str(out / src_path.name))
-    return paths
+from tests.nn.conftest import write_naip_crops
 
 
 def test_train_then_export_through_the_cli(tmp_path: Path) -> None:
     run, out = tmp_path / "run", tmp_path / "models"
-    maps = _crops(tmp_path)
+    maps = [str(p) for p in write_naip_crops(tmp_path, (200, 150, 440, 400))]  # room for the largest cells
     code = main(["train", *maps, "--out", str(run), "--steps", "2", "--batch", "2", "--checkpoint-every", "1",
                  "--input-size", "32", "--mamba-blocks", "1", "--no-ssm-state", "--no-global-context"])
     assert code == 0
