@@ -31,6 +31,8 @@ from workers.ingest import (
 
 TORCH_MISSING = "adaptation needs torch, which this worker lacks: pip install 'vnps[train]' (torch==2.13.0)"
 ADAPT_FIELDS = ("steps", "batch", "seed", "lr", "val_fraction", "keep")
+SAME_DATE_CAVEAT = ("validated on frames of the map's own date: it does not show whether flights in another "
+                    "season or year gain; give other dates of the region (`sources`) for a cross-date figure")
 MIN_DATE_OVERLAP = 0.5  # another date must cover at least this share of the region's valid pixels
 
 
@@ -123,6 +125,8 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     except (ValueError, FileNotFoundError) as exc:
         raise VNPSError(f"cannot adapt region {region.id!r}: {exc}") from exc
     result: dict[str, Any] = {**outcome, "applied": False, "generation": region.generation}
+    if not dates:
+        result["caveat"] = SAME_DATE_CAVEAT
     if not (outcome["improved"] or job.params.get("force")):
         shutil.rmtree(out_dir, ignore_errors=True)
         shutil.rmtree(scratch, ignore_errors=True)

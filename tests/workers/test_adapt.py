@@ -76,6 +76,7 @@ def test_adaptation_re_encodes_and_switches_the_region(region_env: tuple[Setting
         assert result[side]["frames"] == 200 and result[side]["cells"] >= 9
     assert result["gain_recall_at_1"] == pytest.approx(result["after"]["recall_at_1"] - result["before"]["recall_at_1"])
     assert result["steps"] == 3 and result["base_version"] == encoders.version
+    assert result["validation"] == "same-date" and "another season" in result["caveat"]
 
     after = stores.regions.get_region(region.id)
     assert after.generation == 2 and after.cells == region.cells and after.state == "ready"
@@ -189,7 +190,7 @@ def test_adaptation_learns_from_other_dates_of_the_region(
     after = stores.regions.get_region(region.id)  # it serves the region's own working raster, not the other date
     assert Path(str(after.raster_path)).name == "g2.tif"
     assert np.array_equal(_pixels(Path(str(after.raster_path))), working)
-    assert done.result["validation"] == "cross-date"
+    assert done.result["validation"] == "cross-date" and "caveat" not in done.result
     assert "frames rendered from the 1 other dates" in done.result["protocol"]
     manifest = json.loads((Path(str(stores.regions.get_region(region.id).model_dir)) / "manifest.json").read_text())
     assert manifest["adaptation"]["config"]["keep"] == 0.5
