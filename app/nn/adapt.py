@@ -170,7 +170,8 @@ def adapt_model(
     teacher = load_weights(base_dir).requires_grad_(False) if ac.keep > 0 else None
     history = fit(net, sampler, val, tc, work_dir, resume=resume, progress=False, on_step=on_step, initial=initial,
                   teacher=teacher)
-    best = torch.load(work_dir / "best.pt", weights_only=False)
+    best_path = work_dir / "best.pt"  # missing only after a crash between the two checkpoint writes
+    best = torch.load(best_path if best_path.exists() else last, weights_only=False)
     net.load_state_dict(best["model"])
     net.eval()
     progress(0.92, "exporting the adapted encoders")
