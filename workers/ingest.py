@@ -21,6 +21,7 @@ from app.store import Stores
 from app.store.ivf import assign, list_count, train_centroids
 from app.store.models import Cell, Job
 
+GRID_PARAMS = ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max")  # kept on the region
 MIN_VALID_FRACTION = 0.5  # cells with less valid (non-nodata) area are skipped
 WRITE_BATCH = 2000
 
@@ -147,7 +148,9 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     model = encoders.for_model(region.model_dir)  # a re-ingest keeps the region's adapted encoders
     raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, progress)
     count = store_generation(stores, region_id, generation, grid, plan, raw, progress)
-    stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir, model.version)
+    requested = {k: params[k] for k in GRID_PARAMS if params.get(k) is not None}
+    stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir, model.version,
+                                      requested)
     remove_other_rasters(out)
     shutil.rmtree(scratch, ignore_errors=True)
     if not params.get("keep_source", True):  # an upload: the working raster replaces it

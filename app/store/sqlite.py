@@ -178,9 +178,11 @@ class SqliteRegionStore:
 
     def publish_generation(
         self, region_id: str, generation: int, raster_path: str, layout: dict[str, Any] | None = None,
-        model_dir: str | None = None, model_version: str | None = None,
+        model_dir: str | None = None, model_version: str | None = None, params: dict[str, Any] | None = None,
     ) -> Region:
         """Atomically make `generation` the one readers see, mark the region ready, drop older ones.
+
+        `params` (the requested grid fields and altitudes a re-ingest used) replace the region's.
 
         `layout` (crs, bounds, gsd_m, cell_size_m, stride_m), `model_dir` (the encoder pair the
         generation's vectors were made with; None = the service default) and `model_version` (that
@@ -202,6 +204,8 @@ class SqliteRegionStore:
                 " state = 'ready', error = NULL, updated_at = ? WHERE id = ?",
                 (generation, count, raster_path, model_dir, model_version, utcnow(), region_id),
             )
+            if params is not None:
+                c.execute("UPDATE regions SET params = ? WHERE id = ?", (json.dumps(params), region_id))
             c.execute(
                 "DELETE FROM cell_vectors WHERE cell_id IN (SELECT id FROM cells WHERE region_id = ? AND generation != ?)",
                 (region_id, generation),

@@ -65,7 +65,7 @@ def test_reingest_through_the_api_switches_to_the_new_map(tmp_path: Path, settin
         assert wait_job(client, first["job"]["id"])["state"] == "succeeded"
         with (tmp_path / "map.tif").open("rb") as fh:
             r = client.post(f"/v1/regions/{region_id}/ingest", files={"file": ("map.tif", fh, "image/tiff")},
-                            data={"stride_m": 16})
+                            data={"stride_m": 16, "altitude_m_max": 200})
         assert r.status_code == 202, r.text
         assert r.json()["region"]["id"] == region_id and r.json()["region"]["state"] == "ready"
         assert r.json()["region"]["cells"] == 49  # the published generation serves until the switch
@@ -73,6 +73,7 @@ def test_reingest_through_the_api_switches_to_the_new_map(tmp_path: Path, settin
         after = client.get(f"/v1/regions/{region_id}").json()
         assert after["state"] == "ready" and after["cells"] == 13 * 13 and after["stride_m"] == 16.0
         assert after["cell_size_m"] == 64.0  # kept from the first ingestion's parameters
+        assert after["altitude_m_max"] == 200.0  # the re-ingest's own fields are the region's now
         raster_dir = settings.rasters_dir / region_id
         assert [p.name for p in raster_dir.glob("*.tif")] == ["g2.tif"]
         assert client.post("/v1/regions/nope/ingest", data={"source": "x"}).status_code == 404
