@@ -44,7 +44,7 @@ class Settings(BaseSettings):
 
     run_worker: bool = Field(True, description="`vnps serve` runs one ingestion worker in process.")
     job_heartbeat_s: float = 5.0
-    job_timeout_s: float = Field(60.0, description="A running job without heartbeat this long is reclaimed.")
+    job_timeout_s: float = Field(60.0, gt=0, description="A running job without heartbeat this long is reclaimed.")
     job_max_attempts: int = 3
     worker_poll_s: float = 0.5
 

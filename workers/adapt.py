@@ -97,6 +97,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     out_dir = model_path(settings, region.id, job.id)
     if region.generation >= generation:  # this job ran before and published, or a newer job did
         if region.model_dir is not None and Path(region.model_dir) == out_dir:
+            _after_publish(settings, stores, encoders, job, Path(str(region.raster_path)))
             return _published_result(out_dir, region)
         raise VNPSError(f"superseded: the region already serves generation {region.generation}")
     if region.generation == 0 or region.raster_path is None:
@@ -138,12 +139,14 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     plan = plan_cells(grid, region_valid)
     raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, progress, span=(0.8, 0.95))
     count = store_generation(stores, region.id, generation, grid, plan, raw, progress, span=(0.95, 0.99))
+    progress(0.99, "publishing")  # raises if another worker took the job over meanwhile
+    if stores.regions.get_region(region.id).generation >= generation:
+        raise VNPSError("superseded: a newer generation was published while this job ran")
     new_raster = raster_path(settings, region.id, generation)
     _link_raster(working, new_raster)
-    stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir), outcome["version"])
-    remove_other_rasters(new_raster)
-    shutil.rmtree(scratch, ignore_errors=True)
-    prune_models(settings, stores, encoders, region.id, job.id)
+    stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir), outcome["version"],
+                                      lease=(job.id, job.worker_id))
+    _after_publish(settings, stores, encoders, job, new_raster)
     result.update(applied=True, generation=generation, cells=count)
     gain = outcome["gain_recall_at_1"]
     progress(1.0, f"adapted: {outcome['validation']} recall@1 {outcome['before']['recall_at_1']:.3f} -> "
@@ -151,12 +154,22 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     return result
 
 
+def _after_publish(settings: Settings, stores: Stores, encoders: Encoders, job: Job, raster: Path) -> None:
+    """What follows a publish (also when a re-run finds the job already published)."""
+    remove_other_rasters(raster)
+    shutil.rmtree(scratch_path(settings, job.id), ignore_errors=True)
+    prune_models(settings, stores, encoders, str(job.region_id), job.id)
+
+
 def _published_result(out_dir: Path, region: Region) -> dict[str, Any]:
     """What a job that published before its worker died reports when it is run again."""
     manifest = json.loads((out_dir / "manifest.json").read_text())
     figures = {k: v for k, v in manifest["adaptation"].items() if k not in ("config", "parity_max_abs_diff")}
-    return {**figures, "version": manifest["version"], "applied": True, "generation": region.generation,
-            "cells": region.cells}
+    result = {**figures, "version": manifest["version"], "applied": True, "generation": region.generation,
+              "cells": region.cells}
+    if manifest["adaptation"].get("validation") == "same-date":
+        result["caveat"] = SAME_DATE_CAVEAT
+    return result
 
 
 def prune_models(settings: Settings, stores: Stores, encoders: Encoders, region_id: str, job_id: str) -> None:

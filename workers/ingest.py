@@ -108,7 +108,7 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     out = raster_path(settings, region_id, generation)
     if region.generation >= generation:  # this job published before its worker died, or a newer one did
         if region.generation == generation and region.raster_path == str(out):
-            shutil.rmtree(settings.data_dir / "scratch" / job.id, ignore_errors=True)
+            _after_publish(settings, job, out)
             progress(1.0, f"ready: {region.cells} cells")
             return
         raise VNPSError(f"superseded: the region already serves generation {region.generation}")
@@ -149,13 +149,19 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, progress)
     count = store_generation(stores, region_id, generation, grid, plan, raw, progress)
     requested = {k: params[k] for k in GRID_PARAMS if params.get(k) is not None}
+    progress(0.99, "publishing")
     stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir, model.version,
-                                      requested)
-    remove_other_rasters(out)
-    shutil.rmtree(scratch, ignore_errors=True)
-    if not params.get("keep_source", True):  # an upload: the working raster replaces it
-        source.unlink(missing_ok=True)
+                                      requested, lease=(job.id, job.worker_id))
+    _after_publish(settings, job, out)
     progress(1.0, f"ready: {count} cells")
+
+
+def _after_publish(settings: Settings, job: Job, out: Path) -> None:
+    """What follows a publish (also when a re-run finds the job already published)."""
+    remove_other_rasters(out)
+    shutil.rmtree(settings.data_dir / "scratch" / job.id, ignore_errors=True)
+    if not job.params.get("keep_source", True):  # an upload: the working raster replaces it
+        Path(job.params["source"]).unlink(missing_ok=True)
 
 
 def store_generation(

@@ -129,6 +129,7 @@ class Worker:
         try:
             self.stores.jobs.fail(job.id, self.worker_id, error)
         except LeaseLost:
+            self._after_region_deleted(job)
             return
         if job.region_id is None:
             return

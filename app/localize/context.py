@@ -93,10 +93,17 @@ class RegionCache:
             if key in self._items:
                 self._items.move_to_end(key)
                 return self._items[key]
-        for _ in range(3):  # a publish between reading the region and its cells: load the new one
-            ctx = self._load(region)
+        for _ in range(3):  # a publish between reading the region and its data: load the new one
+            try:
+                ctx: RegionContext | None = self._load(region)
+            except NotReady:
+                raise
+            except Exception:  # the files of a generation replaced while they were read
+                ctx = None
+                if self.store.get_region(region_id).generation == region.generation:
+                    raise
             now = self.store.get_region(region_id)
-            if now.generation == region.generation:
+            if ctx is not None and now.generation == region.generation:
                 break
             region, key = now, (region_id, now.generation)
         else:

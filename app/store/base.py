@@ -31,6 +31,7 @@ class RegionStore(Protocol):
     def publish_generation(
         self, region_id: str, generation: int, raster_path: str, layout: dict[str, Any] | None = None,
         model_dir: str | None = None, model_version: str | None = None, params: dict[str, Any] | None = None,
+        lease: tuple[str, str | None] | None = None,
     ) -> Region: ...
     def load_pca(self, region_id: str) -> Pca: ...
     def search(

@@ -141,13 +141,14 @@ class SqliteJobQueue:
         self._end(job_id, worker_id, "succeeded", None, result)
 
     def cancel(self, job_id: str) -> None:
-        """Remove a job that no worker has claimed yet (Conflict once it runs or has ended)."""
+        """Remove a job that no worker has started (Conflict once one has, even if it is queued again)."""
         with self.db.tx() as c:
-            row = c.execute("SELECT state FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            row = c.execute("SELECT state, attempts FROM jobs WHERE id = ?", (job_id,)).fetchone()
             if row is None:
                 raise NotFound(f"job {job_id!r} does not exist")
-            if row[0] != "queued":
-                raise Conflict(f"job {job_id!r} is {row[0]}: only a queued job can be cancelled")
+            if row[0] != "queued" or row[1] > 0:
+                what = row[0] if row[1] == 0 else "queued again after a worker died"
+                raise Conflict(f"job {job_id!r} is {what}: only a job no worker has started can be cancelled")
             c.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
 
     def active(self, region_id: str) -> list[Job]:

@@ -13,6 +13,7 @@ import numpy as np
 from app.errors import Conflict, NotFound, NotReady
 from app.store.database import Database, utcnow
 from app.store.ivf import probe
+from app.store.jobs import LeaseLost
 from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
@@ -179,16 +180,23 @@ class SqliteRegionStore:
     def publish_generation(
         self, region_id: str, generation: int, raster_path: str, layout: dict[str, Any] | None = None,
         model_dir: str | None = None, model_version: str | None = None, params: dict[str, Any] | None = None,
+        lease: tuple[str, str | None] | None = None,
     ) -> Region:
         """Atomically make `generation` the one readers see, mark the region ready, drop older ones.
 
         `params` (the requested grid fields and altitudes a re-ingest used) replace the region's.
+        `lease` = (job id, worker id): publish only while that worker still holds that job (LeaseLost).
 
         `layout` (crs, bounds, gsd_m, cell_size_m, stride_m), `model_dir` (the encoder pair the
         generation's vectors were made with; None = the service default) and `model_version` (that
         pair's version) switch in the same transaction.
         """
         with self.db.tx() as c:
+            if lease is not None and c.execute(
+                "UPDATE jobs SET updated_at = ? WHERE id = ? AND worker_id = ? AND state = 'running'",
+                (utcnow(), lease[0], lease[1]),
+            ).rowcount == 0:
+                raise LeaseLost(f"job {lease[0]} is no longer held by {lease[1]}; not publishing")
             if layout is not None:
                 self._update_layout(c, region_id, **layout)
             count = c.execute(

@@ -90,7 +90,7 @@ def test_adapt_is_refused_for_missing_unready_or_busy_regions(
         assert third.status_code == 202
         client.app.state.services.stores.jobs.claim("w")  # type: ignore[attr-defined]
         running = client.delete(f"/v1/jobs/{third.json()['job']['id']}")
-        assert running.status_code == 409 and "only a queued job" in running.json()["detail"]
+        assert running.status_code == 409 and "only a job no worker has started" in running.json()["detail"]
 
 
 def test_a_server_whose_worker_lacks_torch_says_so(settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:

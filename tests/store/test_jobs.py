@@ -124,3 +124,18 @@ def test_finished_job_keeps_its_result_and_active_lists_unfinished_ones(stores: 
     done = stores.jobs.get_job(first.id)
     assert done.state == "succeeded" and done.result == {"applied": True, "before": {"recall_at_1": 0.5}}
     assert [j.id for j in stores.jobs.active(region.id)] == [second.id]
+
+
+def test_only_a_job_no_worker_started_can_be_cancelled(stores: Stores) -> None:
+    from app.errors import Conflict
+
+    fresh = stores.jobs.enqueue("ingest", None, {})
+    ran = stores.jobs.enqueue("ingest", None, {})
+    stores.jobs.cancel(fresh.id)
+    claimed = stores.jobs.claim("w")
+    assert claimed is not None and claimed.id == ran.id
+    age_heartbeat(stores, ran.id, 3600)
+    assert stores.jobs.claim("w2", ("adapt",)) is None  # the reclaim puts it back in the queue
+    assert stores.jobs.get_job(ran.id).state == "queued"
+    with pytest.raises(Conflict, match="queued again"):
+        stores.jobs.cancel(ran.id)

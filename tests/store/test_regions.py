@@ -183,3 +183,19 @@ def test_an_older_generation_is_never_published_over_a_newer_one(stores: Stores)
     with pytest.raises(Conflict):
         stores.regions.publish_generation(region, 3, "/r/g3.tif")
     assert stores.regions.get_region(region).generation == 3
+
+
+def test_a_worker_that_lost_its_job_cannot_publish(stores: Stores) -> None:
+    from app.store.jobs import LeaseLost
+
+    region = stores.regions.create_region("a", {}).id
+    job = stores.jobs.enqueue("ingest", region, {"generation": 1})
+    claimed = stores.jobs.claim("w1")
+    assert claimed is not None
+    stores.regions.write_cells(region, 1, grid_cells(2, 2, 1), unit_vectors(4, 1))
+    with stores.db.tx() as c:  # another worker took it over
+        c.execute("UPDATE jobs SET worker_id = 'w2' WHERE id = ?", (job.id,))
+    with pytest.raises(LeaseLost):
+        stores.regions.publish_generation(region, 1, "/r/g1.tif", lease=(job.id, "w1"))
+    assert stores.regions.get_region(region).generation == 0
+    assert stores.regions.publish_generation(region, 1, "/r/g1.tif", lease=(job.id, "w2")).generation == 1
