@@ -31,6 +31,7 @@ MAX_ZOOM_RATE = 0.5  # ... and of the predicted rate of log scale (altitude) cha
 ODOMETRY_MIN_RESPONSE = 0.05  # phase-correlation response below which a step is not trusted
 ODOMETRY_SIGMA_PX = 1.0  # 1-sigma error of one odometry step, working pixels
 LOCK_ALONE_CONFIDENCE = 0.9  # a relocalization this confident locks without a second, consistent one
+ESTABLISHED_FIXES = 10  # a track lost before this many accepted fixes may have been a wrong lock
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,7 @@ class StreamSession:
         self._previous: Hypothesis | None = None
         self._previous_t: float | None = None
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
+        self._track_fixes = 0  # fixes accepted since the last lock
         self.track: list[dict[str, float | str | None]] = []
         self.last_active = time.monotonic()
 
@@ -189,14 +191,22 @@ class StreamSession:
                 self.filter.reset(fix.x, fix.y, t, sigma_m)
         if accepted and placement is not None:
             self.misses = 0
+            self._track_fixes += 1
             self._remember(placement, t)
             self._last_good = (np.array([fix.x, fix.y]), t)
         else:
             self.misses += 1
         if self.misses >= cfg.lost_after or self.filter.speed > MAX_SPEED_MPS:
-            self.state = "lost"  # too many rejected frames, or a filter that no aircraft could follow
-            self._pending = None
+            self._lose()  # too many rejected frames, or a filter that no aircraft could follow
         return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
+
+    def _lose(self) -> None:
+        """Enter `lost`. A track lost before it was established may have been a wrong lock: its last
+        position then does not bound where the relocalization may look."""
+        self.state = "lost"
+        self._pending = None
+        if self._track_fixes < ESTABLISHED_FIXES:
+            self._last_good = None
 
     def _filtered_fix(self, ctx: RegionContext, fix: Fix, accepted: bool) -> Fix:
         """The fix reported to the station: the filter's position when it runs, else the measurement."""
@@ -280,6 +290,7 @@ class StreamSession:
         if confirmed:
             self.state = "tracking"
             self.misses = 0
+            self._track_fixes = 0
             self.filter.reset(fix.x, fix.y, t, max(float(fix.uncertainty_m or 1.0), grid.gsd_m))
             if consistent and previous is not None and t > previous[2]:  # only a consistent pair gives a velocity
                 velocity = (position - previous[0]) / (t - previous[2])

@@ -169,3 +169,16 @@ def test_relative_shift_of_large_frames_and_mismatched_sizes(map_2020: Raster) -
     assert math.hypot(result[0] - 5.0, result[1]) < 1.0
     centred = relative_shift(a, b[28:228, 28:228])  # a smaller frame about the same centre
     assert centred is not None and math.hypot(centred[0] - 5.0, centred[1]) < 1.0
+
+
+@pytest.mark.parametrize(("fixes", "bounded"), [(3, False), (10, True)])
+def test_only_an_established_track_bounds_the_relocalization(
+    engine: Engine, region_id: str, fixes: int, bounded: bool
+) -> None:
+    _, session = _open(engine, region_id)
+    session.state, session._track_fixes = "tracking", fixes
+    session._last_good = (np.array([0.0, 0.0]), 0.0)
+    session._lose()
+    assert session.state == "lost"
+    far = np.array([5000.0, 0.0])  # beyond flying distance 1 s after the last fix
+    assert session._reachable(far, 10.0, 1.0) is (not bounded)
