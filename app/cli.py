@@ -8,6 +8,7 @@ import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from app.config import Settings
 from app.errors import VNPSError
@@ -132,7 +133,6 @@ def cmd_worker(args: argparse.Namespace, settings: Settings) -> int:
 
 
 def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
-    from tqdm import tqdm
 
     from app.runtime.encoder import Encoders
     from app.store import open_stores
@@ -141,11 +141,7 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
     stores = open_stores(settings)
     params = {k: getattr(args, k) for k in ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max")}
     params = {k: v for k, v in params.items() if v is not None}
-    bar = tqdm(total=100, desc=f"ingest {args.name}", unit="%", bar_format="{l_bar}{bar}| {n:.0f}% {postfix}")
-
-    def show(j: object, fraction: float, message: str) -> None:
-        bar.n = round(fraction * 100, 1)
-        bar.set_postfix_str(message)
+    bar, show = _job_bar(f"ingest {args.name}")
 
     worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads), on_progress=show)
     region, job = worker.ingest_here(args.file.resolve(), args.name, params)
@@ -154,9 +150,21 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
     return 0 if job.state == "succeeded" else 1
 
 
+def _job_bar(desc: str) -> tuple[Any, Callable[[object, float, str], None]]:
+    """A percent progress bar and the worker's `on_progress` callback that moves it."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, desc=desc, unit="%", bar_format="{l_bar}{bar}| {n:.0f}% {postfix}")
+
+    def show(job: object, fraction: float, message: str) -> None:
+        bar.n = round(fraction * 100, 1)
+        bar.set_postfix_str(message)
+
+    return bar, show
+
+
 def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
     from pydantic import ValidationError
-    from tqdm import tqdm
 
     from app.api.schemas import AdaptRequest
     from app.runtime.encoder import Encoders
@@ -178,11 +186,7 @@ def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
     if args.queue:
         print(json.dumps({"job": job.id, "state": job.state}))
         return 0
-    bar = tqdm(total=100, desc=f"adapt {args.region_id}", unit="%", bar_format="{l_bar}{bar}| {n:.0f}% {postfix}")
-
-    def show(j: object, fraction: float, message: str) -> None:
-        bar.n = round(fraction * 100, 1)
-        bar.set_postfix_str(message)
+    bar, show = _job_bar(f"adapt {args.region_id}")
 
     worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads), on_progress=show)
     region, job = worker.run_until(job)

@@ -22,20 +22,18 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rasterio
-from rasterio.warp import Resampling, reproject
+from oneshot_models import ALTITUDES, oneshot_errors  # the sibling script: the same places and frames
 
 from app.config import REPO_DIR, Settings
-from app.geo.raster import read_working_raster
+from app.geo.raster import read_onto_grid
+from app.localize.context import region_raster
 from app.localize.engine import Engine
-from app.localize.frame import Telemetry
 from app.localize.oneshot import OneShotConfig
 from app.nn.adapt import RegionImagery, region_validation_set
 from app.nn.export import load_weights, onnx_encoder
 from app.nn.train import split_x
 from app.nn.validate import evaluate
 from app.runtime.encoder import Encoders
-from app.sim.render import perturb_photometric, render_view
 from app.store import open_stores
 from app.store.models import Region
 from workers.adapt import queue_adaptation
@@ -43,19 +41,13 @@ from workers.runner import Worker
 
 NAIP = REPO_DIR / "data" / "naip"
 MAP, FRAMES = NAIP / "m_4709963_se_14_1_20120731.tif", NAIP / "m_4709963_se_14_1_20200831.tif"
-ALTITUDES = (380.0, 480.0)
 
 
 def frames_on_grid(region: Region) -> tuple[RegionImagery, np.ndarray]:
     """The region's working raster and the 2020 map resampled onto the same pixel grid."""
-    rgb, valid, transform, crs = read_working_raster(Path(str(region.raster_path)))
-    other = np.zeros((3, *rgb.shape[:2]), np.uint8)
-    with rasterio.open(FRAMES) as ds:
-        reproject(ds.read([1, 2, 3]), other, src_transform=ds.transform, src_crs=ds.crs, dst_transform=transform,
-                  dst_crs=crs, resampling=Resampling.bilinear)
-    gsd = float(transform.a)
-    cell, stride = round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd)
-    return RegionImagery(rgb, valid, cell, stride, gsd), np.ascontiguousarray(other.transpose(1, 2, 0))
+    grid, rgb, valid = region_raster(region)
+    other, _ = read_onto_grid(FRAMES, grid.crs, grid.transform, grid.width, grid.height)
+    return RegionImagery(rgb, valid, grid.cell_px, grid.stride_px, grid.gsd_m), other
 
 
 def retrieval(model_dir: Path, img: RegionImagery, other: np.ndarray, val_fraction: float) -> dict[str, dict]:
@@ -73,20 +65,7 @@ def retrieval(model_dir: Path, img: RegionImagery, other: np.ndarray, val_fracti
 
 def oneshot(engine: Engine, region_id: str, places: int) -> tuple[float, float]:
     """(share within 25 m, median error m) of one-shot fixes of 2020 frames (seed 11 places)."""
-    with rasterio.open(FRAMES) as ds:
-        img, transform = ds.read([1, 2, 3]).transpose(1, 2, 0), ds.transform
-    rng = np.random.default_rng(11)
-    errors = []
-    for _ in range(places):
-        cx, cy = rng.uniform(60, img.shape[1] - 60), rng.uniform(60, img.shape[0] - 60)
-        heading, alt = rng.uniform(0, 360), rng.uniform(*ALTITUDES)
-        ratio = 2 * alt * math.tan(math.radians(30)) / 256 / abs(transform.a)
-        frame = perturb_photometric(render_view(img, (cx - 0.5, cy - 0.5), heading, ratio, 256, rng=rng), rng, 0.4)
-        fix = engine.localize(region_id, frame, Telemetry(alt * (1 + rng.normal(0, 0.03)), heading + rng.normal(0, 2), 60.0))
-        tx, ty = transform * (cx, cy)
-        ok = fix.x is not None and fix.y is not None and fix.status != "no_match"
-        errors.append(math.hypot(fix.x - tx, fix.y - ty) if ok else math.inf)  # type: ignore[operator]
-    e = np.array(errors)
+    e = np.array(oneshot_errors(engine, region_id, places, telemetry=True)[0])
     return float(np.mean(e <= 25.0)), float(np.median(e))
 
 

@@ -28,6 +28,28 @@ NAIP = REPO_DIR / "data" / "naip"
 ALTITUDES = (380.0, 480.0)
 
 
+def oneshot_errors(engine: Engine, region_id: str, places: int, telemetry: bool) -> tuple[list[float], list[float]]:
+    """Errors (m, inf for no fix) and latencies (ms) of one-shot fixes of 2020 frames at `places`
+    random places (seed 11) over the 2012 region."""
+    with rasterio.open(NAIP / "m_4709963_se_14_1_20200831.tif") as ds:
+        img, transform = ds.read([1, 2, 3]).transpose(1, 2, 0), ds.transform
+    rng = np.random.default_rng(11)
+    errors, times = [], []
+    for _ in range(places):
+        cx, cy = rng.uniform(60, img.shape[1] - 60), rng.uniform(60, img.shape[0] - 60)
+        heading, alt = rng.uniform(0, 360), rng.uniform(*ALTITUDES)
+        ratio = 2 * alt * math.tan(math.radians(30)) / 256 / abs(transform.a)
+        frame = perturb_photometric(render_view(img, (cx - 0.5, cy - 0.5), heading, ratio, 256, rng=rng), rng, 0.4)
+        tel = (Telemetry(alt * (1 + rng.normal(0, 0.03)), heading + rng.normal(0, 2), 60.0) if telemetry
+               else Telemetry(hfov_deg=60.0))
+        fix = engine.localize(region_id, frame, tel)
+        tx, ty = transform * (cx, cy)
+        ok = fix.x is not None and fix.status != "no_match"
+        errors.append(math.hypot(fix.x - tx, fix.y - ty) if ok else math.inf)  # type: ignore[operator]
+        times.append(fix.timing_ms["total"])
+    return errors, times
+
+
 def evaluate(model_dir: Path, places: int, telemetry: bool, fallback: bool) -> tuple[float, float, float]:
     """(share within 25 m, median error m, p50 ms) over `places` random places (seed 11)."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -39,22 +61,7 @@ def evaluate(model_dir: Path, places: int, telemetry: bool, fallback: bool) -> t
         engine = Engine(settings, stores.regions, Encoders(model_dir, 1))
         if not fallback:
             engine.oneshot_config = OneShotConfig(global_fallback=False, keypoints=False)
-        with rasterio.open(NAIP / "m_4709963_se_14_1_20200831.tif") as ds:
-            img, transform = ds.read([1, 2, 3]).transpose(1, 2, 0), ds.transform
-        rng = np.random.default_rng(11)
-        errors, times = [], []
-        for _ in range(places):
-            cx, cy = rng.uniform(60, img.shape[1] - 60), rng.uniform(60, img.shape[0] - 60)
-            heading, alt = rng.uniform(0, 360), rng.uniform(*ALTITUDES)
-            ratio = 2 * alt * math.tan(math.radians(30)) / 256 / abs(transform.a)
-            frame = perturb_photometric(render_view(img, (cx - 0.5, cy - 0.5), heading, ratio, 256, rng=rng), rng, 0.4)
-            tel = (Telemetry(alt * (1 + rng.normal(0, 0.03)), heading + rng.normal(0, 2), 60.0) if telemetry
-                   else Telemetry(hfov_deg=60.0))
-            fix = engine.localize(region.id, frame, tel)
-            tx, ty = transform * (cx, cy)
-            ok = fix.x is not None and fix.status != "no_match"
-            errors.append(math.hypot(fix.x - tx, fix.y - ty) if ok else math.inf)  # type: ignore[operator]
-            times.append(fix.timing_ms["total"])
+        errors, times = oneshot_errors(engine, region.id, places, telemetry)
         stores.close()
     e = np.array(errors)
     return float(np.mean(e <= 25.0)), float(np.median(e)), float(np.median(times))

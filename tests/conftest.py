@@ -71,22 +71,23 @@ def small_geotiff(tmp_path_factory: pytest.TempPathFactory) -> Path:
 NAIP_CROP = (200, 150, 520, 420)  # col, row, width, height of the 2012 NAIP tile (5 m/px)
 
 
+def _naip_crop(out: Path, source: Path) -> Path:
+    """NAIP_CROP of one bundled NAIP date, georeferenced (the tile is EPSG:26914 at 5 m/px)."""
+    col, row = NAIP_CROP[0], NAIP_CROP[1]
+    transform = Affine(5.0, 0, 485900.0 + 5.0 * col, 0, -5.0, 5209245.0 - 5.0 * row)
+    return write_geotiff(out, naip_rgb(NAIP_CROP, source), "EPSG:26914", transform)
+
+
 @pytest.fixture(scope="session")
 def crop_tif(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 2.6 x 2.1 km crop of the bundled 2012 NAIP map (big enough to adapt on, quick to ingest)."""
-    col, row = NAIP_CROP[0], NAIP_CROP[1]
-    transform = Affine(5.0, 0, 485900.0 + 5.0 * col, 0, -5.0, 5209245.0 - 5.0 * row)
-    return write_geotiff(tmp_path_factory.mktemp("crop") / "crop.tif", naip_rgb(NAIP_CROP), "EPSG:26914", transform)
+    return _naip_crop(tmp_path_factory.mktemp("crop") / "crop.tif", NAIP_2012)
 
 
 @pytest.fixture(scope="session")
 def crop_2016_tif(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The same crop from the 2016 NAIP date: another map of that region."""
-    col, row = NAIP_CROP[0], NAIP_CROP[1]
-    transform = Affine(5.0, 0, 485900.0 + 5.0 * col, 0, -5.0, 5209245.0 - 5.0 * row)
-    path = next((NAIP_2012.parent).glob("*_20160816.tif"))
-    return write_geotiff(tmp_path_factory.mktemp("crop16") / "crop16.tif", naip_rgb(NAIP_CROP, path), "EPSG:26914",
-                         transform)
+    return _naip_crop(tmp_path_factory.mktemp("crop16") / "crop16.tif", next(NAIP_2012.parent.glob("*_20160816.tif")))
 
 
 @pytest.fixture(scope="session")

@@ -15,8 +15,8 @@ from typing import Any
 
 from app.config import Settings
 from app.errors import BadRaster, NotReady, VNPSError
-from app.geo.grid import Grid
-from app.geo.raster import inspect_source, read_onto_grid, read_working_raster
+from app.geo.raster import inspect_source, read_onto_grid
+from app.localize.context import region_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job, Region
@@ -27,6 +27,7 @@ from workers.ingest import (
     raster_path,
     remove_other_rasters,
     store_generation,
+    within,
 )
 
 TORCH_MISSING = "adaptation needs torch, which this worker lacks: pip install 'vnps[train]' (torch==2.13.0)"
@@ -72,18 +73,6 @@ def _link_raster(src: Path, dst: Path) -> None:
         tmp.replace(dst)
 
 
-def _grid(region: Region, raster: Path) -> tuple[Grid, Any, Any]:
-    rgb, valid, transform, crs = read_working_raster(raster)
-    gsd = float(transform.a)
-    grid = Grid(transform, crs, rgb.shape[1], rgb.shape[0],
-                round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd))
-    return grid, rgb, valid
-
-
-def _span(progress: Progress, lo: float, hi: float) -> Progress:
-    return lambda f, message: progress(lo + (hi - lo) * f, message)
-
-
 def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, progress: Progress) -> dict[str, Any]:
     """Run one adaptation job; safe to re-run after a crash (training resumes from its checkpoint)."""
     try:
@@ -105,7 +94,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     ac = AdaptConfig(**{k: job.params[k] for k in ADAPT_FIELDS if k in job.params}, threads=settings.train_threads)
     progress(0.01, "reading the region's map")
     working = Path(region.raster_path)
-    grid, rgb, region_valid = _grid(region, working)
+    grid, rgb, region_valid = region_raster(region)
     valid = region_valid
     base = encoders.for_model(region.model_dir)
     scratch = scratch_path(settings, job.id)
@@ -121,7 +110,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
         valid = valid & other_valid
     imagery = RegionImagery(rgb, valid, grid.cell_px, grid.stride_px, grid.gsd_m)
     try:
-        outcome = adapt_model(imagery, base.model_dir, out_dir, scratch / "train", ac, _span(progress, 0.02, 0.8),
+        outcome = adapt_model(imagery, base.model_dir, out_dir, scratch / "train", ac, within(progress, 0.02, 0.8),
                               dates=dates, tag=job.id[:6])
     except (ValueError, FileNotFoundError) as exc:
         raise VNPSError(f"cannot adapt region {region.id!r}: {exc}") from exc
@@ -137,8 +126,8 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
         return result
     adapted = encoders.for_model(out_dir)
     plan = plan_cells(grid, region_valid)
-    raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, progress, span=(0.8, 0.95))
-    count = store_generation(stores, region.id, generation, grid, plan, raw, progress, span=(0.95, 0.99))
+    raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, within(progress, 0.8, 0.95))
+    count = store_generation(stores, region.id, generation, grid, plan, raw, within(progress, 0.95, 0.99))
     progress(0.99, "publishing")  # raises if another worker took the job over meanwhile
     if stores.regions.get_region(region.id).generation >= generation:
         raise VNPSError("superseded: a newer generation was published while this job ran")

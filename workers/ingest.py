@@ -41,11 +41,9 @@ def raster_path(settings: Settings, region_id: str, generation: int) -> Path:
     return settings.rasters_dir / region_id / f"g{generation}.tif"
 
 
-def next_generation(stores: Stores, region_id: str) -> int:
-    """The generation number a new job on the region writes (above the published and the queued ones)."""
-    region = stores.regions.get_region(region_id)
-    queued = [int(j.params.get("generation", 0)) for j in stores.jobs.list_jobs(region_id)]
-    return max([region.generation, *queued]) + 1
+def within(progress: Progress, lo: float, hi: float) -> Progress:
+    """A step's own 0..1 progress placed on the job's `lo`..`hi`."""
+    return lambda fraction, message: progress(lo + (hi - lo) * fraction, message)
 
 
 def plan_cells(grid: Grid, valid: np.ndarray) -> CellPlan:
@@ -63,11 +61,9 @@ def plan_cells(grid: Grid, valid: np.ndarray) -> CellPlan:
 
 
 def encode_cells(
-    plan: CellPlan, rgb: np.ndarray, encoders: Encoders, scratch: Path, batch: int, progress: Progress,
-    span: tuple[float, float] = (0.1, 0.9),
+    plan: CellPlan, rgb: np.ndarray, encoders: Encoders, scratch: Path, batch: int, progress: Progress
 ) -> np.ndarray:
-    """Encode every planned cell with the baseline encoder, resumable through `scratch`; progress
-    moves across `span`."""
+    """Encode every planned cell with the baseline encoder, resumable through `scratch` (progress 0..1)."""
     n = plan.grid.cell_px
     scratch.mkdir(parents=True, exist_ok=True)
     state_path, vec_path = scratch / "state.json", scratch / "vectors.npy"
@@ -92,7 +88,7 @@ def encode_cells(
         vectors.flush()
         done = start + len(chunk)
         state_path.write_text(json.dumps({"signature": signature, "done": done}))
-        progress(span[0] + (span[1] - span[0]) * done / len(plan.positions), f"encoded {done}/{len(plan.positions)} cells")
+        progress(done / len(plan.positions), f"encoded {done}/{len(plan.positions)} cells")
     return np.asarray(vectors)
 
 
@@ -146,8 +142,8 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
         stores.regions.set_region_layout(region_id, **grid_layout)
     scratch = settings.data_dir / "scratch" / job.id
     model = encoders.for_model(region.model_dir)  # a re-ingest keeps the region's adapted encoders
-    raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, progress)
-    count = store_generation(stores, region_id, generation, grid, plan, raw, progress)
+    raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, within(progress, 0.1, 0.9))
+    count = store_generation(stores, region_id, generation, grid, plan, raw, within(progress, 0.9, 0.99))
     requested = {k: params[k] for k in GRID_PARAMS if params.get(k) is not None}
     progress(0.99, "publishing")
     stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir, model.version,
@@ -165,14 +161,13 @@ def _after_publish(settings: Settings, job: Job, out: Path) -> None:
 
 
 def store_generation(
-    stores: Stores, region_id: str, generation: int, grid: Grid, plan: CellPlan, raw: np.ndarray, progress: Progress,
-    span: tuple[float, float] = (0.9, 0.99),
+    stores: Stores, region_id: str, generation: int, grid: Grid, plan: CellPlan, raw: np.ndarray, progress: Progress
 ) -> int:
     """PCA-compress the encoder vectors and write the generation's cells (and its IVF lists); returns the count.
 
-    The generation stays invisible to readers until it is published; progress moves across `span`.
+    The generation stays invisible to readers until it is published (progress 0..1).
     """
-    progress(span[0], "fitting the PCA")
+    progress(0.0, "fitting the PCA")
     pca = fit_pca(raw)
     stored = project(pca, raw)
     _, norms = l2_normalise(raw)
@@ -180,7 +175,7 @@ def store_generation(
     stores.regions.clear_generation(region_id, generation)
     lists = None
     if n_lists := list_count(len(cells)):  # a large region: an inverted-file index keeps search sublinear
-        progress(span[0], f"indexing {len(cells)} cells in {n_lists} lists")
+        progress(0.0, f"indexing {len(cells)} cells in {n_lists} lists")
         centroids = train_centroids(stored, n_lists)
         lists = assign(stored, centroids)
         stores.regions.save_ivf(region_id, generation, centroids)
@@ -189,7 +184,7 @@ def store_generation(
             region_id, generation, cells[start : start + WRITE_BATCH], stored[start : start + WRITE_BATCH],
             None if lists is None else lists[start : start + WRITE_BATCH],
         )
-        progress(span[0] + (span[1] - span[0]) * min(1.0, (start + WRITE_BATCH) / len(cells)), "writing vectors")
+        progress(min(1.0, (start + WRITE_BATCH) / len(cells)), "writing vectors")
     stores.regions.save_pca(region_id, generation, pca)
     return len(cells)
 

@@ -23,6 +23,15 @@ from app.store.sqlite import SqliteRegionStore
 GLOBAL_FIELD_MAX_PX = 8_000_000  # regions up to this size keep a whole-map orientation field
 
 
+def region_raster(region: Region) -> tuple[Grid, np.ndarray, np.ndarray]:
+    """A published region's grid with its working raster: (grid, H x W x 3 RGB, H x W valid)."""
+    rgb, valid, transform, crs = read_working_raster(Path(str(region.raster_path)))
+    gsd = float(transform.a)
+    grid = Grid(transform, crs, rgb.shape[1], rgb.shape[0],
+                round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd))
+    return grid, rgb, valid
+
+
 @dataclass
 class RegionContext:
     """A ready region: its grid, working raster, PCA and (for small maps) its orientation field."""
@@ -123,12 +132,8 @@ class RegionCache:
                 f"region {region.id!r} was encoded with models {region.model_version} but the service runs "
                 f"{default.version}: re-ingest it (POST /v1/regions/{region.id}/ingest) to use them"
             )
-        rgb, valid, transform, crs = read_working_raster(Path(str(region.raster_path)))
-        gsd = float(transform.a)
-        grid = Grid(
-            transform, crs, rgb.shape[1], rgb.shape[0],
-            round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd),
-        )
+        grid, rgb, valid = region_raster(region)
+        crs = grid.crs
         field = orientation_field(rgb) if rgb.shape[0] * rgb.shape[1] <= GLOBAL_FIELD_MAX_PX else None
         params = region.params
         alts = (

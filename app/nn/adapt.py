@@ -12,7 +12,7 @@ import datetime as dt
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -101,8 +101,18 @@ def region_validation_set(
             "is too small to measure an adaptation (a larger map or a larger val_fraction)"
         )
     cells = np.stack([render_cell(img.rgb, (float(x), float(y)), img.cell_px, size) for x, y in cell_xy])
+    empty = np.zeros((0, size, size, 3), np.uint8)
+    held_out = ValidationSet(cells, cell_xy, empty, np.zeros((0, 2)), float(img.cell_px), img.gsd_m)
+    return with_frames(held_out, img, n_frames, seed, frames_from)
+
+
+def with_frames(
+    vs: ValidationSet, img: RegionImagery, n_frames: int, seed: int, frames_from: list[np.ndarray] | None = None
+) -> ValidationSet:
+    """The same cells with ``n_frames`` new frames (random places inside them, drawn with ``seed``)."""
+    size = vs.cells.shape[1]
     rng = np.random.default_rng(seed)
-    lo, hi = cell_xy.min(0), cell_xy.max(0)
+    lo, hi = vs.cell_xy.min(0), vs.cell_xy.max(0)
     frame_xy: list[tuple[float, float]] = []
     while len(frame_xy) < n_frames:
         x, y = rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1])
@@ -112,7 +122,7 @@ def region_validation_set(
     sources = frames_from or [img.rgb]
     frames = np.stack([render_frame(sources[i % len(sources)], xy, img.cell_px, size, rng, jitter)
                        for i, xy in enumerate(frame_xy)])
-    return ValidationSet(cells, cell_xy, frames, np.array(frame_xy), float(img.cell_px), img.gsd_m)
+    return replace(vs, frames=frames, frame_xy=np.array(frame_xy))
 
 
 def _figures(metrics: dict[str, float]) -> dict[str, float]:
@@ -150,8 +160,7 @@ def adapt_model(
     train_x, val_x = split_x(img.rgb.shape[1], ac.val_fraction)
     progress(0.0, "building the held-out validation set")
     val = region_validation_set(img, val_x, cfg.input_size, ac.val_frames, ac.max_val_cells, frames_from=dates)
-    report = region_validation_set(img, val_x, cfg.input_size, ac.val_frames, ac.max_val_cells, seed=4321,
-                                   frames_from=dates)
+    report = with_frames(val, img, ac.val_frames, seed=4321, frames_from=dates)
     base_frames = onnx_encoder(base_dir / "realtime.onnx", cfg, ac.threads)
     base_cells = onnx_encoder(base_dir / "baseline.onnx", cfg, ac.threads)
     before = evaluate(report, base_frames, base_cells)
