@@ -95,11 +95,12 @@ def _register_optional(sub: argparse._SubParsersAction) -> None:
     if register_nn is not None:
         register_nn(sub)
     try:
+        from app.eval.commands import register as register_eval
         from app.sim.commands import register as register_sim
     except ImportError:
         return
     register_sim(sub)
-
+    register_eval(sub)
 
 def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     import uvicorn

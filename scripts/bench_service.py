@@ -25,7 +25,7 @@ from app.store import open_stores
 from app.store.database import Database
 from app.store.ivf import IVF_MIN_CELLS, NPROBE, assign, list_count, train_centroids
 from app.store.models import VECTOR_DIM, Cell
-from app.store.sqlite import SqliteRegionStore
+from app.store.regions import SqliteRegionStore
 from workers.runner import Worker
 
 NAIP = REPO_DIR / "data" / "naip"

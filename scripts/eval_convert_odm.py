@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from app.sim.odm import convert_odm
+from app.eval.odm import convert_odm
 
 if __name__ == "__main__":
     src = Path(sys.argv[1] if len(sys.argv) > 1 else "../shared/data/odm_brighton_beach_lowres")

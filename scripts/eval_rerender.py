@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from app.sim.report import rerender
+from app.eval.report import rerender
 
 if __name__ == "__main__":
     rerender(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/eval"))

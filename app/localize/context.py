@@ -18,7 +18,7 @@ from app.localize.keypoints import MAX_MAP_PX as KEYPOINT_MAX_PX
 from app.localize.keypoints import MapKeypoints
 from app.runtime.encoder import Encoders, OnnxEncoder
 from app.store.models import Pca, Region
-from app.store.sqlite import SqliteRegionStore
+from app.store.regions import SqliteRegionStore
 
 GLOBAL_FIELD_MAX_PX = 8_000_000  # regions up to this size keep a whole-map orientation field
 

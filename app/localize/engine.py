@@ -19,7 +19,7 @@ from app.localize.frame import Telemetry, hypotheses
 from app.localize.oneshot import OneShotConfig, localize_once
 from app.localize.session import StreamConfig, StreamSession
 from app.runtime.encoder import Encoders
-from app.store.sqlite import SqliteRegionStore
+from app.store.regions import SqliteRegionStore
 
 
 @dataclass(frozen=True)

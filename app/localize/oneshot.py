@@ -15,7 +15,7 @@ from app.localize.frame import Hypothesis, north_up
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
-from app.store.sqlite import SqliteRegionStore
+from app.store.regions import SqliteRegionStore
 
 
 @dataclass(frozen=True)

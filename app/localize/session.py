@@ -19,7 +19,7 @@ from app.localize.register import Placement, place, refine, template_of
 from app.localize.tracker import ConstantVelocityFilter
 from app.localize.window import SlidingWindow, WindowConfig, WindowEntry
 from app.runtime.pca import l2_normalise, project
-from app.store.sqlite import SqliteRegionStore
+from app.store.regions import SqliteRegionStore
 
 TrackState = Literal["initializing", "tracking", "lost"]
 TRACK_HEADING_STEPS = (-10.0, -5.0, 0.0, 5.0, 10.0)  # tried around the track's heading when none is sent

@@ -8,7 +8,7 @@ from app.config import Settings
 from app.store.database import Database
 from app.store.jobs import SqliteJobQueue
 from app.store.keys import SqliteKeyStore
-from app.store.sqlite import SqliteRegionStore
+from app.store.regions import SqliteRegionStore
 
 
 @dataclass

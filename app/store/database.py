@@ -1,15 +1,93 @@
-"""A shared SQLite handle: one connection guarded by a lock, with explicit transactions."""
+"""The SQLite database: connections with sqlite-vec loaded, numbered migrations, and one shared handle
+guarded by a lock with explicit transactions."""
 
 from __future__ import annotations
 
+import re
 import sqlite3
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
+from types import ModuleType
 
-from app.store.db import connect, migrate
+import sqlite_vec
+
+from app.errors import VNPSError
+
+MIGRATION_NAME = re.compile(r"^(\d+)_[\w-]+\.sql$")
+
+
+def _sqlite_module() -> ModuleType:
+    """The stdlib sqlite3 when it can load extensions, else pysqlite3."""
+    if hasattr(sqlite3.Connection, "enable_load_extension"):
+        return sqlite3
+    import pysqlite3.dbapi2 as pysqlite3  # type: ignore[import-not-found]
+
+    return pysqlite3
+
+
+sqlite = _sqlite_module()
+Connection = sqlite.Connection
+IntegrityError = sqlite.IntegrityError
+
+
+def connect(path: Path | str) -> sqlite3.Connection:
+    """Open the database with sqlite-vec loaded, WAL mode, foreign keys and a busy timeout."""
+    conn = sqlite.connect(str(path), timeout=30.0, check_same_thread=False, isolation_level=None)
+    conn.row_factory = sqlite.Row
+    conn.enable_load_extension(True)
+    sqlite_vec.load(conn)
+    conn.enable_load_extension(False)
+    conn.execute("PRAGMA busy_timeout = 30000")
+    if str(path) != ":memory:":
+        conn.execute("PRAGMA journal_mode = WAL")
+    conn.execute("PRAGMA synchronous = NORMAL")
+    conn.execute("PRAGMA foreign_keys = ON")
+    return conn
+
+
+def migrate(conn: sqlite3.Connection, migrations_dir: Path) -> list[int]:
+    """Apply the numbered `NNN_name.sql` files not applied yet, in order; returns what was applied."""
+    conn.execute(
+        "CREATE TABLE IF NOT EXISTS schema_migrations (version INTEGER PRIMARY KEY, name TEXT NOT NULL,"
+        " applied_at TEXT NOT NULL)"
+    )
+    done = {row[0] for row in conn.execute("SELECT version FROM schema_migrations")}
+    files: list[tuple[int, Path]] = []
+    for path in sorted(migrations_dir.glob("*.sql")):
+        match = MIGRATION_NAME.match(path.name)
+        if not match:
+            raise VNPSError(f"migration file {path.name} is not named NNN_name.sql")
+        files.append((int(match.group(1)), path))
+    applied = []
+    for version, path in sorted(files):
+        if version in done:
+            continue
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            if conn.execute("SELECT 1 FROM schema_migrations WHERE version = ?", (version,)).fetchone():
+                conn.execute("ROLLBACK")
+                continue
+            for statement in _statements(path.read_text()):
+                conn.execute(statement)
+            conn.execute(
+                "INSERT INTO schema_migrations VALUES (?, ?, ?)",
+                (version, path.name, datetime.now(UTC).isoformat()),
+            )
+            conn.execute("COMMIT")
+        except Exception:
+            conn.execute("ROLLBACK")
+            raise
+        applied.append(version)
+    return applied
+
+
+def _statements(script: str) -> list[str]:
+    """Split a migration into statements (migrations put no `--` or `;` inside string literals)."""
+    lines = [line.split("--", 1)[0] for line in script.splitlines()]
+    return [s.strip() for s in "\n".join(lines).split(";") if s.strip()]
 
 
 def utcnow() -> str:

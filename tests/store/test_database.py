@@ -9,8 +9,7 @@ import pytest
 
 from app.config import REPO_DIR
 from app.errors import VNPSError
-from app.store.database import Database
-from app.store.db import connect, migrate
+from app.store.database import Database, connect, migrate
 
 MIGRATIONS = REPO_DIR / "migrations"
 SHIPPED = sorted((int(p.name.split("_", 1)[0]), p.name) for p in MIGRATIONS.glob("*.sql"))

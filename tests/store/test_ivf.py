@@ -9,7 +9,7 @@ import numpy as np
 from app.store.database import Database
 from app.store.ivf import assign, list_count, probe, train_centroids
 from app.store.models import VECTOR_DIM, Cell
-from app.store.sqlite import SqliteRegionStore
+from app.store.regions import SqliteRegionStore
 
 REPO = Path(__file__).resolve().parents[2]
 

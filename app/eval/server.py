@@ -1,4 +1,4 @@
-"""`python -m app.sim.server`: the service for evaluation runs, in its own process (so its RSS is its own).
+"""`python -m app.eval.server`: the service for evaluation runs, in its own process (so its RSS is its own).
 
 Settings come from VNPS_* variables as for `vnps serve`; VNPS_EVAL_STREAM (JSON, e.g. {"sparse": false})
 turns ablation switches of StreamConfig off for every session of this server.

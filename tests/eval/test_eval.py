@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.sim.metrics import compute_metrics
+from app.eval.metrics import compute_metrics
 
 
 def test_metrics_match_a_hand_computed_case(tmp_path: Path) -> None:

@@ -9,7 +9,7 @@ import rasterio
 from rasterio.windows import Window
 
 from app.config import REPO_DIR
-from app.sim.evaluate import Scenario
+from app.eval.evaluate import Scenario
 from app.sim.flight import Camera
 from app.sim.simulate import SimConfig, simulate
 

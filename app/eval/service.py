@@ -57,7 +57,7 @@ class StreamResult:
 
 
 class Service:
-    """The service in a subprocess (`python -m app.sim.server`), talked to over HTTP/WebSocket.
+    """The service in a subprocess (`python -m app.eval.server`), talked to over HTTP/WebSocket.
 
     `switches` turns StreamConfig ablation switches off; the database in `data_dir` persists across servers,
     so a region ingested once is reused by the next server (ablations restart the server, not ingestion).
@@ -79,7 +79,7 @@ class Service:
                "VNPS_EVAL_STREAM": json.dumps(self.switches)}
         if self.code_dir is not None:
             env["PYTHONPATH"] = str(self.code_dir)
-        self.proc = subprocess.Popen([sys.executable, "-m", "app.sim.server"], env=env,
+        self.proc = subprocess.Popen([sys.executable, "-m", "app.eval.server"], env=env,
                                      cwd=str(self.code_dir) if self.code_dir else None)
         self.client = httpx.Client(base_url=self.base, timeout=600)
         deadline = time.monotonic() + 120

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 from affine import Affine
 
-from app.sim.metrics import cdf
+from app.eval.metrics import cdf
 
 PALETTE = [(0, 0, 230), (230, 120, 0), (0, 160, 255), (200, 0, 200), (0, 200, 200), (120, 60, 0),
            (90, 90, 90), (255, 0, 120), (0, 100, 0), (160, 160, 0)]  # BGR

@@ -13,10 +13,10 @@ from rasterio.transform import from_bounds, from_origin
 from rasterio.warp import Resampling, reproject
 from rasterio.warp import transform as warp_transform
 
-from app.sim.evaluate import ABLATIONS, Scenario
-from app.sim.odm import convert_odm
+from app.eval.evaluate import ABLATIONS, Scenario
+from app.eval.odm import convert_odm
+from app.eval.scenarios import NAIP_FRAMES, NAIP_MAP, synthetic_geotiff
 from app.sim.recording import FlightWriter
-from app.sim.scenarios import NAIP_FRAMES, NAIP_MAP, synthetic_geotiff
 from app.sim.simulate import SimConfig, simulate
 
 BASELINES = ("ncc", "sift", "vo")

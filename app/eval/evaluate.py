@@ -22,10 +22,10 @@ from affine import Affine
 from tqdm import tqdm
 
 from app.baselines import get_baseline
+from app.eval.metrics import compute_metrics, errors_m
+from app.eval.service import Service
 from app.localize.frame import decode_image
-from app.sim.metrics import compute_metrics, errors_m
 from app.sim.recording import Flight, from_lonlat, read_flight
-from app.sim.service import Service
 
 ABLATIONS: dict[str, dict[str, bool]] = {
     "ours": {},

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from app.sim.evaluate import Scenario, map_for_baselines
-from app.sim.plots import cdf_png, error_along_route_png, trajectory_png
+from app.eval.evaluate import Scenario, map_for_baselines
+from app.eval.plots import cdf_png, error_along_route_png, trajectory_png
 from app.sim.recording import read_flight
 from app.sim.simulate import describe_scaling
 
