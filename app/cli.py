@@ -116,37 +116,31 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
 
 
 def cmd_worker(args: argparse.Namespace, settings: Settings) -> int:
-    from app.runtime.encoder import Encoders
-    from app.store import open_stores
-    from workers.runner import Worker
+    from app.services import open_services
 
-    stores = open_stores(settings)
-    worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads))
-    if args.once:
-        while (job := worker.run_once()) is not None:
-            print(f"job {job.id}: {job.state}" + (f" ({job.error})" if job.error else ""))
-        return 0
-    try:
-        worker.run_forever()
-    except KeyboardInterrupt:
-        worker.stop_event.set()
+    with open_services(settings, run_worker=True) as services:
+        worker = services.worker
+        assert worker is not None
+        if args.once:
+            while (job := worker.run_once()) is not None:
+                print(f"job {job.id}: {job.state}" + (f" ({job.error})" if job.error else ""))
+            return 0
+        try:
+            worker.run_forever()
+        except KeyboardInterrupt:
+            worker.stop_event.set()
     return 0
 
 
 def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
+    from app.services import open_services
 
-    from app.runtime.encoder import Encoders
-    from app.store import open_stores
-    from workers.runner import Worker
-
-    stores = open_stores(settings)
     params = {k: getattr(args, k) for k in ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max")}
     params = {k: v for k, v in params.items() if v is not None}
-    bar, show = _job_bar(f"ingest {args.name}")
-
-    worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads), on_progress=show)
-    region, job = worker.ingest_here(args.file.resolve(), args.name, params)
-    bar.close()
+    with open_services(settings) as services:
+        bar, show = _job_bar(f"ingest {args.name}")
+        region, job = services.ingest_here(args.file.resolve(), args.name, params, on_progress=show)
+        bar.close()
     print(json.dumps({"region": region.id, "state": region.state, "cells": region.cells, "error": job.error}))
     return 0 if job.state == "succeeded" else 1
 
@@ -168,10 +162,9 @@ def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
     from pydantic import ValidationError
 
     from app.api.schemas import AdaptRequest
-    from app.runtime.encoder import Encoders
-    from app.store import open_stores
-    from workers.adapt import TORCH_MISSING, queue_adaptation
-    from workers.runner import Worker, available_kinds
+    from app.services import open_services
+    from workers.adapt import TORCH_MISSING
+    from workers.runner import available_kinds
 
     try:
         request = AdaptRequest(steps=args.steps, batch=args.batch, seed=args.seed, lr=args.lr,
@@ -182,65 +175,61 @@ def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
         raise VNPSError(f"{first['loc'][0]}: {first['msg']}") from exc
     if not args.queue and "adapt" not in available_kinds():
         raise VNPSError(f"{TORCH_MISSING} (or give --queue for a worker that has it)")
-    stores = open_stores(settings)
-    job = queue_adaptation(stores, args.region_id, request.model_dump())
-    if args.queue:
-        print(json.dumps({"job": job.id, "state": job.state}))
-        return 0
-    bar, show = _job_bar(f"adapt {args.region_id}")
-
-    worker = Worker(settings, stores, Encoders(settings.model_dir, settings.ort_threads), on_progress=show)
-    region, job = worker.run_until(job)
-    bar.close()
+    with open_services(settings) as services:
+        _, job = services.adapt_region(args.region_id, request.model_dump())
+        if args.queue:
+            print(json.dumps({"job": job.id, "state": job.state}))
+            return 0
+        bar, show = _job_bar(f"adapt {args.region_id}")
+        region, job = services.run_here(job, on_progress=show)
+        bar.close()
     result = {k: v for k, v in (job.result or {}).items() if k != "history"}
     print(json.dumps({"region": region.id, "job": job.id, "state": job.state, "error": job.error, **result}))
     return 0 if job.state == "succeeded" else 1
 
 
 def cmd_localize(args: argparse.Namespace, settings: Settings) -> int:
-    from app.localize.engine import Engine
     from app.localize.frame import Telemetry, decode_image
-    from app.runtime.encoder import Encoders
-    from app.store import open_stores
+    from app.services import open_services
 
-    stores = open_stores(settings)
-    engine = Engine(settings, stores.regions, Encoders(settings.model_dir, 1))
     telemetry = Telemetry(altitude_m=args.altitude_m, heading_deg=args.heading_deg, hfov_deg=args.hfov_deg)
-    fix = engine.localize(args.region, decode_image(args.image.read_bytes()), telemetry)
+    with open_services(settings, ort_threads=1) as services:
+        fix = services.engine.localize(args.region, decode_image(args.image.read_bytes()), telemetry)
     print(json.dumps(fix.to_dict(), indent=2))
     return 0 if fix.status == "ok" else 1
 
 
 def cmd_regions(args: argparse.Namespace, settings: Settings) -> int:
-    from app.store import open_stores
+    from app.services import open_services
 
-    stores = open_stores(settings)
-    if args.action == "rm":
-        if not args.region_id:
-            raise VNPSError("give the region id to remove")
-        stores.regions.delete_region(args.region_id)
-        print(f"removed {args.region_id}")
-        return 0
-    for r in stores.regions.list_regions():
-        print(f"{r.id}  {r.state:9}  {r.cells:7d} cells  {r.gsd_m or 0:6.2f} m/px  {r.name}")
+    with open_services(settings) as services:
+        if args.action == "rm":
+            if not args.region_id:
+                raise VNPSError("give the region id to remove")
+            services.delete_region(args.region_id)
+            print(f"removed {args.region_id}")
+            return 0
+        for r in services.stores.regions.list_regions():
+            print(f"{r.id}  {r.state:9}  {r.cells:7d} cells  {r.gsd_m or 0:6.2f} m/px  {r.name}")
     return 0
 
 
 def cmd_keys(args: argparse.Namespace, settings: Settings) -> int:
-    from app.store import open_stores
+    from app.services import open_services
 
-    stores = open_stores(settings)
-    if args.action == "create":
-        if args.role is None:
-            raise VNPSError("--role operator|station is required")
-        key, secret = stores.keys.create_key(args.name or args.role, args.role)
-        print(f"key {key.id} ({key.role}); the secret is shown once:\n{secret}")
-    elif args.action == "list":
-        for k in stores.keys.list_keys():
-            print(f"{k.id}  {k.role:8}  {k.created_at}  {'revoked' if k.revoked_at else 'active'}  {k.name}")
-    else:
-        stores.keys.revoke_key(args.key_id or "")
-        print(f"revoked {args.key_id}")
+    with open_services(settings) as services:
+        keys = services.stores.keys
+        if args.action == "create":
+            if args.role is None:
+                raise VNPSError("--role operator|station is required")
+            key, secret = keys.create_key(args.name or args.role, args.role)
+            print(f"key {key.id} ({key.role}); the secret is shown once:\n{secret}")
+        elif args.action == "list":
+            for k in keys.list_keys():
+                print(f"{k.id}  {k.role:8}  {k.created_at}  {'revoked' if k.revoked_at else 'active'}  {k.name}")
+        else:
+            keys.revoke_key(args.key_id or "")
+            print(f"revoked {args.key_id}")
     return 0
 
 

@@ -7,6 +7,8 @@ from pathlib import Path
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from app.datafiles import DataFiles
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
 LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1"}
@@ -37,7 +39,6 @@ class Settings(BaseSettings):
     default_altitude_min_m: float = 60.0
     default_altitude_max_m: float = 150.0
     default_hfov_deg: float = 60.0
-    pca_dim: int = Field(128, description="Stored vector size after the per-region PCA.")
     encode_batch: int = 32
     ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
     train_threads: int = Field(2, description="torch threads of an adaptation job.")
@@ -55,18 +56,6 @@ class Settings(BaseSettings):
         return self
 
     @property
-    def db_path(self) -> Path:
-        return self.data_dir / "vnps.db"
-
-    @property
-    def rasters_dir(self) -> Path:
-        return self.data_dir / "rasters"
-
-    @property
-    def uploads_dir(self) -> Path:
-        return self.data_dir / "uploads"
-
-    @property
-    def region_models_dir(self) -> Path:
-        """Adapted encoder pairs, one folder per region and adaptation job."""
-        return self.data_dir / "models"
+    def files(self) -> DataFiles:
+        """The on-disk layout under `data_dir` (database, uploads, rasters, models, scratch)."""
+        return DataFiles(self.data_dir)

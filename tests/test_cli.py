@@ -69,13 +69,13 @@ def test_ingest_prints_the_region_as_json(cli_region: dict[str, object]) -> None
     assert isinstance(cli_region["region"], str) and len(cli_region["region"]) == 12
 
 
-def test_ingest_of_a_bad_file_fails_with_the_reason(cli_env: dict[str, str], tmp_path: Path) -> None:
+def test_ingest_of_a_bad_file_is_refused_with_the_reason(cli_env: dict[str, str], tmp_path: Path) -> None:
     bad = tmp_path / "notes.tif"
     bad.write_text("not a raster")
     run = vnps(cli_env, "ingest", str(bad), "--name", "bad")
-    assert run.returncode == 1
-    printed = json.loads(run.stdout.strip().splitlines()[-1])
-    assert printed["state"] == "failed" and "not a readable raster" in printed["error"]
+    assert run.returncode == 2  # refused before a region exists, as the API refuses it with 422
+    assert "not a readable raster" in run.stderr
+    assert "bad" not in vnps(cli_env, "regions", "list").stdout
 
 
 def test_regions_list_shows_it(cli_env: dict[str, str], cli_region: dict[str, object]) -> None:

@@ -20,12 +20,12 @@ from app.localize.context import region_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job, Region
-from workers.ingest import (
+from workers.generation import (
     Progress,
+    after_publish,
+    discard_generation,
     encode_cells,
     plan_cells,
-    raster_path,
-    remove_other_rasters,
     store_generation,
     within,
 )
@@ -48,16 +48,6 @@ def queue_adaptation(stores: Stores, region_id: str, params: dict[str, Any]) -> 
     if region.generation == 0:
         raise NotReady(f"region {region_id!r} is {region.state}: only a ready region can be adapted")
     return stores.jobs.enqueue_generation("adapt", region_id, params)  # one transaction: no two at once
-
-
-def model_path(settings: Settings, region_id: str, job_id: str) -> Path:
-    """Where an adaptation job writes its encoder pair."""
-    return settings.region_models_dir / region_id / job_id
-
-
-def scratch_path(settings: Settings, job_id: str) -> Path:
-    """Checkpoints and partial cell vectors of a running job."""
-    return settings.data_dir / "scratch" / job_id
 
 
 def _link_raster(src: Path, dst: Path) -> None:
@@ -83,7 +73,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
         raise VNPSError("an adaptation job needs a region")
     region = stores.regions.get_region(job.region_id)
     generation = int(job.params["generation"])
-    out_dir = model_path(settings, region.id, job.id)
+    out_dir = settings.files.model(region.id, job.id)
     if region.generation >= generation:  # this job ran before and published, or a newer job did
         if region.model_dir is not None and Path(region.model_dir) == out_dir:
             _after_publish(settings, stores, encoders, job, Path(str(region.raster_path)))
@@ -97,7 +87,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     grid, rgb, region_valid = region_raster(region)
     valid = region_valid
     base = encoders.for_model(region.model_dir)
-    scratch = scratch_path(settings, job.id)
+    scratch = settings.files.scratch(job.id)
     dates = []
     for i, date_path in enumerate(Path(p) for p in job.params.get("sources") or []):
         progress(0.01, f"resampling date {i + 1} onto the region's grid")
@@ -131,7 +121,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     progress(0.99, "publishing")  # raises if another worker took the job over meanwhile
     if stores.regions.get_region(region.id).generation >= generation:
         raise VNPSError("superseded: a newer generation was published while this job ran")
-    new_raster = raster_path(settings, region.id, generation)
+    new_raster = settings.files.raster(region.id, generation)
     _link_raster(working, new_raster)
     stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir), outcome["version"],
                                       lease=(job.id, job.worker_id))
@@ -145,8 +135,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
 
 def _after_publish(settings: Settings, stores: Stores, encoders: Encoders, job: Job, raster: Path) -> None:
     """What follows a publish (also when a re-run finds the job already published)."""
-    remove_other_rasters(raster)
-    shutil.rmtree(scratch_path(settings, job.id), ignore_errors=True)
+    after_publish(settings, job, raster)
     prune_models(settings, stores, encoders, str(job.region_id), job.id)
 
 
@@ -166,7 +155,7 @@ def prune_models(settings: Settings, stores: Stores, encoders: Encoders, region_
     if any(j.id != job_id for j in stores.jobs.active(region_id)):
         return
     keep = stores.regions.get_region(region_id).model_dir
-    root = settings.region_models_dir / region_id
+    root = settings.files.region_models(region_id)
     for path in root.glob("*") if root.is_dir() else []:
         if keep is None or path != Path(keep):
             encoders.forget(path)
@@ -177,12 +166,8 @@ def discard_partial_adapt(settings: Settings, stores: Stores, job: Job, publishe
     """After a failed adaptation: remove its generation, raster link, encoder pair and scratch."""
     if job.region_id is None:
         return
-    generation = int(job.params.get("generation", 0))
-    if generation and generation != published:
-        stores.regions.clear_generation(job.region_id, generation)
-        raster_path(settings, job.region_id, generation).unlink(missing_ok=True)
-    out_dir = model_path(settings, job.region_id, job.id)
+    discard_generation(settings, stores, job, published)
+    out_dir = settings.files.model(job.region_id, job.id)
     region_model = stores.regions.get_region(job.region_id).model_dir
     if region_model is None or Path(region_model) != out_dir:
         shutil.rmtree(out_dir, ignore_errors=True)
-    shutil.rmtree(scratch_path(settings, job.id), ignore_errors=True)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import importlib.util
 import logging
 import os
-import shutil
 import socket
 import threading
 import time
@@ -21,14 +20,15 @@ from app.store import Stores
 from app.store.jobs import LeaseLost
 from app.store.models import Job, Region
 from workers.adapt import discard_partial_adapt, run_adapt
-from workers.ingest import discard_partial_ingest, run_ingest
+from workers.generation import discard_generation
+from workers.ingest import run_ingest
 
 log = logging.getLogger("vnps.worker")
 
 Handler = Callable[[Job, Settings, Stores, Encoders, Callable[[float, str], None]], dict[str, Any] | None]
 Cleanup = Callable[[Settings, Stores, Job, int], None]
 HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt}
-CLEANUP: dict[str, Cleanup] = {"ingest": discard_partial_ingest, "adapt": discard_partial_adapt}
+CLEANUP: dict[str, Cleanup] = {"ingest": discard_generation, "adapt": discard_partial_adapt}
 WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation"}
 
 
@@ -121,9 +121,7 @@ class Worker:
         try:
             self.stores.regions.get_region(job.region_id)
         except NotFound:
-            shutil.rmtree(self.settings.data_dir / "scratch" / job.id, ignore_errors=True)
-            shutil.rmtree(self.settings.rasters_dir / job.region_id, ignore_errors=True)
-            shutil.rmtree(self.settings.region_models_dir / job.region_id, ignore_errors=True)
+            self.settings.files.remove_region(job.region_id, job_ids=[job.id])
 
     def _fail(self, job: Job, error: str) -> None:
         try:

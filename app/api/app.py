@@ -1,4 +1,4 @@
-"""The FastAPI application: assembles stores, encoders, engine, worker and routers."""
+"""The FastAPI application: the services (`app.services.open_services`) behind the routers."""
 
 from __future__ import annotations
 
@@ -12,45 +12,29 @@ from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.api import errors, feed, health, jobs, localize, regions, sessions, stream, tiles
-from app.api.deps import Services
-from app.api.events import EventBus
 from app.config import Settings
-from app.localize.engine import Engine
-from app.runtime.encoder import Encoders
-from app.store import open_stores
-from workers.runner import Worker
+from app.localize.config import EngineConfig
+from app.services import Services, open_services
 
 log = logging.getLogger("vnps")
 
 
-def build_services(settings: Settings, run_worker: bool) -> Services:
-    """Open the database and load what the API needs."""
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
-    stores = open_stores(settings)
-    encoders = Encoders(settings.model_dir, threads=settings.ort_threads)
-    engine = Engine(settings, stores.regions, encoders)
-    worker = Worker(settings, stores, encoders) if run_worker else None
-    return Services(settings, stores, encoders, engine, EventBus(), worker)
-
-
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The ASGI app for `settings` (read from VNPS_* variables when omitted)."""
+def create_app(settings: Settings | None = None, engine_config: EngineConfig | None = None) -> FastAPI:
+    """The ASGI app for `settings` (read from VNPS_* variables when omitted), its engine run with
+    `engine_config` (default: `EngineConfig()`)."""
     settings = settings or Settings()
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        services = build_services(settings, settings.run_worker)
-        app.state.services = services
-        if services.worker is not None:
-            services.worker.start_thread()
-        reaper = asyncio.create_task(_reap_idle_sessions(services))
-        try:
-            yield
-        finally:
-            reaper.cancel()
+        with open_services(settings, run_worker=settings.run_worker, engine_config=engine_config) as services:
+            app.state.services = services
             if services.worker is not None:
-                services.worker.stop_event.set()
-            services.stores.close()
+                services.worker.start_thread()
+            reaper = asyncio.create_task(_reap_idle_sessions(services))
+            try:
+                yield
+            finally:
+                reaper.cancel()
 
     app = FastAPI(title="VNPS", version=__version__, lifespan=lifespan,
                   description="Visual navigation and positioning for drones without GPS.")

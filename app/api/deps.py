@@ -1,32 +1,14 @@
-"""Dependencies shared by the routers: the services, and authentication by role."""
+"""Dependencies shared by the routers: the services (built in the app's lifespan), and authentication by role."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, Request, WebSocket
 
-from app.api.events import EventBus
-from app.config import Settings
 from app.errors import Forbidden, Unauthorized
-from app.localize.engine import Engine
-from app.runtime.encoder import Encoders
-from app.store import Stores
+from app.services import Services
 from app.store.models import ApiKey, Role
-from workers.runner import Worker
-
-
-@dataclass
-class Services:
-    """Everything the API layer talks to, built once in the app's lifespan."""
-
-    settings: Settings
-    stores: Stores
-    encoders: Encoders
-    engine: Engine
-    events: EventBus
-    worker: Worker | None
 
 
 def get_services(request: Request) -> Services:

@@ -62,8 +62,8 @@ class StoreWatcher:
         regions = {r.id: r for r in reversed(stores.regions.list_regions())}
         keys = {rid: (r.state, r.generation, r.cells, r.error, r.name) for rid, r in regions.items()}
         if self._regions is not None:
-            for rid, key in keys.items():
-                if self._regions.get(rid) != key:
+            for rid, region_key in keys.items():
+                if self._regions.get(rid) != region_key:
                     events.append({"type": "region", "region": RegionPublic.of(regions[rid]).model_dump()})
             events += [{"type": "region_deleted", "region_id": rid} for rid in self._regions if rid not in keys]
         self._regions = keys

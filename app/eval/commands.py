@@ -39,6 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_eval)
 
 
+def repo_relative(path: Path) -> str:
+    """`path` relative to the repository when it lies inside it (reports carry no machine's paths)."""
+    resolved = path.resolve()
+    return str(resolved.relative_to(REPO_DIR)) if resolved.is_relative_to(REPO_DIR) else str(path)
+
+
 def resolve_models(settings: Settings, cache: Path) -> tuple[Path, str]:
     """The shipped encoders when present, else a tiny random pair built in the cache (development only)."""
     import json
@@ -56,8 +62,9 @@ def resolve_models(settings: Settings, cache: Path) -> tuple[Path, str]:
             shutil.rmtree(snap, ignore_errors=True)
             shutil.copytree(settings.model_dir, snap)
         trained = manifest.get("training", {})
-        return snap, (f"{settings.model_dir} (version {version}, created {manifest.get('created_at', '?')}, "
-                      f"{trained.get('steps', '?')} training steps, snapshot {snap})")
+        return snap, (f"{repo_relative(settings.model_dir)} (version {version}, created "
+                      f"{manifest.get('created_at', '?')}, {trained.get('steps', '?')} training steps, "
+                      f"snapshot {snap.name})")
     out = build_tiny_models(cache / "tiny_models")
     print(f"warning: no encoders in {settings.model_dir}; using tiny RANDOM ones from {out} (numbers are "
           "not the shipped service's)", file=sys.stderr)

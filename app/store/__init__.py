@@ -26,7 +26,7 @@ class Stores:
 
 def open_stores(settings: Settings) -> Stores:
     """Open (and migrate) the database named by the settings."""
-    db = Database(settings.db_path, settings.migrations_dir)
+    db = Database(settings.files.db, settings.migrations_dir)
     return Stores(
         db=db,
         regions=SqliteRegionStore(db),

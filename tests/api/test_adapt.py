@@ -47,9 +47,9 @@ def test_adapt_through_the_api_switches_the_region(tmp_path: Path, shipped_model
         assert after["adapted"] is True and after["model_version"] == result["version"]
         assert after["model_version"].startswith(f"{shipped}+adapted-")
         assert after["cells"] == before["cells"] and after["state"] == "ready"
-        assert (settings.region_models_dir / region_id).is_dir()
+        assert (settings.files.models / region_id).is_dir()
         assert client.delete(f"/v1/regions/{region_id}").status_code == 204
-        assert not (settings.region_models_dir / region_id).exists()
+        assert not (settings.files.models / region_id).exists()
 
 
 @pytest.mark.parametrize(

@@ -23,7 +23,7 @@ def upload(client: TestClient, path: Path, **fields: object) -> httpx.Response:
 
 def uploads_left(settings: Settings) -> list[Path]:
     """Files left in the upload folder."""
-    return list(settings.uploads_dir.glob("*")) if settings.uploads_dir.exists() else []
+    return list(settings.files.uploads.glob("*")) if settings.files.uploads.exists() else []
 
 
 def test_upload_ingest_list_get_delete(tmp_path: Path, settings: Settings) -> None:
@@ -46,7 +46,7 @@ def test_upload_ingest_list_get_delete(tmp_path: Path, settings: Settings) -> No
             [west, south, east, north], abs=1e-7)
         assert [g["id"] for g in client.get("/v1/regions").json()] == [region["id"]]
         assert [j["id"] for j in client.get(f"/v1/regions/{region['id']}/jobs").json()] == [job["id"]]
-        raster_dir = settings.rasters_dir / region["id"]
+        raster_dir = settings.files.rasters / region["id"]
         assert list(raster_dir.glob("*.tif")) == [raster_dir / "g1.tif"]
         assert uploads_left(settings) == []  # the working raster replaces the upload
         assert client.delete(f"/v1/regions/{region['id']}").status_code == 204
@@ -74,7 +74,7 @@ def test_reingest_through_the_api_switches_to_the_new_map(tmp_path: Path, settin
         assert after["state"] == "ready" and after["cells"] == 13 * 13 and after["stride_m"] == 16.0
         assert after["cell_size_m"] == 64.0  # kept from the first ingestion's parameters
         assert after["altitude_m_max"] == 200.0  # the re-ingest's own fields are the region's now
-        raster_dir = settings.rasters_dir / region_id
+        raster_dir = settings.files.rasters / region_id
         assert [p.name for p in raster_dir.glob("*.tif")] == ["g2.tif"]
         assert client.post("/v1/regions/nope/ingest", data={"source": "x"}).status_code == 404
     assert uploads_left(settings) == []
@@ -136,7 +136,7 @@ def test_all_nodata_upload_fails_in_its_job(tmp_path: Path, settings: Settings) 
         assert job["state"] == "failed" and "no valid pixels" in job["error"]
         region = client.get(f"/v1/regions/{r.json()['region']['id']}").json()
         assert region["state"] == "failed" and region["cells"] == 0 and "no valid pixels" in region["error"]
-    assert not (settings.rasters_dir / region["id"]).exists() or not any((settings.rasters_dir / region["id"]).iterdir())
+    assert not (settings.files.rasters / region["id"]).exists() or not any((settings.files.rasters / region["id"]).iterdir())
 
 
 def test_upload_over_the_size_limit_is_413_and_leaves_no_file(tmp_path: Path, settings: Settings) -> None:

@@ -35,7 +35,7 @@ def test_two_workers_never_get_the_same_job(settings: Settings) -> None:
     barrier = threading.Barrier(4)
 
     def work(name: str) -> None:
-        db = Database(settings.db_path, settings.migrations_dir)  # one connection per worker
+        db = Database(settings.files.db, settings.migrations_dir)  # one connection per worker
         queue = SqliteJobQueue(db, timeout_s=60)
         mine = claims.setdefault(name, [])
         barrier.wait()

@@ -18,7 +18,7 @@ def test_key_secret_is_not_stored_and_verifies(stores: Stores, settings: Setting
         c.execute("PRAGMA wal_checkpoint(FULL)")
         stored = c.execute("SELECT key_hash FROM api_keys WHERE id = ?", (key.id,)).fetchone()[0]
     assert stored != secret and len(stored) == 64
-    raw = settings.db_path.read_bytes() + settings.db_path.with_name("vnps.db-wal").read_bytes()
+    raw = settings.files.db.read_bytes() + settings.files.db.with_name("vnps.db-wal").read_bytes()
     assert secret.encode() not in raw
     assert secret[5:].encode() not in raw
 

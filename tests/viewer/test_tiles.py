@@ -39,7 +39,7 @@ def tile_at(lon: float, lat: float, z: int = Z) -> tuple[int, int, int, int]:
 
 
 def working_raster(settings: Settings, region_id: str) -> Path:
-    (path,) = (settings.rasters_dir / region_id).glob("g*.tif")
+    (path,) = (settings.files.rasters / region_id).glob("g*.tif")
     return path
 
 

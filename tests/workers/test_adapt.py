@@ -81,14 +81,14 @@ def test_adaptation_re_encodes_and_switches_the_region(region_env: tuple[Setting
     after = stores.regions.get_region(region.id)
     assert after.generation == 2 and after.cells == region.cells and after.state == "ready"
     model_dir = Path(str(after.model_dir))
-    assert model_dir == settings.region_models_dir / region.id / job.id
+    assert model_dir == settings.files.models / region.id / job.id
     manifest = json.loads((model_dir / "manifest.json").read_text())
     assert manifest["adaptation"]["base_version"] == encoders.version
     assert max(manifest["adaptation"]["parity_max_abs_diff"].values()) <= 1e-4
     assert (model_dir / "weights.pt").exists() and (model_dir / "baseline.onnx").exists()
-    rasters = sorted(p.name for p in (settings.rasters_dir / region.id).glob("*.tif"))
+    rasters = sorted(p.name for p in (settings.files.rasters / region.id).glob("*.tif"))
     assert rasters == ["g2.tif"]
-    assert not (settings.data_dir / "scratch" / job.id).exists()
+    assert not (settings.files.scratch(job.id)).exists()
 
     # the stored vectors are the adapted baseline's, projected with the new generation's PCA
     adapted = encoders.for_model(model_dir)
@@ -124,8 +124,8 @@ def test_adaptation_that_does_not_help_leaves_the_region_as_it_was(
     assert done.message is not None and done.message.startswith("kept the current encoders")
     after = stores.regions.get_region(region.id)
     assert (after.generation, after.model_dir, after.cells) == (1, None, region.cells)
-    assert not (settings.region_models_dir / region.id / job.id).exists()
-    assert not (settings.data_dir / "scratch" / job.id).exists()
+    assert not (settings.files.models / region.id / job.id).exists()
+    assert not (settings.files.scratch(job.id)).exists()
 
 
 def test_adaptation_that_crashes_before_publishing_leaves_nothing_behind(
@@ -148,9 +148,9 @@ def test_adaptation_that_crashes_before_publishing_leaves_nothing_behind(
     with stores.db.read() as c:
         gens = {row[0] for row in c.execute("SELECT DISTINCT generation FROM cells WHERE region_id = ?", (region.id,))}
     assert gens == {1}
-    assert not (settings.region_models_dir / region.id / job.id).exists()
-    assert sorted(p.name for p in (settings.rasters_dir / region.id).glob("*.tif")) == ["g1.tif"]
-    assert not (settings.data_dir / "scratch" / job.id).exists()
+    assert not (settings.files.models / region.id / job.id).exists()
+    assert sorted(p.name for p in (settings.files.rasters / region.id).glob("*.tif")) == ["g1.tif"]
+    assert not (settings.files.scratch(job.id)).exists()
 
 
 def test_adaptation_is_refused_while_another_job_runs_and_before_the_region_is_ready(

@@ -29,9 +29,9 @@ def test_bad_raster_fails_the_job_cleanly(case: str, tmp_path: Path, settings: S
     with stores.db.read() as c:
         assert c.execute("SELECT COUNT(*) FROM cells WHERE region_id = ?", (region_id,)).fetchone()[0] == 0
         assert c.execute("SELECT COUNT(*) FROM cell_vectors").fetchone()[0] == 0
-    leftovers = list((settings.rasters_dir / region_id).glob("*")) if (settings.rasters_dir / region_id).exists() else []
+    leftovers = list((settings.files.rasters / region_id).glob("*")) if (settings.files.rasters / region_id).exists() else []
     assert leftovers == [], f"working raster left behind: {leftovers}"
-    assert not (settings.data_dir / "scratch" / job.id).exists()
+    assert not (settings.files.scratch(job.id)).exists()
 
 
 def test_failed_reingest_keeps_the_published_generation(tmp_path: Path, small_geotiff: Path, settings: Settings,
@@ -48,6 +48,6 @@ def test_failed_reingest_keeps_the_published_generation(tmp_path: Path, small_ge
     assert region.state == "ready" and region.generation == 1 and region.cells == before.cells == 49
     assert region.error == f"re-ingest failed: {failed.error}"
     assert stores.regions.cells(region_id) == old_cells
-    assert [p.name for p in (settings.rasters_dir / region_id).iterdir()] == ["g1.tif"]
+    assert [p.name for p in (settings.files.rasters / region_id).iterdir()] == ["g1.tif"]
     with stores.db.read() as c:
         assert c.execute("SELECT COUNT(*) FROM cells WHERE generation = 2").fetchone()[0] == 0

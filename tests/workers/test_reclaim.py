@@ -91,7 +91,7 @@ def test_killed_worker_process_job_is_reclaimed_and_finished(tmp_path: Path, slo
     first = next(m for m in messages if m.startswith("encoded "))
     resumed_from = int(first.split()[1].split("/")[0])
     assert resumed_from > 0.2 * planned, first
-    assert not (settings.data_dir / "scratch" / job.id).exists()
+    assert not (settings.files.scratch(job.id)).exists()
     stores.close()
 
 

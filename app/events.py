@@ -29,6 +29,3 @@ class EventBus:
                 queue.get_nowait()
             queue.put_nowait(event)
 
-    @property
-    def subscribers(self) -> int:
-        return len(self._subscribers)

@@ -1,0 +1,170 @@
+"""The composition root and the region use-cases.
+
+`open_services(settings)` is the one place where the stores, encoders, engine and job worker are built
+and wired; the API, the CLI, the demo, the scripts and the tests all start from it. The use-cases
+(add, re-ingest, adapt, delete a region) return store records; the routers translate them to HTTP and
+the CLI to text.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from app.config import Settings
+from app.errors import Forbidden, InvalidInput, VNPSError
+from app.events import EventBus
+from app.geo.layout import choose_layout
+from app.geo.raster import inspect_source, working_size
+from app.localize.config import EngineConfig
+from app.localize.engine import Engine
+from app.runtime.encoder import Encoders
+from app.store import Stores, open_stores
+from app.store.models import Job, Region
+from workers.adapt import queue_adaptation
+from workers.runner import Worker
+
+GridParams = dict[str, Any]  # gsd_m, cell_size_m, stride_m, altitude_m_min, altitude_m_max (None: the layout rule)
+OnProgress = Callable[[Job, float, str], None]
+
+
+@dataclass
+class Services:
+    """Everything the service is made of, built once by `open_services`."""
+
+    settings: Settings
+    stores: Stores
+    encoders: Encoders
+    engine: Engine
+    events: EventBus
+    worker: Worker | None  # the in-process job worker (None: jobs wait for a `vnps worker`)
+
+    # --- regions -----------------------------------------------------------------------------------
+
+    def import_path(self, source: str) -> Path:
+        """A server-side `source` path, checked to be a file inside VNPS_IMPORT_DIR."""
+        root = self.settings.import_dir
+        if root is None:
+            raise Forbidden("server-side `source` imports are disabled (set VNPS_IMPORT_DIR)")
+        path = (root / source).resolve() if not Path(source).is_absolute() else Path(source).resolve()
+        if not path.is_relative_to(root.resolve()):
+            raise Forbidden(f"`source` must lie inside the import directory {root}")
+        if not path.is_file():
+            raise InvalidInput(f"`source` {source!r} is not a file in the import directory")
+        return path
+
+    def add_region(self, source: Path, name: str, params: GridParams, keep_source: bool = True) -> tuple[Region, Job]:
+        """Validate the raster, create a region and queue its ingestion (`keep_source` False: an upload
+        that the job deletes once the working raster replaces it)."""
+        clean = self._check_raster(source, params)
+        region = self.stores.regions.create_region(name, clean)
+        job = self.stores.jobs.enqueue("ingest", region.id, {**self._job_params(source, clean, keep_source),
+                                                             "generation": 1})
+        return region, job
+
+    def reingest_region(
+        self, region_id: str, source: Path, params: GridParams, keep_source: bool = True
+    ) -> tuple[Region, Job]:
+        """Queue a new generation of a region from another map; the published one serves until it switches."""
+        region = self.stores.regions.get_region(region_id)
+        merged = {**region.params, **{k: v for k, v in params.items() if v is not None}}
+        clean = self._check_raster(source, merged)
+        job = self.stores.jobs.enqueue_generation("ingest", region.id, self._job_params(source, clean, keep_source),
+                                                  blocked_by=("adapt",))
+        return region, job
+
+    def adapt_region(self, region_id: str, params: dict[str, Any]) -> tuple[Region, Job]:
+        """Queue an adaptation of a ready region; `params["sources"]` are other maps (dates) of it."""
+        job = queue_adaptation(self.stores, region_id, params)
+        return self.stores.regions.get_region(region_id), job
+
+    def delete_region(self, region_id: str) -> None:
+        """Remove a region: its database rows, cached state, encoders and every file it had on disk."""
+        region = self.stores.regions.get_region(region_id)
+        jobs = self.stores.jobs.list_jobs(region_id)
+        self.stores.regions.delete_region(region_id)
+        self.engine.forget_region(region_id)
+        if region.model_dir is not None:
+            self.encoders.forget(region.model_dir)
+        idle = [j.id for j in jobs if j.state != "running"]  # a running job's worker removes its own scratch
+        uploads = [Path(j.params["source"]) for j in jobs
+                   if j.state in ("queued", "running") and "source" in j.params and not j.params.get("keep_source", True)]
+        self.settings.files.remove_region(region_id, job_ids=idle, uploads=uploads)
+
+    def model_version(self, region: Region) -> str | None:
+        """The version of the encoder pair a region's vectors were made with (None: not known)."""
+        if region.model_version is not None or region.generation == 0:
+            return region.model_version
+        try:  # published before versions were recorded
+            return self.encoders.for_model(region.model_dir).version
+        except (VNPSError, OSError, ValueError):
+            return None
+
+    # --- running jobs here -------------------------------------------------------------------------
+
+    def run_here(self, job: Job, on_progress: OnProgress | None = None) -> tuple[Region, Job]:
+        """Run queued jobs in this process until `job` has ended; returns its region and the job."""
+        worker = Worker(self.settings, self.stores, self.encoders, on_progress=on_progress)
+        return worker.run_until(job)
+
+    def ingest_here(
+        self, source: Path, name: str, params: GridParams, on_progress: OnProgress | None = None
+    ) -> tuple[Region, Job]:
+        """Add a region from `source` and ingest it in this process."""
+        _, job = self.add_region(source, name, params)
+        return self.run_here(job, on_progress)
+
+    def close(self) -> None:
+        """Stop the in-process worker and close the database."""
+        if self.worker is not None:
+            self.worker.stop_event.set()
+        self.stores.close()
+
+    # --- helpers -----------------------------------------------------------------------------------
+
+    def _check_raster(self, source: Path, params: GridParams) -> GridParams:
+        """Refuse a raster the worker could not ingest (same layout rule and limits); the given fields."""
+        settings = self.settings
+        info = inspect_source(source)
+        layout = choose_layout(
+            info.native_gsd_m, **{k: params.get(k) for k in ("gsd_m", "cell_size_m", "stride_m")},
+            altitude_m_min=params.get("altitude_m_min") or settings.default_altitude_min_m,
+            altitude_m_max=params.get("altitude_m_max") or settings.default_altitude_max_m,
+            hfov_deg=settings.default_hfov_deg, cell_px_min=settings.grid_cell_px_min,
+            stride_fraction=settings.grid_stride_fraction,
+        )
+        working_size(source, info, layout.gsd_m, settings.max_raster_pixels)
+        return {k: v for k, v in params.items() if v is not None}
+
+    @staticmethod
+    def _job_params(source: Path, params: GridParams, keep_source: bool) -> dict[str, Any]:
+        return {**params, "source": str(source), "keep_source": keep_source}
+
+
+@contextmanager
+def open_services(
+    settings: Settings, *, run_worker: bool = False, engine_config: EngineConfig | None = None,
+    ort_threads: int | None = None,
+) -> Iterator[Services]:
+    """Open the database and build the service; closes it on exit.
+
+    `run_worker` builds the in-process job worker (started by the caller); `engine_config` the engine's
+    behaviour (default: `EngineConfig()`); `ort_threads` overrides VNPS_ORT_THREADS for this process.
+    """
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    stores = open_stores(settings)
+    try:
+        encoders = Encoders(settings.model_dir, threads=ort_threads or settings.ort_threads)
+        engine = Engine(settings, stores.regions, encoders, engine_config)
+        worker = Worker(settings, stores, encoders) if run_worker else None
+        services = Services(settings, stores, encoders, engine, EventBus(), worker)
+    except BaseException:
+        stores.close()
+        raise
+    try:
+        yield services
+    finally:
+        services.close()
