@@ -78,6 +78,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--role", choices=["operator", "station"])
     p.add_argument("--name", default="")
 
+    p = add("config", "Show every engine setting with its default (or a named preset's value).",
+            "vnps config --preset 'ours -filter' --format markdown", cmd_config)
+    p.add_argument("--preset", default="ours", help="a named configuration (default: ours, the shipped one)")
+    p.add_argument("--format", choices=["text", "markdown", "json"], default="text")
+
     from app.demo import add_demo_arguments, cmd_demo
 
     add_demo_arguments(add("demo", "Start the server with the sample region and fly a simulated flight over it.",
@@ -230,6 +235,25 @@ def cmd_keys(args: argparse.Namespace, settings: Settings) -> int:
         else:
             keys.revoke_key(args.key_id or "")
             print(f"revoked {args.key_id}")
+    return 0
+
+
+def cmd_config(args: argparse.Namespace, settings: Settings) -> int:
+    from app.localize.config import PRESETS, config_markdown, config_rows
+
+    if args.preset not in PRESETS:
+        raise VNPSError(f"unknown preset {args.preset!r}; choose from {', '.join(PRESETS)}")
+    config = PRESETS[args.preset]
+    if args.format == "markdown":
+        print(config_markdown(config), end="")
+    elif args.format == "json":
+        print(json.dumps({path: {"type": kind, "value": value, "doc": doc}
+                          for path, kind, value, doc in config_rows(config)}, indent=2))
+    else:
+        rows = config_rows(config)
+        width = max(len(path) for path, *_ in rows)
+        for path, _, value, doc in rows:
+            print(f"{path:<{width}}  {value:<14}  {doc}")
     return 0
 
 

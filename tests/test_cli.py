@@ -106,3 +106,17 @@ def test_localize_prints_a_fix(cli_env: dict[str, str], cli_region: dict[str, ob
 def test_keys_revoke_unknown_is_an_error(cli_env: dict[str, str]) -> None:
     run = vnps(cli_env, "keys", "revoke", "nope")
     assert run.returncode == 2 and "error: key 'nope' does not exist" in run.stderr
+
+
+def test_config_lists_every_engine_setting_with_its_description(capsys: pytest.CaptureFixture[str]) -> None:
+    from app.cli import main
+    from app.localize.config import EngineConfig, config_rows
+
+    assert main(["config", "--format", "json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert list(shown) == [row[0] for row in config_rows(EngineConfig())]
+    assert len(shown) > 80 and all(entry["doc"] for entry in shown.values())
+    assert shown["stream.use_filter"]["value"] == "True"
+    assert main(["config", "--preset", "ours -filter", "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stream.use_filter"]["value"] == "False"
+    assert main(["config", "--preset", "no such preset"]) == 2
