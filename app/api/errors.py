@@ -40,7 +40,7 @@ def status_of(exc: errors.VNPSError) -> tuple[int, str]:
     """(HTTP status, short code) for a domain error; the most specific class wins."""
     for cls in type(exc).__mro__:
         if cls in STATUS:
-            return STATUS[cls], CODE[cls]  # type: ignore[index]
+            return STATUS[cls], CODE[cls]
     return 500, "internal"
 
 

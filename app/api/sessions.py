@@ -72,10 +72,10 @@ class SessionArchive:
 
     def _expire(self, now: float) -> None:
         closed = [(sid, s.closed_at) for sid, s in self._seen.items() if s.closed_at is not None]
-        closed.sort(key=lambda kv: kv[1])  # type: ignore[arg-type, return-value]
+        closed.sort(key=lambda kv: kv[1])
         excess = len(closed) - self.keep_max
         for i, (sid, closed_at) in enumerate(closed):
-            if i < excess or now - closed_at > self.keep_s:  # type: ignore[operator]
+            if i < excess or now - closed_at > self.keep_s:
                 del self._seen[sid]
 
 
@@ -116,7 +116,7 @@ def _public(session_id: str, seen: Seen) -> SessionPublic:
     last = s.track[-1] if s.track else None
     return SessionPublic(
         id=session_id, region_id=s.region_id, state=s.state, live=seen.closed_at is None, frames=s.frames,
-        heading_deg=s.heading_est, uncertainty_m=_uncertainty(s), last_fix=LastFix(**last) if last else None,  # type: ignore[arg-type]
+        heading_deg=s.heading_est, uncertainty_m=_uncertainty(s), last_fix=LastFix(**last) if last else None,
     )
 
 

@@ -20,7 +20,7 @@ class VisualOdometry:
     def __init__(self, map_rgb: np.ndarray, transform: Affine, conf: dict[str, Any] | None = None) -> None:
         self.conf = {**DEFAULTS, **(conf or {})}
         self.gsd = abs(transform.a)  # only for the altitude-free scale fallback
-        self.orb = cv2.ORB_create(nfeatures=int(self.conf["features"]))
+        self.orb = cv2.ORB.create(nfeatures=int(self.conf["features"]))
         self.bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
         self.pos: np.ndarray | None = None
         self.heading = 0.0
@@ -46,8 +46,8 @@ class VisualOdometry:
             return float(self.pos[0]), float(self.pos[1])
         matches = self.bf.match(desc, prev[1])
         if len(matches) >= self.conf["min_inliers"]:
-            src = np.float32([kp[m.queryIdx].pt for m in matches])
-            dst = np.float32([prev[0][m.trainIdx].pt for m in matches])
+            src = np.array([kp[m.queryIdx].pt for m in matches], np.float32)
+            dst = np.array([prev[0][m.trainIdx].pt for m in matches], np.float32)
             m, inl = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=3.0)
             if m is not None and inl is not None and int(inl.sum()) >= self.conf["min_inliers"]:
                 c = np.array([g.shape[1] / 2.0, g.shape[0] / 2.0, 1.0])

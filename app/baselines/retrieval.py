@@ -44,9 +44,9 @@ def _augment(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     out = np.empty_like(batch)
     n, s = batch.shape[0], batch.shape[1]
     for i in range(n):
-        m = cv2.getRotationMatrix2D((s / 2, s / 2), rng.uniform(-10, 10), rng.uniform(0.93, 1.07))
+        m: np.ndarray = cv2.getRotationMatrix2D((s / 2, s / 2), rng.uniform(-10, 10), rng.uniform(0.93, 1.07))
         m[:, 2] += rng.uniform(-s * 0.06, s * 0.06, 2)
-        img = cv2.warpAffine(batch[i], m, (s, s), borderMode=cv2.BORDER_REFLECT).astype(np.float32)
+        img: np.ndarray = cv2.warpAffine(batch[i], m, (s, s), borderMode=cv2.BORDER_REFLECT).astype(np.float32)
         img = img * rng.uniform(0.7, 1.3, 3) + rng.normal(0, 12, 3)
         out[i] = np.clip(img + rng.normal(0, 4, img.shape), 0, 255)
     return out
@@ -54,6 +54,7 @@ def _augment(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 class _Retrieval:
     trains = True  # the evaluation builds it outside tracemalloc
+    steps: int  # training steps taken, set by _train
 
     def __init__(self, map_rgb: np.ndarray, transform: Affine, conf: dict[str, Any] | None = None) -> None:
         import torch

@@ -20,11 +20,11 @@ class SiftRegistration:
         self.conf = {**DEFAULTS, **(conf or {})}
         self.transform = transform
         self.gsd = abs(transform.a)
-        self.sift = cv2.SIFT_create(nfeatures=int(self.conf["map_features"]))
+        self.sift = cv2.SIFT.create(nfeatures=int(self.conf["map_features"]))
         self.map_kp, self.map_desc = self.sift.detectAndCompute(gray(map_rgb), None)
-        self.frame_sift = cv2.SIFT_create(nfeatures=2000)
+        self.frame_sift = cv2.SIFT.create(nfeatures=2000)
         self.matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
-        self.map_pts = np.float32([k.pt for k in self.map_kp])
+        self.map_pts = np.array([k.pt for k in self.map_kp], np.float32)
         self.model_bytes = int(self.map_desc.nbytes + self.map_pts.nbytes) if self.map_desc is not None else 0
 
     def start(self, x: float | None, y: float | None, heading_deg: float | None) -> None:
@@ -45,7 +45,7 @@ class SiftRegistration:
         good = [m for m, *n in pairs if n and m.distance < self.conf["ratio"] * n[0].distance]
         if len(good) < self.conf["min_inliers"]:
             return None
-        src = np.float32([kp[m.queryIdx].pt for m in good])
+        src = np.array([kp[m.queryIdx].pt for m in good], np.float32)
         dst = self.map_pts[[m.trainIdx for m in good]]
         m, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC,
                                                  ransacReprojThreshold=self.conf["ransac_px"])

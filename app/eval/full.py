@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -77,7 +78,8 @@ def turku_mosaic(data: Path, cache: Path) -> Path:
     dst = np.zeros((4, h, w), np.uint8)
     for name in keep:
         lat0, lon0, lat1, lon1 = tiles[name]
-        img = cv2.imread(str(src / name), cv2.IMREAD_COLOR)
+        # cast: None for an unreadable file, which cv2.cvtColor below rejects with cv2.error
+        img = cast(np.ndarray, cv2.imread(str(src / name), cv2.IMREAD_COLOR))
         rgba = np.concatenate([cv2.cvtColor(img, cv2.COLOR_BGR2RGB).transpose(2, 0, 1),
                                np.full((1, *img.shape[:2]), 255, np.uint8)])
         t = from_bounds(lon0, lat1, lon1, lat0, img.shape[1], img.shape[0])
@@ -124,7 +126,9 @@ def aero_vloc(data: Path, cache: Path) -> list[Scenario]:
     if not out.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
         meta = [ln.split() for ln in (src / "map" / "map_metadata.txt").read_text().splitlines()[1:] if ln.strip()]
-        imgs = [(cv2.cvtColor(cv2.imread(str(src / "map" / r[0])), cv2.COLOR_BGR2RGB), [float(v) for v in r[1:5]])
+        # cast: imread gives None for an unreadable file, which cv2.cvtColor rejects with cv2.error
+        imgs = [(cv2.cvtColor(cast(np.ndarray, cv2.imread(str(src / "map" / r[0]))), cv2.COLOR_BGR2RGB),
+                 [float(v) for v in r[1:5]])
                 for r in meta]
         lat0, lon0 = max(m[1][0] for m in imgs), min(m[1][1] for m in imgs)
         lat1, lon1 = min(m[1][2] for m in imgs), max(m[1][3] for m in imgs)
@@ -144,12 +148,12 @@ def aero_vloc(data: Path, cache: Path) -> list[Scenario]:
     if not (fd / "flight.json").exists():
         lon, lat = (float(v) for v in (src / "queries" / "queries.txt").read_text().splitlines()[1].split()[1:3])
         x, y = warp_transform(CRS.from_epsg(4326), utm, [lon], [lat])
-        w = FlightWriter(fd, "query0", "EPSG:32637", {"width_px": 4004, "height_px": 2662, "hfov_deg": None},
-                         source="recorded", notes="aero-vloc queries/0.jpg, centre from queries.txt")
-        w.add((src / "queries" / "0.jpg").read_bytes(), 0.0, {"x": x[0], "y": y[0], "altitude_m": None,
-                                                                 "heading_deg": None},
-              {"altitude_m": None, "heading_deg": None, "hfov_deg": None})
-        w.close()
+        writer = FlightWriter(fd, "query0", "EPSG:32637", {"width_px": 4004, "height_px": 2662, "hfov_deg": None},
+                              source="recorded", notes="aero-vloc queries/0.jpg, centre from queries.txt")
+        writer.add((src / "queries" / "0.jpg").read_bytes(), 0.0, {"x": x[0], "y": y[0], "altitude_m": None,
+                                                                      "heading_deg": None},
+                   {"altitude_m": None, "heading_deg": None, "hfov_deg": None})
+        writer.close()
     return [Scenario(
         "aero-vloc-oneshot", out, (100.0, 400.0), [fd], mode="oneshot", telemetry=(False,),
         methods=("ours", "ncc", "sift"),

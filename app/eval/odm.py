@@ -11,6 +11,7 @@ import csv
 import json
 import math
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -40,7 +41,8 @@ def convert_odm(src: Path, out: Path, only_inside: bool = False) -> Flight:
     for r in rows:
         if only_inside and r["sfm_center_inside_odm_orthophoto"] != "1":
             continue
-        img = cv2.imread(str(src / "frames" / f"{r['frame']}.tif"), cv2.IMREAD_COLOR)
+        # cast: None for an unreadable file, which cv2.imencode rejects with cv2.error
+        img = cast(np.ndarray, cv2.imread(str(src / "frames" / f"{r['frame']}.tif"), cv2.IMREAD_COLOR))
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
         if not ok:
             raise RuntimeError(f"cannot encode {r['frame']}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import rasterio
@@ -74,7 +75,8 @@ def synthetic_geotiff(png: Path, out: Path, gsd_m: float, origin: tuple[float, f
     if out.exists():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
-    img = cv2.cvtColor(cv2.imread(str(png), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    # cast: imread gives None for an unreadable file, which cv2.cvtColor rejects with cv2.error
+    img = cv2.cvtColor(cast(np.ndarray, cv2.imread(str(png), cv2.IMREAD_COLOR)), cv2.COLOR_BGR2RGB)
     t = rasterio.transform.from_origin(origin[0], origin[1], gsd_m, gsd_m)
     with rasterio.open(out, "w", driver="GTiff", width=img.shape[1], height=img.shape[0], count=3,
                        dtype="uint8", crs=f"EPSG:{epsg}", transform=t, compress="deflate") as dst:

@@ -39,7 +39,7 @@ def build_tiny_models(out: Path, seed: int = 0) -> Path:
             nn.AdaptiveAvgPool2d(6), nn.Flatten(), nn.Linear(40 * 36, 1000),
         ).eval()
         path = out / f"{name}.onnx"
-        torch.onnx.export(net, torch.zeros(1, 3, 96, 96), str(path), input_names=["image"],
+        torch.onnx.export(net, (torch.zeros(1, 3, 96, 96),), str(path), input_names=["image"],
                           output_names=["embedding"], dynamic_axes={"image": {0: "n"}, "embedding": {0: "n"}},
                           opset_version=17, dynamo=False)
         encoders[name] = {"file": path.name, "input_size": 96, "mean": MEAN, "std": STD}

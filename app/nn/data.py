@@ -30,7 +30,7 @@ def load_rgb(path: str | Path, window: tuple[int, int, int, int] | None = None) 
 
 def normalise(images: np.ndarray, mean: tuple[float, ...], std: tuple[float, ...]) -> np.ndarray:
     """(N, S, S, 3) uint8 RGB -> (N, 3, S, S) float32, exactly what the runtime feeds the encoders."""
-    x = images.astype(np.float32) / 255.0
+    x: np.ndarray = images.astype(np.float32) / 255.0
     x = (x - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
     return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
 

@@ -151,10 +151,10 @@ def export_checkpoint(
     val = make_validation(rasters, names, tc, net.cfg.input_size)
     cfg = net.cfg
     metrics = evaluate(val, onnx_encoder(files["realtime"], cfg), onnx_encoder(files["baseline"], cfg))
-    untrained = ck["history"]["untrained"]
+    untrained_metrics = ck["history"]["untrained"]
     validation: dict[str, Any] = {
         **{k: metrics[k] for k in ("recall_at_1", "recall_at_5", "median_error_m", "mean_error_m")},
-        **{f"untrained_{k}": untrained[k] for k in ("recall_at_1", "recall_at_5", "median_error_m")},
+        **{f"untrained_{k}": untrained_metrics[k] for k in ("recall_at_1", "recall_at_5", "median_error_m")},
         "frames": metrics["frames"], "cells": metrics["cells"],
         "protocol": (f"held-out eastern {tc.val_fraction:.0%} of the NAIP scene; cells 64 px (320 m), stride 32 px, "
                      "of the 2016-08-16 map; frames from the other training dates with heading +-10 deg, "

@@ -61,8 +61,10 @@ class MambaBlock(nn.Module):
         self.context = SqueezeExcite(c) if cfg.global_context else None
         hidden = int(c * cfg.mlp_ratio)
         self.mlp = nn.Sequential(nn.Conv2d(c, hidden, 1), nn.GELU(), nn.Conv2d(hidden, c, 1))
-        nn.init.zeros_(self.mlp[2].weight)
-        nn.init.zeros_(self.mlp[2].bias)
+        mlp_out = self.mlp[2]
+        assert isinstance(mlp_out, nn.Conv2d) and mlp_out.bias is not None  # the Conv2d built just above
+        nn.init.zeros_(mlp_out.weight)
+        nn.init.zeros_(mlp_out.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.reduce(x)

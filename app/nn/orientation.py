@@ -33,6 +33,13 @@ def _gaussian_kernel(sigma: float) -> torch.Tensor:
 class OrientationStem(nn.Module):
     """(N, 3, S, S) normalised RGB -> (N, 3, S, S): cos 2t, sin 2t, soft magnitude."""
 
+    # registered buffers
+    mean: torch.Tensor
+    std: torch.Tensor
+    luma: torch.Tensor
+    blur: torch.Tensor
+    sobel: torch.Tensor
+
     def __init__(self, mean: tuple[float, float, float], std: tuple[float, float, float]) -> None:
         super().__init__()
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))

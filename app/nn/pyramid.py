@@ -23,6 +23,8 @@ def conv_bn(cin: int, cout: int, stride: int = 1, act: bool = True, kernel: int 
 class GaussianPyramid(nn.Module):
     """Fixed 5x5 binomial blur + stride-2 decimation, repeated: returns ``levels`` images."""
 
+    kernel: torch.Tensor  # registered buffer
+
     def __init__(self, levels: int) -> None:
         super().__init__()
         self.levels = levels

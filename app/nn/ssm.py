@@ -46,6 +46,8 @@ class SelectiveScan2D(nn.Module):
     memory). ``adaptive=False`` replaces the input-dependent step by a learned constant per head.
     """
 
+    sign: torch.Tensor  # registered buffer
+
     def __init__(self, channels: int, state_dim: int, heads: int, ssm_state: bool, adaptive: bool) -> None:
         super().__init__()
         self.c, self.n, self.heads = channels, state_dim, heads
@@ -57,6 +59,7 @@ class SelectiveScan2D(nn.Module):
         if adaptive:
             self.dt_proj = nn.Conv2d(channels, k * heads, 1)
             nn.init.normal_(self.dt_proj.weight, std=0.02)
+            assert self.dt_proj.bias is not None  # nn.Conv2d built with its default bias=True
             with torch.no_grad():
                 self.dt_proj.bias.copy_(dt_init)
         else:

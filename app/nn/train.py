@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -163,7 +163,8 @@ def train(
     rasters, names = load_training_rasters(paths)
     tc.data = names
     train_x, _ = split_x(rasters[0].shape[1], tc.val_fraction)
-    sampler = TripletSampler(rasters, train_x, mc.input_size, seed=tc.seed, cell_px=tuple(tc.cell_px))
+    cell_px = cast(tuple[float, float], tuple(tc.cell_px))  # tuple(): a list after a JSON round trip
+    sampler = TripletSampler(rasters, train_x, mc.input_size, seed=tc.seed, cell_px=cell_px)
     val = make_validation(rasters, names, tc, mc.input_size)
     return fit(VNPSNet(mc), sampler, val, tc, out, resume=ck, progress=progress)
 

@@ -41,7 +41,7 @@ def encoder_spec(model_dir: Path, name: str) -> EncoderSpec:
     entry = load_manifest(model_dir)["encoders"][name]
     return EncoderSpec(
         name=name, file=model_dir / entry["file"], input_size=int(entry["input_size"]),
-        mean=tuple(entry["mean"]), std=tuple(entry["std"]),  # type: ignore[arg-type]
+        mean=tuple(entry["mean"]), std=tuple(entry["std"]),
     )
 
 

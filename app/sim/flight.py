@@ -17,9 +17,11 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import rasterio
 from affine import Affine
 
@@ -117,7 +119,7 @@ def _draw_occluders(view: np.ndarray, world: _World, t: float, occ: Occluders, t
         q = to_out @ np.array([px, py, 1.0])
         return q[0] / q[2], q[1] / q[2]
 
-    shade = np.zeros((h, w), np.float32)
+    shade: np.ndarray = np.zeros((h, w), np.float32)
     for cx, cy, r in world.clouds:
         x, y = cx + occ.wind_mps[0] * t, cy + occ.wind_mps[1] * t
         u, v = project(x, y)
@@ -164,7 +166,7 @@ def _motion_blur(view: np.ndarray, length_px: float, angle_deg: float) -> np.nda
     kernel = np.zeros((n, n), np.float32)
     kernel[n // 2, :] = 1.0
     rot = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), angle_deg, 1.0)
-    kernel = cv2.warpAffine(kernel, rot, (n, n))
+    kernel = cast(npt.NDArray[np.float32], cv2.warpAffine(kernel, rot, (n, n)))  # warpAffine keeps the dtype
     return cv2.filter2D(view, -1, kernel / max(float(kernel.sum()), 1e-6))
 
 

@@ -15,6 +15,7 @@ Conventions (shared by training and the flight simulator):
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import cv2
 import numpy as np
@@ -110,7 +111,7 @@ def perturb_photometric(img: np.ndarray, rng: np.random.Generator, strength: flo
             out = cv2.GaussianBlur(out, (0, 0), sigmaX=rng.uniform(0.3, 1.5 * s + 0.3))
         else:
             length = int(rng.integers(3, 3 + int(6 * s) + 1))
-            kernel = np.zeros((length, length), np.float32)
+            kernel: np.ndarray = np.zeros((length, length), np.float32)
             kernel[length // 2, :] = 1.0 / length
             rot = cv2.getRotationMatrix2D(((length - 1) / 2, (length - 1) / 2), rng.uniform(0, 180), 1.0)
             kernel = cv2.warpAffine(kernel, rot, (length, length))
@@ -121,5 +122,6 @@ def perturb_photometric(img: np.ndarray, rng: np.random.Generator, strength: flo
         quality = int(rng.integers(max(10, int(95 - 70 * s)), 96))
         ok, buf = cv2.imencode(".jpg", res, [cv2.IMWRITE_JPEG_QUALITY, quality])
         if ok:
-            res = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED).reshape(res.shape)
+            # not None: the buffer is the JPEG imencode just produced
+            res = cast(np.ndarray, cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)).reshape(res.shape)
     return res

@@ -23,7 +23,7 @@ def _sqlite_module() -> ModuleType:
     """The stdlib sqlite3 when it can load extensions, else pysqlite3."""
     if hasattr(sqlite3.Connection, "enable_load_extension"):
         return sqlite3
-    import pysqlite3.dbapi2 as pysqlite3  # type: ignore[import-not-found]
+    import pysqlite3.dbapi2 as pysqlite3
 
     return pysqlite3
 
