@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import rasterio
 import rasterio.shutil
 from rasterio.crs import CRS
 from rasterio.enums import ColorInterp, MaskFlags, Resampling
-from rasterio.errors import RasterioIOError
+from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.io import MemoryFile
 from rasterio.transform import Affine, array_bounds
 from rasterio.vrt import WarpedVRT
@@ -60,21 +61,24 @@ def _is_metric(crs: CRS) -> bool:
 def inspect_source(path: Path) -> SourceInfo:
     """Validate an operator raster and pick its working CRS; raises BadRaster with the reason."""
     try:
-        with rasterio.open(path) as ds:
-            if ds.width == 0 or ds.height == 0 or ds.count == 0:
-                raise BadRaster("the raster is empty (no pixels or no bands)")
-            if ds.crs is None:
-                raise BadRaster("the raster has no CRS; a georeferenced GeoTIFF is needed")
-            if ds.transform == Affine.identity() and not ds.gcps[0]:
-                raise BadRaster("the raster has no geotransform; a georeferenced GeoTIFF is needed")
-            crs = ds.crs
-            if _is_metric(crs):
-                working = crs
-            else:
-                w, s, e, n = transform_bounds(crs, WGS84, *ds.bounds)
-                working = utm_crs((w + e) / 2.0, (s + n) / 2.0)
-            dst_transform, _, _ = calculate_default_transform(crs, working, ds.width, ds.height, *ds.bounds)
-            info = SourceInfo(crs, working, abs(dst_transform.a), ds.width, ds.height, ds.count)
+        with warnings.catch_warnings():
+            # the georeferencing is checked below and refused with a reason; GDAL's warning says less
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with rasterio.open(path) as ds:
+                if ds.width == 0 or ds.height == 0 or ds.count == 0:
+                    raise BadRaster("the raster is empty (no pixels or no bands)")
+                if ds.crs is None:
+                    raise BadRaster("the raster has no CRS; a georeferenced GeoTIFF is needed")
+                if ds.transform == Affine.identity() and not ds.gcps[0]:
+                    raise BadRaster("the raster has no geotransform; a georeferenced GeoTIFF is needed")
+                crs = ds.crs
+                if _is_metric(crs):
+                    working = crs
+                else:
+                    w, s, e, n = transform_bounds(crs, WGS84, *ds.bounds)
+                    working = utm_crs((w + e) / 2.0, (s + n) / 2.0)
+                dst_transform, _, _ = calculate_default_transform(crs, working, ds.width, ds.height, *ds.bounds)
+                info = SourceInfo(crs, working, abs(dst_transform.a), ds.width, ds.height, ds.count)
     except RasterioIOError as exc:
         raise BadRaster(f"not a readable raster: {exc}") from exc
     _check_last_block(path)

@@ -25,7 +25,7 @@ class Raster:
 
     def world_to_px(self, x: float, y: float) -> tuple[float, float]:
         """Working-CRS metres -> pixel (x, y), corner convention."""
-        px, py = ~self.transform * (x, y)
+        px, py = ~self.transform @ (x, y)
         return float(px), float(py)
 
     def random_pose(self, rng: np.random.Generator, margin_m: float = 400.0) -> Pose:
