@@ -11,7 +11,6 @@ from rasterio.windows import Window
 
 from app.config import REPO_DIR
 from app.eval.evaluate import Scenario
-from app.sim.flight import Camera
 from app.sim.simulate import SimConfig, simulate
 
 NAIP_MAP = "m_4709963_se_14_1_20120731.tif"
@@ -50,23 +49,6 @@ def quick_scenario(cache: Path) -> Scenario:
     )
 
 
-def naip_scenario(data: Path, cache: Path, routes: tuple[str, ...] = ("R1", "R2", "R3")) -> Scenario:
-    """Cross-year NAIP: map 2012, frames from 2020, the paper's three routes at full length."""
-    src = data / "naip_multitemporal_nd"
-    m, f = src / NAIP_MAP, src / NAIP_FRAMES
-    flights = []
-    for r in routes:
-        d = cache / "naip" / f"flight_{r}"
-        if not (d / "flight.json").exists():
-            simulate(m, f, d, SimConfig(route=r, seed=7))
-        flights.append(d)
-    return Scenario(
-        "naip-cross-year", m, (346.0, 693.0), flights,
-        notes="NAIP 5 m/px, 4.7 x 3.6 km, map 2012-07-31, frames rendered from 2020-08-31. Paper route lengths; "
-              "altitudes x5.77 (346-693 m) so the lowest footprint spans 80 map px; 10 m/s, 1 frame/s.",
-    )
-
-
 def synthetic_geotiff(png: Path, out: Path, gsd_m: float, origin: tuple[float, float] = (500000.0, 5500000.0),
                       epsg: int = 32633) -> Path:
     """A plain image georeferenced synthetically: north up, UTM, `gsd_m` metres per pixel."""
@@ -83,6 +65,3 @@ def synthetic_geotiff(png: Path, out: Path, gsd_m: float, origin: tuple[float, f
         dst.write(np.ascontiguousarray(img.transpose(2, 0, 1)))
     return out
 
-
-def hires_camera() -> Camera:
-    return Camera(width_px=256, height_px=192, hfov_deg=60.0, fps=1.0)
