@@ -22,13 +22,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from oneshot_models import ALTITUDES, oneshot_errors  # the sibling script: the same places and frames
+from oneshot_models import ALTITUDES, RETRIEVAL_ONLY, oneshot_errors  # the sibling script: the same places and frames
 
 from app.config import REPO_DIR, Settings
 from app.geo.raster import read_onto_grid
 from app.localize.context import region_raster
 from app.localize.engine import Engine
-from app.localize.oneshot import OneShotConfig
 from app.nn.adapt import RegionImagery, region_validation_set
 from app.nn.export import load_weights, onnx_encoder
 from app.nn.train import split_x
@@ -85,8 +84,7 @@ def main() -> None:
         encoders = Encoders(settings.model_dir, 2)
         worker = Worker(settings, stores, encoders)
         region, _ = worker.ingest_here(MAP, "naip-2012", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
-        engine = Engine(settings, stores.regions, encoders)
-        engine.oneshot_config = OneShotConfig(global_fallback=False, keypoints=False)
+        engine = Engine(settings, stores.regions, encoders, RETRIEVAL_ONLY)
         img, other = frames_on_grid(region)
         before = retrieval(settings.model_dir, img, other, 0.2)
         rows = {"before": {**before, "oneshot": oneshot(engine, region.id, args.places)}}

@@ -125,7 +125,7 @@ def search_scaling(sizes: list[int]) -> None:
                 times, hits = [], []
                 for q in queries:
                     t0 = time.perf_counter()
-                    hits.append({n.cell.id for n in store.search(region.id, q, 10)})
+                    hits.append({n.cell.id for n in store.search(region.id, 1, q, 10)})
                     times.append((time.perf_counter() - t0) * 1e3)
                 results[mode] = (pct(times, 50), hits)
                 store.db.close()

@@ -10,15 +10,16 @@ from __future__ import annotations
 import argparse
 import math
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import rasterio
 
 from app.config import REPO_DIR, Settings
+from app.localize.config import DEFAULT
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry
-from app.localize.oneshot import OneShotConfig
 from app.runtime.encoder import Encoders
 from app.sim.render import perturb_photometric, render_view
 from app.store import open_stores
@@ -26,6 +27,8 @@ from workers.runner import Worker
 
 NAIP = REPO_DIR / "data" / "naip"
 ALTITUDES = (380.0, 480.0)
+# dense registration verifies only what retrieval proposes: no whole-map fallback, no keypoints
+RETRIEVAL_ONLY = replace(DEFAULT, oneshot=replace(DEFAULT.oneshot, global_fallback=False, keypoints=False))
 
 
 def oneshot_errors(engine: Engine, region_id: str, places: int, telemetry: bool) -> tuple[list[float], list[float]]:
@@ -58,9 +61,7 @@ def evaluate(model_dir: Path, places: int, telemetry: bool, fallback: bool) -> t
         params = {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]}
         worker = Worker(settings, stores, Encoders(model_dir, 2))
         region, _ = worker.ingest_here(NAIP / "m_4709963_se_14_1_20120731.tif", "naip", params)
-        engine = Engine(settings, stores.regions, Encoders(model_dir, 1))
-        if not fallback:
-            engine.oneshot_config = OneShotConfig(global_fallback=False, keypoints=False)
+        engine = Engine(settings, stores.regions, Encoders(model_dir, 1), DEFAULT if fallback else RETRIEVAL_ONLY)
         errors, times = oneshot_errors(engine, region.id, places, telemetry)
         stores.close()
     e = np.array(errors)

@@ -24,16 +24,11 @@ from tqdm import tqdm
 from app.baselines import get_baseline
 from app.eval.metrics import compute_metrics, errors_m
 from app.eval.service import Service
+from app.localize.config import PRESETS
 from app.localize.frame import decode_image
 from app.sim.recording import Flight, from_lonlat, read_flight
 
-ABLATIONS: dict[str, dict[str, bool]] = {
-    "ours": {},
-    "ours -sparse": {"sparse": False},
-    "ours -window": {"sliding_window": False},
-    "ours -refine": {"refine": False},
-    "ours -filter": {"use_filter": False},
-}
+ABLATIONS: tuple[str, ...] = tuple(PRESETS)  # the "ours" variants: each runs its server with that engine preset
 
 
 @dataclass
@@ -153,6 +148,8 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
     for sc in scenarios:
         flights = {fd: read_flight(fd) for fd in sc.flights}
         ours = [m for m in sc.methods if m.startswith("ours") and (sc.mode == "stream" or m == "ours")]
+        if unknown := [m for m in ours if m not in PRESETS]:
+            raise ValueError(f"unknown method {unknown[0]!r}: the variants of ours are {', '.join(PRESETS)}")
         runs: dict[tuple[Path, bool, str], MethodRun] = {}
         region: dict | None = None
         ingest_s = 0.0
@@ -160,7 +157,7 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
                 if not m.startswith("ours") or m in ours]
         bar = tqdm(total=len(jobs), desc=f"eval {sc.name}", disable=not progress, unit="run")
         for m in [None, *ours]:  # None: a server that only ingests (its peak RSS is the worker's, not ours)
-            with Service(data_dir, model_dir, ABLATIONS[m] if m else {}, code_dir=code_dir) as svc:
+            with Service(data_dir, model_dir, m or "ours", code_dir=code_dir) as svc:
                 t0 = time.perf_counter()
                 region = svc.ingest(sc.map_tif, f"eval-{sc.name}", sc.altitude_m)
                 if m is None:

@@ -1,44 +1,35 @@
 """`python -m app.eval.server`: the service for evaluation runs, in its own process (so its RSS is its own).
 
-Settings come from VNPS_* variables as for `vnps serve`; VNPS_EVAL_STREAM (JSON, e.g. {"sparse": false})
-turns ablation switches of StreamConfig off for every session of this server.
+Settings come from VNPS_* variables as for `vnps serve`; VNPS_EVAL_PRESET names the engine configuration
+of every request and session of this server, one of `app.localize.config.PRESETS` (default "ours"; the
+others switch one part of the streaming matcher off, e.g. "ours -sparse").
 """
 
 from __future__ import annotations
 
-import contextlib
-import json
 import os
-from collections.abc import AsyncIterator
-from dataclasses import replace
 
 import uvicorn
-from fastapi import FastAPI
 
 from app.api.app import create_app
 from app.config import Settings
-from app.localize.session import StreamConfig
+from app.localize.config import PRESETS, EngineConfig
+
+PRESET_VAR = "VNPS_EVAL_PRESET"
 
 
-def eval_app(settings: Settings, switches: dict[str, bool]) -> FastAPI:
-    """`create_app(settings)` whose engine runs StreamConfig with `switches` applied."""
-    app = create_app(settings)
-    inner = app.router.lifespan_context
-
-    @contextlib.asynccontextmanager
-    async def lifespan(a: FastAPI) -> AsyncIterator[None]:
-        async with inner(a):
-            a.state.services.engine.stream_config = replace(StreamConfig(), **switches)
-            yield
-
-    app.router.lifespan_context = lifespan
-    return app
+def preset_config(name: str) -> EngineConfig:
+    """The engine configuration of a named preset; SystemExit for an unknown name."""
+    if name not in PRESETS:
+        raise SystemExit(f"{PRESET_VAR}={name!r} is not a preset; choose one of {', '.join(map(repr, PRESETS))}")
+    return PRESETS[name]
 
 
 def main() -> None:
     settings = Settings()
-    switches = json.loads(os.environ.get("VNPS_EVAL_STREAM", "{}"))
-    uvicorn.run(eval_app(settings, switches), host=settings.host, port=settings.port, log_level="warning")
+    config = preset_config(os.environ.get(PRESET_VAR, "ours"))
+    app = create_app(settings, engine_config=config)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import math
 import os
 import shutil
@@ -59,15 +58,16 @@ class StreamResult:
 class Service:
     """The service in a subprocess (`python -m app.eval.server`), talked to over HTTP/WebSocket.
 
-    `switches` turns StreamConfig ablation switches off; the database in `data_dir` persists across servers,
-    so a region ingested once is reused by the next server (ablations restart the server, not ingestion).
+    `preset` names the engine configuration the server runs (`app.localize.config.PRESETS`: "ours" or an
+    ablation); the database in `data_dir` persists across servers, so a region ingested once is reused by
+    the next server (ablations restart the server, not ingestion).
     """
 
-    def __init__(self, data_dir: Path, model_dir: Path, switches: dict[str, bool] | None = None,
+    def __init__(self, data_dir: Path, model_dir: Path, preset: str = "ours",
                  ort_threads: int = 1, code_dir: Path | None = None) -> None:
         self.settings = Settings(data_dir=data_dir, model_dir=model_dir, auth=False, host="127.0.0.1",
                                  port=free_port(), run_worker=True, ort_threads=ort_threads, session_idle_s=600)
-        self.switches = switches or {}
+        self.preset = preset
         self.code_dir = code_dir  # a snapshot of the service code (see snapshot_code); None: this checkout
         self.base = f"http://127.0.0.1:{self.settings.port}"
         self.proc: subprocess.Popen | None = None
@@ -76,7 +76,7 @@ class Service:
         env = {**os.environ, "VNPS_DATA_DIR": str(self.settings.data_dir), "VNPS_MODEL_DIR": str(self.settings.model_dir),
                "VNPS_AUTH": "false", "VNPS_HOST": "127.0.0.1", "VNPS_PORT": str(self.settings.port),
                "VNPS_ORT_THREADS": str(self.settings.ort_threads), "VNPS_SESSION_IDLE_S": "600",
-               "VNPS_EVAL_STREAM": json.dumps(self.switches)}
+               "VNPS_EVAL_PRESET": self.preset}
         if self.code_dir is not None:
             env["PYTHONPATH"] = str(self.code_dir)
         self.proc = subprocess.Popen([sys.executable, "-m", "app.eval.server"], env=env,

@@ -13,14 +13,12 @@ from rasterio.crs import CRS
 from app.errors import NotReady
 from app.geo.grid import FastWgs84, Grid
 from app.geo.raster import read_working_raster
+from app.localize.config import DEFAULT, EngineConfig, KeypointConfig
 from app.localize.correlate import orientation_field
-from app.localize.keypoints import MAX_MAP_PX as KEYPOINT_MAX_PX
 from app.localize.keypoints import MapKeypoints
 from app.runtime.encoder import Encoders, OnnxEncoder
-from app.store.models import Pca, Region
+from app.store.models import Neighbour, Pca, Region
 from app.store.regions import SqliteRegionStore
-
-GLOBAL_FIELD_MAX_PX = 8_000_000  # regions up to this size keep a whole-map orientation field
 
 
 def region_raster(region: Region) -> tuple[Grid, np.ndarray, np.ndarray]:
@@ -34,9 +32,13 @@ def region_raster(region: Region) -> tuple[Grid, np.ndarray, np.ndarray]:
 
 @dataclass
 class RegionContext:
-    """A ready region: its grid, working raster, PCA and (for small maps) its orientation field."""
+    """One generation of a ready region: grid, working raster, PCA, cells and (for small maps) the orientation field.
 
-    region: Region
+    Everything here belongs to `generation`; `search` asks the store for that generation's vectors only,
+    so a publish while a frame is matched cannot mix two generations.
+    """
+
+    region: Region  # as read when this generation was loaded
     grid: Grid
     rgb: np.ndarray
     valid: np.ndarray
@@ -46,31 +48,46 @@ class RegionContext:
     cell_xy: np.ndarray  # n x 2 cell centres, working CRS metres
     cell_vectors: np.ndarray  # n x VECTOR_DIM stored vectors
     cell_norms: np.ndarray  # n encoder-output magnitudes
+    cell_lengths: np.ndarray  # n Euclidean lengths of cell_vectors (for cosines)
     wgs84: FastWgs84
     realtime: OnnxEncoder  # the frame encoder matching this generation's cell vectors
+    store: SqliteRegionStore
     _keypoints: MapKeypoints | None = None
     _keypoints_lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def keypoints(self) -> MapKeypoints | None:
+    @property
+    def generation(self) -> int:
+        """The region generation this context was loaded for."""
+        return self.region.generation
+
+    def search(
+        self, query: np.ndarray, k: int, rows: tuple[int, int] | None = None, cols: tuple[int, int] | None = None
+    ) -> list[Neighbour]:
+        """The k nearest cells of this context's generation (cosine), optionally inside a row/col box."""
+        return self.store.search(self.region.id, self.generation, query, k, rows=rows, cols=cols)
+
+    def keypoints(self, cfg: KeypointConfig = DEFAULT.keypoints) -> MapKeypoints | None:
         """The map's keypoint index, built on first use (None for maps too large to index)."""
-        if self.grid.width * self.grid.height > KEYPOINT_MAX_PX:
+        if self.grid.width * self.grid.height > cfg.max_map_px:
             return None
         with self._keypoints_lock:
             if self._keypoints is None:
-                self._keypoints = MapKeypoints(self.rgb)
+                self._keypoints = MapKeypoints(self.rgb, cfg)
             return self._keypoints
 
     @property
     def crs(self) -> CRS:
         return self.grid.crs
 
-    def field(self, x0: int, y0: int, x1: int, y1: int) -> tuple[np.ndarray, int, int]:
+    def field(
+        self, x0: int, y0: int, x1: int, y1: int, cfg: EngineConfig = DEFAULT
+    ) -> tuple[np.ndarray, int, int]:
         """Orientation field of a pixel window clipped to the raster; returns it with its origin."""
         x0, y0 = max(0, x0), max(0, y0)
         x1, y1 = min(self.grid.width, x1), min(self.grid.height, y1)
         if self.global_field is not None:
             return self.global_field[y0:y1, x0:x1], x0, y0
-        return orientation_field(self.rgb[y0:y1, x0:x1]), x0, y0
+        return orientation_field(self.rgb[y0:y1, x0:x1], cfg.correlate), x0, y0
 
     def px_to_world(self, px: float, py: float) -> tuple[float, float, float, float]:
         """Working-raster pixel -> (x, y, lat, lon)."""
@@ -83,17 +100,23 @@ class RegionCache:
     """Contexts of recently used regions, reloaded when a region publishes a new generation."""
 
     def __init__(
-        self, store: SqliteRegionStore, encoders: Encoders, default_altitudes: tuple[float, float], size: int = 4
+        self, store: SqliteRegionStore, encoders: Encoders, default_altitudes: tuple[float, float],
+        config: EngineConfig | None = None,
     ) -> None:
         self.store = store
         self.encoders = encoders
         self.default_altitudes = default_altitudes
-        self.size = size
+        self.config = config or DEFAULT
+        self.size = self.config.context.cache_size
         self._items: OrderedDict[tuple[str, int], RegionContext] = OrderedDict()
         self._lock = threading.Lock()
 
     def get(self, region_id: str) -> RegionContext:
-        """The context of a ready region (NotFound / NotReady otherwise)."""
+        """The context of a ready region (NotFound / NotReady otherwise).
+
+        A cached context costs one read of the region row (is its generation still the published one?);
+        callers fetch it once per frame and pass it on.
+        """
         region = self.store.get_region(region_id)
         if region.generation == 0 or region.raster_path is None:
             raise NotReady(f"region {region_id!r} is {region.state}, not ready yet")
@@ -102,7 +125,8 @@ class RegionCache:
             if key in self._items:
                 self._items.move_to_end(key)
                 return self._items[key]
-        for _ in range(3):  # a publish between reading the region and its data: load the new one
+        # a publish between reading the region and its data: load the new one
+        for _ in range(self.config.context.load_attempts):
             try:
                 ctx: RegionContext | None = self._load(region)
             except NotReady:
@@ -134,7 +158,9 @@ class RegionCache:
             )
         grid, rgb, valid = region_raster(region)
         crs = grid.crs
-        field = orientation_field(rgb) if rgb.shape[0] * rgb.shape[1] <= GLOBAL_FIELD_MAX_PX else None
+        cfg = self.config
+        small = rgb.shape[0] * rgb.shape[1] <= cfg.context.global_field_max_px
+        field = orientation_field(rgb, cfg.correlate) if small else None
         params = region.params
         alts = (
             float(params.get("altitude_m_min") or self.default_altitudes[0]),
@@ -148,7 +174,9 @@ class RegionCache:
         wgs84 = FastWgs84(crs, (float(x0), float(x1)), (float(y0), float(y1)))
         realtime = self.encoders.for_model(region.model_dir).realtime
         return RegionContext(
-            region, grid, rgb, valid, self.store.load_pca(region.id), field, alts, xy, vectors, norms, wgs84, realtime
+            region=region, grid=grid, rgb=rgb, valid=valid, pca=self.store.load_pca(region.id), global_field=field,
+            altitude_range_m=alts, cell_xy=xy, cell_vectors=vectors, cell_norms=norms,
+            cell_lengths=np.linalg.norm(vectors, axis=1), wgs84=wgs84, realtime=realtime, store=self.store,
         )
 
     def drop(self, region_id: str) -> None:

@@ -7,21 +7,20 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-SMOOTH_SIGMA = 1.0
-SOFT_EPS = 100.0  # gradient energy below which orientation is damped (suppresses noise)
+from app.localize.config import DEFAULT, CorrelateConfig
 
 
-def orientation_field(rgb_or_gray: np.ndarray) -> np.ndarray:
+def orientation_field(rgb_or_gray: np.ndarray, cfg: CorrelateConfig = DEFAULT.correlate) -> np.ndarray:
     """H x W x 2 float32: doubled-angle gradient orientation (cos 2t, sin 2t), softly normalised.
 
     Doubling the angle makes the field blind to contrast inversion (a field that turned from dark to
     bright between two dates keeps its edges' orientation), the soft normalisation to contrast.
     """
     gray = rgb_or_gray if rgb_or_gray.ndim == 2 else cv2.cvtColor(rgb_or_gray, cv2.COLOR_RGB2GRAY)
-    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), SMOOTH_SIGMA)
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), cfg.smooth_sigma)
     gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
-    energy = gx * gx + gy * gy + SOFT_EPS
+    energy = gx * gx + gy * gy + cfg.soft_eps
     return np.dstack([(gx * gx - gy * gy) / energy, (2.0 * gx * gy) / energy]).astype(np.float32)
 
 
@@ -49,7 +48,9 @@ class Peak:
         return (evecs / evals) @ evecs.T * noise
 
 
-def match(field: np.ndarray, template: np.ndarray, exclusion: int | None = None) -> Peak | None:
+def match(
+    field: np.ndarray, template: np.ndarray, exclusion: int | None = None, cfg: CorrelateConfig = DEFAULT.correlate
+) -> Peak | None:
     """Correlate an orientation template over a (larger) orientation field."""
     th, tw = template.shape[:2]
     fh, fw = field.shape[:2]
@@ -59,12 +60,12 @@ def match(field: np.ndarray, template: np.ndarray, exclusion: int | None = None)
     np.nan_to_num(response, copy=False, nan=-1.0, posinf=-1.0, neginf=-1.0)
     _, best, _, (px, py) = cv2.minMaxLoc(response)
     dx, dy = _subpixel(response, px, py)
-    radius = exclusion if exclusion is not None else max(4, min(th, tw) // 4)
+    radius = exclusion if exclusion is not None else max(cfg.exclusion_min_px, min(th, tw) // cfg.exclusion_divisor)
     masked = response.copy()
     masked[max(0, py - radius) : py + radius + 1, max(0, px - radius) : px + radius + 1] = -1.0
     second = float(masked.max()) if masked.size else -1.0
-    psr = _psr(response, px, py, best)
-    return Peak(px + dx, py + dy, float(best), second, _peak_width(response, px, py, second),
+    psr = _psr(response, px, py, best, cfg)
+    return Peak(px + dx, py + dy, float(best), second, _peak_width(response, px, py, second, cfg.width_max_px),
                 _curvature(response, px, py), float(psr))
 
 
@@ -81,16 +82,13 @@ def _subpixel(r: np.ndarray, x: int, y: int) -> tuple[float, float]:
     return dx, dy
 
 
-PSR_EXCLUSION_PX = 3
-
-
-def _psr(r: np.ndarray, x: int, y: int, best: float) -> float:
+def _psr(r: np.ndarray, x: int, y: int, best: float, cfg: CorrelateConfig) -> float:
     """(peak - mean) / std of the response outside a small box around the peak."""
     keep = np.ones(r.shape, bool)
-    e = PSR_EXCLUSION_PX
+    e = cfg.psr_exclusion_px
     keep[max(0, y - e) : y + e + 1, max(0, x - e) : x + e + 1] = False
     side = r[keep]
-    if side.size < 16:
+    if side.size < cfg.psr_min_samples:
         return 0.0
     return (best - float(side.mean())) / max(float(side.std()), 1e-6)
 
@@ -107,13 +105,13 @@ def _curvature(r: np.ndarray, x: int, y: int) -> tuple[float, float, float]:
     return float(hxx), float(hyy), float(hxy)
 
 
-def _peak_width(r: np.ndarray, x: int, y: int, floor: float) -> float:
+def _peak_width(r: np.ndarray, x: int, y: int, floor: float, max_px: int) -> float:
     """Mean distance from the peak to where the response falls halfway to the floor."""
     half = (r[y, x] + max(floor, 0.0)) / 2.0
     dists = []
     for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
         cx, cy, d = x, y, 0
-        while 0 <= cx < r.shape[1] and 0 <= cy < r.shape[0] and r[cy, cx] > half and d < 64:
+        while 0 <= cx < r.shape[1] and 0 <= cy < r.shape[0] and r[cy, cx] > half and d < max_px:
             cx, cy, d = cx + dx, cy + dy, d + 1
         dists.append(d)
     return float(np.mean(dists))

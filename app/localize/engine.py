@@ -13,11 +13,12 @@ from app.config import Settings
 from app.errors import Busy, InvalidInput, NotFound
 from app.geo.camera import frame_gsd_m
 from app.geo.grid import from_wgs84
+from app.localize.config import EngineConfig
 from app.localize.context import RegionCache
 from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
-from app.localize.oneshot import OneShotConfig, localize_once
-from app.localize.session import StreamConfig, StreamSession
+from app.localize.oneshot import localize_once
+from app.localize.session import StreamSession
 from app.runtime.encoder import Encoders
 from app.store.regions import SqliteRegionStore
 
@@ -32,17 +33,18 @@ class Prior:
 
 
 class Engine:
-    """One-shot localization and the registry of streaming sessions."""
+    """One-shot localization and the registry of streaming sessions, under one fixed `EngineConfig`."""
 
-    def __init__(self, settings: Settings, store: SqliteRegionStore, encoders: Encoders) -> None:
+    def __init__(
+        self, settings: Settings, store: SqliteRegionStore, encoders: Encoders, config: EngineConfig | None = None
+    ) -> None:
         self.settings = settings
         self.store = store
         self.encoders = encoders
+        self.config = config or EngineConfig()
         self.cache = RegionCache(
-            store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m)
+            store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m), self.config
         )
-        self.oneshot_config = OneShotConfig()
-        self.stream_config = StreamConfig()
         self.sessions: dict[str, StreamSession] = {}
         self._lock = threading.Lock()
 
@@ -52,15 +54,16 @@ class Engine:
         """A one-shot fix of a single frame."""
         t0 = time.perf_counter()
         telemetry = telemetry.validate()
-        ctx = self.cache.get(region_id)
-        hyps = hypotheses(rgb, telemetry, ctx.grid.gsd_m, self.settings.default_hfov_deg, ctx.altitude_range_m)
+        ctx = self.cache.get(region_id)  # the fix's one read of the region: everything below uses ctx
+        hyps = hypotheses(rgb, telemetry, ctx.grid.gsd_m, self.settings.default_hfov_deg, ctx.altitude_range_m,
+                          cfg=self.config.frame)
         prior_xyr = None
         if prior is not None:
             if prior.radius_m <= 0:
                 raise InvalidInput("prior_radius_m must be positive")
             x, y = from_wgs84(ctx.crs, [prior.lon], [prior.lat])
             prior_xyr = (float(x[0]), float(y[0]), prior.radius_m)
-        fix, best = localize_once(ctx, self.store, ctx.realtime, rgb, hyps, self.oneshot_config, prior_xyr)
+        fix, best = localize_once(ctx, ctx.realtime, rgb, hyps, self.config, prior_xyr)
         if best is not None and fix.x is not None:
             hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
             gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
@@ -76,10 +79,7 @@ class Engine:
             if len(self.sessions) >= self.settings.max_sessions:
                 raise Busy(f"the server already runs {len(self.sessions)} sessions (VNPS_MAX_SESSIONS)")
             session_id = uuid.uuid4().hex[:12]
-            session = StreamSession(
-                region_id, self.cache, self.store, self.settings.default_hfov_deg,
-                self.stream_config,
-            )
+            session = StreamSession(region_id, self.cache, self.store, self.settings.default_hfov_deg, self.config)
             self.sessions[session_id] = session
         return session_id, session
 

@@ -10,8 +10,7 @@ import numpy as np
 
 from app.errors import BadImage, InvalidInput
 from app.geo.camera import frame_gsd_m
-
-MIN_SIDE_PX = 16
+from app.localize.config import DEFAULT, FrameConfig
 
 
 @dataclass(frozen=True)
@@ -48,8 +47,8 @@ class Hypothesis:
     scale_known: bool
 
 
-def decode_image(data: bytes) -> np.ndarray:
-    """JPEG/PNG/TIFF bytes -> H x W x 3 uint8 RGB; raises BadImage when it does not decode."""
+def decode_image(data: bytes, min_side_px: int = DEFAULT.frame.min_side_px) -> np.ndarray:
+    """JPEG/PNG/TIFF bytes -> H x W x 3 uint8 RGB; raises BadImage when it does not decode or is too small."""
     if not data:
         raise BadImage("the image is empty")
     buf = np.frombuffer(data, np.uint8)
@@ -64,12 +63,14 @@ def decode_image(data: bytes) -> np.ndarray:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
     else:
         img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2RGB)
-    if min(img.shape[:2]) < MIN_SIDE_PX:
-        raise BadImage(f"the image is {img.shape[1]} x {img.shape[0]} px; at least {MIN_SIDE_PX} px a side is needed")
+    if min(img.shape[:2]) < min_side_px:
+        raise BadImage(f"the image is {img.shape[1]} x {img.shape[0]} px; at least {min_side_px} px a side is needed")
     return img
 
 
-def north_up(rgb: np.ndarray, heading_deg: float, scale: float, crop: int | None = None) -> np.ndarray:
+def north_up(
+    rgb: np.ndarray, heading_deg: float, scale: float, crop: int | None = None, cfg: FrameConfig = DEFAULT.frame
+) -> np.ndarray:
     """Rotate by the heading (so north is up) and scale; returns the largest centred square inside.
 
     `crop` renders only the central `crop` x `crop` pixels of that square (cheaper, same centre).
@@ -77,7 +78,7 @@ def north_up(rgb: np.ndarray, heading_deg: float, scale: float, crop: int | None
     h, w = rgb.shape[:2]
     theta = math.radians(heading_deg)
     half = min(w, h) / 2.0 / (abs(math.cos(theta)) + abs(math.sin(theta)))
-    side = max(MIN_SIDE_PX, int(2 * half * scale))
+    side = max(cfg.min_side_px, int(2 * half * scale))
     if crop is not None and crop < side:
         side = crop if (side - crop) % 2 == 0 else crop + 1  # keep the same centre
     # rotate content clockwise by the heading about the frame centre, scale, centre in the output
@@ -86,8 +87,8 @@ def north_up(rgb: np.ndarray, heading_deg: float, scale: float, crop: int | None
     m[0, 2] += (side - 1) / 2.0 - (w - 1) / 2.0
     m[1, 2] += (side - 1) / 2.0 - (h - 1) / 2.0
     if scale < 1.0:  # pre-blur against aliasing when shrinking
-        sigma = 0.5 / scale
-        rgb = cv2.GaussianBlur(rgb, (0, 0), sigma) if sigma > 0.6 else rgb
+        sigma = cfg.antialias_sigma / scale
+        rgb = cv2.GaussianBlur(rgb, (0, 0), sigma) if sigma > cfg.antialias_min_sigma else rgb
     return cv2.warpAffine(rgb, m, (side, side), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
 
@@ -97,14 +98,14 @@ def hypotheses(
     gsd_m: float,
     default_hfov_deg: float,
     altitude_range_m: tuple[float, float],
-    headings: tuple[float, ...] = tuple(range(0, 360, 30)),
-    scale_steps: int = 4,
+    headings: tuple[float, ...] | None = None,
     scales: tuple[float, ...] | None = None,
+    cfg: FrameConfig = DEFAULT.frame,
 ) -> list[Hypothesis]:
     """The frame as it would look on the map, for each heading/scale the telemetry leaves open.
 
-    Without a heading, `headings` are tried; without an altitude, `scales` (working px per frame
-    px) when given, else `scale_steps` scales spanning the region's altitude range.
+    Without a heading, `headings` (default `cfg.headings_deg`) are tried; without an altitude, `scales`
+    (working px per frame px) when given, else `cfg.scale_steps` scales spanning the region's altitude range.
     """
     hfov = telemetry.hfov_deg or default_hfov_deg
     width = rgb.shape[1]
@@ -114,16 +115,18 @@ def hypotheses(
         scales_list = [frame_gsd_m(telemetry.altitude_m, hfov, width) / gsd_m]
     else:
         lo, hi = altitude_range_m
-        alts = np.geomspace(lo, hi, scale_steps) if hi > lo else np.array([lo])
+        alts = np.geomspace(lo, hi, cfg.scale_steps) if hi > lo else np.array([lo])
         scales_list = [frame_gsd_m(float(a), hfov, width) / gsd_m for a in alts]
+    if headings is None:
+        headings = cfg.headings_deg
     heads = [telemetry.heading_deg % 360.0] if telemetry.heading_deg is not None else [float(h) for h in headings]
     out = []
     for s in scales_list:
-        if min(rgb.shape[:2]) * s < MIN_SIDE_PX / 2:
+        if min(rgb.shape[:2]) * s < cfg.min_side_px / 2:
             raise InvalidInput(
                 f"at this altitude the frame covers only {min(rgb.shape[:2]) * s:.1f} map pixels; too small to match"
             )
         for hd in heads:
-            out.append(Hypothesis(north_up(rgb, hd, s), hd, s, telemetry.heading_deg is not None,
+            out.append(Hypothesis(north_up(rgb, hd, s, cfg=cfg), hd, s, telemetry.heading_deg is not None,
                                   telemetry.altitude_m is not None))
     return out

@@ -16,12 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-MAX_MAP_PX = 16_000_000  # larger maps get no keypoint index (too slow to build)
-MAP_FEATURES = 40_000
-FRAME_FEATURES = 1500
-RATIO = 0.8  # Lowe's ratio test
-MIN_INLIERS = 12
-RANSAC_PX = 4.0
+from app.localize.config import DEFAULT, KeypointConfig
 
 
 @dataclass(frozen=True)
@@ -38,13 +33,14 @@ class PoseGuess:
 class MapKeypoints:
     """SIFT keypoints of a working raster, built once, matched with FLANN."""
 
-    def __init__(self, rgb: np.ndarray) -> None:
+    def __init__(self, rgb: np.ndarray, cfg: KeypointConfig = DEFAULT.keypoints) -> None:
+        self.cfg = cfg
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        self._sift = cv2.SIFT_create(nfeatures=MAP_FEATURES)
+        self._sift = cv2.SIFT_create(nfeatures=cfg.map_features)
         keypoints, descriptors = self._sift.detectAndCompute(gray, None)
         self.points = np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2)
         self.descriptors = descriptors if descriptors is not None else np.zeros((0, 128), np.float32)
-        self._matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
+        self._matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": cfg.flann_trees}, {"checks": cfg.flann_checks})
         if len(self.descriptors):
             self._matcher.add([self.descriptors])
             self._matcher.train()
@@ -52,23 +48,24 @@ class MapKeypoints:
 
     def guess(self, frame_rgb: np.ndarray) -> PoseGuess | None:
         """The best similarity between the frame and the map, or None when too few keypoints agree."""
-        if len(self.descriptors) < MIN_INLIERS:
+        cfg = self.cfg
+        if len(self.descriptors) < cfg.min_inliers:
             return None
         gray = cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2GRAY)
-        sift = cv2.SIFT_create(nfeatures=FRAME_FEATURES)
+        sift = cv2.SIFT_create(nfeatures=cfg.frame_features)
         keypoints, descriptors = sift.detectAndCompute(gray, None)
-        if descriptors is None or len(keypoints) < MIN_INLIERS:
+        if descriptors is None or len(keypoints) < cfg.min_inliers:
             return None
         with self._lock:
             pairs = self._matcher.knnMatch(descriptors, k=2)
-        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < RATIO * p[1].distance]
-        if len(good) < MIN_INLIERS:
+        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < cfg.ratio * p[1].distance]
+        if len(good) < cfg.min_inliers:
             return None
         src = np.array([keypoints[m.queryIdx].pt for m in good], np.float32)
         dst = self.points[[m.trainIdx for m in good]]
-        m, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=RANSAC_PX,
-                                                 maxIters=4000, confidence=0.999)
-        if m is None or inliers is None or int(inliers.sum()) < MIN_INLIERS:
+        m, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=cfg.ransac_px,
+                                                 maxIters=cfg.ransac_iterations, confidence=cfg.ransac_confidence)
+        if m is None or inliers is None or int(inliers.sum()) < cfg.min_inliers:
             return None
         scale = math.hypot(m[0, 0], m[1, 0])
         heading = math.degrees(math.atan2(m[1, 0], m[0, 0])) % 360.0

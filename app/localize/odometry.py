@@ -5,9 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-# comparison sizes whose DFT needs no padding and is even (an odd DFT size biases the shift by 0.5 px)
-DFT_SIDES = (128, 96, 64, 48, 32, 16)
-MIN_SIDE_PX = 16
+from app.localize.config import DEFAULT, OdometryConfig
 
 
 def _centre_square(img: np.ndarray, side: int) -> np.ndarray:
@@ -25,18 +23,21 @@ def _prepare(img: np.ndarray, side: int, size: int) -> np.ndarray:
     return np.sqrt(gx * gx + gy * gy)
 
 
-def relative_shift(previous: np.ndarray, current: np.ndarray) -> tuple[float, float, float] | None:
+def relative_shift(
+    previous: np.ndarray, current: np.ndarray, cfg: OdometryConfig = DEFAULT.odometry
+) -> tuple[float, float, float] | None:
     """Ground motion (dx, dy) in working pixels from `previous` to `current`, with its response.
 
     Both are north-up frames at the working GSD; their sizes may differ (heading and altitude change
-    the normalised square): the common centred square is compared, resampled to a size with an even, unpadded DFT. The
-    frame content shifts opposite to the camera: a camera moving east sees the ground move west.
+    the normalised square): the common centred square is compared, resampled to a size with an even, unpadded
+    DFT (`cfg.dft_sides`: an odd DFT size biases the shift by 0.5 px). The frame content shifts opposite to
+    the camera: a camera moving east sees the ground move west.
     """
     side = min(previous.shape[0], previous.shape[1], current.shape[0], current.shape[1])
-    if side < MIN_SIDE_PX:
+    if side < cfg.min_side_px:
         return None
-    size = next(n for n in DFT_SIDES if n <= side)
-    if side < DFT_SIDES[0]:  # small frames: crop to the DFT size rather than resample (no interpolation error)
+    size = next(n for n in cfg.dft_sides if n <= side)
+    if side < cfg.dft_sides[0]:  # small frames: crop to the DFT size rather than resample (no interpolation error)
         side = size
     scale = side / size
     a, b = _prepare(previous, side, size), _prepare(current, side, size)

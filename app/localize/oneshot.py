@@ -4,41 +4,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
+from app.localize.config import EngineConfig, FixConfig, OneShotConfig
 from app.localize.context import RegionContext
-from app.localize.correlate import Peak
 from app.localize.fix import Candidate, Fix
 from app.localize.frame import Hypothesis, north_up
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
-from app.store.regions import SqliteRegionStore
 
-
-@dataclass(frozen=True)
-class OneShotConfig:
-    """Knobs of the one-shot search (defaults measured on cross-year NAIP)."""
-
-    k: int = 10  # neighbours retrieved per hypothesis
-    verify: int = 12  # candidate cells verified densely (all hypotheses together)
-    accept_score: float = 0.16  # orientation NCC at or above this is a match...
-    accept_psr: float = 6.0  # ... and so is a weaker peak that stands this far out of its response
-    min_score: float = 0.04  # (but never below this): low-texture imagery gives low but sharp peaks
-
-    def accepts(self, peak: Peak) -> bool:
-        """Whether a correlation peak counts as a match."""
-        return peak.score >= self.accept_score or (peak.psr >= self.accept_psr and peak.score >= self.min_score)
-    global_fallback: bool = True  # small maps: also try a whole-map correlation when retrieval is weak
-    global_max_hypotheses: int = 4
-    ambiguous_ratio: float = 0.94  # a distinct second place this close to the best is ambiguous
-    refine: bool = True
-    keypoints: bool = True  # without heading or altitude, let map keypoints propose them
-
-
-UNCERTAINTY_SCALE = 0.6
+__all__ = ["OneShotConfig", "fix_from", "keypoint_placement", "localize_once", "prior_box", "retrieval_crop", "retrieve"]
 
 
 def retrieval_crop(img: np.ndarray, cell_px: int) -> np.ndarray:
@@ -52,19 +29,18 @@ def retrieval_crop(img: np.ndarray, cell_px: int) -> np.ndarray:
 
 def retrieve(
     ctx: RegionContext,
-    store: SqliteRegionStore,
     encoder: OnnxEncoder,
     hyps: list[Hypothesis],
     k: int,
     box: tuple[tuple[int, int], tuple[int, int]] | None = None,
 ) -> list[tuple[float, int, Candidate]]:
-    """(similarity, hypothesis index, candidate) for every retrieved cell, best first."""
+    """(similarity, hypothesis index, candidate) for every retrieved cell of the context's generation, best first."""
     vectors = encoder.encode([retrieval_crop(h.image, ctx.grid.cell_px) for h in hyps])
     queries = project(ctx.pca, vectors)
     hits = []
     for i, q in enumerate(queries):
         rows, cols = box if box is not None else (None, None)
-        for n in store.search(ctx.region.id, q, k, rows=rows, cols=cols):
+        for n in ctx.search(q, k, rows=rows, cols=cols):
             c = n.cell
             hits.append((1.0 - n.distance, i, Candidate(c.lat, c.lon, 1.0 - n.distance, c.x, c.y)))
     hits.sort(key=lambda h: -h[0])
@@ -80,21 +56,21 @@ def prior_box(ctx: RegionContext, x: float, y: float, radius_m: float) -> tuple[
 
 def localize_once(
     ctx: RegionContext,
-    store: SqliteRegionStore,
     encoder: OnnxEncoder,
     rgb: np.ndarray,
     hyps: list[Hypothesis],
-    conf: OneShotConfig,
+    config: EngineConfig,
     prior: tuple[float, float, float] | None = None,
 ) -> tuple[Fix, Placement | None]:
     """Localize one frame given its hypotheses; `prior` is (x, y, radius_m) in the working CRS."""
     t0 = time.perf_counter()
+    conf = config.oneshot
     grid = ctx.grid
     box = prior_box(ctx, *prior) if prior is not None else None
-    hits = retrieve(ctx, store, encoder, hyps, conf.k, box)
+    hits = retrieve(ctx, encoder, hyps, conf.k, box)
     t_retrieve = time.perf_counter()
-    templates = [template_of(h) for h in hyps]
-    radius = grid.cell_px / 2.0 + grid.stride_px
+    templates = [template_of(h, config) for h in hyps]
+    radius = grid.cell_px / 2.0 + grid.stride_px * conf.verify_strides
     placements: list[Placement] = []
     seen: set[tuple[int, int, int]] = set()
     for _, i, cand in hits:
@@ -105,39 +81,40 @@ def localize_once(
         if key in seen:
             continue
         seen.add(key)
-        placed = place(ctx, hyps[i], templates[i], float(px), float(py), radius)
+        placed = place(ctx, hyps[i], templates[i], float(px), float(py), radius, config)
         if placed is not None:
             placements.append(placed)
     if conf.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
-        guessed = keypoint_placement(ctx, rgb, hyps[0], prior)
+        guessed = keypoint_placement(ctx, rgb, hyps[0], prior, config)
         if guessed is not None:
             placements.append(guessed)
     best = max(placements, key=lambda p: (conf.accepts(p.peak), p.peak.score), default=None)
-    weak = best is None or best.peak.score < conf.accept_score * 1.5
+    weak = best is None or best.peak.score < conf.accept_score * conf.weak_factor
     if conf.global_fallback and ctx.global_field is not None and weak and prior is None:
-        order = sorted({i for _, i, _ in hits[: conf.global_max_hypotheses * 3]} or {0})
+        order = sorted({i for _, i, _ in hits[: conf.global_max_hypotheses * conf.global_hits_per_hypothesis]} or {0})
         for i in order[: conf.global_max_hypotheses]:
-            placed = place_global(ctx, hyps[i], templates[i])
+            placed = place_global(ctx, hyps[i], templates[i], config)
             if placed is not None:
                 placements.append(placed)
         best = max(placements, key=lambda p: p.peak.score, default=None)
     t_verify = time.perf_counter()
     if best is not None and conf.refine and conf.accepts(best.peak):
-        best = refine(ctx, rgb, best)
+        best = refine(ctx, rgb, best, config)
     t_refine = time.perf_counter()
     candidates = [c for _, _, c in hits[: conf.k]]
     timing = {
         "retrieve": (t_retrieve - t0) * 1e3, "verify": (t_verify - t_retrieve) * 1e3,
         "refine": (t_refine - t_verify) * 1e3, "total": (t_refine - t0) * 1e3,
     }
-    return fix_from(ctx, best, placements, candidates, timing, conf), best
+    return fix_from(ctx, best, placements, candidates, timing, config), best
 
 
 def keypoint_placement(
-    ctx: RegionContext, rgb: np.ndarray, like: Hypothesis, prior: tuple[float, float, float] | None
+    ctx: RegionContext, rgb: np.ndarray, like: Hypothesis, prior: tuple[float, float, float] | None,
+    config: EngineConfig,
 ) -> Placement | None:
     """A placement from the keypoint similarity, verified densely (None when keypoints disagree)."""
-    index = ctx.keypoints()
+    index = ctx.keypoints(config.keypoints)
     guess = index.guess(rgb) if index is not None else None
     if guess is None:
         return None
@@ -145,9 +122,9 @@ def keypoint_placement(
         px, py = ctx.grid.crs_to_px(prior[0], prior[1])
         if math.hypot(guess.cx - float(px), guess.cy - float(py)) * ctx.grid.gsd_m > prior[2]:
             return None
-    hyp = Hypothesis(north_up(rgb, guess.heading_deg, guess.scale), guess.heading_deg, guess.scale,
+    hyp = Hypothesis(north_up(rgb, guess.heading_deg, guess.scale, cfg=config.frame), guess.heading_deg, guess.scale,
                      like.heading_known, like.scale_known)
-    return place(ctx, hyp, template_of(hyp), guess.cx, guess.cy, 6.0)
+    return place(ctx, hyp, template_of(hyp, config), guess.cx, guess.cy, config.oneshot.keypoint_radius_px, config)
 
 
 def fix_from(
@@ -156,9 +133,10 @@ def fix_from(
     placements: list[Placement],
     candidates: list[Candidate],
     timing: dict[str, float],
-    conf: OneShotConfig,
+    config: EngineConfig,
 ) -> Fix:
     """Turn the best placement into a Fix with status, confidence and uncertainty."""
+    conf, f = config.oneshot, config.fix
     region = ctx.region
     crs = ctx.crs.to_string()
     if best is None or not conf.accepts(best.peak):
@@ -166,15 +144,17 @@ def fix_from(
                    score=best.peak.score if best else 0.0)
     gsd = ctx.grid.gsd_m
     x, y, lat, lon = ctx.px_to_world(best.cx, best.cy)
-    far = max(4.0, best.side / 4.0)
+    far = max(f.rival_min_px, best.side / f.rival_side_divisor)
     rivals = [p.peak.score for p in placements if math.hypot(p.cx - best.cx, p.cy - best.cy) > far]
     second = max([best.peak.second, *rivals])
     distinct = (best.peak.score - second) / max(best.peak.score, 1e-6)
-    confidence = _confidence(best.peak.score, best.peak.psr, distinct)
+    confidence = _confidence(best.peak.score, best.peak.psr, distinct, f)
     status = "ok" if distinct >= 1.0 - conf.ambiguous_ratio else "ambiguous"
     # radius expected to hold the truth: grows with the peak's width and shrinks with its lead over rivals;
     # scale measured on cross-year NAIP one-shots (of fixes with confidence >= 0.9, all within it)
-    uncertainty = UNCERTAINTY_SCALE * gsd * (0.5 + best.peak.width_px * 0.5) * (1.0 + 4.0 * max(0.0, 0.3 - distinct))
+    spread = f.uncertainty_base_px + best.peak.width_px * f.uncertainty_per_width
+    lead = 1.0 + f.uncertainty_lead_gain * max(0.0, f.uncertainty_lead_knee - distinct)
+    uncertainty = f.uncertainty_scale * gsd * spread * lead
     return Fix(
         status, region.id, crs, lat=lat, lon=lon, x=x, y=y, confidence=confidence,
         uncertainty_m=float(uncertainty), heading_deg=float(best.hypothesis.heading_deg % 360.0),
@@ -182,9 +162,9 @@ def fix_from(
     )
 
 
-def _confidence(score: float, psr: float, distinct: float) -> float:
+def _confidence(score: float, psr: float, distinct: float, f: FixConfig) -> float:
     """0..1 from the peak's height (or, for low-texture imagery, its sharpness) and its lead over rivals."""
-    height = 1.0 / (1.0 + math.exp(-(score - 0.22) / 0.04))
-    sharpness = 1.0 / (1.0 + math.exp(-(psr - 8.0) / 1.0))
-    lead = 1.0 / (1.0 + math.exp(-(distinct - 0.12) / 0.04))
+    height = 1.0 / (1.0 + math.exp(-(score - f.score_mid) / f.score_width))
+    sharpness = 1.0 / (1.0 + math.exp(-(psr - f.psr_mid) / f.psr_width))
+    lead = 1.0 / (1.0 + math.exp(-(distinct - f.lead_mid) / f.lead_width))
     return float(max(height, sharpness) * lead)

@@ -8,15 +8,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from app.localize.config import DEFAULT, EngineConfig
 from app.localize.context import RegionContext
 from app.localize.correlate import Peak, match, orientation_field
 from app.localize.frame import Hypothesis, north_up
-
-MAX_TEMPLATE_PX = 256
-REFINE_TEMPLATE_PX = 128  # heading and scale are polished on a central crop this large
-COARSE_ABOVE_PX = 160  # larger templates are matched coarse-to-fine
-COARSE_TEMPLATE_PX = 80  # template side at the coarse level
-COARSE_RADIUS_PX = 64  # ... over search radii larger than this (tracking windows are matched directly)
 
 
 @dataclass(frozen=True)
@@ -30,58 +25,65 @@ class Placement:
     side: int
 
 
-def template_of(hyp: Hypothesis) -> np.ndarray:
-    """Orientation template of a hypothesis (centre crop capped at MAX_TEMPLATE_PX)."""
+def template_of(hyp: Hypothesis, config: EngineConfig = DEFAULT) -> np.ndarray:
+    """Orientation template of a hypothesis (centre crop capped at `register.max_template_px`)."""
     img = hyp.image
     side = img.shape[0]
-    if side > MAX_TEMPLATE_PX:
-        o = (side - MAX_TEMPLATE_PX) // 2
-        img = img[o : o + MAX_TEMPLATE_PX, o : o + MAX_TEMPLATE_PX]
-    return orientation_field(img)
+    cap = config.register.max_template_px
+    if side > cap:
+        o = (side - cap) // 2
+        img = img[o : o + cap, o : o + cap]
+    return orientation_field(img, config.correlate)
 
 
 def place(
-    ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, cx: float, cy: float, radius: float
+    ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, cx: float, cy: float, radius: float,
+    config: EngineConfig = DEFAULT,
 ) -> Placement | None:
     """Best placement of the frame centre within `radius` px of (cx, cy).
 
     Large templates over wide windows are matched on a coarser level first (the doubled-angle field
     averages correctly), then at full resolution within a few pixels of the coarse peak.
     """
+    cfg = config.register
     side = template.shape[0]
-    factor = side / COARSE_TEMPLATE_PX
-    if side > COARSE_ABOVE_PX and radius > COARSE_RADIUS_PX:
-        return _place_coarse_to_fine(ctx, hyp, template, cx, cy, radius, factor)
-    field, ox, oy = _window(ctx, cx, cy, radius, side)
-    peak = match(field, template)
+    factor = side / cfg.coarse_template_px
+    if side > cfg.coarse_above_px and radius > cfg.coarse_radius_px:
+        return _place_coarse_to_fine(ctx, hyp, template, cx, cy, radius, factor, config)
+    field, ox, oy = _window(ctx, cx, cy, radius, side, config)
+    peak = match(field, template, cfg=config.correlate)
     if peak is None:
         return None
     return Placement(ox + peak.x + side / 2.0, oy + peak.y + side / 2.0, peak, hyp, side)
 
 
-def _window(ctx: RegionContext, cx: float, cy: float, radius: float, side: int) -> tuple[np.ndarray, int, int]:
+def _window(
+    ctx: RegionContext, cx: float, cy: float, radius: float, side: int, config: EngineConfig
+) -> tuple[np.ndarray, int, int]:
     half = side / 2.0
     x0, y0 = int(math.floor(cx - radius - half)), int(math.floor(cy - radius - half))
     x1, y1 = int(math.ceil(cx + radius + half)) + 1, int(math.ceil(cy + radius + half)) + 1
-    return ctx.field(x0, y0, x1, y1)
+    return ctx.field(x0, y0, x1, y1, config)
 
 
 def _place_coarse_to_fine(
-    ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, cx: float, cy: float, radius: float, factor: float
+    ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, cx: float, cy: float, radius: float, factor: float,
+    config: EngineConfig,
 ) -> Placement | None:
+    cfg = config.register
     side = template.shape[0]
-    field, ox, oy = _window(ctx, cx, cy, radius, side)
-    small = max(8, round(side / factor))
+    field, ox, oy = _window(ctx, cx, cy, radius, side, config)
+    small = max(cfg.coarse_min_template_px, round(side / factor))
     coarse_t = cv2.resize(template, (small, small), interpolation=cv2.INTER_AREA)
     fh, fw = field.shape[:2]
     coarse_f = cv2.resize(field, (max(1, round(fw / factor)), max(1, round(fh / factor))), interpolation=cv2.INTER_AREA)
-    coarse = match(coarse_f, coarse_t)
+    coarse = match(coarse_f, coarse_t, cfg=config.correlate)
     if coarse is None:
         return None
     sx, sy = fw / coarse_f.shape[1], fh / coarse_f.shape[0]
     gx, gy = ox + (coarse.x + small / 2.0) * sx, oy + (coarse.y + small / 2.0) * sy
-    fine_field, fx, fy = _window(ctx, gx, gy, 2.0 * factor, side)
-    fine = match(fine_field, template)
+    fine_field, fx, fy = _window(ctx, gx, gy, cfg.fine_radius_factor * factor, side, config)
+    fine = match(fine_field, template, cfg=config.correlate)
     if fine is None:
         return None
     # distinctness comes from the coarse search, which saw the whole window
@@ -90,27 +92,31 @@ def _place_coarse_to_fine(
     return Placement(fx + fine.x + side / 2.0, fy + fine.y + side / 2.0, peak, hyp, side)
 
 
-def place_global(ctx: RegionContext, hyp: Hypothesis, template: np.ndarray) -> Placement | None:
+def place_global(
+    ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, config: EngineConfig = DEFAULT
+) -> Placement | None:
     """Best placement anywhere on the map (small regions only)."""
     h, w = ctx.rgb.shape[:2]
-    return place(ctx, hyp, template, w / 2.0, h / 2.0, max(w, h))
+    return place(ctx, hyp, template, w / 2.0, h / 2.0, max(w, h), config)
 
 
-def refine(ctx: RegionContext, rgb: np.ndarray, best: Placement) -> Placement:
+def refine(ctx: RegionContext, rgb: np.ndarray, best: Placement, config: EngineConfig = DEFAULT) -> Placement:
     """Polish heading and scale around a placement (coordinate descent on a central crop), then re-place."""
+    cfg = config.register
     known_h, known_s = best.hypothesis.heading_known, best.hypothesis.scale_known
 
     def trial(heading: float, scale: float, cx: float, cy: float) -> tuple[float, float, Placement | None]:
-        hyp = Hypothesis(north_up(rgb, heading, scale, crop=REFINE_TEMPLATE_PX), heading % 360.0, scale,
-                         known_h, known_s)
-        template = orientation_field(hyp.image)
-        return heading, scale, place(ctx, hyp, template, cx, cy, 3.0)
+        hyp = Hypothesis(north_up(rgb, heading, scale, crop=cfg.refine_template_px, cfg=config.frame),
+                         heading % 360.0, scale, known_h, known_s)
+        template = orientation_field(hyp.image, config.correlate)
+        return heading, scale, place(ctx, hyp, template, cx, cy, cfg.refine_radius_px, config)
 
     current = trial(best.hypothesis.heading_deg, best.hypothesis.scale, best.cx, best.cy)
     if current[2] is None:
         return best
-    dh, ds = (2.0 if known_h else 4.0), (0.02 if known_s else 0.04)
-    for step_h, step_s in ((dh, ds), (dh / 2, ds / 2)):
+    dh = cfg.refine_heading_step_known_deg if known_h else cfg.refine_heading_step_deg
+    ds = cfg.refine_scale_step_known if known_s else cfg.refine_scale_step
+    for step_h, step_s in ((dh / 2**r, ds / 2**r) for r in range(cfg.refine_rounds)):
         for axis in ("heading", "scale"):
             h0, s0, p0 = current
             trials = [current]
@@ -120,6 +126,7 @@ def refine(ctx: RegionContext, rgb: np.ndarray, best: Placement) -> Placement:
                 trials.append(trial(heading, scale, p0.cx, p0.cy))  # type: ignore[union-attr]
             current = max((t for t in trials if t[2] is not None), key=lambda t: t[2].peak.score)  # type: ignore[union-attr]
     heading, scale, placed = current
-    final_hyp = Hypothesis(north_up(rgb, heading, scale), heading % 360.0, scale, known_h, known_s)
-    final = place(ctx, final_hyp, template_of(final_hyp), placed.cx, placed.cy, 2.0)  # type: ignore[union-attr]
-    return final if final is not None and final.peak.score >= best.peak.score * 0.98 else best
+    final_hyp = Hypothesis(north_up(rgb, heading, scale, cfg=config.frame), heading % 360.0, scale, known_h, known_s)
+    final = place(ctx, final_hyp, template_of(final_hyp, config), placed.cx, placed.cy,  # type: ignore[union-attr]
+                  cfg.final_radius_px, config)
+    return final if final is not None and final.peak.score >= best.peak.score * cfg.keep_ratio else best

@@ -4,50 +4,27 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 
 from app.geo.camera import footprint_m
+from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.odometry import relative_shift
-from app.localize.oneshot import OneShotConfig, fix_from, keypoint_placement, localize_once, retrieval_crop
+from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.register import Placement, place, refine, template_of
 from app.localize.tracker import ConstantVelocityFilter
-from app.localize.window import SlidingWindow, WindowConfig, WindowEntry
+from app.localize.window import SlidingWindow, WindowEntry
 from app.runtime.pca import l2_normalise, project
 from app.store.regions import SqliteRegionStore
 
+__all__ = ["StreamConfig", "StreamFix", "StreamSession", "TrackState"]
+
 TrackState = Literal["initializing", "tracking", "lost"]
-TRACK_HEADING_STEPS = (-10.0, -5.0, 0.0, 5.0, 10.0)  # tried around the track's heading when none is sent
-TRACK_SCALE_STEPS = (0.94, 1.0, 1.06)  # and around its scale when no altitude is sent
-SCALE_MARGIN = (0.5, 2.0)  # tracked altitudes may leave the region's range by this much
-MAX_SPEED_MPS = 120.0  # faster than any drone we serve: the track is wrong
-MAX_TURN_RATE_DPS = 60.0  # clamp of the predicted turn rate
-MAX_ZOOM_RATE = 0.5  # ... and of the predicted rate of log scale (altitude) change, per second
-ODOMETRY_MIN_RESPONSE = 0.05  # phase-correlation response below which a step is not trusted
-ODOMETRY_SIGMA_PX = 1.0  # 1-sigma error of one odometry step, working pixels
-LOCK_ALONE_CONFIDENCE = 0.9  # a relocalization this confident locks without a second, consistent one
-ESTABLISHED_FIXES = 10  # a track lost before this many accepted fixes may have been a wrong lock
-
-
-@dataclass(frozen=True)
-class StreamConfig:
-    """Switches and thresholds of the streaming matcher (each part can be turned off for ablations)."""
-
-    sparse: bool = True  # search around the prediction instead of the whole map
-    sliding_window: bool = True  # vote over the last W frames (off: W = 1)
-    refine: bool = True  # polish heading/scale each frame
-    use_filter: bool = True  # Kalman filter with outlier gating (off: raw measurements)
-    lock_confidence: float = 0.5  # two consecutive consistent relocalizations this confident lock
-    lost_after: int = 6  # consecutive rejected frames before the track is lost
-    window_every_tracking: int = 4  # while tracking, the window takes every n-th frame (dense matching leads)
-    min_radius_m: float = 15.0
-    window: WindowConfig = field(default_factory=WindowConfig)
-    oneshot: OneShotConfig = field(default_factory=OneShotConfig)
 
 
 @dataclass
@@ -64,18 +41,20 @@ class StreamSession:
 
     def __init__(
         self, region_id: str, cache: RegionCache, store: SqliteRegionStore,
-        default_hfov_deg: float, config: StreamConfig | None = None,
+        default_hfov_deg: float, config: EngineConfig | None = None,
     ) -> None:
+        """`store` is kept for callers' sake: every read goes through the cache's context of the frame."""
         self.region_id = region_id
         self.cache = cache
         self.store = store
         self.generation = 0  # the region generation the sliding window's vectors belong to
         self.default_hfov = default_hfov_deg
-        self.config = config or StreamConfig()
+        self.engine_config = config or cache.config
+        self.config = self.engine_config.stream
         self.state: TrackState = "initializing"
-        self.filter = ConstantVelocityFilter()
-        self.window = SlidingWindow(self.config.window if self.config.sliding_window
-                                    else replace(self.config.window, w_min=1, w_max=1))
+        self.filter = ConstantVelocityFilter(self.engine_config.tracker)
+        window = self.engine_config.window
+        self.window = SlidingWindow(window if self.config.sliding_window else replace(window, w_min=1, w_max=1))
         self.heading_est: float | None = None
         self._est_t: float | None = None
         self._heading_rate = 0.0  # deg/s
@@ -100,10 +79,10 @@ class StreamSession:
         t0 = time.perf_counter()
         self.last_active = time.monotonic()
         self.frames += 1
-        ctx = self.cache.get(self.region_id)
-        if ctx.region.generation != self.generation:  # new vectors (re-ingest, adaptation): old ones do not compare
+        ctx = self.cache.get(self.region_id)  # the frame's one read of the region: everything below uses ctx
+        if ctx.generation != self.generation:  # new vectors (re-ingest, adaptation): old ones do not compare
             self.window.clear()
-            self.generation = ctx.region.generation
+            self.generation = ctx.generation
         telemetry = telemetry.validate()
         self._frame_width = rgb.shape[1]
         self._hfov = telemetry.hfov_deg or self.default_hfov
@@ -135,12 +114,13 @@ class StreamSession:
     def _hypotheses(self, ctx: RegionContext, rgb: np.ndarray, telemetry: Telemetry, t: float) -> list[Hypothesis]:
         """Hypotheses for this frame: what telemetry leaves open, narrowed by the track's estimates."""
         args = (rgb, telemetry, ctx.grid.gsd_m, self.default_hfov, ctx.altitude_range_m)
+        frame = self.engine_config.frame
         if self.state != "tracking" or self.heading_est is None or self.scale_est is None:
-            return hypotheses(*args)
+            return hypotheses(*args, cfg=frame)
         heading, scale = self._predicted_pose(t)
-        headings = tuple(heading + d for d in TRACK_HEADING_STEPS)
-        scales = tuple(scale * f for f in TRACK_SCALE_STEPS)
-        return hypotheses(*args, headings=headings, scales=scales)
+        headings = tuple(heading + d for d in self.config.track_heading_steps_deg)
+        scales = tuple(scale * f for f in self.config.track_scale_steps)
+        return hypotheses(*args, headings=headings, scales=scales, cfg=frame)
 
     def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
         """Integrate frame-to-frame motion; while tracking it also feeds the filter a velocity."""
@@ -148,55 +128,58 @@ class StreamSession:
         self._previous, self._previous_t = hyp, t
         if prev is None or prev_t is None:
             return
-        shift = relative_shift(prev.image, hyp.image)
-        if shift is None or shift[2] <= ODOMETRY_MIN_RESPONSE:
+        odo = self.engine_config.odometry
+        shift = relative_shift(prev.image, hyp.image, odo)
+        if shift is None or shift[2] <= odo.min_response:
             return
         gsd = ctx.grid.gsd_m
         step = np.array([shift[0] * gsd, -shift[1] * gsd])
         self.odometry += step
         if self.config.use_filter and self.state == "tracking" and self.filter.initialised and t > prev_t:
             self.filter.predict(t)
-            self.filter.update_velocity(step / (t - prev_t), ODOMETRY_SIGMA_PX * gsd / (t - prev_t))
+            self.filter.update_velocity(step / (t - prev_t), odo.sigma_px * gsd / (t - prev_t))
 
     def _track(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
-        cfg = self.config
+        cfg, engine = self.config, self.engine_config
         gsd = ctx.grid.gsd_m
         if cfg.use_filter:
             pred, cov = self.filter.predict(t)
             sigma = math.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0))
         else:
             pred, sigma = self.filter.state[:2].copy(), cfg.min_radius_m  # type: ignore[index]
-        radius_m = max(cfg.min_radius_m, 3.0 * sigma) if cfg.sparse else 1e9
+        radius_m = max(cfg.min_radius_m, cfg.search_sigmas * sigma) if cfg.sparse else 1e9
         radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
         placement = None
-        if cfg.oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
+        oneshot = engine.oneshot
+        if oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
             # no heading or altitude from the station: keypoints measure both, for one dense placement
-            placement = keypoint_placement(ctx, rgb, hyps[0], (float(pred[0]), float(pred[1]), radius_m))
-        if placement is None or not cfg.oneshot.accepts(placement.peak):
-            placements = [place(ctx, h, template_of(h), float(px), float(py), radius_px) for h in hyps]
+            placement = keypoint_placement(ctx, rgb, hyps[0], (float(pred[0]), float(pred[1]), radius_m), engine)
+        if placement is None or not oneshot.accepts(placement.peak):
+            placements = [place(ctx, h, template_of(h, engine), float(px), float(py), radius_px, engine) for h in hyps]
             placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
-        if placement is not None and cfg.refine and cfg.oneshot.accepts(placement.peak):
-            placement = refine(ctx, rgb, placement)
+        if placement is not None and cfg.refine and oneshot.accepts(placement.peak):
+            placement = refine(ctx, rgb, placement, engine)
         if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
             placement = None  # the best score sits on the window's edge: the true place is not inside
-        fix = fix_from(ctx, placement, [placement] if placement else [], [], {}, cfg.oneshot)
+        fix = fix_from(ctx, placement, [placement] if placement else [], [], {}, engine)
         accepted = False
         if fix.status != "no_match" and fix.x is not None and fix.y is not None:
             z = np.array([fix.x, fix.y])
             # weak peaks get a wide measurement noise: they nudge the track, they cannot drag it
-            sigma_m = max(float(fix.uncertainty_m or gsd) / 1.5, gsd * 0.3) / max(fix.confidence, 0.1)
+            sigma_m = max(float(fix.uncertainty_m or gsd) / cfg.measurement_uncertainty_divisor,
+                          gsd * cfg.measurement_sigma_min_px) / max(fix.confidence, cfg.measurement_confidence_floor)
             accepted = self.filter.update(z, sigma_m) if cfg.use_filter else True
             if accepted and not cfg.use_filter:
                 self.filter.reset(fix.x, fix.y, t, sigma_m)
         if accepted and placement is not None:
             self.misses = 0
             self._track_fixes += 1
-            self._remember(placement, t)
+            self._remember(ctx, placement, t)
             self._last_good = (np.array([fix.x, fix.y]), t)
         else:
             self.misses += 1
-        if self.misses >= cfg.lost_after or self.filter.speed > MAX_SPEED_MPS:
+        if self.misses >= cfg.lost_after or self.filter.speed > cfg.max_speed_mps:
             self._lose()  # too many rejected frames, or a filter that no aircraft could follow
         return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
 
@@ -205,19 +188,21 @@ class StreamSession:
         position then does not bound where the relocalization may look."""
         self.state = "lost"
         self._pending = None
-        if self._track_fixes < ESTABLISHED_FIXES:
+        if self._track_fixes < self.config.established_fixes:
             self._last_good = None
 
     def _filtered_fix(self, ctx: RegionContext, fix: Fix, accepted: bool) -> Fix:
         """The fix reported to the station: the filter's position when it runs, else the measurement."""
-        if not self.config.use_filter or self.filter.state is None:
+        cfg = self.config
+        if not cfg.use_filter or self.filter.state is None:
             return fix
         x, y = float(self.filter.state[0]), float(self.filter.state[1])
         px, py = ctx.grid.crs_to_px(x, y)
         _, _, lat, lon = ctx.px_to_world(float(px), float(py))
-        conf = fix.confidence if accepted else fix.confidence * 0.5 ** self.misses
+        conf = fix.confidence if accepted else fix.confidence * cfg.miss_confidence_decay ** self.misses
         return replace(fix, x=x, y=y, lat=lat, lon=lon, confidence=float(conf),
-                       uncertainty_m=max(self.filter.position_sigma * 2.0, 0.5 * ctx.grid.gsd_m,
+                       uncertainty_m=max(self.filter.position_sigma * cfg.reported_sigmas,
+                                         cfg.reported_min_px * ctx.grid.gsd_m,
                                          float(fix.uncertainty_m or 0.0) if accepted else 0.0),
                        status=fix.status if accepted else "no_match")
 
@@ -226,19 +211,22 @@ class StreamSession:
         if self._last_good is None:
             return True
         last, when = self._last_good
-        reach = MAX_SPEED_MPS * max(0.0, t - when) + 3.0 * uncertainty_m + 50.0
+        cfg = self.config
+        reach = cfg.max_speed_mps * max(0.0, t - when) + cfg.reach_sigmas * uncertainty_m + cfg.reach_slack_m
         return float(np.hypot(*(position - last))) <= reach
 
-    def _remember(self, placement: Placement, t: float) -> None:
+    def _remember(self, ctx: RegionContext, placement: Placement, t: float) -> None:
         """Keep the matched heading and scale, and their rates of change (to predict the next frame)."""
+        cfg = self.config
         heading, scale = placement.hypothesis.heading_deg, placement.hypothesis.scale
         if self.heading_est is not None and self.scale_est is not None and self._est_t is not None and t > self._est_t:
             dt = t - self._est_t
             turn = (heading - self.heading_est + 180.0) % 360.0 - 180.0
-            self._heading_rate = float(np.clip(turn / dt, -MAX_TURN_RATE_DPS, MAX_TURN_RATE_DPS))
-            self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -MAX_ZOOM_RATE, MAX_ZOOM_RATE))
+            self._heading_rate = float(np.clip(turn / dt, -cfg.max_turn_rate_dps, cfg.max_turn_rate_dps))
+            self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -cfg.max_zoom_rate,
+                                                 cfg.max_zoom_rate))
         self.scale_est, self.heading_est, self._est_t = scale, heading, t
-        self._scale_bounds = self._scale_range(placement)
+        self._scale_bounds = self._scale_range(ctx, placement)
 
     def _predicted_pose(self, t: float) -> tuple[float, float]:
         """Heading and scale expected at time t from the last match and its rates (scale kept in range)."""
@@ -247,7 +235,7 @@ class StreamSession:
         lo, hi = self._scale_bounds
         return (self.heading_est or 0.0) + self._heading_rate * dt, float(np.clip(scale, lo, hi))
 
-    def _scale_range(self, placement: Placement) -> tuple[float, float]:
+    def _scale_range(self, ctx: RegionContext, placement: Placement) -> tuple[float, float]:
         """Scales (working px per frame px) of the region's altitude range, with a wide margin.
 
         Without altitude telemetry the scale is only known from matching; this keeps it from drifting
@@ -256,34 +244,36 @@ class StreamSession:
         hyp = placement.hypothesis
         if hyp.scale_known:
             return (0.0, math.inf)
-        ctx = self.cache.get(self.region_id)
         width = self._frame_width or 1
         lo_alt, hi_alt = ctx.altitude_range_m
+        lo_margin, hi_margin = self.config.scale_margin
         per_metre = footprint_m(1.0, self._hfov) / width / ctx.grid.gsd_m
-        return lo_alt * SCALE_MARGIN[0] * per_metre, hi_alt * SCALE_MARGIN[1] * per_metre
+        return lo_alt * lo_margin * per_metre, hi_alt * hi_margin * per_metre
 
     def _relocalize(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
-        cfg = self.config
+        cfg, engine = self.config, self.engine_config
         grid = ctx.grid
-        vote = self.window.vote(ctx.cell_xy, ctx.cell_vectors, ctx.cell_norms, grid.stride_px * grid.gsd_m)
+        vote = self.window.vote(ctx.cell_xy, ctx.cell_vectors, ctx.cell_norms, grid.stride_px * grid.gsd_m,
+                                ctx.cell_lengths)
         prior = None
-        if vote is not None and vote.frames >= 2 and vote.share >= 0.3:
+        if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:
             prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
-        fix, placement = localize_once(ctx, self.store, ctx.realtime, rgb, hyps, cfg.oneshot, prior)
+        fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior)
         if prior is not None and fix.status == "no_match":
-            fix, placement = localize_once(ctx, self.store, ctx.realtime, rgb, hyps, cfg.oneshot, None)
+            fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None)
         if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
         if not self._reachable(position, float(fix.uncertainty_m or 0.0), t):
             return StreamFix(self.state, fix, False)  # farther than the aircraft can have flown since it was lost
         # a lone confident fix may start a track, but a lost track needs two consistent ones to resume
-        confirmed = self.state == "initializing" and fix.confidence >= LOCK_ALONE_CONFIDENCE and fix.status == "ok"
+        confirmed = self.state == "initializing" and fix.confidence >= cfg.lock_alone_confidence and fix.status == "ok"
         consistent = False
         if self._pending is not None and fix.confidence >= cfg.lock_confidence:
             moved = self.odometry - self._pending[1]
             expected = self._pending[0] + moved
-            consistent = float(np.hypot(*(position - expected))) <= max(3 * grid.stride_px * grid.gsd_m, 30.0)
+            agree_m = max(cfg.consistent_strides * grid.stride_px * grid.gsd_m, cfg.consistent_min_m)
+            consistent = float(np.hypot(*(position - expected))) <= agree_m
         confirmed |= consistent
         previous = self._pending
         self._pending = (position, self.odometry.copy(), t)
@@ -295,8 +285,8 @@ class StreamSession:
             if consistent and previous is not None and t > previous[2]:  # only a consistent pair gives a velocity
                 velocity = (position - previous[0]) / (t - previous[2])
                 speed = float(np.hypot(*velocity))
-                if speed <= MAX_SPEED_MPS:
+                if speed <= cfg.max_speed_mps:
                     self.filter.set_velocity(velocity)
-            self._remember(placement, t)
+            self._remember(ctx, placement, t)
             self._last_good = (position, t)
         return StreamFix(self.state, fix, confirmed)

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from app.localize.config import KalmanConfig
 
-@dataclass
-class KalmanConfig:
-    accel_sigma: float = 6.0  # m/s^2 of unmodelled acceleration
-    gate_sigma: float = 4.0  # innovations beyond this many sigma are outliers
+__all__ = ["ConstantVelocityFilter", "KalmanConfig"]
 
 
 class ConstantVelocityFilter:
@@ -29,11 +25,14 @@ class ConstantVelocityFilter:
     def reset(self, x: float, y: float, t: float, sigma_m: float) -> None:
         """Start from a position with unknown velocity."""
         self.state = np.array([x, y, 0.0, 0.0])
-        self.cov = np.diag([sigma_m**2, sigma_m**2, 15.0**2, 15.0**2])
+        v = self.config.initial_velocity_sigma_mps
+        self.cov = np.diag([sigma_m**2, sigma_m**2, v**2, v**2])
         self.t = t
 
-    def set_velocity(self, v: np.ndarray, sigma_mps: float = 5.0) -> None:
-        """Seed the velocity (e.g. from two fixes before the lock)."""
+    def set_velocity(self, v: np.ndarray, sigma_mps: float | None = None) -> None:
+        """Seed the velocity (e.g. from two fixes before the lock); sigma defaults to the config's."""
+        if sigma_mps is None:
+            sigma_mps = self.config.seeded_velocity_sigma_mps
         if self.state is not None:
             self.state[2:] = v
             self.cov[2, 2] = self.cov[3, 3] = sigma_mps**2

@@ -14,16 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.localize.config import WindowConfig
 
-@dataclass(frozen=True)
-class WindowConfig:
-    w_min: int = 3
-    w_max: int = 10
-    tau: float = 0.35  # similarity threshold
-    magnitude_power: float = 0.25  # weight of the magnitude ratio in the weighted cosine
-    turn_deg: float = 25.0  # a heading change this large widens the window
-    altitude_change: float = 0.15  # so does a relative scale change this large
-    weighted: bool = True  # False: plain cosine (ablation)
+__all__ = ["SlidingWindow", "Vote", "WindowConfig", "WindowEntry", "weighted_cosine"]
 
 
 @dataclass(frozen=True)
@@ -45,10 +38,16 @@ class Vote:
 
 
 def weighted_cosine(
-    query: np.ndarray, q_norm: float, cells: np.ndarray, c_norms: np.ndarray, power: float
+    query: np.ndarray, q_norm: float, cells: np.ndarray, c_norms: np.ndarray, power: float,
+    lengths: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Cosine similarity scaled by the magnitude ratio min/max raised to `power`."""
-    cos = cells @ query / np.maximum(np.linalg.norm(cells, axis=1) * np.linalg.norm(query), 1e-12)
+    """Cosine similarity scaled by the magnitude ratio min/max raised to `power`.
+
+    `lengths` are the rows' Euclidean lengths, `np.linalg.norm(cells, axis=1)` (computed when omitted).
+    """
+    if lengths is None:
+        lengths = np.linalg.norm(cells, axis=1)
+    cos = cells @ query / np.maximum(lengths * np.linalg.norm(query), 1e-12)
     ratio = np.minimum(c_norms, q_norm) / np.maximum(np.maximum(c_norms, q_norm), 1e-12)
     return cos * ratio**power
 
@@ -82,24 +81,31 @@ class SlidingWindow:
         self.entries.clear()
 
     def vote(
-        self, cell_xy: np.ndarray, cell_vectors: np.ndarray, cell_norms: np.ndarray, bin_m: float
+        self, cell_xy: np.ndarray, cell_vectors: np.ndarray, cell_norms: np.ndarray, bin_m: float,
+        cell_lengths: np.ndarray | None = None,
     ) -> Vote | None:
-        """Accumulate the window's votes for the current position; None when nothing passes tau."""
+        """Accumulate the window's votes for the current position; None when nothing passes tau.
+
+        `cell_lengths` (the vectors' Euclidean lengths) come precomputed from the region context.
+        """
         if not self.entries or len(cell_xy) == 0:
             return None
         cfg = self.config
+        if cell_lengths is None:
+            cell_lengths = np.linalg.norm(cell_vectors, axis=1)
+        power = cfg.magnitude_power if cfg.weighted else 0.0
+        reach = range(-cfg.smoothing_bins, cfg.smoothing_bins + 1)
         recent = list(self.entries)[-self.size :]
         now = np.asarray(recent[-1].odometry)
         positions, weights, frames = [], [], []
         for j, entry in enumerate(recent):
-            power = cfg.magnitude_power if cfg.weighted else 0.0
-            s = weighted_cosine(entry.vector, entry.norm, cell_vectors, cell_norms, power)
+            s = weighted_cosine(entry.vector, entry.norm, cell_vectors, cell_norms, power, cell_lengths)
             keep = np.nonzero(s >= cfg.tau)[0]
             if keep.size == 0:
                 continue
             shift = now - np.asarray(entry.odometry)
             positions.append(cell_xy[keep] + shift)
-            weights.append(s[keep] - cfg.tau + 1e-3)
+            weights.append(s[keep] - cfg.tau + cfg.vote_floor)
             frames.append(np.full(keep.size, j))
         if not positions:
             return None
@@ -109,11 +115,12 @@ class SlidingWindow:
         keys = np.floor(p / bin_m).astype(np.int64)
         acc: dict[tuple[int, int], float] = {}
         for (kx, ky), wt in zip(map(tuple, keys), w, strict=True):
-            for dx in (-1, 0, 1):  # 3x3 smoothing of the vote map
-                for dy in (-1, 0, 1):
+            for dx in reach:  # (2 r + 1)^2 smoothing of the vote map (3 x 3 by default)
+                for dy in reach:
                     acc[(kx + dx, ky + dy)] = acc.get((kx + dx, ky + dy), 0.0) + wt
         (bx, by), _ = max(acc.items(), key=lambda kv: kv[1])
-        near = (np.abs(keys[:, 0] - bx) <= 1) & (np.abs(keys[:, 1] - by) <= 1)
+        r = cfg.smoothing_bins
+        near = (np.abs(keys[:, 0] - bx) <= r) & (np.abs(keys[:, 1] - by) <= r)
         cx, cy = np.average(p[near], axis=0, weights=w[near])
         return Vote(float(cx), float(cy), float(w[near].sum()), float(w[near].sum() / w.sum()),
                     int(np.unique(f[near]).size))

@@ -134,10 +134,13 @@ class SqliteRegionStore:
                       (region_id, generation, len(cents), cents.tobytes()))
 
     def _centroids(self, c: sqlite3.Connection, region_id: str, generation: int) -> np.ndarray | None:
+        """The IVF centroids of one generation (None: searched exhaustively), cached by (region, generation)."""
         key = (region_id, generation)
         if key not in self._ivf_cache:
             row = c.execute("SELECT lists, centroids FROM region_ivf WHERE region_id = ? AND generation = ?",
                             key).fetchone()
+            for old in [k for k in list(self._ivf_cache) if k[0] == region_id and k[1] < generation]:
+                self._ivf_cache.pop(old, None)  # superseded generations are not searched again
             self._ivf_cache[key] = None if row is None else np.frombuffer(row[1], np.float32).reshape(row[0], -1)
         return self._ivf_cache[key]
 
@@ -247,18 +250,24 @@ class SqliteRegionStore:
     def search(
         self,
         region_id: str,
+        generation: int,
         query: np.ndarray,
         k: int,
         rows: tuple[int, int] | None = None,
         cols: tuple[int, int] | None = None,
     ) -> list[Neighbour]:
-        """The k nearest cells (cosine) of the published generation, optionally inside a row/col box."""
-        with self.db.tx(immediate=False) as c:  # one snapshot: a publish cannot slip in between
-            region = self._published(region_id)
-            q = np.asarray(query, dtype=np.float32)
-            centroids = self._centroids(c, region_id, region.generation)
-            parts = [_part(region_id, region.generation)] if centroids is None else [
-                _part(region_id, region.generation, i) for i in probe(q, centroids)]
+        """The k nearest cells (cosine) of one generation, optionally inside a row/col box.
+
+        The caller names the generation (the one its PCA and cells were loaded for); the regions table is
+        not read, so a publish cannot switch generations under a caller. A superseded generation finds nothing.
+        """
+        if generation <= 0:
+            raise NotReady(f"region {region_id!r} has no published generation to search")
+        q = np.asarray(query, dtype=np.float32)
+        with self.db.tx(immediate=False) as c:  # one snapshot: the vectors and their cells agree
+            centroids = self._centroids(c, region_id, generation)
+            parts = [_part(region_id, generation)] if centroids is None else [
+                _part(region_id, generation, i) for i in probe(q, centroids)]
             sql = "SELECT cell_id, distance FROM cell_vectors WHERE embedding MATCH ? AND k = ? AND part = ?"
             filters: list[Any] = []
             if rows is not None:

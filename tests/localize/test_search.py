@@ -14,7 +14,6 @@ from app.localize.frame import Telemetry
 from app.localize.oneshot import prior_box
 from app.runtime.encoder import Encoders
 from app.runtime.pca import project
-from app.store import Stores
 
 from .imagery import HFOV_DEG, Raster, noise_image
 
@@ -36,21 +35,19 @@ def test_region_layout_matches_the_map(ctx: RegionContext) -> None:
     assert ctx.altitude_range_m == (380.0, 480.0)
 
 
-def test_a_cells_own_crop_retrieves_that_cell_first(ctx: RegionContext, naip_stores: Stores,
-                                                    encoders: Encoders, region_id: str) -> None:
+def test_a_cells_own_crop_retrieves_that_cell_first(ctx: RegionContext, encoders: Encoders) -> None:
     rng = np.random.default_rng(0)
     picks = [(int(rng.integers(ctx.grid.rows)), int(rng.integers(ctx.grid.cols))) for _ in range(12)]
     vectors = encoders.baseline.encode([_cell_crop(ctx, r, c) for r, c in picks])
     for (row, col), query in zip(picks, project(ctx.pca, vectors), strict=True):
-        hits = naip_stores.regions.search(region_id, query, 5)
+        hits = ctx.search(query, 5)
         assert len(hits) == 5
         assert (hits[0].cell.row, hits[0].cell.col) == (row, col)
         assert hits[0].distance < 1e-3
         assert [h.distance for h in hits] == sorted(h.distance for h in hits)
 
 
-def test_a_prior_box_restricts_the_results(ctx: RegionContext, naip_stores: Stores,
-                                           encoders: Encoders, region_id: str) -> None:
+def test_a_prior_box_restricts_the_results(ctx: RegionContext, encoders: Encoders) -> None:
     grid = ctx.grid
     cx, cy = grid.px_to_crs(*grid.cell_center_px(10, 12))
     rows, cols = prior_box(ctx, float(cx), float(cy), 250.0)  # 250 m: a bit more than two strides
@@ -58,7 +55,7 @@ def test_a_prior_box_restricts_the_results(ctx: RegionContext, naip_stores: Stor
     assert rows[1] - rows[0] <= 6 and cols[1] - cols[0] <= 6
     # a query of a far cell, searched inside the box, only returns cells of the box
     query = project(ctx.pca, encoders.baseline.encode([_cell_crop(ctx, 0, 0)]))[0]
-    hits = naip_stores.regions.search(region_id, query, 10, rows=rows, cols=cols)
+    hits = ctx.search(query, 10, rows=rows, cols=cols)
     assert len(hits) == 10
     assert all(rows[0] <= h.cell.row <= rows[1] and cols[0] <= h.cell.col <= cols[1] for h in hits)
     assert (hits[0].cell.row, hits[0].cell.col) != (0, 0)

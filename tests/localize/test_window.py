@@ -128,3 +128,10 @@ def test_weighted_cosine_is_cosine_for_equal_magnitudes_and_lower_otherwise() ->
     differ = norms != 3.0
     assert np.all(np.abs(weighted[differ]) < np.abs(plain[differ]))
     np.testing.assert_allclose(weighted_cosine(query, 3.0, cells, norms, 0.0), plain, rtol=1e-6)
+
+
+def test_precomputed_cell_lengths_give_the_same_vote(cells: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    window = SlidingWindow()
+    _fly(window, cells, 8)
+    lengths = np.linalg.norm(cells[1], axis=1)  # what the region context computes once per generation
+    assert window.vote(*cells, SPACING_M) == window.vote(*cells, SPACING_M, lengths)

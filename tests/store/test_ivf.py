@@ -58,10 +58,10 @@ def test_ivf_search_matches_the_exhaustive_search(tmp_path: Path) -> None:
     queries = vec[rng.choice(n, 25, replace=False)] + 0.1 * rng.normal(size=(25, VECTOR_DIM)).astype(np.float32)
     recalls = []
     for q in queries:
-        got = {nb.cell.x for nb in stores["ivf"][0].search(stores["ivf"][1], q, 10)}
-        want = {nb.cell.x for nb in stores["exhaustive"][0].search(stores["exhaustive"][1], q, 10)}
+        got = {nb.cell.x for nb in stores["ivf"][0].search(stores["ivf"][1], 1, q, 10)}
+        want = {nb.cell.x for nb in stores["exhaustive"][0].search(stores["exhaustive"][1], 1, q, 10)}
         recalls.append(len(got & want) / 10)
     print(f"IVF recall@10 against exhaustive: {np.mean(recalls):.3f}")
     assert np.mean(recalls) >= 0.9
     # the nearest cell of a stored vector is itself, through the index too
-    assert stores["ivf"][0].search(stores["ivf"][1], vec[123], 1)[0].cell.x == 123.0
+    assert stores["ivf"][0].search(stores["ivf"][1], 1, vec[123], 1)[0].cell.x == 123.0

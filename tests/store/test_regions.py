@@ -48,7 +48,7 @@ def test_knn_returns_nearest_cells_of_one_region_only(stores: Stores) -> None:
     stores.regions.write_cells(b, 1, grid_cells(4, 5), va)  # identical vectors in another region
     stores.regions.publish_generation(b, 1, "/r/b.tif")
     query = va[7] + 0.05 * unit_vectors(1, 9)[0]
-    hits = stores.regions.search(a, query, k=5)
+    hits = stores.regions.search(a, 1, query, k=5)
     assert len(hits) == 5
     assert (hits[0].cell.row, hits[0].cell.col) == (1, 2)  # cell 7 of a 4 x 5 grid
     distances = [h.distance for h in hits]
@@ -64,7 +64,7 @@ def test_knn_returns_nearest_cells_of_one_region_only(stores: Stores) -> None:
 def test_knn_inside_a_row_col_box(stores: Stores) -> None:
     a = stores.regions.create_region("a", {}).id
     va = add_generation(stores, a, 1, 6, 6, seed=2)
-    hits = stores.regions.search(a, va[0], k=4, rows=(3, 5), cols=(2, 4))
+    hits = stores.regions.search(a, 1, va[0], k=4, rows=(3, 5), cols=(2, 4))
     assert len(hits) == 4
     assert all(3 <= h.cell.row <= 5 and 2 <= h.cell.col <= 4 for h in hits)
     inside = [r * 6 + c for r in range(3, 6) for c in range(2, 5)]
@@ -75,8 +75,8 @@ def test_knn_inside_a_row_col_box(stores: Stores) -> None:
 def test_unpublished_region_is_not_ready(stores: Stores) -> None:
     a = stores.regions.create_region("a", {}).id
     stores.regions.write_cells(a, 1, grid_cells(2, 2), unit_vectors(4, 3))
-    with pytest.raises(NotReady):
-        stores.regions.search(a, unit_vectors(1, 4)[0], k=2)
+    with pytest.raises(NotReady):  # generation 0: nothing published
+        stores.regions.search(a, stores.regions.get_region(a).generation, unit_vectors(1, 4)[0], k=2)
     with pytest.raises(NotReady):
         stores.regions.cells(a)
     with pytest.raises(NotFound):
@@ -88,6 +88,7 @@ def test_publish_switches_generations_atomically(stores: Stores, settings: Setti
     add_generation(stores, region, 1, 10, 10, seed=5)
     expected = {1: 100, 2: 120}
     snapshots: list[list[Cell]] = []
+    searched: list[tuple[int, set[int]]] = []  # (generation asked for, generations of the cells found)
     stop = threading.Event()
 
     def read() -> None:
@@ -95,7 +96,9 @@ def test_publish_switches_generations_atomically(stores: Stores, settings: Setti
         try:
             while not stop.is_set():
                 snapshots.append(reader.regions.cells(region))
-                reader.regions.search(region, unit_vectors(1, 6)[0], k=3)
+                generation = reader.regions.get_region(region).generation
+                hits = reader.regions.search(region, generation, unit_vectors(1, 6)[0], k=3)
+                searched.append((generation, {int(h.cell.x // GEN_OFFSET) for h in hits}))
         finally:
             reader.close()
 
@@ -117,6 +120,8 @@ def test_publish_switches_generations_atomically(stores: Stores, settings: Setti
         generations = {int(c.x // GEN_OFFSET) for c in snap}
         assert len(generations) == 1, f"a reader saw a mix of generations {generations}"
         assert len(snap) == expected[generations.pop()]
+    for generation, found in searched:  # a search names its generation: it never returns another one's cells
+        assert found <= {generation}, f"a search of generation {generation} found cells of {found}"
     with stores.db.read() as c:
         assert c.execute("SELECT DISTINCT generation FROM cells WHERE region_id = ?", (region,)).fetchall()[0][0] == 2
         assert c.execute("SELECT COUNT(*) FROM cells WHERE region_id = ?", (region,)).fetchone()[0] == 120
@@ -167,8 +172,9 @@ def test_a_read_racing_the_switch_still_sees_one_whole_generation(stores: Stores
     cells = reader.regions.cells(region)
     assert switched == [2]
     assert len(cells) == 100 and {int(c.x // GEN_OFFSET) for c in cells} == {1}
-    hits = reader.regions.search(region, unit_vectors(1, 6)[0], k=3)
-    assert len(hits) == 3 and all(h.cell.x >= 2 * GEN_OFFSET for h in hits)  # the new one, after the switch
+    assert reader.regions.search(region, 1, unit_vectors(1, 6)[0], k=3) == []  # gen 1 is gone: nothing, no mix
+    hits = reader.regions.search(region, 2, unit_vectors(1, 6)[0], k=3)
+    assert len(hits) == 3 and all(h.cell.x >= 2 * GEN_OFFSET for h in hits)  # the new one, when asked for
     reader.close()
 
 

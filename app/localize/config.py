@@ -1,0 +1,267 @@
+"""Every knob of the localization engine, in typed frozen sections of one `EngineConfig`.
+
+The defaults are the shipped behaviour (measured on cross-year NAIP and the Turku mosaic). An engine
+gets its configuration once, at construction (`Engine(..., config=...)`); nothing changes it later.
+`PRESETS` names the configurations the evaluation compares (the ablations of the streaming matcher).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, is_dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from app.localize.correlate import Peak
+
+
+def knob(default: Any, doc: str) -> Any:
+    """A config field with its default and a one-line description (unit and meaning)."""
+    return field(default=default, metadata={"doc": doc})
+
+
+def section(cls: type, doc: str) -> Any:
+    """A nested config section with its default values."""
+    return field(default_factory=cls, metadata={"doc": doc})
+
+
+@dataclass(frozen=True)
+class OneShotConfig:
+    """Knobs of the one-shot search (defaults measured on cross-year NAIP); a stream's relocalization uses it too."""
+
+    k: int = knob(10, "neighbours retrieved per hypothesis")
+    verify: int = knob(12, "candidate cells verified densely (all hypotheses together)")
+    accept_score: float = knob(0.16, "orientation NCC at or above which a peak is a match")
+    accept_psr: float = knob(6.0, "peak-to-sidelobe ratio at which a weaker peak is a match too")
+    min_score: float = knob(0.04, "NCC never accepted below (low-texture imagery gives low but sharp peaks)")
+    weak_factor: float = knob(1.5, "a best score below accept_score times this is weak (try the whole map)")
+    global_fallback: bool = knob(True, "small maps: also try a whole-map correlation when retrieval is weak")
+    global_max_hypotheses: int = knob(4, "hypotheses correlated over the whole map in that fallback")
+    global_hits_per_hypothesis: int = knob(3, "retrieved hits per fallback hypothesis that pick the hypotheses")
+    ambiguous_ratio: float = knob(0.94, "a distinct second place this close to the best (score ratio) is ambiguous")
+    refine: bool = knob(True, "polish heading and scale of the best placement")
+    keypoints: bool = knob(True, "without heading or altitude, let map keypoints propose them")
+    keypoint_radius_px: float = knob(6.0, "search radius around a keypoint guess, working px")
+    verify_strides: int = knob(1, "verification radius: half a cell plus this many strides")
+
+    def accepts(self, peak: Peak) -> bool:
+        """Whether a correlation peak counts as a match."""
+        return peak.score >= self.accept_score or (peak.psr >= self.accept_psr and peak.score >= self.min_score)
+
+
+@dataclass(frozen=True)
+class FixConfig:
+    """How a placement becomes a Fix: rivals, confidence and the uncertainty radius."""
+
+    rival_min_px: float = knob(4.0, "placements at least this far (working px) from the best are rivals")
+    rival_side_divisor: float = knob(4.0, "... or the template side over this, when larger")
+    uncertainty_scale: float = knob(0.6, "uncertainty radius in GSDs per px of peak spread (confident fixes inside)")
+    uncertainty_base_px: float = knob(0.5, "peak spread of a peak of zero width, working px")
+    uncertainty_per_width: float = knob(0.5, "peak spread per px of the peak's half width")
+    uncertainty_lead_knee: float = knob(0.3, "a lead over rivals (relative score) below this widens the radius")
+    uncertainty_lead_gain: float = knob(4.0, "... by this factor per unit of lead missing")
+    score_mid: float = knob(0.22, "NCC at which the height term of the confidence is 0.5")
+    score_width: float = knob(0.04, "logistic width of that term, NCC")
+    psr_mid: float = knob(8.0, "peak-to-sidelobe ratio at which the sharpness term is 0.5")
+    psr_width: float = knob(1.0, "logistic width of that term")
+    lead_mid: float = knob(0.12, "relative lead over rivals at which the lead term is 0.5")
+    lead_width: float = knob(0.04, "logistic width of that term")
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Switches and thresholds of the streaming matcher (each part can be turned off for ablations)."""
+
+    sparse: bool = knob(True, "search around the prediction instead of the whole map")
+    sliding_window: bool = knob(True, "vote over the last W frames (off: W = 1)")
+    refine: bool = knob(True, "polish heading/scale each frame")
+    use_filter: bool = knob(True, "Kalman filter with outlier gating (off: raw measurements)")
+    lock_confidence: float = knob(0.5, "two consecutive consistent relocalizations this confident lock")
+    lock_alone_confidence: float = knob(0.9, "a first relocalization this confident locks alone")
+    lost_after: int = knob(6, "consecutive rejected frames before the track is lost")
+    established_fixes: int = knob(10, "a track lost before this many accepted fixes may have been a wrong lock")
+    window_every_tracking: int = knob(4, "while tracking, the window takes every n-th frame")
+    min_radius_m: float = knob(15.0, "smallest tracking search radius, metres")
+    search_sigmas: float = knob(3.0, "tracking search radius in filter position sigmas")
+    track_heading_steps_deg: tuple[float, ...] = knob((-10.0, -5.0, 0.0, 5.0, 10.0),
+                                                      "headings tried around the track's when none is sent, deg")
+    track_scale_steps: tuple[float, ...] = knob((0.94, 1.0, 1.06), "scale factors tried when no altitude is sent")
+    scale_margin: tuple[float, float] = knob((0.5, 2.0), "factors by which tracked altitudes may leave the region's range")
+    max_speed_mps: float = knob(120.0, "faster than any drone served: the track is wrong, m/s")
+    max_turn_rate_dps: float = knob(60.0, "clamp of the predicted turn rate, deg/s")
+    max_zoom_rate: float = knob(0.5, "clamp of the predicted rate of log scale (altitude) change, 1/s")
+    measurement_uncertainty_divisor: float = knob(1.5, "filter measurement sigma: the fix's uncertainty over this")
+    measurement_sigma_min_px: float = knob(0.3, "smallest measurement sigma, working px")
+    measurement_confidence_floor: float = knob(0.1, "confidence below this widens the measurement sigma no further")
+    miss_confidence_decay: float = knob(0.5, "reported confidence factor per consecutive rejected frame")
+    reported_sigmas: float = knob(2.0, "reported uncertainty in filter position sigmas")
+    reported_min_px: float = knob(0.5, "smallest reported uncertainty, working px")
+    reach_sigmas: float = knob(3.0, "relocalization reach: fix uncertainties added to the flying distance")
+    reach_slack_m: float = knob(50.0, "... plus this many metres")
+    vote_min_frames: int = knob(2, "window frames a vote needs to bound the relocalization")
+    vote_min_share: float = knob(0.3, "share of all votes the winning cluster needs for that")
+    consistent_strides: int = knob(3, "two relocalizations agree within this many grid strides...")
+    consistent_min_m: float = knob(30.0, "... or this many metres, whichever is larger")
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """The sliding-window vote over candidate cells (Algorithm 1)."""
+
+    w_min: int = knob(3, "window length in steady flight, frames")
+    w_max: int = knob(10, "window length after a turn or an altitude change, frames")
+    tau: float = knob(0.35, "similarity at or above which a frame-cell pair votes")
+    magnitude_power: float = knob(0.25, "weight of the magnitude ratio in the weighted cosine")
+    turn_deg: float = knob(25.0, "a heading change this large widens the window, deg")
+    altitude_change: float = knob(0.15, "so does a relative scale change this large (log)")
+    weighted: bool = knob(True, "False: plain cosine (ablation)")
+    vote_floor: float = knob(1e-3, "vote weight of a pair exactly at tau")
+    smoothing_bins: int = knob(1, "vote map smoothing and cluster radius, bins")
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """Dense registration: template sizes, coarse-to-fine matching, heading/scale refinement."""
+
+    max_template_px: int = knob(256, "templates are centre crops at most this large, working px")
+    refine_template_px: int = knob(128, "heading and scale are polished on a central crop this large")
+    coarse_above_px: int = knob(160, "larger templates are matched coarse-to-fine")
+    coarse_template_px: int = knob(80, "template side at the coarse level")
+    coarse_min_template_px: int = knob(8, "smallest coarse template side")
+    coarse_radius_px: int = knob(64, "... over search radii larger than this (tracking windows are matched directly)")
+    fine_radius_factor: float = knob(2.0, "fine search radius in coarse-level pixels")
+    refine_radius_px: float = knob(3.0, "search radius of each refinement trial, working px")
+    refine_heading_step_deg: float = knob(4.0, "first heading step of the refinement, deg")
+    refine_heading_step_known_deg: float = knob(2.0, "... when the station sent the heading")
+    refine_scale_step: float = knob(0.04, "first relative scale step of the refinement")
+    refine_scale_step_known: float = knob(0.02, "... when the station sent the altitude")
+    refine_rounds: int = knob(2, "refinement rounds, each halving the steps")
+    final_radius_px: float = knob(2.0, "search radius of the refined full template, working px")
+    keep_ratio: float = knob(0.98, "the refined placement replaces the start only when scoring this share of it")
+
+
+@dataclass(frozen=True)
+class CorrelateConfig:
+    """The orientation field and the analysis of correlation peaks."""
+
+    smooth_sigma: float = knob(1.0, "Gaussian blur before the gradients, px")
+    soft_eps: float = knob(100.0, "gradient energy below which orientation is damped (suppresses noise)")
+    exclusion_min_px: int = knob(4, "second-peak exclusion radius at least this, px")
+    exclusion_divisor: int = knob(4, "... else the template's smaller side divided by this")
+    psr_exclusion_px: int = knob(3, "half side of the box around the peak left out of the sidelobe, px")
+    psr_min_samples: int = knob(16, "fewer sidelobe samples give a PSR of 0")
+    width_max_px: int = knob(64, "peak half widths are measured up to this, px")
+
+
+@dataclass(frozen=True)
+class FrameConfig:
+    """Hypotheses of a frame on the map."""
+
+    headings_deg: tuple[float, ...] = knob(tuple(float(h) for h in range(0, 360, 30)),
+                                           "headings tried without a heading from the station, deg")
+    scale_steps: int = knob(4, "scales spanning the region's altitude range without an altitude")
+    min_side_px: int = knob(16, "smallest frame side and normalised square, px")
+    antialias_sigma: float = knob(0.5, "pre-blur sigma per unit of shrink factor, px")
+    antialias_min_sigma: float = knob(0.6, "shrinks needing less blur than this are not blurred, px")
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Frame-to-frame phase correlation."""
+
+    dft_sides: tuple[int, ...] = knob((128, 96, 64, 48, 32, 16), "comparison sizes (even, unpadded DFTs), largest first")
+    min_side_px: int = knob(16, "frames smaller than this give no step")
+    min_response: float = knob(0.05, "phase-correlation response at or below which a step is not trusted")
+    sigma_px: float = knob(1.0, "1-sigma error of one step, working px")
+
+
+@dataclass(frozen=True)
+class KeypointConfig:
+    """SIFT keypoints proposing heading and scale when the station sends neither."""
+
+    max_map_px: int = knob(16_000_000, "larger maps get no keypoint index (too slow to build), px")
+    map_features: int = knob(40_000, "SIFT features of the map")
+    frame_features: int = knob(1500, "SIFT features of a frame")
+    ratio: float = knob(0.8, "Lowe's ratio test")
+    min_inliers: int = knob(12, "fewer agreeing keypoints give no guess")
+    ransac_px: float = knob(4.0, "RANSAC reprojection threshold, map px")
+    ransac_iterations: int = knob(4000, "RANSAC iterations")
+    ransac_confidence: float = knob(0.999, "RANSAC confidence")
+    flann_trees: int = knob(4, "FLANN k-d trees")
+    flann_checks: int = knob(64, "FLANN leaf checks per query")
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """The constant-velocity filter of a track."""
+
+    accel_sigma: float = knob(6.0, "unmodelled acceleration, m/s^2")
+    gate_sigma: float = knob(4.0, "innovations beyond this many sigma are outliers")
+    initial_velocity_sigma_mps: float = knob(15.0, "velocity sigma of a fresh track, m/s")
+    seeded_velocity_sigma_mps: float = knob(5.0, "velocity sigma after seeding it from two fixes, m/s")
+
+
+@dataclass(frozen=True)
+class ContextConfig:
+    """The cache of loaded regions."""
+
+    cache_size: int = knob(4, "region contexts kept loaded")
+    global_field_max_px: int = knob(8_000_000, "regions up to this size keep a whole-map orientation field, px")
+    load_attempts: int = knob(3, "loads retried when a publish swaps a region's files meanwhile")
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """The whole engine: one-shot search, streaming, and the parts both use."""
+
+    oneshot: OneShotConfig = section(OneShotConfig, "one-shot search (and a stream's relocalization)")
+    fix: FixConfig = section(FixConfig, "confidence and uncertainty of fixes")
+    stream: StreamConfig = section(StreamConfig, "streaming sessions")
+    window: WindowConfig = section(WindowConfig, "the sliding-window vote")
+    register: RegisterConfig = section(RegisterConfig, "dense registration")
+    correlate: CorrelateConfig = section(CorrelateConfig, "orientation field and peaks")
+    frame: FrameConfig = section(FrameConfig, "frame hypotheses")
+    odometry: OdometryConfig = section(OdometryConfig, "visual odometry")
+    keypoints: KeypointConfig = section(KeypointConfig, "keypoint pose guesses")
+    tracker: KalmanConfig = section(KalmanConfig, "the track's Kalman filter")
+    context: ContextConfig = section(ContextConfig, "loaded regions")
+
+
+DEFAULT = EngineConfig()
+
+
+def _stream(**switches: bool) -> EngineConfig:
+    return replace(DEFAULT, stream=replace(DEFAULT.stream, **switches))
+
+
+PRESETS: dict[str, EngineConfig] = {
+    "ours": DEFAULT,
+    "ours -sparse": _stream(sparse=False),
+    "ours -window": _stream(sliding_window=False),
+    "ours -refine": _stream(refine=False),
+    "ours -filter": _stream(use_filter=False),
+}
+
+
+def config_rows(config: EngineConfig) -> list[tuple[str, str, str, str]]:
+    """(dotted path, type, value repr, description) of every leaf field of `config`, in declaration order."""
+    rows: list[tuple[str, str, str, str]] = []
+
+    def walk(obj: Any, prefix: str) -> None:
+        for f in fields(obj):
+            value = getattr(obj, f.name)
+            if is_dataclass(value):
+                walk(value, f"{prefix}{f.name}.")
+            else:
+                rows.append((f"{prefix}{f.name}", str(f.type), repr(value), str(f.metadata.get("doc", ""))))
+
+    walk(config, "")
+    return rows
+
+
+def config_markdown(config: EngineConfig) -> str:
+    """`config_rows` as a Markdown table (field, type, default, description)."""
+    lines = ["| field | type | default | description |", "| --- | --- | --- | --- |"]
+    for path, kind, value, doc in config_rows(config):
+        cells = [f"`{path}`", f"`{kind}`", f"`{value}`", doc]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(lines) + "\n"
