@@ -28,8 +28,6 @@ from app.localize.config import PRESETS
 from app.localize.frame import decode_image
 from app.sim.recording import Flight, from_lonlat, read_flight
 
-ABLATIONS: tuple[str, ...] = tuple(PRESETS)  # the "ours" variants: each runs its server with that engine preset
-
 
 @dataclass
 class Scenario:

@@ -14,15 +14,16 @@ from rasterio.transform import from_bounds, from_origin
 from rasterio.warp import Resampling, reproject
 from rasterio.warp import transform as warp_transform
 
-from app.eval.evaluate import ABLATIONS, Scenario
+from app.eval.evaluate import Scenario
 from app.eval.odm import convert_odm
 from app.eval.scenarios import NAIP_FRAMES, NAIP_MAP, synthetic_geotiff
+from app.localize.config import PRESETS
 from app.sim.recording import FlightWriter
 from app.sim.simulate import SimConfig, simulate
 
 BASELINES = ("ncc", "sift", "vo")
 LEARNED = ("ae", "cnn")  # reduced retrieval baselines, trained on each map for ~45 s (NAIP and Turku only)
-ALL_OURS = tuple(ABLATIONS)
+ALL_OURS = tuple(PRESETS)
 
 
 def _flight(map_tif: Path, frames_tif: Path, out: Path, cfg: SimConfig) -> Path:

@@ -110,7 +110,7 @@ def test_reingest_replaces_a_ready_region_atomically(small_geotiff: Path, settin
     def look(_: object, fraction: float, message: str) -> None:
         r = reader.regions.get_region(region.id)
         cells = {c.id for c in reader.regions.cells(region.id)}
-        hits = {h.cell.id for h in reader.regions.search(region.id, probe, k=3)}
+        hits = {h.cell.id for h in reader.regions.search(region.id, r.generation, probe, k=3)}
         during.append((fraction, r.state, r.generation, cells == old_ids, hits <= old_ids, old_raster.exists()))
 
     worker = Worker(settings, stores, encoders, on_progress=look)
