@@ -19,6 +19,7 @@ import json
 import math
 import tempfile
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -32,11 +33,8 @@ from app.nn.adapt import RegionImagery, region_validation_set
 from app.nn.export import load_weights, onnx_encoder
 from app.nn.train import split_x
 from app.nn.validate import evaluate
-from app.runtime.encoder import Encoders
-from app.store import open_stores
+from app.services import open_services
 from app.store.models import Region
-from workers.adapt import queue_adaptation
-from workers.runner import Worker
 
 NAIP = REPO_DIR / "data" / "naip"
 MAP, FRAMES = NAIP / "m_4709963_se_14_1_20120731.tif", NAIP / "m_4709963_se_14_1_20200831.tif"
@@ -78,13 +76,11 @@ def main() -> None:
     parser.add_argument("--dates", nargs="*", default=[], help="other NAIP dates (YYYYMMDD) for the job")
     parser.add_argument("--keep", type=float, default=0.0, help="the job's pull towards the shipped encoders")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
         settings = Settings(data_dir=Path(tmp), auth=False, train_threads=args.threads)
-        stores = open_stores(settings)
-        encoders = Encoders(settings.model_dir, 2)
-        worker = Worker(settings, stores, encoders)
-        region, _ = worker.ingest_here(MAP, "naip-2012", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
-        engine = Engine(settings, stores.regions, encoders, RETRIEVAL_ONLY)
+        services = stack.enter_context(open_services(settings, ort_threads=2, engine_config=RETRIEVAL_ONLY))
+        region, _ = services.ingest_here(MAP, "naip-2012", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
+        engine = services.engine
         img, other = frames_on_grid(region)
         before = retrieval(settings.model_dir, img, other, 0.2)
         rows = {"before": {**before, "oneshot": oneshot(engine, region.id, args.places)}}
@@ -92,15 +88,14 @@ def main() -> None:
         if "20200831" in args.dates:
             raise SystemExit("2020 is the test date: it cannot be given to the adaptation")
         sources = [str(next(NAIP.glob(f"*_{d}.tif"))) for d in args.dates]
-        job = queue_adaptation(stores, region.id, {"steps": args.steps, "batch": args.batch, "seed": args.seed,
+        _, job = services.adapt_region(region.id, {"steps": args.steps, "batch": args.batch, "seed": args.seed,
                                                    "val_fraction": 0.2, "force": True, "keep": args.keep,
                                                    "sources": sources})
-        region, job = worker.run_until(job)
+        region, job = services.run_here(job)
         elapsed = time.perf_counter() - t0
         assert job.state == "succeeded" and job.result is not None, job.error
         adapted = Path(str(region.model_dir))
         rows["after"] = {**retrieval(adapted, img, other, 0.2), "oneshot": oneshot(engine, region.id, args.places)}
-        stores.close()
     res = job.result
     print(f"adaptation job: {args.steps} steps x batch {args.batch}, dates {args.dates or 'none'}, keep {args.keep}, "
           f"{elapsed:.0f} s, best step {res['best_step']}; its own held-out figure recall@1 "

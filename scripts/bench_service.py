@@ -10,23 +10,21 @@ import argparse
 import math
 import tempfile
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from app.config import REPO_DIR, Settings
-from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image
-from app.runtime.encoder import Encoders
+from app.services import open_services
 from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
-from app.store import open_stores
 from app.store.database import Database
 from app.store.ivf import IVF_MIN_CELLS, NPROBE, assign, list_count, train_centroids
 from app.store.models import VECTOR_DIM, Cell
 from app.store.regions import SqliteRegionStore
-from workers.runner import Worker
 
 NAIP = REPO_DIR / "data" / "naip"
 MAP = NAIP / "m_4709963_se_14_1_20120731.tif"
@@ -39,14 +37,12 @@ def pct(values: list[float], q: float) -> float:
 
 
 def ingest(settings: Settings) -> tuple[str, float, int]:
-    stores = open_stores(settings)
-    worker = Worker(settings, stores, Encoders(settings.model_dir, 2))
-    t0 = time.perf_counter()
-    region, job = worker.ingest_here(MAP, "bench", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
-    elapsed = time.perf_counter() - t0
+    with open_services(settings, ort_threads=2) as services:
+        t0 = time.perf_counter()
+        region, job = services.ingest_here(MAP, "bench", {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]})
+        elapsed = time.perf_counter() - t0
     if job.state != "succeeded":
         raise SystemExit(f"ingestion failed: {job.error}")
-    stores.close()
     return region.id, elapsed, region.cells
 
 
@@ -142,12 +138,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime threads for localization")
     parser.add_argument("--search-cells", default="100000,1000000", help="sizes for the k-NN scaling run")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
         settings = Settings(data_dir=Path(tmp), auth=False)
         region_id, elapsed, cells = ingest(settings)
         print(f"ingestion: {cells} cells in {elapsed:.1f} s = {cells / elapsed:.1f} cells/s (2 threads, whole job)")
-        stores = open_stores(settings)
-        engine = Engine(settings, stores.regions, Encoders(settings.model_dir, args.threads))
+        services = stack.enter_context(open_services(settings, ort_threads=args.threads))
+        engine = services.engine
         frames, transform = flight(args.frames)
         engine.localize(region_id, decode_image(frames[0].jpeg), Telemetry())  # warm-up
         for label, with_tel in (("with telemetry", True), ("without telemetry", False)):
@@ -189,7 +185,6 @@ def main() -> None:
         print(f"NCC baseline (gray, given heading and altitude): p50 {pct(n_times, 50):.1f} ms  RMSE {n_rmse:.1f} m;"
               f" ours/NCC latency ratio {pct(tracked, 50) / max(pct(n_times, 50), 1e-9):.2f},"
               f" RMSE ratio {rmse / n_rmse:.2f}")
-        stores.close()
     print("k-NN scaling (sqlite-vec, 128-d):")
     search_scaling([int(s) for s in args.search_cells.split(",")])
 

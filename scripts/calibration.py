@@ -11,18 +11,16 @@ from __future__ import annotations
 import argparse
 import math
 import tempfile
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 
 from app.config import REPO_DIR, Settings
-from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image
-from app.runtime.encoder import Encoders
+from app.services import open_services
 from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
-from app.store import open_stores
-from workers.runner import Worker
 
 NAIP = REPO_DIR / "data" / "naip"
 
@@ -31,13 +29,12 @@ def collect(map_tif: Path, frames_tif: Path, altitudes: tuple[float, float], spe
             flights: int, frames: int) -> list[tuple[float, float, float]]:
     """(confidence, uncertainty_m, error_m) of every fix of every flight."""
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
         settings = Settings(data_dir=Path(tmp), auth=False)
-        stores = open_stores(settings)
-        encoders = Encoders(settings.model_dir, 1)
+        services = stack.enter_context(open_services(settings, ort_threads=1))
         params = {"altitude_m_min": altitudes[0], "altitude_m_max": altitudes[1]}
-        region, _ = Worker(settings, stores, encoders).ingest_here(map_tif, "calibration", params)
-        engine = Engine(settings, stores.regions, encoders)
+        region, _ = services.ingest_here(map_tif, "calibration", params)
+        engine = services.engine
         image, transform = load_rgb(frames_tif)
         w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e
         for seed in range(flights):
@@ -51,7 +48,6 @@ def collect(map_tif: Path, frames_tif: Path, altitudes: tuple[float, float], spe
                 if fix.x is not None and fix.uncertainty_m is not None:
                     rows.append((fix.confidence, fix.uncertainty_m, math.hypot(fix.x - f.pose.x, fix.y - f.pose.y)))
             engine.close_session(session_id)
-        stores.close()
     return rows
 
 

@@ -20,10 +20,8 @@ from app.config import REPO_DIR, Settings
 from app.localize.config import DEFAULT
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry
-from app.runtime.encoder import Encoders
+from app.services import open_services
 from app.sim.render import perturb_photometric, render_view
-from app.store import open_stores
-from workers.runner import Worker
 
 NAIP = REPO_DIR / "data" / "naip"
 ALTITUDES = (380.0, 480.0)
@@ -57,13 +55,12 @@ def evaluate(model_dir: Path, places: int, telemetry: bool, fallback: bool) -> t
     """(share within 25 m, median error m, p50 ms) over `places` random places (seed 11)."""
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp), model_dir=model_dir, auth=False)
-        stores = open_stores(settings)
         params = {"altitude_m_min": ALTITUDES[0], "altitude_m_max": ALTITUDES[1]}
-        worker = Worker(settings, stores, Encoders(model_dir, 2))
-        region, _ = worker.ingest_here(NAIP / "m_4709963_se_14_1_20120731.tif", "naip", params)
-        engine = Engine(settings, stores.regions, Encoders(model_dir, 1), DEFAULT if fallback else RETRIEVAL_ONLY)
-        errors, times = oneshot_errors(engine, region.id, places, telemetry)
-        stores.close()
+        with open_services(settings, ort_threads=2) as services:  # ingestion at two threads
+            region, _ = services.ingest_here(NAIP / "m_4709963_se_14_1_20120731.tif", "naip", params)
+        config = DEFAULT if fallback else RETRIEVAL_ONLY
+        with open_services(settings, ort_threads=1, engine_config=config) as services:  # localization at one
+            errors, times = oneshot_errors(services.engine, region.id, places, telemetry)
     e = np.array(errors)
     return float(np.mean(e <= 25.0)), float(np.median(e)), float(np.median(times))
 

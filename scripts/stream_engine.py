@@ -13,18 +13,16 @@ from __future__ import annotations
 import argparse
 import math
 import tempfile
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 
 from app.config import Settings
-from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image
-from app.runtime.encoder import Encoders
+from app.services import open_services
 from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
-from app.store import open_stores
-from workers.runner import Worker
 
 
 def main() -> None:
@@ -39,12 +37,13 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--no-telemetry", action="store_true", help="send neither heading nor altitude")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ExitStack() as stack:
         settings = Settings(data_dir=Path(tmp), auth=False)
-        stores = open_stores(settings)
         params = {"altitude_m_min": args.altitudes[0], "altitude_m_max": args.altitudes[1]}
-        region, _ = Worker(settings, stores, Encoders(settings.model_dir, 2)).ingest_here(args.map, "stream", params)
-        engine = Engine(settings, stores.regions, Encoders(settings.model_dir, 1))
+        with open_services(settings, ort_threads=2) as services:  # ingestion at two threads
+            region, _ = services.ingest_here(args.map, "stream", params)
+        services = stack.enter_context(open_services(settings, ort_threads=1))  # the engine at one
+        engine = services.engine
         image, transform = load_rgb(args.frames_from or args.map)
         w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e
         m = args.margin
@@ -67,7 +66,6 @@ def main() -> None:
             worst = e.max() if len(e) else math.nan
             print(f"seed {seed}: tracked {len(e)}/{args.frames}  RMSE {rmse:.2f} m  max {worst:.2f} m"
                   f"  p50 {np.median(times):.1f} ms  p95 {np.percentile(times, 95):.1f} ms  states {''.join(states)}")
-        stores.close()
 
 
 if __name__ == "__main__":

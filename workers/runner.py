@@ -10,7 +10,6 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from app.config import Settings
@@ -153,12 +152,6 @@ class Worker:
                 job = None
             if job is None:
                 self.stop_event.wait(self.settings.worker_poll_s)
-
-    def ingest_here(self, source: Path, name: str, params: dict[str, Any]) -> tuple[Region, Job]:
-        """Create a region from `source`, queue its ingestion and run jobs here until that one ends."""
-        region = self.stores.regions.create_region(name, params)
-        job = self.stores.jobs.enqueue("ingest", region.id, {**params, "source": str(source), "generation": 1})
-        return self.run_until(job)
 
     def run_until(self, job: Job) -> tuple[Region, Job]:
         """Run queued jobs here until `job` has ended; returns its region and the job afterwards."""
