@@ -6,8 +6,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 
 # Top to bottom; a module may import from its own layer and every layer after it.
@@ -141,16 +139,35 @@ def test_the_checker_sees_an_upward_import(tmp_path: Path) -> None:
     assert _cycle({"a": {"b"}, "b": {"a"}}) == ["a", "b", "a"]
 
 
-@pytest.mark.parametrize("wiring", ["open_stores(", "Engine(", "Worker(", "Encoders("])
-def test_the_parts_are_wired_in_one_place(wiring: str) -> None:
+def calls_of(path: Path, names: set[str]) -> list[tuple[int, str]]:
+    """(line, name) of every call of one of `names` (a plain or attribute call) in the file."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Call):
+            func = node.func
+            name = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else ""
+            if name in names:
+                found.append((node.lineno, name))
+    return found
+
+
+def test_the_parts_are_wired_in_one_place() -> None:
     """Only the composition root (app/services.py) builds the stores, engine, worker and encoders;
-    the store package, the worker and the encoders may build their own pieces."""
-    allowed = {"app/services.py", "app/store/__init__.py", "app/runtime/encoder.py", "workers/runner.py"}
+    the store package opens its stores, and the encoders hand out adapted pairs."""
+    allowed = {
+        "app/services.py": {"open_stores", "Engine", "Worker", "Encoders"},
+        "app/runtime/encoder.py": {"Encoders"},
+    }
+    wiring = {"open_stores", "Engine", "Worker", "Encoders"}
     places = [
-        str(p.relative_to(REPO)) for root in ("app", "workers", "scripts") for p in (REPO / root).rglob("*.py")
-        if wiring in p.read_text() and str(p.relative_to(REPO)) not in allowed
+        f"{p.relative_to(REPO)}:{line} {name}"
+        for root in ("app", "workers", "scripts") for p in sorted((REPO / root).rglob("*.py"))
+        for line, name in calls_of(p, wiring) if name not in allowed.get(str(p.relative_to(REPO)), set())
     ]
-    definition = {"open_stores(": "def open_stores(", "Engine(": "class Engine(", "Worker(": "class Worker(",
-                  "Encoders(": "class Encoders("}[wiring]
-    places = [p for p in places if (REPO / p).read_text().count(wiring) > (REPO / p).read_text().count(definition)]
-    assert not places, f"{wiring} outside the composition root: {places}"
+    assert not places, "parts wired outside app/services.py:\n" + "\n".join(places)
+
+
+def test_the_wiring_check_sees_a_call(tmp_path: Path) -> None:
+    wired = tmp_path / "wired.py"
+    wired.write_text('"""Engine(...) in a docstring is no call."""\nengine = Engine(settings, store, encoders)\n')
+    assert calls_of(wired, {"Engine"}) == [(2, "Engine")]
