@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import math
 import sys
 import threading
 import time
+from typing import Any
 
 import httpx
 import uvicorn
-import websockets
 
+from app.client import JSON, AsyncClient, Client
 from app.config import REPO_DIR, Settings
 from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
@@ -56,33 +56,28 @@ class ServerThread:
         self.thread.join(10)
 
 
-def ensure_sample_region(client: httpx.Client) -> dict:
+def ensure_sample_region(client: Client | httpx.Client) -> JSON:
     """The sample region, uploaded and ingested through the API if it is not there yet."""
-    for region in client.get("/v1/regions").raise_for_status().json():
-        if region["name"] == SAMPLE_NAME and region["state"] == "ready":
-            return region
-    with (SAMPLE_DIR / MAP_FILE).open("rb") as fh:
-        created = client.post(
-            "/v1/regions", files={"file": (MAP_FILE, fh, "image/tiff")},
-            data={"name": SAMPLE_NAME, "altitude_m_min": DEMO_ALTITUDES[0], "altitude_m_max": DEMO_ALTITUDES[1]},
-        ).raise_for_status().json()
-    job_id = created["job"]["id"]
+    vnps = client if isinstance(client, Client) else Client(str(client.base_url), http=client)
+    if (region := vnps.find_region(SAMPLE_NAME)) is not None:
+        return region
     shown = ""
-    while True:
-        job = client.get(f"/v1/jobs/{job_id}").raise_for_status().json()
+
+    def show(job: JSON) -> None:
+        nonlocal shown
         line = f"  ingesting the sample region: {job['progress'] * 100:5.1f}%  {job['message'] or ''}"
         if line != shown:
             print(("\r" if sys.stdout.isatty() else "\n") + line.ljust(len(shown)), end="", flush=True)
             shown = line
-        if job["state"] in ("succeeded", "failed"):
-            print()
-            if job["state"] == "failed":
-                raise RuntimeError(f"ingestion failed: {job['error']}")
-            return client.get(f"/v1/regions/{created['region']['id']}").raise_for_status().json()
-        time.sleep(0.5)
+
+    try:
+        return vnps.add_region(SAMPLE_DIR / MAP_FILE, SAMPLE_NAME, on_progress=show, poll_s=0.5,
+                               altitude_m_min=DEMO_ALTITUDES[0], altitude_m_max=DEMO_ALTITUDES[1])
+    finally:
+        print()
 
 
-async def fly(base_ws: str, region: dict, args: argparse.Namespace, headers: dict[str, str]) -> list[float]:
+async def fly(base_url: str, region: JSON, args: argparse.Namespace, headers: dict[str, str]) -> list[float]:
     """Stream a simulated flight over the region; prints each fix and its error against truth."""
     image, transform = load_rgb(SAMPLE_DIR / FRAMES_FILE)
     w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e
@@ -91,18 +86,14 @@ async def fly(base_ws: str, region: dict, args: argparse.Namespace, headers: dic
                      speed_mps=30.0, fps=args.fps, altitude_m=DEMO_ALTITUDES, seed=args.seed)
     poses = make_route(spec)[: args.frames]
     errors: list[float] = []
-    async with websockets.connect(f"{base_ws}/v1/stream?region_id={region['id']}", additional_headers=headers,
-                                  max_size=2**24) as ws:
-        hello = json.loads(await ws.recv())
-        print(f"  session {hello['session_id']}: {len(poses)} frames, map 2012, frames rendered from 2020")
+    async with AsyncClient(base_url, headers=headers) as client, client.stream(region["id"]) as stream:
+        print(f"  session {stream.session_id}: {len(poses)} frames, map 2012, frames rendered from 2020")
         print("   seq  state         lat        lon       error   conf  latency")
         for i, frame in enumerate(render_flight(image, transform, poses, Camera(), seed=args.seed)):
-            header = {"type": "frame", "seq": i, "t": frame.pose.t, "hfov_deg": Camera().hfov_deg}
+            header: dict[str, Any] = {"seq": i, "t": frame.pose.t, "hfov_deg": Camera().hfov_deg}
             if not args.no_telemetry:
                 header |= {"altitude_m": frame.altitude_m, "heading_deg": frame.heading_deg}
-            await ws.send(json.dumps(header))
-            await ws.send(frame.jpeg)
-            fix = json.loads(await ws.recv())
+            fix = await stream.send(header, frame.jpeg)
             if fix["type"] != "fix":
                 print(f"  {i:4d}  error: {fix['message']}")
                 continue
@@ -132,10 +123,10 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
         headers = {"Authorization": f"Bearer {secret}"}
         print(f"auth is on: the demo created an operator key for the viewer's key field:\n  {secret}")
     print(f"VNPS demo: server on {base}")
-    with httpx.Client(base_url=base, headers=headers, timeout=60) as client:
+    with Client(base, headers=headers, timeout=60) as client:
         region = ensure_sample_region(client)
     print(f"  region {region['id']}: {region['cells']} cells, {region['gsd_m']:g} m/px, cell {region['cell_size_m']:g} m")
-    errors = asyncio.run(fly(f"ws://{settings.host}:{settings.port}", region, args, headers))
+    errors = asyncio.run(fly(base, region, args, headers))
     good = [e for e in errors if math.isfinite(e)]
     if good:
         rmse = math.sqrt(sum(e * e for e in good) / len(good))

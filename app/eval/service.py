@@ -15,6 +15,7 @@ from pathlib import Path
 
 import httpx
 
+from app.client import JSON, Client
 from app.config import Settings
 from app.sim.recording import Flight
 from app.sim.replay import stream_flight
@@ -81,11 +82,11 @@ class Service:
             env["PYTHONPATH"] = str(self.code_dir)
         self.proc = subprocess.Popen([sys.executable, "-m", "app.eval.server"], env=env,
                                      cwd=str(self.code_dir) if self.code_dir else None)
-        self.client = httpx.Client(base_url=self.base, timeout=600)
+        self.client = Client(self.base, timeout=600)
         deadline = time.monotonic() + 120
         while True:
             try:
-                self.client.get("/v1/regions").raise_for_status()
+                self.client.regions()
                 return self
             except httpx.TransportError:
                 if self.proc.poll() is not None or time.monotonic() > deadline:
@@ -111,47 +112,31 @@ class Service:
                     vals[key] = int(line.split()[1]) / 1024
         return vals["VmRSS"], vals["VmHWM"]
 
-    def ingest(self, tif: Path, name: str, altitude_m: tuple[float, float], timeout_s: float = 3600) -> dict:
+    def ingest(self, tif: Path, name: str, altitude_m: tuple[float, float], timeout_s: float = 3600) -> JSON:
         """Upload a GeoTIFF through POST /v1/regions and wait for its ingestion job (reused when present)."""
-        for region in self.client.get("/v1/regions").raise_for_status().json():
-            if region["name"] == name and region["state"] == "ready":
-                return region
-        with tif.open("rb") as fh:
-            created = self.client.post(
-                "/v1/regions", files={"file": (tif.name, fh, "image/tiff")},
-                data={"name": name, "altitude_m_min": altitude_m[0], "altitude_m_max": altitude_m[1]},
-            ).raise_for_status().json()
-        job_id = created["job"]["id"]
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            job = self.client.get(f"/v1/jobs/{job_id}").raise_for_status().json()
-            if job["state"] == "succeeded":
-                return self.client.get(f"/v1/regions/{created['region']['id']}").raise_for_status().json()
-            if job["state"] == "failed":
-                raise RuntimeError(f"ingestion of {tif} failed: {job['error']}")
-            time.sleep(0.3)
-        raise TimeoutError(f"ingestion of {tif} took longer than {timeout_s} s")
+        if (region := self.client.find_region(name)) is not None:
+            return region
+        return self.client.add_region(tif, name, timeout_s=timeout_s, altitude_m_min=altitude_m[0],
+                                      altitude_m_max=altitude_m[1])
 
     def stream(self, region_id: str, flight: Flight, telemetry: bool) -> tuple[StreamResult, list[dict]]:
         """Stream every frame over /v1/stream, one at a time (wait for each fix); raw fixes too."""
         return asyncio.run(self._stream(region_id, flight, telemetry))
 
     async def _stream(self, region_id: str, flight: Flight, telemetry: bool) -> tuple[StreamResult, list[dict]]:
-        url = f"ws://127.0.0.1:{self.settings.port}/v1/stream?region_id={region_id}"
-        raw = await stream_flight(url, flight, telemetry)
+        raw = await stream_flight(self.base, region_id, flight, telemetry)
         out = StreamResult()
         for fix in raw:
             ok = fix.get("type") == "fix" and fix.get("status") == "tracking" and fix.get("lat") is not None
             out.xy.append((fix["lon"], fix["lat"]) if ok else (float("nan"), float("nan")))
             out.ms.append(float(fix.get("latency_ms", float("nan"))))
-            out.states.append(fix.get("status", fix.get("type", "?")))
+            out.states.append(str(fix.get("status", fix.get("type", "?"))))
             out.confidence.append(float(fix.get("confidence") or 0.0))
         return out, [{k: v for k, v in f.items() if k != "candidates"} for f in raw]
 
     def localize(self, region_id: str, jpeg: bytes, telemetry: dict[str, float | None]) -> tuple[dict, float]:
         """One-shot POST /v1/localize; returns the fix and the round-trip milliseconds."""
-        data = {"region_id": region_id} | {k: str(v) for k, v in telemetry.items() if v is not None}
         t0 = time.perf_counter()
-        fix = self.client.post("/v1/localize", files={"image": ("frame.jpg", jpeg, "image/jpeg")},
-                               data=data).raise_for_status().json()
+        fix = self.client.localize(region_id, jpeg, telemetry.get("altitude_m"), telemetry.get("heading_deg"),
+                                   telemetry.get("hfov_deg"))
         return fix, (time.perf_counter() - t0) * 1e3

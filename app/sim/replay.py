@@ -3,44 +3,45 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import math
 from collections.abc import Callable
 from typing import Any
 
-import websockets
-
+from app.client import JSON, AsyncClient
 from app.sim.recording import Flight, FlightFrame, from_lonlat
 
 
-async def stream_flight(url: str, flight: Flight, telemetry: bool, headers: dict[str, str] | None = None,
-                        on_fix: Callable[[FlightFrame, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
-    """Send each frame (header + JPEG), wait for its answer; returns the answers in frame order."""
-    answers: list[dict[str, Any]] = []
-    async with websockets.connect(url, additional_headers=headers or {}, max_size=2**24) as ws:
-        hello = json.loads(await ws.recv())
-        if hello.get("type") == "error":
-            raise RuntimeError(f"the server refused the stream: {hello.get('message')}")
+def frame_header(f: FlightFrame, telemetry: bool) -> dict[str, Any]:
+    """The stream header of a recorded frame: its seq and time, the camera's hfov, altitude and heading if asked."""
+    header: dict[str, Any] = {"type": "frame", "seq": f.seq, "t": f.t}
+    if f.telemetry.get("hfov_deg") is not None:
+        header["hfov_deg"] = f.telemetry["hfov_deg"]
+    if telemetry:
+        header |= {k: f.telemetry[k] for k in ("altitude_m", "heading_deg") if f.telemetry.get(k) is not None}
+    return header
+
+
+async def stream_flight(base_url: str, region_id: str, flight: Flight, telemetry: bool, api_key: str | None = None,
+                        on_fix: Callable[[FlightFrame, JSON], None] | None = None,
+                        timeout: float = 600.0) -> list[JSON]:
+    """Send each frame (header + JPEG), wait for its answer; returns the answers in frame order.
+
+    `base_url` is the server's (http(s):// or ws(s)://); a refused stream raises `app.client.StreamRefused`."""
+    answers: list[JSON] = []
+    async with AsyncClient(base_url, api_key, timeout) as client, client.stream(region_id) as stream:
         for f in flight:
-            header: dict[str, Any] = {"type": "frame", "seq": f.seq, "t": f.t}
-            if f.telemetry.get("hfov_deg") is not None:
-                header["hfov_deg"] = f.telemetry["hfov_deg"]
-            if telemetry:
-                header |= {k: f.telemetry[k] for k in ("altitude_m", "heading_deg") if f.telemetry.get(k) is not None}
-            await ws.send(json.dumps(header))
-            await ws.send(flight.jpeg(f))
-            answer = json.loads(await ws.recv())
+            answer = await stream.send(frame_header(f, telemetry), flight.jpeg(f))
             answers.append(answer)
             if on_fix is not None:
                 on_fix(f, answer)
     return answers
 
 
-def replay(base_ws: str, region_id: str, flight: Flight, telemetry: bool, api_key: str | None) -> list[float]:
+def replay(base_url: str, region_id: str, flight: Flight, telemetry: bool, api_key: str | None) -> list[float]:
     """Print each fix and its error against the flight's truth; returns the errors of tracking fixes."""
     errors: list[float] = []
 
-    def show(f: FlightFrame, fix: dict[str, Any]) -> None:
+    def show(f: FlightFrame, fix: JSON) -> None:
         if fix.get("type") != "fix":
             print(f"  {f.seq:5d}  error: {fix.get('message')}")
             return
@@ -53,8 +54,7 @@ def replay(base_ws: str, region_id: str, flight: Flight, telemetry: bool, api_ke
         print(f"  {f.seq:5d}  {fix['status']:12} {fix['match']:9} {err:8.1f} m  conf {fix['confidence']:.2f}"
               f"  {fix['latency_ms']:7.1f} ms")
 
-    headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
-    asyncio.run(stream_flight(f"{base_ws}/v1/stream?region_id={region_id}", flight, telemetry, headers, show))
+    asyncio.run(stream_flight(base_url, region_id, flight, telemetry, api_key, show))
     if errors:
         rmse = math.sqrt(sum(e * e for e in errors) / len(errors))
         print(f"tracked {len(errors)}/{len(flight.frames)} frames: RMSE {rmse:.1f} m, max {max(errors):.1f} m")

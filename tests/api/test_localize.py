@@ -9,6 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 from support import NAIP_2020, api_client
 
+from app.client import Client
 from app.config import Settings
 from app.geo.camera import footprint_m
 from app.sim.flight import load_rgb
@@ -42,10 +43,9 @@ def post(client: TestClient, image: bytes, **fields: object) -> httpx.Response:
 def test_fix_for_a_frame_of_a_ready_region(naip_region: tuple[Settings, Region]) -> None:
     settings, region = naip_region
     jpeg = frame_jpeg(488000.0, 5207500.0, 30.0, 420.0)
-    with api_client(settings) as client:
-        r = post(client, jpeg, region_id=region.id, altitude_m=420, heading_deg=30, hfov_deg=60)
-    assert r.status_code == 200, r.text
-    fix = r.json()
+    with api_client(settings) as client:  # app.client over the in-process app
+        fix = Client(str(client.base_url), http=client).localize(region.id, jpeg, altitude_m=420, heading_deg=30,
+                                                                 hfov_deg=60)
     assert fix["region_id"] == region.id and fix["crs"] == "EPSG:26914"
     assert fix["status"] in ("ok", "ambiguous", "no_match") and 0.0 <= fix["confidence"] <= 1.0
     assert fix["timing_ms"]["total"] > 0

@@ -13,6 +13,7 @@ import websockets
 from support import DEMO_ALTITUDES, NAIP_2020, ServerThread
 from websockets.asyncio.client import ClientConnection
 
+from app.client import Client, StreamRefused
 from app.config import Settings
 from app.sim.flight import Camera, SimFrame, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
@@ -42,10 +43,15 @@ def server(naip_region: tuple[Settings, Region]) -> Iterator[ServerThread]:
         yield running
 
 
+def frame_header(seq: int, frame: SimFrame) -> dict[str, Any]:
+    """The header announcing a frame, with its telemetry."""
+    return {"type": "frame", "seq": seq, "t": frame.pose.t, "altitude_m": frame.altitude_m,
+            "heading_deg": frame.heading_deg, "hfov_deg": 60.0}
+
+
 def header(seq: int, frame: SimFrame) -> str:
     """The text message announcing a frame, with its telemetry."""
-    return json.dumps({"type": "frame", "seq": seq, "t": frame.pose.t, "altitude_m": frame.altitude_m,
-                       "heading_deg": frame.heading_deg, "hfov_deg": 60.0})
+    return json.dumps(frame_header(seq, frame))
 
 
 async def recv(ws: ClientConnection, timeout: float = 30.0) -> dict[str, Any]:
@@ -75,21 +81,17 @@ def stream_url(server: ServerThread, region: Region, query: str = "") -> str:
     return f"{server.ws_url}/v1/stream?region_id={region.id}{query}"
 
 
+def client(server: ServerThread) -> Client:
+    """The API client of a server (the stream answers within 30 s)."""
+    return Client(f"http://127.0.0.1:{server.port}", timeout=30.0)
+
+
 def test_flight_gets_a_fix_for_every_frame(server: ServerThread, naip_region: tuple[Settings, Region],
                                            flight: list[SimFrame]) -> None:
     _, region = naip_region
-
-    async def fly() -> tuple[dict[str, Any], list[dict[str, Any]]]:
-        async with websockets.connect(stream_url(server, region), max_size=2**24) as ws:
-            hello = await recv(ws)
-            fixes = []
-            for seq, frame in enumerate(flight):
-                await ws.send(header(seq, frame))
-                await ws.send(frame.jpeg)
-                fixes.append(await recv(ws))
-            return hello, fixes
-
-    hello, fixes = asyncio.run(fly())
+    with client(server) as vnps, vnps.stream(region.id) as stream:
+        hello = stream.hello
+        fixes = list(stream.send_all((frame_header(seq, frame), frame.jpeg) for seq, frame in enumerate(flight)))
     assert hello["type"] == "session" and hello["region_id"] == region.id
     assert [f["type"] for f in fixes] == ["fix"] * FRAMES
     assert [f["seq"] for f in fixes] == list(range(FRAMES))
@@ -175,28 +177,18 @@ def test_newest_frame_wins_when_frames_come_faster_than_fixes(
 
 def test_max_sessions_refuses_the_next_connection(naip_region: tuple[Settings, Region]) -> None:
     settings, region = naip_region
-
-    async def connect_two(running: ServerThread) -> tuple[dict[str, Any], dict[str, Any], int | None]:
-        async with websockets.connect(stream_url(running, region)) as first:
-            hello = await recv(first)
-            async with websockets.connect(stream_url(running, region)) as second:
-                refusal = await recv(second)
-                code = await close_code(second)
-            return hello, refusal, code
-
-    async def connect_one(running: ServerThread) -> dict[str, Any]:
-        async with websockets.connect(stream_url(running, region)) as ws:
-            return await recv(ws)
-
-    with ServerThread(settings.model_copy(update={"max_sessions": 1})) as running:
-        hello, refusal, code = asyncio.run(connect_two(running))
+    with ServerThread(settings.model_copy(update={"max_sessions": 1})) as running, client(running) as vnps:
+        with vnps.stream(region.id) as first, pytest.raises(StreamRefused) as second, vnps.stream(region.id):
+            pass
         assert wait_no_sessions(running)
-        again = asyncio.run(connect_one(running))  # the first session closed: there is room again
-    assert hello["type"] == "session"
-    assert refusal["type"] == "error" and refusal["code"] == "busy"
+        with vnps.stream(region.id) as again:  # the first session closed: there is room again
+            pass
+    refusal = second.value.message
+    assert first.hello["type"] == "session"
+    assert refusal is not None and refusal["type"] == "error" and refusal["code"] == "busy"
     assert "already runs 1 sessions (VNPS_MAX_SESSIONS)" in refusal["message"]
-    assert code == 1013
-    assert again["type"] == "session"
+    assert second.value.close_code == 1013
+    assert again.hello["type"] == "session"
 
 
 def test_idle_session_is_closed(naip_region: tuple[Settings, Region]) -> None:
@@ -256,17 +248,9 @@ def test_frame_over_the_image_limit_gets_too_large(naip_region: tuple[Settings, 
     limit_mb = 0.01  # 10 KiB
     assert len(big.jpeg) > limit_mb * 2**20
 
-    async def fly(running: ServerThread) -> list[dict[str, Any]]:
-        async with websockets.connect(stream_url(running, region), max_size=2**24) as ws:
-            await recv(ws)
-            await ws.send(header(0, big))
-            await ws.send(big.jpeg)
-            refused = await recv(ws)
-            await ws.send(header(1, small))
-            await ws.send(b"\xff\xd8 tiny but broken")
-            return [refused, await recv(ws)]
-
     with ServerThread(settings.model_copy(update={"max_image_mb": limit_mb})) as running:
-        refused, next_one = asyncio.run(fly(running))
+        with client(running) as vnps, vnps.stream(region.id) as stream:
+            refused = stream.send(frame_header(0, big), big.jpeg)
+            next_one = stream.send(frame_header(1, small), b"\xff\xd8 tiny but broken")
     assert refused["seq"] == 0 and refused["code"] == "too_large" and "0.01 MiB" in refused["message"]
     assert next_one["seq"] == 1 and next_one["code"] == "bad_image"  # the stream stayed open

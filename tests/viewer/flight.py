@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
-import json
 import threading
+import time
 from typing import Any
 
-import websockets
-
+from app.client import Client
 from app.demo import DEMO_ALTITUDES, FRAMES_FILE, SAMPLE_DIR
 from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
@@ -31,10 +29,11 @@ def flight_frames(frames: int, seed: int = 3) -> list[tuple[dict[str, Any], byte
 
 
 class Flight:
-    """Streams frames over a real WebSocket in a thread and keeps the session open until `land()`."""
+    """Streams frames to a region of the server at `base_url` in a thread; keeps the session open until `land()`."""
 
-    def __init__(self, ws_url: str, frames: list[tuple[dict[str, Any], bytes]], pause_s: float = 0.1) -> None:
-        self.ws_url = ws_url
+    def __init__(self, base_url: str, region_id: str, frames: list[tuple[dict[str, Any], bytes]],
+                 pause_s: float = 0.1) -> None:
+        self.base_url, self.region_id = base_url, region_id
         self.frames = frames
         self.pause_s = pause_s
         self.fixes: list[dict[str, Any]] = []
@@ -55,19 +54,13 @@ class Flight:
 
     def _run(self) -> None:
         try:
-            asyncio.run(self._fly())
+            with Client(self.base_url) as vnps, vnps.stream(self.region_id) as stream:
+                self.session_id = stream.session_id
+                for fix in stream.send_all(self.frames):
+                    self.fixes.append(fix)
+                    time.sleep(self.pause_s)
+                self.done.set()
+                self._land.wait()
         except BaseException as exc:  # noqa: BLE001 - reported by the test
             self.error = exc
             self.done.set()
-
-    async def _fly(self) -> None:
-        async with websockets.connect(self.ws_url, max_size=2**24) as ws:
-            self.session_id = json.loads(await ws.recv())["session_id"]
-            for header, jpeg in self.frames:
-                await ws.send(json.dumps(header))
-                await ws.send(jpeg)
-                self.fixes.append(json.loads(await ws.recv()))
-                await asyncio.sleep(self.pause_s)
-            self.done.set()
-            while not self._land.is_set():
-                await asyncio.sleep(0.1)

@@ -43,7 +43,7 @@ def test_feed_relays_a_flight_and_the_sessions_api_follows_it(live_server, sampl
         async with websockets.connect(f"{live_server.ws_url}/v1/events") as ws:
             hello = json.loads(await ws.recv())
             assert hello == {"type": "hello", "jobs": True, "poll_s": 1.0}
-            flight = Flight(f"{live_server.ws_url}/v1/stream?region_id={sample_region['id']}", frames, 0.0).start()
+            flight = Flight(f"http://127.0.0.1:{live_server.port}", sample_region["id"], frames, 0.0).start()
             while not any(m["type"] == "fix" and m["seq"] == len(frames) - 1 for m in messages):
                 messages.append(json.loads(await asyncio.wait_for(ws.recv(), 60)))
             # the session is still open: the REST views agree with the feed

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import pytest
 from affine import Affine
 from support import REPO, ServerThread, make_settings, naip_rgb, write_geotiff
 
+from app.client import Client
 from app.store import open_stores
 from viewer.flight import Flight, flight_frames
 
@@ -79,7 +79,7 @@ def test_viewer_end_to_end(browser, base_url: str, live_server, sample_region: d
 
         # a short simulated flight over the sample region: its track and current position appear live
         frames = flight_frames(FRAMES)
-        flight = Flight(f"{live_server.ws_url}/v1/stream?region_id={rid}", frames).start()
+        flight = Flight(base_url, rid, frames).start()
         assert flight.done.wait(180), "the flight did not finish"
         assert flight.error is None, flight.error
         located = [f for f in flight.fixes if f.get("lat") is not None]
@@ -152,8 +152,8 @@ def test_viewer_sends_the_api_key_when_auth_is_on(browser, tmp_path: Path, model
     stores.close()
     with ServerThread(settings) as server:
         base = f"http://127.0.0.1:{server.port}"
-        with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=60) as api:
-            region = ensure_small_region(api, small_geotiff)
+        with Client(base, api_key=key, timeout=60) as api:
+            region = api.add_region(small_geotiff, "small", timeout_s=120, poll_s=0.2)
         page = browser.new_page()
         errors: list[str] = []
         try:
@@ -175,15 +175,3 @@ def test_viewer_sends_the_api_key_when_auth_is_on(browser, tmp_path: Path, model
         finally:
             page.close()
     assert not errors, errors
-
-
-def ensure_small_region(api: httpx.Client, geotiff: Path) -> dict:
-    with geotiff.open("rb") as fh:
-        created = api.post("/v1/regions", files={"file": ("small.tif", fh, "image/tiff")},
-                           data={"name": "small"}).raise_for_status().json()
-    deadline = time.monotonic() + 120
-    while (job := api.get(f"/v1/jobs/{created['job']['id']}").json())["state"] not in ("succeeded", "failed"):
-        assert time.monotonic() < deadline, job
-        time.sleep(0.2)
-    assert job["state"] == "succeeded", job["error"]
-    return api.get(f"/v1/regions/{created['region']['id']}").json()

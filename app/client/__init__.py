@@ -1,0 +1,19 @@
+"""The one client of the VNPS API for code outside the server: HTTP and the WebSocket stream, sync and async.
+
+    with Client("http://127.0.0.1:8000", api_key=KEY) as vnps:
+        region = vnps.add_region("map.tif", "field", altitude_m_min=80, altitude_m_max=150)
+        fix = vnps.localize(region["id"], jpeg, altitude_m=120)
+        with vnps.stream(region["id"]) as stream:
+            for answer in stream.send_all(frames):  # (header, image) pairs in, `fix`/`error` messages out
+                ...
+
+`AsyncClient` has the same methods as coroutines (`async with client.stream(id) as stream`, `async for`).
+Only the standard library, httpx and websockets: nothing from the server side.
+"""
+
+from app.client.errors import APIError, JobFailed, StreamRefused
+from app.client.http import AsyncClient, Client, GridFields, Prior, Progress
+from app.client.stream import JSON, AsyncStream, Frame, Stream, stream_url
+
+__all__ = ["JSON", "APIError", "AsyncClient", "AsyncStream", "Client", "Frame", "GridFields", "JobFailed", "Prior",
+           "Progress", "Stream", "StreamRefused", "stream_url"]
