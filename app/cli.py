@@ -96,8 +96,8 @@ def _register_optional(sub: argparse._SubParsersAction) -> None:
     try:
         from app.nn.commands import register as register_nn
     except ImportError:  # torch not installed: train/export unavailable
-        register_nn = None
-    if register_nn is not None:
+        pass
+    else:
         register_nn(sub)
     try:
         from app.eval.commands import register as register_eval

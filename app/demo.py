@@ -115,11 +115,10 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     base = f"http://{settings.host}:{settings.port}"
     headers: dict[str, str] = {}
     if settings.auth:
-        from app.store import open_stores
+        from app.services import open_services
 
-        stores = open_stores(settings)
-        _, secret = stores.keys.create_key("demo", "operator")
-        stores.close()
+        with open_services(settings) as services:
+            _, secret = services.stores.keys.create_key("demo", "operator")
         headers = {"Authorization": f"Bearer {secret}"}
         print(f"auth is on: the demo created an operator key for the viewer's key field:\n  {secret}")
     print(f"VNPS demo: server on {base}")

@@ -229,7 +229,7 @@ class EngineConfig:
 DEFAULT = EngineConfig()
 
 
-def _stream(**switches: bool) -> EngineConfig:
+def _stream(**switches: Any) -> EngineConfig:
     return replace(DEFAULT, stream=replace(DEFAULT.stream, **switches))
 
 

@@ -36,7 +36,7 @@ class MapKeypoints:
     def __init__(self, rgb: np.ndarray, cfg: KeypointConfig = DEFAULT.keypoints) -> None:
         self.cfg = cfg
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        self._sift = cv2.SIFT_create(nfeatures=cfg.map_features)
+        self._sift = cv2.SIFT.create(nfeatures=cfg.map_features)
         keypoints, descriptors = self._sift.detectAndCompute(gray, None)
         self.points = np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2)
         self.descriptors = descriptors if descriptors is not None else np.zeros((0, 128), np.float32)
@@ -52,7 +52,7 @@ class MapKeypoints:
         if len(self.descriptors) < cfg.min_inliers:
             return None
         gray = cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2GRAY)
-        sift = cv2.SIFT_create(nfeatures=cfg.frame_features)
+        sift = cv2.SIFT.create(nfeatures=cfg.frame_features)
         keypoints, descriptors = sift.detectAndCompute(gray, None)
         if descriptors is None or len(keypoints) < cfg.min_inliers:
             return None

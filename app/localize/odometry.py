@@ -15,7 +15,7 @@ def _centre_square(img: np.ndarray, side: int) -> np.ndarray:
 
 
 def _prepare(img: np.ndarray, side: int, size: int) -> np.ndarray:
-    gray = cv2.cvtColor(_centre_square(img, side), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    gray: np.ndarray = cv2.cvtColor(_centre_square(img, side), cv2.COLOR_RGB2GRAY).astype(np.float32)
     if side != size:
         gray = cv2.resize(gray, (size, size), interpolation=cv2.INTER_AREA)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0)

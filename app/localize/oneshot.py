@@ -9,7 +9,7 @@ import numpy as np
 
 from app.localize.config import EngineConfig, FixConfig, OneShotConfig
 from app.localize.context import RegionContext
-from app.localize.fix import Candidate, Fix
+from app.localize.fix import Candidate, Fix, FixStatus
 from app.localize.frame import Hypothesis, north_up
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
@@ -149,7 +149,7 @@ def fix_from(
     second = max([best.peak.second, *rivals])
     distinct = (best.peak.score - second) / max(best.peak.score, 1e-6)
     confidence = _confidence(best.peak.score, best.peak.psr, distinct, f)
-    status = "ok" if distinct >= 1.0 - conf.ambiguous_ratio else "ambiguous"
+    status: FixStatus = "ok" if distinct >= 1.0 - conf.ambiguous_ratio else "ambiguous"
     # radius expected to hold the truth: grows with the peak's width and shrinks with its lead over rivals;
     # scale measured on cross-year NAIP one-shots (of fixes with confidence >= 0.9, all within it)
     spread = f.uncertainty_base_px + best.peak.width_px * f.uncertainty_per_width

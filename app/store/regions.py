@@ -146,7 +146,7 @@ class SqliteRegionStore:
 
     def write_cells(
         self, region_id: str, generation: int, cells: Sequence[Cell], vectors: np.ndarray,
-        lists: Sequence[int] | None = None,
+        lists: Sequence[int] | np.ndarray | None = None,
     ) -> None:
         """Insert cells and their stored vectors (N x VECTOR_DIM) in one transaction.
 
