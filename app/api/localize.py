@@ -37,7 +37,7 @@ async def localize(
     prior = Prior(prior_lat, prior_lon, prior_radius_m) if all(given) else None  # type: ignore[arg-type]
     telemetry = Telemetry(altitude_m=altitude_m, heading_deg=heading_deg, hfov_deg=hfov_deg).validate()
 
-    def run() -> FixPublic:  # the engine reads the region once (404 / 409 from there)
-        return FixPublic.of(services.engine.localize(region_id, decode_image(data), telemetry, prior))
+    def run() -> FixPublic:  # the engine reads the region once (404 / 409 before the image is decoded)
+        return FixPublic.of(services.engine.localize(region_id, lambda: decode_image(data), telemetry, prior))
 
     return await run_in_threadpool(run)

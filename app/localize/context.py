@@ -117,7 +117,11 @@ class RegionCache:
         A cached context costs one read of the region row (is its generation still the published one?);
         callers fetch it once per frame and pass it on.
         """
-        region = self.store.get_region(region_id)
+        return self.of(self.store.get_region(region_id))
+
+    def of(self, region: Region) -> RegionContext:
+        """The context of a region row just read (NotReady unless it is published)."""
+        region_id = region.id
         if region.generation == 0 or region.raster_path is None:
             raise NotReady(f"region {region_id!r} is {region.state}, not ready yet")
         key = (region_id, region.generation)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,12 +50,15 @@ class Engine:
         self._lock = threading.Lock()
 
     def localize(
-        self, region_id: str, rgb: np.ndarray, telemetry: Telemetry, prior: Prior | None = None
+        self, region_id: str, image: np.ndarray | Callable[[], np.ndarray], telemetry: Telemetry,
+        prior: Prior | None = None,
     ) -> Fix:
-        """A one-shot fix of a single frame."""
+        """A one-shot fix of a single frame (RGB, or a function that decodes it once the region is known)."""
         t0 = time.perf_counter()
         telemetry = telemetry.validate()
-        ctx = self.cache.get(region_id)  # the fix's one read of the region: everything below uses ctx
+        region = self.store.get_region(region_id)  # the fix's one read of the region (404 first)
+        rgb = image() if callable(image) else image  # then a bad image (422)
+        ctx = self.cache.of(region)  # then a region not ready (409); everything below uses ctx
         hyps = hypotheses(rgb, telemetry, ctx.grid.gsd_m, self.settings.default_hfov_deg, ctx.altitude_range_m,
                           cfg=self.config.frame)
         prior_xyr = None
