@@ -52,12 +52,13 @@ def main() -> None:
                              length_m=args.frames * args.speed / args.fps, speed_mps=args.speed, fps=args.fps,
                              altitude_m=tuple(args.altitudes), seed=seed)  # type: ignore[arg-type]
             session_id, session = engine.open_session(region.id)
-            errors, times, states = [], [], []
+            errors, times, states, methods = [], [], [], []
             for f in render_flight(image, transform, make_route(spec)[: args.frames], Camera(), seed=seed):
                 tel = Telemetry(hfov_deg=60.0) if args.no_telemetry else Telemetry(f.altitude_m, f.heading_deg, 60.0)
                 res = session.process(decode_image(f.jpeg), tel, f.pose.t)
                 times.append(res.fix.timing_ms["total"])
                 states.append(res.state[0])
+                methods.append({"keypoints": "k", "orientation": "o"}.get(str(res.fix.method), "-"))
                 if res.state == "tracking" and res.fix.x is not None:
                     errors.append(math.hypot(res.fix.x - f.pose.x, res.fix.y - f.pose.y))
             engine.close_session(session_id)
@@ -65,7 +66,8 @@ def main() -> None:
             rmse = math.sqrt(float(np.mean(e**2))) if len(e) else math.nan
             worst = e.max() if len(e) else math.nan
             print(f"seed {seed}: tracked {len(e)}/{args.frames}  RMSE {rmse:.2f} m  max {worst:.2f} m"
-                  f"  p50 {np.median(times):.1f} ms  p95 {np.percentile(times, 95):.1f} ms  states {''.join(states)}")
+                  f"  p50 {np.median(times):.1f} ms  p95 {np.percentile(times, 95):.1f} ms  states {''.join(states)}"
+                  f"  methods {''.join(methods)}")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from app.config import Settings
 from app.errors import BadRaster, NotReady, VNPSError
 from app.geo.raster import inspect_source, read_onto_grid
 from app.localize.context import region_raster
+from app.localize.features import features_path
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job, Region
@@ -123,6 +124,8 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
         raise VNPSError("superseded: a newer generation was published while this job ran")
     new_raster = settings.files.raster(region.id, generation)
     _link_raster(working, new_raster)
+    if features_path(working).exists():  # same raster, same map features
+        _link_raster(features_path(working), features_path(new_raster))
     stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir), outcome["version"],
                                       lease=(job.id, job.worker_id))
     _after_publish(settings, stores, encoders, job, new_raster)

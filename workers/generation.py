@@ -5,14 +5,19 @@ failure. A generation stays invisible to readers until `publish_generation` swit
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import rasterio
 
 from app.config import Settings
 from app.geo.grid import Grid, to_wgs84
+from app.geo.raster import build_working_raster
+from app.localize.config import DEFAULT, FeatureConfig
+from app.localize.features import MapFeatures, extract_map_features, features_path
 from app.runtime.encoder import Encoders
 from app.runtime.pca import fit_pca, l2_normalise, project
 from app.store import Stores
@@ -129,7 +134,9 @@ def discard_generation(settings: Settings, stores: Stores, job: Job, published: 
     generation = int(job.params.get("generation", 0))
     if job.region_id is not None and generation and generation != published:
         stores.regions.clear_generation(job.region_id, generation)
-        settings.files.raster(job.region_id, generation).unlink(missing_ok=True)
+        raster = settings.files.raster(job.region_id, generation)
+        raster.unlink(missing_ok=True)
+        features_path(raster).unlink(missing_ok=True)
     settings.files.remove_job(job.id)
 
 
@@ -145,8 +152,34 @@ def _cells(grid: Grid, plan: CellPlan, norms: np.ndarray) -> list[Cell]:
 
 
 def remove_other_rasters(keep: Path) -> None:
-    """Delete the region's working rasters of other generations."""
-    for path in keep.parent.glob("g*.tif"):
-        if path != keep:
+    """Delete the region's working rasters (and their map features) of other generations."""
+    keep_features = features_path(keep)
+    for path in [*keep.parent.glob("g*.tif"), *keep.parent.glob("g*.features.npz")]:
+        if path not in (keep, keep_features):
             path.unlink(missing_ok=True)
+
+
+def map_feature_levels(
+    source: Path, working: Path, native_gsd_m: float, working_gsd_m: float, scratch: Path, settings: Settings,
+    cfg: FeatureConfig = DEFAULT.features,
+) -> list[MapFeatures]:
+    """The generation's map features: of the working raster, and (finest last) of the map at up to its
+    native resolution when that is finer, warped into `scratch` for the extraction and removed after."""
+    levels = [extract_map_features(working, cfg)]
+    if native_gsd_m * 1.5 >= working_gsd_m:
+        return levels
+    fine_gsd = max(native_gsd_m, working_gsd_m / cfg.max_map_gsd_ratio)
+    with rasterio.open(working) as ds:
+        working_px = ds.width * ds.height
+    fine_gsd = max(fine_gsd, working_gsd_m * math.sqrt(working_px / cfg.max_map_px))
+    if fine_gsd * 1.5 >= working_gsd_m:
+        return levels
+    scratch.mkdir(parents=True, exist_ok=True)
+    fine = scratch / "registration.tif"
+    try:
+        build_working_raster(source, fine, fine_gsd, max(settings.max_raster_pixels, cfg.max_map_px))
+        levels.append(extract_map_features(fine, cfg))
+    finally:
+        fine.unlink(missing_ok=True)
+    return levels
 

@@ -9,6 +9,7 @@ from app.errors import BadRaster, VNPSError
 from app.geo.grid import Grid
 from app.geo.layout import choose_layout
 from app.geo.raster import build_working_raster, inspect_source, read_working_raster
+from app.localize.features import features_path, save_levels
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job
@@ -16,6 +17,7 @@ from workers.generation import (
     Progress,
     after_publish,
     encode_cells,
+    map_feature_levels,
     plan_cells,
     store_generation,
     within,
@@ -73,6 +75,10 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     if region.generation == 0:
         stores.regions.set_region_layout(region_id, **grid_layout)
     scratch = settings.files.scratch(job.id)
+    features = features_path(out)
+    if not features.exists():  # resumable: a re-run after a crash keeps what it extracted
+        progress(0.1, "extracting map features")
+        save_levels(map_feature_levels(source, out, info.native_gsd_m, layout.gsd_m, scratch, settings), features)
     model = encoders.for_model(region.model_dir)  # a re-ingest keeps the region's adapted encoders
     raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, within(progress, 0.1, 0.9))
     count = store_generation(stores, region_id, generation, grid, plan, raw, within(progress, 0.9, 0.99))

@@ -112,6 +112,9 @@ class FixPublic(BaseModel):
     heading_deg: float | None = Field(description="bearing the image top faces, clockwise from true north")
     altitude_m: float | None = Field(None, description="given, or estimated from the matched scale")
     region_id: str
+    method: str | None = Field(None, description="the registration that placed the frame: `orientation` (dense "
+                                                 "gradient-orientation correlation) or `keypoints` (local features "
+                                                 "at the map's registration resolution); null without a position")
     candidates: list[CandidatePublic]
     timing_ms: dict[str, float]
 
@@ -120,7 +123,8 @@ class FixPublic(BaseModel):
         return cls(
             status=f.status, lat=f.lat, lon=f.lon, x=f.x, y=f.y, crs=f.crs, confidence=f.confidence,
             uncertainty_m=f.uncertainty_m, heading_deg=f.heading_deg, altitude_m=f.altitude_m,
-            region_id=f.region_id, candidates=[CandidatePublic(lat=c.lat, lon=c.lon, score=c.score) for c in f.candidates],
+            region_id=f.region_id, method=f.method,
+            candidates=[CandidatePublic(lat=c.lat, lon=c.lon, score=c.score) for c in f.candidates],
             timing_ms={k: round(v, 3) for k, v in f.timing_ms.items()},
         )
 

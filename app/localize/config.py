@@ -191,6 +191,59 @@ class KeypointConfig:
 
 
 @dataclass(frozen=True)
+class FeatureConfig:
+    """Local features of the map (extracted at ingestion) and of frames."""
+
+    max_map_gsd_ratio: float = knob(4.0, "registration pixels are at most this many times finer than working ones")
+    max_map_px: int = knob(200_000_000, "registration rasters larger than this are coarsened, px")
+    tile_px: int = knob(1024, "map features are extracted tile by tile, px")
+    tile_overlap_px: int = knob(32, "tiles overlap by this much so no keypoint is cut, px")
+    features_per_mpx: int = knob(4000, "SIFT features kept per million map pixels")
+    contrast_threshold: float = knob(0.03, "SIFT contrast threshold (lower finds more in low-texture imagery)")
+    bucket_px: int = knob(256, "bucket side of the keypoint index, registration px")
+    frame_features: int = knob(2000, "SIFT features of a frame")
+    frame_max_side_px: int = knob(1024, "frames larger than this are described at this size, px")
+
+
+@dataclass(frozen=True)
+class MetricConfig:
+    """Metric registration: frame keypoints against the map's, around a coarse placement."""
+
+    enabled: bool = knob(True, "run the keypoint registration (off: dense orientation registration only)")
+    gate_min_px: float = knob(12.0, "a frame keypoint may match map keypoints this close to its predicted place, "
+                                    "registration px (at least)")
+    gate_frame_fraction: float = knob(0.08, "... or this share of the frame's map footprint, when larger")
+    gate_sigmas: float = knob(3.0, "... or this many predicted position sigmas, when larger")
+    gate_max_frame_fraction: float = knob(0.3, "a coarse placement less certain than this share of the footprint "
+                                               "is not tight enough for guided matching")
+    max_pairs: int = knob(300_000, "candidate pairs compared at most (beyond: the gate is too wide to guide)")
+    window_margin: float = knob(0.25, "map keypoints are taken from the footprint grown by this share")
+    ratio: float = knob(0.85, "Lowe's ratio test among the gated candidates")
+    ransac_px: float = knob(3.0, "robust fit threshold, registration px (at least)")
+    ransac_frame_px: float = knob(2.0, "... or this many frame px, when larger")
+    polish_px: float = knob(1.0, "the least-squares polish keeps matches this close to the fit, registration px")
+    polish_frame_px: float = knob(0.8, "... or this many frame px, when larger")
+    ransac_iterations: int = knob(2000, "robust fit iterations")
+    ransac_confidence: float = knob(0.999, "robust fit confidence")
+    min_inliers: int = knob(12, "fewer inliers: no metric fit")
+    min_inlier_ratio: float = knob(0.2, "inliers over gated matches below this: no metric fit")
+    min_spread: float = knob(0.05, "inliers must cover this share of the frame (convex hull area)")
+    max_residual_px: float = knob(2.0, "inlier RMS residual above this (registration px, at least): no metric fit")
+    max_residual_frame_px: float = knob(1.2, "... or above this many frame px, when larger")
+    homography_min_inliers: int = knob(30, "a homography needs this many inliers (else a similarity)")
+    homography_gain: float = knob(1.3, "... and this many times the similarity's inliers (a homography fits noise "
+                                       "too: it must explain clearly more)")
+    max_scale_change: float = knob(1.3, "fit scale may differ from the coarse placement's by this factor at most")
+    max_heading_change_deg: float = knob(25.0, "fit heading may differ from the coarse placement's by this much")
+    uncertainty_floor_px: float = knob(0.35, "the 95 % radius is at least this many frame pixels")
+    covariance_inflation: float = knob(6.0, "the fit's least-squares sigma times this is its real error (the "
+                                            "residuals are correlated; measured on same-date NAIP frames)")
+    trusted_inliers: int = knob(15, "a fit with this many inliers re-anchors a filter whose gate refuses it")
+    lost_retry_every: int = knob(4, "after failed fits, try only every n-th tracked frame")
+    failures_before_backoff: int = knob(3, "consecutive failed fits before that back-off")
+
+
+@dataclass(frozen=True)
 class KalmanConfig:
     """The constant-velocity filter of a track."""
 
@@ -222,6 +275,8 @@ class EngineConfig:
     frame: FrameConfig = section(FrameConfig, "frame hypotheses")
     odometry: OdometryConfig = section(OdometryConfig, "visual odometry")
     keypoints: KeypointConfig = section(KeypointConfig, "keypoint pose guesses")
+    features: FeatureConfig = section(FeatureConfig, "local features of maps and frames")
+    metric: MetricConfig = section(MetricConfig, "metric (keypoint) registration")
     tracker: KalmanConfig = section(KalmanConfig, "the track's Kalman filter")
     context: ContextConfig = section(ContextConfig, "loaded regions")
 

@@ -15,6 +15,7 @@ from app.geo.grid import FastWgs84, Grid
 from app.geo.raster import read_working_raster
 from app.localize.config import DEFAULT, EngineConfig, KeypointConfig
 from app.localize.correlate import orientation_field
+from app.localize.features import MapFeatures, features_path, load_levels
 from app.localize.keypoints import MapKeypoints
 from app.runtime.encoder import Encoders, OnnxEncoder
 from app.store.models import Neighbour, Pca, Region
@@ -52,6 +53,7 @@ class RegionContext:
     wgs84: FastWgs84
     realtime: OnnxEncoder  # the frame encoder matching this generation's cell vectors
     store: SqliteRegionStore
+    features: list[MapFeatures] = field(default_factory=list)  # map keypoints per registration level, coarse first
     _keypoints: MapKeypoints | None = None
     _keypoints_lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -181,6 +183,7 @@ class RegionCache:
             region=region, grid=grid, rgb=rgb, valid=valid, pca=self.store.load_pca(region.id), global_field=field,
             altitude_range_m=alts, cell_xy=xy, cell_vectors=vectors, cell_norms=norms,
             cell_lengths=np.linalg.norm(vectors, axis=1), wgs84=wgs84, realtime=realtime, store=self.store,
+            features=_map_features(Path(str(region.raster_path))),
         )
 
     def drop(self, region_id: str) -> None:
@@ -190,3 +193,9 @@ class RegionCache:
                 model_dir = self._items.pop(key).region.model_dir
                 if model_dir is not None:
                     self.encoders.forget(model_dir)
+
+
+def _map_features(raster: Path) -> list[MapFeatures]:
+    """The generation's map features (none for a generation ingested before they were extracted)."""
+    path = features_path(raster)
+    return load_levels(path) if path.exists() else []

@@ -35,6 +35,7 @@ class Fix:
     heading_deg: float | None = None
     altitude_m: float | None = None
     score: float = 0.0
+    method: str | None = None  # the registration that placed it: "orientation" (dense) or "keypoints" (metric)
     candidates: list[Candidate] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from app.localize.config import EngineConfig, FixConfig, OneShotConfig
 from app.localize.context import RegionContext
+from app.localize.features import frame_features
 from app.localize.fix import Candidate, Fix, FixStatus
 from app.localize.frame import Hypothesis, north_up
+from app.localize.precise import precise_hypothesis, precise_pose, with_precise
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
@@ -104,9 +107,17 @@ def localize_once(
     candidates = [c for _, _, c in hits[: conf.k]]
     timing = {
         "retrieve": (t_retrieve - t0) * 1e3, "verify": (t_verify - t_retrieve) * 1e3,
-        "refine": (t_refine - t_verify) * 1e3, "total": (t_refine - t0) * 1e3,
+        "refine": (t_refine - t_verify) * 1e3,
     }
-    return fix_from(ctx, best, placements, candidates, timing, config), best
+    fix = fix_from(ctx, best, placements, candidates, timing, config)
+    if best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
+        pose = precise_pose(ctx, frame_features(rgb, config.features), best.hypothesis.heading_deg,
+                            best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)
+        if pose is not None:
+            fix = with_precise(ctx, fix, pose)
+            best = replace(best, cx=pose.cx, cy=pose.cy, hypothesis=precise_hypothesis(best.hypothesis, pose))
+    fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
+    return fix, best
 
 
 def keypoint_placement(
@@ -158,7 +169,7 @@ def fix_from(
     return Fix(
         status, region.id, crs, lat=lat, lon=lon, x=x, y=y, confidence=confidence,
         uncertainty_m=float(uncertainty), heading_deg=float(best.hypothesis.heading_deg % 360.0),
-        score=float(best.peak.score), candidates=candidates, timing_ms=timing,
+        score=float(best.peak.score), candidates=candidates, timing_ms=timing, method="orientation",
     )
 
 

@@ -12,11 +12,13 @@ import numpy as np
 from app.geo.camera import footprint_m
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
+from app.localize.features import frame_features
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.odometry import relative_shift
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
-from app.localize.register import Placement, place, refine, template_of
+from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
+from app.localize.register import place, refine, template_of
 from app.localize.tracker import ConstantVelocityFilter
 from app.localize.window import SlidingWindow, WindowEntry
 from app.runtime.pca import l2_normalise, project
@@ -65,6 +67,7 @@ class StreamSession:
         self._hfov = default_hfov_deg
         self.scale_est: float | None = None
         self.misses = 0
+        self._metric_failures = 0  # consecutive tracked frames where keypoints did not fit
         self.frames = 0
         self.odometry = np.zeros(2)
         self._previous: Hypothesis | None = None
@@ -150,6 +153,13 @@ class StreamSession:
         radius_m = max(cfg.min_radius_m, cfg.search_sigmas * sigma) if cfg.sparse else 1e9
         radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
+        frame = frame_features(rgb, engine.features) if self._metric_due(ctx) else None
+        main = hyps[len(hyps) // 2]  # the predicted pose (or the telemetry's)
+        pose = None
+        if frame is not None:  # keypoints around the prediction first: when they fit, no dense search is needed
+            pose = precise_pose(ctx, frame, main.heading_deg, main.scale, float(px), float(py), sigma, engine)
+        if pose is not None:
+            return self._accept_precise(ctx, Fix("no_match", ctx.region.id, ctx.crs.to_string()), pose, main, t)
         placement = None
         oneshot = engine.oneshot
         if oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
@@ -163,6 +173,14 @@ class StreamSession:
         if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
             placement = None  # the best score sits on the window's edge: the true place is not inside
         fix = fix_from(ctx, placement, [placement] if placement else [], [], {}, engine)
+        if frame is not None and placement is not None and fix.status == "ok" and fix.uncertainty_m is not None:
+            hyp = placement.hypothesis
+            pose = precise_pose(ctx, frame, hyp.heading_deg, hyp.scale, placement.cx, placement.cy,
+                                fix.uncertainty_m / 2.45, engine)
+            if pose is not None:
+                return self._accept_precise(ctx, fix, pose, hyp, t)
+        if frame is not None:
+            self._metric_failures += 1
         accepted = False
         if fix.status != "no_match" and fix.x is not None and fix.y is not None:
             z = np.array([fix.x, fix.y])
@@ -172,16 +190,43 @@ class StreamSession:
             accepted = self.filter.update(z, sigma_m) if cfg.use_filter else True
             if accepted and not cfg.use_filter:
                 self.filter.reset(fix.x, fix.y, t, sigma_m)
-        if accepted and placement is not None:
+        return self._conclude(ctx, fix, accepted, placement.hypothesis if placement else None, t)
+
+    def _accept_precise(self, ctx: RegionContext, fix: Fix, pose: PrecisePose, hyp: Hypothesis, t: float) -> StreamFix:
+        """Fuse a metric fit: its covariance is the measurement's."""
+        self._metric_failures = 0
+        fix = with_precise(ctx, fix, pose)
+        accepted = True
+        if self.config.use_filter:
+            z, sigma = np.array([pose.x, pose.y]), pose.uncertainty_m / 2.45
+            accepted = self.filter.update(z, sigma)
+            if not accepted and pose.fit.inliers >= self.engine_config.metric.trusted_inliers:
+                self.filter.reanchor(z, sigma)  # matched inside the prediction's own gate: the filter was too sure
+                accepted = True
+        else:
+            self.filter.reset(pose.x, pose.y, t, pose.uncertainty_m / 2.45)
+        return self._conclude(ctx, fix, accepted, precise_hypothesis(hyp, pose), t)
+
+    def _conclude(self, ctx: RegionContext, fix: Fix, accepted: bool, hyp: Hypothesis | None, t: float) -> StreamFix:
+        """Book-keeping after a tracked frame: misses, the remembered pose, losing the track."""
+        cfg = self.config
+        if accepted and hyp is not None and fix.x is not None and fix.y is not None:
             self.misses = 0
             self._track_fixes += 1
-            self._remember(ctx, placement, t)
+            self._remember(ctx, hyp, t)
             self._last_good = (np.array([fix.x, fix.y]), t)
         else:
             self.misses += 1
         if self.misses >= cfg.lost_after or self.filter.speed > cfg.max_speed_mps:
             self._lose()  # too many rejected frames, or a filter that no aircraft could follow
         return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
+
+    def _metric_due(self, ctx: RegionContext) -> bool:
+        """Whether to try keypoints on this frame: always while they work, then only now and then."""
+        cfg = self.engine_config.metric
+        if not cfg.enabled or not ctx.features:
+            return False
+        return self._metric_failures < cfg.failures_before_backoff or self.frames % cfg.lost_retry_every == 0
 
     def _lose(self) -> None:
         """Enter `lost`. A track lost before it was established may have been a wrong lock: its last
@@ -215,10 +260,10 @@ class StreamSession:
         reach = cfg.max_speed_mps * max(0.0, t - when) + cfg.reach_sigmas * uncertainty_m + cfg.reach_slack_m
         return float(np.hypot(*(position - last))) <= reach
 
-    def _remember(self, ctx: RegionContext, placement: Placement, t: float) -> None:
+    def _remember(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
         """Keep the matched heading and scale, and their rates of change (to predict the next frame)."""
         cfg = self.config
-        heading, scale = placement.hypothesis.heading_deg, placement.hypothesis.scale
+        heading, scale = hyp.heading_deg, hyp.scale
         if self.heading_est is not None and self.scale_est is not None and self._est_t is not None and t > self._est_t:
             dt = t - self._est_t
             turn = (heading - self.heading_est + 180.0) % 360.0 - 180.0
@@ -226,7 +271,7 @@ class StreamSession:
             self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -cfg.max_zoom_rate,
                                                  cfg.max_zoom_rate))
         self.scale_est, self.heading_est, self._est_t = scale, heading, t
-        self._scale_bounds = self._scale_range(ctx, placement)
+        self._scale_bounds = self._scale_range(ctx, hyp)
 
     def _predicted_pose(self, t: float) -> tuple[float, float]:
         """Heading and scale expected at time t from the last match and its rates (scale kept in range)."""
@@ -235,13 +280,12 @@ class StreamSession:
         lo, hi = self._scale_bounds
         return (self.heading_est or 0.0) + self._heading_rate * dt, float(np.clip(scale, lo, hi))
 
-    def _scale_range(self, ctx: RegionContext, placement: Placement) -> tuple[float, float]:
+    def _scale_range(self, ctx: RegionContext, hyp: Hypothesis) -> tuple[float, float]:
         """Scales (working px per frame px) of the region's altitude range, with a wide margin.
 
         Without altitude telemetry the scale is only known from matching; this keeps it from drifting
         to an altitude the region was never meant for.
         """
-        hyp = placement.hypothesis
         if hyp.scale_known:
             return (0.0, math.inf)
         width = self._frame_width or 1
@@ -287,6 +331,6 @@ class StreamSession:
                 speed = float(np.hypot(*velocity))
                 if speed <= cfg.max_speed_mps:
                     self.filter.set_velocity(velocity)
-            self._remember(ctx, placement, t)
+            self._remember(ctx, placement.hypothesis, t)
             self._last_good = (position, t)
         return StreamFix(self.state, fix, confirmed)

@@ -73,6 +73,19 @@ class ConstantVelocityFilter:
         self.cov = (np.eye(4) - k @ h) @ self.cov
         return True
 
+    def reanchor(self, z: np.ndarray, sigma_m: float) -> None:
+        """Take a trusted position that the gate refused (the filter was overconfident): the position
+        becomes the measurement, the velocity is kept with its uncertainty widened."""
+        if self.state is None:
+            return
+        self.state[:2] = z
+        self.cov[:2, :] = 0.0
+        self.cov[:, :2] = 0.0
+        self.cov[0, 0] = self.cov[1, 1] = sigma_m**2
+        v = self.config.seeded_velocity_sigma_mps
+        self.cov[2, 2] = max(self.cov[2, 2], v**2)
+        self.cov[3, 3] = max(self.cov[3, 3], v**2)
+
     def update_velocity(self, v: np.ndarray, sigma_mps: float) -> bool:
         """Fuse a velocity measurement (e.g. visual odometry); gated like positions."""
         if self.state is None:

@@ -86,8 +86,8 @@ def test_adaptation_re_encodes_and_switches_the_region(region_env: tuple[Setting
     assert manifest["adaptation"]["base_version"] == encoders.version
     assert max(manifest["adaptation"]["parity_max_abs_diff"].values()) <= 1e-4
     assert (model_dir / "weights.pt").exists() and (model_dir / "baseline.onnx").exists()
-    rasters = sorted(p.name for p in (settings.files.rasters / region.id).glob("*.tif"))
-    assert rasters == ["g2.tif"]
+    rasters = sorted(p.name for p in (settings.files.rasters / region.id).iterdir())
+    assert rasters == ["g2.features.npz", "g2.tif"]  # the raster and its map features, linked into the new generation
     assert not (settings.files.scratch(job.id)).exists()
 
     # the stored vectors are the adapted baseline's, projected with the new generation's PCA
@@ -149,7 +149,7 @@ def test_adaptation_that_crashes_before_publishing_leaves_nothing_behind(
         gens = {row[0] for row in c.execute("SELECT DISTINCT generation FROM cells WHERE region_id = ?", (region.id,))}
     assert gens == {1}
     assert not (settings.files.models / region.id / job.id).exists()
-    assert sorted(p.name for p in (settings.files.rasters / region.id).glob("*.tif")) == ["g1.tif"]
+    assert sorted(p.name for p in (settings.files.rasters / region.id).iterdir()) == ["g1.features.npz", "g1.tif"]
     assert not (settings.files.scratch(job.id)).exists()
 
 

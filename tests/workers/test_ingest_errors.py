@@ -48,6 +48,6 @@ def test_failed_reingest_keeps_the_published_generation(tmp_path: Path, small_ge
     assert region.state == "ready" and region.generation == 1 and region.cells == before.cells == 49
     assert region.error == f"re-ingest failed: {failed.error}"
     assert stores.regions.cells(region_id) == old_cells
-    assert [p.name for p in (settings.files.rasters / region_id).iterdir()] == ["g1.tif"]
+    assert sorted(p.name for p in (settings.files.rasters / region_id).iterdir()) == ["g1.features.npz", "g1.tif"]
     with stores.db.read() as c:
         assert c.execute("SELECT COUNT(*) FROM cells WHERE generation = 2").fetchone()[0] == 0

@@ -1,0 +1,127 @@
+"""Metric registration on a real map: known transforms recovered to sub-pixel, evidence-based refusal."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from support import NAIP_2012
+
+from app.localize.config import DEFAULT
+from app.localize.features import FrameFeatures, MapFeatures, extract_map_features, frame_features, load_levels, save_levels
+from app.localize.metric import apply, fit, similarity_matrix
+
+CFG = DEFAULT.metric
+
+
+@pytest.fixture(scope="module")
+def naip() -> tuple[MapFeatures, np.ndarray]:
+    """Map features of the bundled 2012 NAIP tile (5 m/px, real imagery) and its RGB pixels."""
+    import rasterio
+
+    with rasterio.open(NAIP_2012) as ds:
+        rgb = np.ascontiguousarray(np.moveaxis(ds.read([1, 2, 3]), 0, -1))
+    return extract_map_features(NAIP_2012), rgb
+
+
+def _frame(rgb: np.ndarray, to_map: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The frame whose pixel (u, v) shows map pixel to_map @ (u, v, 1) (map pixels in corner convention)."""
+    corner_to_cv = np.array([[1.0, 0, -0.5], [0, 1.0, -0.5], [0, 0, 1.0]])  # map corner coords -> OpenCV pixels
+    m = corner_to_cv @ to_map
+    return cv2.warpPerspective(rgb, m, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT)
+
+
+def _corner_error(found: np.ndarray, truth: np.ndarray, size: tuple[int, int]) -> float:
+    w, h = size
+    pts = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1], [(w - 1) / 2, (h - 1) / 2]], np.float64)
+    return float(np.max(np.hypot(*(apply(found, pts) - apply(truth, pts)).T)))
+
+
+@pytest.mark.parametrize("heading, scale", [(0.0, 1.0), (37.0, 0.8), (200.0, 1.25)])
+def test_a_known_similarity_is_recovered_to_sub_pixel(naip: tuple[MapFeatures, np.ndarray], heading: float,
+                                                      scale: float) -> None:
+    features, rgb = naip
+    size = (320, 240)
+    centre = ((size[0] - 1) / 2, (size[1] - 1) / 2)
+    truth = similarity_matrix(centre, heading, scale, (470.3, 361.7))
+    frame = frame_features(_frame(rgb, truth, size))
+    coarse = similarity_matrix(centre, heading + 4.0, scale * 1.04, (470.3 + 6.0, 361.7 - 5.0))
+    result = fit(frame, features, coarse, 4.0, CFG)
+    assert result is not None and result.inliers >= 30
+    assert _corner_error(result.matrix, truth, size) < 0.5  # map pixels, over the whole frame
+    assert math.hypot(result.cx - 470.3, result.cy - 361.7) < 0.3
+    assert abs((result.heading_deg - heading + 180) % 360 - 180) < 0.2 and abs(result.scale / scale - 1) < 0.003
+
+
+def test_a_known_homography_is_recovered_to_sub_pixel(naip: tuple[MapFeatures, np.ndarray]) -> None:
+    features, rgb = naip
+    size = (320, 240)
+    centre = ((size[0] - 1) / 2, (size[1] - 1) / 2)
+    tilt = np.array([[1.0, 0.02, 0], [0.01, 1.0, 0], [6e-4, -4e-4, 1.0]])  # a tilted camera's keystone
+    truth = similarity_matrix(centre, 20.0, 1.1, (430.0, 380.0)) @ np.linalg.inv(
+        np.array([[1, 0, -centre[0]], [0, 1, -centre[1]], [0, 0, 1]])) @ tilt @ np.array(
+        [[1, 0, -centre[0]], [0, 1, -centre[1]], [0, 0, 1]])
+    truth /= truth[2, 2]
+    frame = frame_features(_frame(rgb, truth, size))
+    coarse = similarity_matrix(centre, 22.0, 1.1, (433.0, 377.0))
+    result = fit(frame, features, coarse, 4.0, CFG)
+    assert result is not None and result.model == "homography"
+    assert _corner_error(result.matrix, truth, size) < 0.6
+    # a similarity cannot explain the keystone: its residuals refuse it, or it is far worse at the corners
+    similarity_only = fit(frame, features, coarse, 4.0, replace(CFG, homography_min_inliers=10**6))
+    assert similarity_only is None or (
+        _corner_error(similarity_only.matrix, truth, size) > 2 * _corner_error(result.matrix, truth, size))
+
+
+def test_a_same_source_frame_registers_within_a_third_of_a_pixel(naip: tuple[MapFeatures, np.ndarray]) -> None:
+    """A frame cut from the map at its own resolution (north up) lands within 0.3 px of where it was cut."""
+    features, rgb = naip
+    size = (256, 192)
+    centre = ((size[0] - 1) / 2, (size[1] - 1) / 2)
+    errors = []
+    for cx, cy in ((300.25, 250.5), (600.75, 420.0), (200.0, 500.4)):
+        truth = similarity_matrix(centre, 0.0, 1.0, (cx, cy))
+        result = fit(frame_features(_frame(rgb, truth, size)), features,
+                     similarity_matrix(centre, 0.0, 1.0, (cx + 3, cy + 2)), 3.0, CFG)
+        assert result is not None
+        errors.append(math.hypot(result.cx - cx, result.cy - cy))
+    assert max(errors) <= 0.3
+
+
+def test_no_fit_without_evidence(naip: tuple[MapFeatures, np.ndarray]) -> None:
+    """A textureless frame, a frame from elsewhere, and a coarse placement far off all give no fit."""
+    features, rgb = naip
+    size = (256, 192)
+    centre = ((size[0] - 1) / 2, (size[1] - 1) / 2)
+    flat = np.full((size[1], size[0], 3), 120, np.uint8)
+    assert fit(frame_features(flat), features, similarity_matrix(centre, 0, 1, (400, 300)), 3.0, CFG) is None
+    truth = similarity_matrix(centre, 0.0, 1.0, (300.0, 250.0))
+    frame = frame_features(_frame(rgb, truth, size))
+    assert fit(frame, features, similarity_matrix(centre, 0.0, 1.0, (700.0, 500.0)), 3.0, CFG) is None
+    noise = np.random.default_rng(0).integers(0, 255, (size[1], size[0], 3), dtype=np.uint8)
+    assert fit(frame_features(noise), features, similarity_matrix(centre, 0, 1, (400, 300)), 3.0, CFG) is None
+
+
+def test_levels_round_trip_and_window_queries(naip: tuple[MapFeatures, np.ndarray], tmp_path: Path) -> None:
+    features, _ = naip
+    path = tmp_path / "g1.features.npz"
+    save_levels([features, features], path)
+    (a, b) = load_levels(path)
+    assert len(a) == len(features) > 1000 and a.transform == features.transform
+    np.testing.assert_array_equal(b.descriptors, features.descriptors)
+    idx = a.inside(100, 150, 300, 260)
+    pts = a.points[idx]
+    brute = np.flatnonzero((a.points[:, 0] >= 100) & (a.points[:, 0] < 300) & (a.points[:, 1] >= 150)
+                           & (a.points[:, 1] < 260))
+    assert sorted(idx.tolist()) == brute.tolist() and len(pts) > 20
+
+
+def test_frame_features_of_a_large_frame_are_in_its_own_pixels() -> None:
+    big = cv2.resize(cv2.imread(str(NAIP_2012))[:400, :600], (1800, 1200))
+    small = frame_features(big[:, :, ::-1].copy())
+    assert isinstance(small, FrameFeatures) and small.width == 1800 and small.height == 1200
+    assert small.points[:, 0].max() > 1500 and len(small.points) > 100
