@@ -1,0 +1,99 @@
+"""The choice between dense orientation registration and metric (keypoint) registration, by evidence."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from app.localize.engine import Engine
+from app.localize.frame import Telemetry, decode_image
+from app.sim.flight import Camera, render_flight
+from app.sim.route import RouteSpec, make_route
+
+from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster
+
+
+def _flight(raster: Raster, seed: int, frames: int = 10) -> list[tuple[np.ndarray, float, float, float, float]]:
+    """(rgb, x, y, altitude, heading) of a short simulated flight rendered from `raster`."""
+    t = raster.transform
+    w, h = raster.rgb.shape[1] * t.a, raster.rgb.shape[0] * -t.e
+    spec = RouteSpec((t.c + 700, t.c + w - 700), (t.f - h + 700, t.f - 700), length_m=frames * 15.0,
+                     speed_mps=30.0, fps=2.0, altitude_m=FRAME_ALTITUDES, seed=seed)
+    out = []
+    for f in render_flight(raster.rgb, t, make_route(spec)[:frames], Camera(width_px=256, hfov_deg=HFOV_DEG), seed=seed):
+        out.append((decode_image(f.jpeg), f.pose.x, f.pose.y, f.altitude_m, f.heading_deg))
+    return out
+
+
+def _stream(engine: Engine, region_id: str, shots: list, heading_error: float = 0.0,
+            blur_from: int | None = None) -> list:
+    session_id, session = engine.open_session(region_id)
+    results = []
+    try:
+        for i, (rgb, _, _, alt, heading) in enumerate(shots):
+            if blur_from is not None and i >= blur_from:
+                rgb = cv2.GaussianBlur(rgb, (0, 0), 6.0)  # no keypoint survives; the dense field still does
+            telemetry = Telemetry(alt, heading + (heading_error if i > 0 else 0.0), HFOV_DEG)
+            results.append(session.process(rgb, telemetry, i * 0.5))
+    finally:
+        engine.close_session(session_id)
+    return results
+
+
+def _error(result, shot) -> float:  # noqa: ANN001 - test helper
+    return math.hypot(result.fix.x - shot[1], result.fix.y - shot[2]) if result.fix.x is not None else math.inf
+
+
+@pytest.fixture(scope="module")
+def dense_only(engine: Engine) -> Engine:
+    """An engine over the same region with the metric registration switched off."""
+    config = replace(engine.config, metric=replace(engine.config.metric, enabled=False))
+    return Engine(engine.settings, engine.store, engine.encoders, config)
+
+
+@pytest.fixture(scope="module")
+def same_date(map_2012: Raster) -> list:
+    return _flight(map_2012, seed=5)
+
+
+def test_same_date_frames_are_placed_by_keypoints(engine: Engine, region_id: str, same_date: list,
+                                                  dense_only: Engine) -> None:
+    results = _stream(engine, region_id, same_date)
+    tracked = results[1:]
+    assert all(r.state == "tracking" for r in tracked)
+    assert sum(r.fix.method == "keypoints" for r in tracked) >= len(tracked) - 1
+    errors = np.array([_error(r, s) for r, s in zip(tracked, same_date[1:], strict=True)])
+    assert errors.max() < 7.5  # 1.5 map pixels of 5 m
+    dense = np.array([_error(r, s) for r, s in zip(_stream(dense_only, region_id, same_date)[1:], same_date[1:],
+                                                   strict=True)])
+    assert np.sqrt(np.mean(errors**2)) < np.sqrt(np.mean(dense[np.isfinite(dense)] ** 2))
+
+
+def test_cross_year_frames_stay_with_dense_registration(engine: Engine, region_id: str, map_2020: Raster) -> None:
+    """Eight years of change: keypoints find no consistent fit, the dense placement carries the track."""
+    results = _stream(engine, region_id, _flight(map_2020, seed=5))
+    methods = {r.fix.method for r in results[1:] if r.accepted}
+    assert methods == {"orientation"}
+
+
+def test_keypoints_correct_a_wrong_heading_that_misleads_dense_registration(
+    engine: Engine, region_id: str, same_date: list
+) -> None:
+    results = _stream(engine, region_id, same_date, heading_error=15.0)
+    later = results[3:]
+    assert all(r.fix.method == "keypoints" for r in later)
+    turns = [abs((r.fix.heading_deg - shot[4] + 180.0) % 360.0 - 180.0)
+             for r, shot in zip(later, same_date[3:], strict=True)]
+    assert np.median(turns) < 2.0 and max(turns) < 7.5  # near the true heading, far from the 15 degrees sent
+    assert max(_error(r, shot) for r, shot in zip(later, same_date[3:], strict=True)) < 7.5
+
+
+def test_without_keypoints_dense_registration_takes_over(engine: Engine, region_id: str, same_date: list) -> None:
+    results = _stream(engine, region_id, same_date, blur_from=5)
+    assert {r.fix.method for r in results[1:5]} == {"keypoints"}
+    blurred = [r for r in results[5:] if r.accepted]
+    assert blurred and {r.fix.method for r in blurred} == {"orientation"}
