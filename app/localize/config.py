@@ -236,8 +236,8 @@ class MetricConfig:
     max_scale_change: float = knob(1.3, "fit scale may differ from the coarse placement's by this factor at most")
     max_heading_change_deg: float = knob(25.0, "fit heading may differ from the coarse placement's by this much")
     uncertainty_floor_px: float = knob(0.35, "the 95 % radius is at least this many frame pixels")
-    covariance_inflation: float = knob(6.0, "the fit's least-squares sigma times this is its real error (the "
-                                            "residuals are correlated; measured on same-date NAIP frames)")
+    covariance_inflation: float = knob(8.4, "the fit's least-squares sigma times this is its real error (the "
+                                            "residuals are correlated): scripts/calibrate_metric.py, same-date NAIP")
     trusted_inliers: int = knob(15, "a fit with this many inliers re-anchors a filter whose gate refuses it")
     lost_retry_every: int = knob(4, "after failed fits, try only every n-th tracked frame")
     failures_before_backoff: int = knob(3, "consecutive failed fits before that back-off")
