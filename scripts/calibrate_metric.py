@@ -39,7 +39,8 @@ def main() -> None:
             tried += 1
             rgb = decode_image(f.jpeg)
             scale = frame_gsd_m(f.altitude_m, 60.0, rgb.shape[1]) / features.gsd_m * (1 + rng.normal(0, 0.05))
-            tx, ty = ~features.transform @ (f.pose.x + rng.normal(0, COARSE_SIGMA_M), f.pose.y + rng.normal(0, COARSE_SIGMA_M))
+            off = rng.normal(0, COARSE_SIGMA_M, 2)
+            tx, ty = ~features.transform @ (f.pose.x + off[0], f.pose.y + off[1])
             centre = ((rgb.shape[1] - 1) / 2, (rgb.shape[0] - 1) / 2)
             coarse = similarity_matrix(centre, f.heading_deg + rng.normal(0, 3), scale, (tx, ty))
             result = fit(frame_features(rgb), features, coarse, COARSE_SIGMA_M / features.gsd_m, DEFAULT.metric)
