@@ -226,7 +226,7 @@ class MetricConfig:
     ransac_iterations: int = knob(2000, "robust fit iterations")
     ransac_confidence: float = knob(0.999, "robust fit confidence")
     min_inliers: int = knob(12, "fewer inliers: no metric fit")
-    min_inlier_ratio: float = knob(0.2, "inliers over gated matches below this: no metric fit")
+    min_inlier_ratio: float = knob(0.3, "inliers over gated matches below this: no metric fit")
     min_spread: float = knob(0.05, "inliers must cover this share of the frame (convex hull area)")
     max_residual_px: float = knob(2.0, "inlier RMS residual above this (registration px, at least): no metric fit")
     max_residual_frame_px: float = knob(1.2, "... or above this many frame px, when larger")
@@ -294,6 +294,7 @@ PRESETS: dict[str, EngineConfig] = {
     "ours -window": _stream(sliding_window=False),
     "ours -refine": _stream(refine=False),
     "ours -filter": _stream(use_filter=False),
+    "ours -metric": replace(DEFAULT, metric=replace(DEFAULT.metric, enabled=False)),  # dense registration only
 }
 
 
