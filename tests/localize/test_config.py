@@ -46,7 +46,9 @@ def test_sections_are_frozen() -> None:
 
 
 def test_presets_switch_one_part_of_the_stream_off() -> None:
-    assert list(PRESETS) == ["ours", "ours -sparse", "ours -window", "ours -refine", "ours -filter"]
+    assert list(PRESETS) == ["ours", "ours -sparse", "ours -window", "ours -refine", "ours -filter", "ours -metric"]
+    assert PRESETS["ours -metric"] == dataclasses.replace(DEFAULT, metric=dataclasses.replace(DEFAULT.metric,
+                                                                                              enabled=False))
     assert PRESETS["ours"] == EngineConfig()
     switched = {"ours -sparse": "sparse", "ours -window": "sliding_window", "ours -refine": "refine",
                 "ours -filter": "use_filter"}
