@@ -238,6 +238,11 @@ class MetricConfig:
     uncertainty_floor_px: float = knob(0.35, "the 95 % radius is at least this many frame pixels")
     covariance_inflation: float = knob(8.4, "the fit's least-squares sigma times this is its real error (the "
                                             "residuals are correlated): scripts/calibrate_metric.py, same-date NAIP")
+    pose_min_spread: float = knob(0.25, "a fit spread over less of the frame corrects the position more than the "
+                                        "heading and scale the track remembers")
+    pose_min_ratio: float = knob(0.4, "... nor one whose inliers are a smaller share of the gated matches")
+    weak_max_turn_deg: float = knob(5.0, "... unless its heading is within this much of the hypothesis's")
+    weak_max_zoom: float = knob(1.06, "... and its scale within this factor")
     trusted_inliers: int = knob(15, "a fit with this many inliers re-anchors a filter whose gate refuses it")
     lost_retry_every: int = knob(4, "after failed fits, try only every n-th tracked frame")
     failures_before_backoff: int = knob(3, "consecutive failed fits before that back-off")

@@ -115,7 +115,8 @@ def localize_once(
                             best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)
         if pose is not None:
             fix = with_precise(ctx, fix, pose)
-            best = replace(best, cx=pose.cx, cy=pose.cy, hypothesis=precise_hypothesis(best.hypothesis, pose))
+            best = replace(best, cx=pose.cx, cy=pose.cy,
+                           hypothesis=precise_hypothesis(best.hypothesis, pose, config.metric))
     fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
     return fix, best
 

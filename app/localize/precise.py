@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.localize.config import EngineConfig
+from app.localize.config import EngineConfig, MetricConfig
 from app.localize.context import RegionContext
 from app.localize.features import FrameFeatures, nearest_level
 from app.localize.fix import Fix
@@ -75,6 +75,14 @@ def with_precise(ctx: RegionContext, fix: Fix, pose: PrecisePose) -> Fix:
                    timing_ms=timing)
 
 
-def precise_hypothesis(hyp: Hypothesis, pose: PrecisePose) -> Hypothesis:
-    """The hypothesis with the fit's heading and scale (what the track remembers and predicts from)."""
+def precise_hypothesis(hyp: Hypothesis, pose: PrecisePose, cfg: MetricConfig) -> Hypothesis:
+    """The hypothesis with the fit's heading and scale (what the track remembers and predicts from).
+
+    A weak fit (little spread, few agreeing matches) measures the position better than the heading and
+    scale: it may move them only a little from the hypothesis it started from."""
+    fit = pose.fit
+    weak = fit.spread < cfg.pose_min_spread or fit.inliers < cfg.pose_min_ratio * fit.matches
+    turn = abs((pose.heading_deg - hyp.heading_deg + 180.0) % 360.0 - 180.0)
+    if weak and (turn > cfg.weak_max_turn_deg or abs(math.log(pose.scale / hyp.scale)) > math.log(cfg.weak_max_zoom)):
+        return hyp
     return replace(hyp, heading_deg=pose.heading_deg % 360.0, scale=pose.scale)

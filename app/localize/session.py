@@ -205,7 +205,7 @@ class StreamSession:
                 accepted = True
         else:
             self.filter.reset(pose.x, pose.y, t, pose.uncertainty_m / 2.45)
-        return self._conclude(ctx, fix, accepted, precise_hypothesis(hyp, pose), t)
+        return self._conclude(ctx, fix, accepted, precise_hypothesis(hyp, pose, self.engine_config.metric), t)
 
     def _conclude(self, ctx: RegionContext, fix: Fix, accepted: bool, hyp: Hypothesis | None, t: float) -> StreamFix:
         """Book-keeping after a tracked frame: misses, the remembered pose, losing the track."""
