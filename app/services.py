@@ -28,6 +28,8 @@ from workers.adapt import queue_adaptation
 from workers.runner import Worker
 
 GridParams = dict[str, Any]  # gsd_m, cell_size_m, stride_m, altitude_m_min, altitude_m_max (None: the layout rule)
+# and ground_elevation_m (the ground above mean sea level: a property of the place, kept apart from the grid)
+ELEVATION = "ground_elevation_m"
 OnProgress = Callable[[Job, float, str], None]
 
 
@@ -59,8 +61,9 @@ class Services:
     def add_region(self, source: Path, name: str, params: GridParams, keep_source: bool = True) -> tuple[Region, Job]:
         """Validate the raster, create a region and queue its ingestion (`keep_source` False: an upload
         that the job deletes once the working raster replaces it)."""
-        clean = self._check_raster(source, params)
-        region = self.stores.regions.create_region(name, clean)
+        elevation = params.get(ELEVATION)
+        clean = self._check_raster(source, {k: v for k, v in params.items() if k != ELEVATION})
+        region = self.stores.regions.create_region(name, clean, elevation)
         job = self.stores.jobs.enqueue("ingest", region.id, {**self._job_params(source, clean, keep_source),
                                                              "generation": 1})
         return region, job
@@ -68,12 +71,16 @@ class Services:
     def reingest_region(
         self, region_id: str, source: Path, params: GridParams, keep_source: bool = True
     ) -> tuple[Region, Job]:
-        """Queue a new generation of a region from another map; the published one serves until it switches."""
+        """Queue a new generation of a region from another map; the published one serves until it switches.
+
+        A `ground_elevation_m` given here replaces the region's at once (it describes the ground, not the map)."""
         region = self.stores.regions.get_region(region_id)
-        merged = {**region.params, **{k: v for k, v in params.items() if v is not None}}
+        merged = {**region.params, **{k: v for k, v in params.items() if v is not None and k != ELEVATION}}
         clean = self._check_raster(source, merged)
         job = self.stores.jobs.enqueue_generation("ingest", region.id, self._job_params(source, clean, keep_source),
                                                   blocked_by=("adapt",))
+        if params.get(ELEVATION) is not None:
+            region = self.stores.regions.set_ground_elevation(region.id, float(params[ELEVATION]))
         return region, job
 
     def adapt_region(self, region_id: str, params: dict[str, Any]) -> tuple[Region, Job]:

@@ -24,10 +24,12 @@ def grid_params(
     stride_m: Annotated[float | None, Form(gt=0)] = None,
     altitude_m_min: Annotated[float | None, Form(gt=0, description="lowest expected flight altitude")] = None,
     altitude_m_max: Annotated[float | None, Form(gt=0, description="highest expected flight altitude")] = None,
+    ground_elevation_m: Annotated[float | None, Form(ge=-500, le=9000, description=(
+        "elevation of the ground above mean sea level, m: fixes then carry altitude_msl_m"))] = None,
 ) -> dict[str, float | None]:
-    """The optional grid fields shared by upload and re-ingest."""
+    """The optional grid fields shared by upload and re-ingest (and the region's ground elevation)."""
     return dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
-                altitude_m_max=altitude_m_max)
+                altitude_m_max=altitude_m_max, ground_elevation_m=ground_elevation_m)
 
 
 GridParams = Annotated[dict[str, float | None], Depends(grid_params)]

@@ -7,6 +7,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field
 
 from app.localize.fix import Fix
+from app.localize.frame import MAX_TIME_USEC
 from app.store.models import Job, Region
 
 
@@ -34,6 +35,7 @@ class RegionPublic(BaseModel):
     altitude_m_max: float | None = None
     adapted: bool = Field(False, description="its cells and frames use an encoder pair adapted to this region")
     model_version: str | None = Field(None, description="version of the encoder pair the region uses")
+    ground_elevation_m: float | None = Field(None, description="ground above mean sea level, m (None: unknown)")
 
     @classmethod
     def of(cls, r: Region, model_version: str | None = None) -> RegionPublic:
@@ -43,7 +45,7 @@ class RegionPublic(BaseModel):
             cell_size_m=r.cell_size_m, stride_m=r.stride_m, cells=r.cells, created_at=r.created_at,
             updated_at=r.updated_at, altitude_m_min=r.params.get("altitude_m_min"),
             altitude_m_max=r.params.get("altitude_m_max"), adapted=r.model_dir is not None,
-            model_version=model_version or r.model_version,
+            model_version=model_version or r.model_version, ground_elevation_m=r.ground_elevation_m,
         )
 
 
@@ -100,6 +102,17 @@ class CandidatePublic(BaseModel):
     score: float = Field(description="cosine similarity of the frame's vector to the cell's, -1..1")
 
 
+class VelocityPublic(BaseModel):
+    east: float = Field(description="m/s towards true east")
+    north: float = Field(description="m/s towards true north")
+
+
+class CovariancePublic(BaseModel):
+    ee: float = Field(description="east variance, m^2")
+    en: float = Field(description="east-north covariance, m^2")
+    nn: float = Field(description="north variance, m^2")
+
+
 class FixPublic(BaseModel):
     status: Literal["ok", "ambiguous", "no_match"]
     lat: float | None
@@ -114,6 +127,16 @@ class FixPublic(BaseModel):
     region_id: str
     candidates: list[CandidatePublic]
     timing_ms: dict[str, float]
+    velocity_mps: VelocityPublic | None = Field(None, description="the track filter's velocity (None: unknown)")
+    speed_accuracy_mps: float | None = Field(None, description="1-sigma of each velocity component, m/s")
+    covariance_m2: CovariancePublic | None = Field(
+        None, description="1-sigma position covariance, east/north; its major axis x 2.45 is uncertainty_m")
+    time_usec: int | None = Field(None, description="capture time (the station's, else receive time), "
+                                                    "microseconds since the Unix epoch, UTC")
+    altitude_msl_m: float | None = Field(None, description="altitude above mean sea level: the station's, or "
+                                                           "altitude_m plus the region's ground_elevation_m")
+    yaw_deg: float | None = Field(None, description="vehicle yaw, clockwise from true north: heading_deg minus "
+                                                    "the session's camera_yaw_offset_deg")
 
     @classmethod
     def of(cls, f: Fix) -> FixPublic:
@@ -122,6 +145,10 @@ class FixPublic(BaseModel):
             uncertainty_m=f.uncertainty_m, heading_deg=f.heading_deg, altitude_m=f.altitude_m,
             region_id=f.region_id, candidates=[CandidatePublic(lat=c.lat, lon=c.lon, score=c.score) for c in f.candidates],
             timing_ms={k: round(v, 3) for k, v in f.timing_ms.items()},
+            velocity_mps=VelocityPublic(**f.velocity_mps) if f.velocity_mps is not None else None,
+            speed_accuracy_mps=f.speed_accuracy_mps,
+            covariance_m2=CovariancePublic(**f.covariance_m2) if f.covariance_m2 is not None else None,
+            time_usec=f.time_usec, altitude_msl_m=f.altitude_msl_m, yaw_deg=f.yaw_deg,
         )
 
 
@@ -134,6 +161,9 @@ class FrameHeader(BaseModel):
     altitude_m: float | None = None
     heading_deg: float | None = None
     hfov_deg: float | None = None
+    time_usec: int | None = Field(None, ge=0, le=MAX_TIME_USEC,
+                                  description="capture time, microseconds since the Unix epoch (UTC)")
+    altitude_msl_m: float | None = Field(None, description="altitude above mean sea level, passed through to the fix")
 
 
 class Health(BaseModel):

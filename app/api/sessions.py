@@ -1,8 +1,12 @@
-"""Live streaming sessions and their tracks (GeoJSON), for the viewer.
+"""Streaming sessions and their tracks (GeoJSON, GPX, KML), for the viewer; GNSS reports from bridges.
 
 The engine forgets a session when its stream closes. So that a viewer can still show a flight that just
-ended, the app keeps the last few closed sessions for a while (`SessionArchive`); it learns of sessions
-when they are listed or when the event feed relays their events.
+ended (after a page reload too), the app keeps the last few closed sessions for a while
+(`SessionArchive`); the stream registers each session when it opens and when it closes.
+
+`POST /v1/sessions/{id}/gnss` records what a bridge (`vnps bridge`) found when it compared the
+autopilot's own GNSS with the visual fixes: the session's `gnss` field then says whether they agree,
+how often they stopped agreeing, and the last report (see the README, "Connecting an autopilot").
 """
 
 from __future__ import annotations
@@ -12,12 +16,14 @@ import time
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from fastapi import APIRouter, FastAPI, Request
-from pydantic import BaseModel
+from fastapi import APIRouter, FastAPI, Request, Response
+from pydantic import BaseModel, Field
 
 from app.api.deps import ServicesDep, StationDep
+from app.api.trackfiles import GPX_TYPE, KML_TYPE, gpx, kml
 from app.errors import NotFound
 from app.localize.engine import Engine
+from app.localize.frame import MAX_TIME_USEC
 from app.localize.session import StreamSession
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"], dependencies=[StationDep])
@@ -26,10 +32,37 @@ KEEP_CLOSED_S = 600.0
 KEEP_CLOSED_MAX = 20
 
 
+GnssState = Literal["agree", "disagree", "unknown"]
+
+
+class GnssReport(BaseModel):
+    """A bridge's comparison of the autopilot's own GNSS with the session's visual fixes."""
+
+    model_config = {"extra": "forbid"}
+
+    state: GnssState = Field(description="agree, disagree (beyond both uncertainties for several frames), unknown")
+    time_usec: int | None = Field(None, ge=0, le=MAX_TIME_USEC, description="capture time of the frame compared")
+    distance_m: float | None = Field(None, ge=0, le=2e7, description="GNSS position to visual fix, metres")
+    gnss_lat: float | None = Field(None, ge=-90, le=90)
+    gnss_lon: float | None = Field(None, ge=-180, le=180)
+    gnss_uncertainty_m: float | None = Field(None, ge=0, le=1e6, description="95 % radius of the GNSS position")
+    fix_uncertainty_m: float | None = Field(None, ge=0, le=1e6, description="95 % radius of the visual fix")
+    frames: int = Field(0, ge=0, le=10**9, description="consecutive frames in this state")
+    source: str = Field("", max_length=40, description="the MAVLink message compared, e.g. GPS_RAW_INT")
+
+
+class GnssStatus(BaseModel):
+    state: GnssState
+    disagreements: int = Field(description="how many times the state turned to disagree")
+    since_usec: int | None = Field(description="capture time of the report that began the current state")
+    last: GnssReport
+
+
 @dataclass
 class Seen:
     session: StreamSession
     closed_at: float | None = None  # time.monotonic() when its stream closed
+    gnss: GnssStatus | None = None
 
 
 class SessionArchive:
@@ -70,6 +103,17 @@ class SessionArchive:
                 raise NotFound(f"session {session_id!r} does not exist (or closed too long ago)")
             return self._seen[session_id]
 
+    def report_gnss(self, engine: Engine, session_id: str, report: GnssReport) -> Seen:
+        """Record a bridge's GNSS report on a live or recently closed session."""
+        seen = self.get(engine, session_id)
+        with self._lock:
+            old = seen.gnss
+            turned = old is None or old.state != report.state
+            disagreements = (old.disagreements if old else 0) + int(turned and report.state == "disagree")
+            since = report.time_usec if turned or old is None else old.since_usec
+            seen.gnss = GnssStatus(state=report.state, disagreements=disagreements, since_usec=since, last=report)
+        return seen
+
     def _expire(self, now: float) -> None:
         closed = [(sid, s.closed_at) for sid, s in self._seen.items() if s.closed_at is not None]
         closed.sort(key=lambda kv: kv[1])
@@ -103,6 +147,7 @@ class SessionPublic(BaseModel):
     heading_deg: float | None
     uncertainty_m: float | None
     last_fix: LastFix | None
+    gnss: GnssStatus | None = Field(None, description="the last GNSS comparison a bridge reported (None: none)")
 
 
 def _uncertainty(session: StreamSession) -> float | None:
@@ -116,7 +161,8 @@ def _public(session_id: str, seen: Seen) -> SessionPublic:
     last = s.track[-1] if s.track else None
     return SessionPublic(
         id=session_id, region_id=s.region_id, state=s.state, live=seen.closed_at is None, frames=s.frames,
-        heading_deg=s.heading_est, uncertainty_m=_uncertainty(s), last_fix=LastFix(**last) if last else None,
+        heading_deg=s.heading_deg, uncertainty_m=_uncertainty(s),
+        last_fix=LastFix(**{k: last[k] for k in LastFix.model_fields}) if last else None, gnss=seen.gnss,
     )
 
 
@@ -143,6 +189,7 @@ def get_track(session_id: str, request: Request, services: ServicesDep) -> dict[
     features: list[dict[str, Any]] = [{
         "type": "Feature", "geometry": {"type": "LineString", "coordinates": coords},
         "properties": common | {"kind": "track", "times": [p["t"] for p in points],
+                                "time_usec": [p.get("time_usec") for p in points],
                                 "states": [p["state"] for p in points]},
     }]
     if points:
@@ -156,3 +203,33 @@ def get_track(session_id: str, request: Request, services: ServicesDep) -> dict[
             },
         })
     return {"type": "FeatureCollection", "features": features}
+
+
+def _download(body: bytes, media_type: str, name: str) -> Response:
+    return Response(body, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+
+@router.get("/{session_id}/track.gpx", response_class=Response, responses={200: {"content": {GPX_TYPE: {}}}})
+def get_track_gpx(session_id: str, request: Request, services: ServicesDep) -> Response:
+    """The session's track as GPX 1.1 (a segment per run of located frames; ele = altitude above sea level)."""
+    seen = archive_of(request.app).get(services.engine, session_id)
+    return _download(gpx(session_id, seen.session.region_id, list(seen.session.track)), GPX_TYPE,
+                     f"vnps-{session_id}.gpx")
+
+
+@router.get("/{session_id}/track.kml", response_class=Response, responses={200: {"content": {KML_TYPE: {}}}})
+def get_track_kml(session_id: str, request: Request, services: ServicesDep) -> Response:
+    """The session's track as KML 2.2 (LineStrings and the last position)."""
+    seen = archive_of(request.app).get(services.engine, session_id)
+    return _download(kml(session_id, seen.session.region_id, list(seen.session.track)), KML_TYPE,
+                     f"vnps-{session_id}.kml")
+
+
+@router.post("/{session_id}/gnss", response_model=SessionPublic)
+async def post_gnss(session_id: str, report: GnssReport, request: Request, services: ServicesDep) -> SessionPublic:
+    """Record a bridge's comparison of the autopilot's GNSS with the visual fixes (the session's `gnss`)."""
+    # async: the event feed is published from the event loop
+    seen = archive_of(request.app).report_gnss(services.engine, session_id, report)
+    services.events.publish({"type": "gnss", "session_id": session_id, "region_id": seen.session.region_id,
+                             **report.model_dump()})
+    return _public(session_id, seen)

@@ -15,6 +15,7 @@ from pydantic import ValidationError
 from app.api.deps import Services, authenticate_ws
 from app.api.errors import status_of
 from app.api.schemas import FixPublic, FrameHeader
+from app.api.sessions import archive_of
 from app.errors import TooLarge, VNPSError
 from app.localize.frame import Telemetry, decode_image
 from app.localize.session import StreamSession
@@ -29,7 +30,8 @@ CLOSE_TRY_AGAIN = 1013
 class Pending:
     header: FrameHeader
     data: bytes
-    received: float
+    received: float  # time.perf_counter()
+    received_usec: int  # the same instant, microseconds since the Unix epoch (a fix's time without the station's)
 
 
 class Mailbox:
@@ -67,16 +69,21 @@ async def _refuse(ws: WebSocket, exc: VNPSError) -> None:
 
 
 @router.websocket("/v1/stream")
-async def stream(ws: WebSocket, region_id: str) -> None:
-    """One ground station stream; see the README for the message protocol."""
+async def stream(ws: WebSocket, region_id: str, camera_yaw_offset_deg: float = 0.0) -> None:
+    """One ground station stream; see the README for the message protocol.
+
+    `camera_yaw_offset_deg`: the camera's yaw from the vehicle's nose, clockwise; fixes report the
+    vehicle's `yaw_deg` as their heading minus it."""
     services: Services = ws.app.state.services
+    archive = archive_of(ws.app)
     try:
         authenticate_ws(ws, "station")
         services.stores.regions.get_region(region_id)
-        session_id, session = services.engine.open_session(region_id)
+        session_id, session = services.engine.open_session(region_id, camera_yaw_offset_deg)
     except VNPSError as exc:
         await _refuse(ws, exc)
         return
+    archive.sync(services.engine)  # kept once closed, whether or not a viewer saw it live
     await ws.accept()
     events = services.events
     await ws.send_json({"type": "session", "session_id": session_id, "region_id": region_id})
@@ -90,6 +97,7 @@ async def stream(ws: WebSocket, region_id: str) -> None:
     finally:
         worker.cancel()
         services.engine.close_session(session_id)
+        archive.sync(services.engine)
         events.publish({"type": "session_closed", "session_id": session_id, "region_id": region_id})
 
 
@@ -118,7 +126,7 @@ async def _receive(ws: WebSocket, services: Services, mailbox: Mailbox) -> None:
         if header is None:
             await ws.send_json(_error(None, "unexpected_binary", "send a frame header (text) before each image"))
             continue
-        mailbox.put(Pending(header, data, time.perf_counter()))
+        mailbox.put(Pending(header, data, time.perf_counter(), time.time_ns() // 1000))
         header = None
 
 
@@ -130,7 +138,9 @@ async def _process(ws: WebSocket, services: Services, session_id: str, session: 
         try:
             if len(item.data) > max_bytes:
                 raise TooLarge(f"frame larger than {services.settings.max_image_mb:g} MiB")
-            telemetry = Telemetry(altitude_m=h.altitude_m, heading_deg=h.heading_deg, hfov_deg=h.hfov_deg)
+            telemetry = Telemetry(altitude_m=h.altitude_m, heading_deg=h.heading_deg, hfov_deg=h.hfov_deg,
+                                  altitude_msl_m=h.altitude_msl_m,
+                                  time_usec=h.time_usec if h.time_usec is not None else item.received_usec)
             result = await run_in_threadpool(_localize_frame, session, item.data, telemetry, h.t)
         except VNPSError as exc:
             _, code = status_of(exc)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,6 +11,8 @@ from rasterio.crs import CRS
 from rasterio.warp import transform as warp_transform
 
 WGS84 = CRS.from_epsg(4326)
+WGS84_A = 6378137.0  # semi-major axis, metres
+WGS84_E2 = 6.69437999014e-3  # first eccentricity squared
 
 
 @dataclass(frozen=True)
@@ -117,3 +120,18 @@ class FastWgs84:
             return float(lon[0]), float(lat[0])
         b = self._basis(np.array([(x - self.x0) / self.sx]), np.array([(y - self.y0) / self.sy]))
         return float((b @ self.coef_lon)[0]), float((b @ self.coef_lat)[0])
+
+    def convergence_deg(self, x: float, y: float, step_m: float = 100.0) -> float:
+        """Grid convergence at working-CRS (x, y): the bearing of grid north, clockwise from true north, degrees.
+
+        A bearing measured from grid north (the working raster's up) becomes one from true north by adding it:
+        true = grid + convergence. Measured on the ellipsoid from the direction in which one step towards
+        grid north moves the point (zero for a CRS whose grid north is true north).
+        """
+        lon0, lat0 = self(x, y)
+        lon1, lat1 = self(x, y + step_m)
+        phi = math.radians(lat0)
+        w = math.sqrt(1.0 - WGS84_E2 * math.sin(phi) ** 2)
+        east = math.radians(lon1 - lon0) * (WGS84_A / w) * math.cos(phi)  # prime-vertical radius
+        north = math.radians(lat1 - lat0) * WGS84_A * (1.0 - WGS84_E2) / w**3  # meridian radius
+        return math.degrees(math.atan2(east, north))

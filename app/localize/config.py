@@ -95,6 +95,7 @@ class StreamConfig:
     miss_confidence_decay: float = knob(0.5, "reported confidence factor per consecutive rejected frame")
     reported_sigmas: float = knob(2.0, "reported uncertainty in filter position sigmas")
     reported_min_px: float = knob(0.5, "smallest reported uncertainty, working px")
+    reported_velocity_sigma_mps: float = knob(10.0, "fixes report the filter velocity once its 1-sigma is below this, m/s")
     reach_sigmas: float = knob(3.0, "relocalization reach: fix uncertainties added to the flying distance")
     reach_slack_m: float = knob(50.0, "... plus this many metres")
     vote_min_frames: int = knob(2, "window frames a vote needs to bound the relocalization")

@@ -89,6 +89,13 @@ class RegionContext:
             return self.global_field[y0:y1, x0:x1], x0, y0
         return orientation_field(self.rgb[y0:y1, x0:x1], cfg.correlate), x0, y0
 
+    def convergence_deg(self, x: float | None = None, y: float | None = None) -> float:
+        """Grid convergence (true = grid + this, degrees) at working-CRS (x, y); the raster's centre by default."""
+        if x is None or y is None:
+            cx, cy = self.grid.px_to_crs(self.grid.width / 2.0, self.grid.height / 2.0)
+            x, y = float(cx), float(cy)
+        return self.wgs84.convergence_deg(x, y)
+
     def px_to_world(self, px: float, py: float) -> tuple[float, float, float, float]:
         """Working-raster pixel -> (x, y, lat, lon)."""
         x, y = self.grid.px_to_crs(px, py)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 import uuid
@@ -15,6 +16,7 @@ from app.geo.camera import frame_gsd_m
 from app.geo.grid import from_wgs84
 from app.localize.config import EngineConfig
 from app.localize.context import RegionCache
+from app.localize.enrich import complete, grid_telemetry
 from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
 from app.localize.oneshot import localize_once
@@ -49,37 +51,48 @@ class Engine:
         self._lock = threading.Lock()
 
     def localize(
-        self, region_id: str, rgb: np.ndarray, telemetry: Telemetry, prior: Prior | None = None
+        self, region_id: str, rgb: np.ndarray, telemetry: Telemetry, prior: Prior | None = None,
+        camera_yaw_offset_deg: float = 0.0,
     ) -> Fix:
-        """A one-shot fix of a single frame."""
+        """A one-shot fix of a single frame (`camera_yaw_offset_deg`: see `open_session`)."""
         t0 = time.perf_counter()
         telemetry = telemetry.validate()
         ctx = self.cache.get(region_id)  # the fix's one read of the region: everything below uses ctx
-        hyps = hypotheses(rgb, telemetry, ctx.grid.gsd_m, self.settings.default_hfov_deg, ctx.altitude_range_m,
-                          cfg=self.config.frame)
         prior_xyr = None
         if prior is not None:
             if prior.radius_m <= 0:
                 raise InvalidInput("prior_radius_m must be positive")
             x, y = from_wgs84(ctx.crs, [prior.lon], [prior.lat])
             prior_xyr = (float(x[0]), float(y[0]), prior.radius_m)
+        convergence = ctx.convergence_deg(*(prior_xyr[:2] if prior_xyr else (None, None)))
+        hyps = hypotheses(rgb, grid_telemetry(telemetry, convergence), ctx.grid.gsd_m, self.settings.default_hfov_deg,
+                          ctx.altitude_range_m, cfg=self.config.frame)
         fix, best = localize_once(ctx, ctx.realtime, rgb, hyps, self.config, prior_xyr)
         if best is not None and fix.x is not None:
             hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
             gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
             fix.altitude_m = telemetry.altitude_m or _altitude(gsd_frame, rgb.shape[1], hfov)
+        at = (fix.x, fix.y) if fix.x is not None and fix.y is not None else (None, None)
+        complete(fix, telemetry, convergence_deg=ctx.convergence_deg(*at), yaw_offset_deg=camera_yaw_offset_deg,
+                 ground_elevation_m=ctx.region.ground_elevation_m)
         fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
         return fix
 
-    def open_session(self, region_id: str) -> tuple[str, StreamSession]:
-        """Start a stream over a ready region; raises Busy at the session limit."""
+    def open_session(self, region_id: str, camera_yaw_offset_deg: float = 0.0) -> tuple[str, StreamSession]:
+        """Start a stream over a ready region; raises Busy at the session limit.
+
+        `camera_yaw_offset_deg`: the camera's yaw relative to the vehicle's nose, clockwise (fixes report
+        `yaw_deg` = heading_deg - this)."""
+        if not math.isfinite(camera_yaw_offset_deg):
+            raise InvalidInput("camera_yaw_offset_deg must be a finite number")
         self.cache.get(region_id)
         self.expire_idle()
         with self._lock:
             if len(self.sessions) >= self.settings.max_sessions:
                 raise Busy(f"the server already runs {len(self.sessions)} sessions (VNPS_MAX_SESSIONS)")
             session_id = uuid.uuid4().hex[:12]
-            session = StreamSession(region_id, self.cache, self.store, self.settings.default_hfov_deg, self.config)
+            session = StreamSession(region_id, self.cache, self.store, self.settings.default_hfov_deg, self.config,
+                                    camera_yaw_offset_deg=camera_yaw_offset_deg)
             self.sessions[session_id] = session
         return session_id, session
 

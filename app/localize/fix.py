@@ -21,7 +21,12 @@ class Candidate:
 
 @dataclass
 class Fix:
-    """A georeferenced position estimate (x, y in the region's working CRS, metres)."""
+    """A georeferenced position estimate (x, y in the region's working CRS, metres).
+
+    Headings and velocities are relative to true north (the working CRS's grid convergence is applied);
+    `covariance_m2` is the 1-sigma position covariance (east/north, m^2) scaled so that its major axis
+    times 2.45 (the 95 % radius of a 2-D Gaussian) equals `uncertainty_m`.
+    """
 
     status: FixStatus
     region_id: str
@@ -35,6 +40,12 @@ class Fix:
     heading_deg: float | None = None
     altitude_m: float | None = None
     score: float = 0.0
+    velocity_mps: dict[str, float] | None = None  # {"east", "north"} from the track's filter
+    speed_accuracy_mps: float | None = None  # 1-sigma of each velocity component
+    covariance_m2: dict[str, float] | None = None  # {"ee", "en", "nn"}
+    time_usec: int | None = None  # capture time, microseconds since the Unix epoch (UTC)
+    altitude_msl_m: float | None = None  # above mean sea level
+    yaw_deg: float | None = None  # vehicle yaw: heading_deg minus the session's camera yaw offset
     candidates: list[Candidate] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 

@@ -12,18 +12,24 @@ from app.errors import BadImage, InvalidInput
 from app.geo.camera import frame_gsd_m
 from app.localize.config import DEFAULT, FrameConfig
 
+MAX_TIME_USEC = 4_102_444_800_000_000  # 2100-01-01 UTC: a later capture time is a unit mistake
+
 
 @dataclass(frozen=True)
 class Telemetry:
     """What the ground station knows about a frame; every field is optional.
 
     altitude_m: camera height above ground; hfov_deg: horizontal field of view across the image
-    width; heading_deg: bearing (clockwise from true north) that the top edge of the image faces.
+    width; heading_deg: bearing (clockwise from true north) that the top edge of the image faces;
+    altitude_msl_m: altitude above mean sea level (passed through to the fix); time_usec: capture time,
+    microseconds since the Unix epoch (UTC).
     """
 
     altitude_m: float | None = None
     heading_deg: float | None = None
     hfov_deg: float | None = None
+    altitude_msl_m: float | None = None
+    time_usec: int | None = None
 
     def validate(self) -> Telemetry:
         """Raise InvalidInput for out-of-range values."""
@@ -33,6 +39,10 @@ class Telemetry:
             raise InvalidInput(f"hfov_deg must be between 1 and 170 degrees, got {self.hfov_deg}")
         if self.heading_deg is not None and not math.isfinite(self.heading_deg):
             raise InvalidInput("heading_deg must be a finite number")
+        if self.altitude_msl_m is not None and not (-1000.0 <= self.altitude_msl_m <= 20000.0):
+            raise InvalidInput(f"altitude_msl_m must be between -1000 and 20000 m, got {self.altitude_msl_m}")
+        if self.time_usec is not None and not (0 <= self.time_usec <= MAX_TIME_USEC):
+            raise InvalidInput(f"time_usec must be microseconds since 1970 (before 2100), got {self.time_usec}")
         return self
 
 

@@ -157,7 +157,8 @@ def fix_from(
     uncertainty = f.uncertainty_scale * gsd * spread * lead
     return Fix(
         status, region.id, crs, lat=lat, lon=lon, x=x, y=y, confidence=confidence,
-        uncertainty_m=float(uncertainty), heading_deg=float(best.hypothesis.heading_deg % 360.0),
+        uncertainty_m=float(uncertainty),
+        heading_deg=float((best.hypothesis.heading_deg + ctx.convergence_deg(x, y)) % 360.0),  # grid -> true north
         score=float(best.peak.score), candidates=candidates, timing_ms=timing,
     )
 

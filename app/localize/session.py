@@ -12,6 +12,7 @@ import numpy as np
 from app.geo.camera import footprint_m
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
+from app.localize.enrich import altitude_from_scale, complete, grid_telemetry
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.odometry import relative_shift
@@ -41,10 +42,15 @@ class StreamSession:
 
     def __init__(
         self, region_id: str, cache: RegionCache, store: SqliteRegionStore,
-        default_hfov_deg: float, config: EngineConfig | None = None,
+        default_hfov_deg: float, config: EngineConfig | None = None, camera_yaw_offset_deg: float = 0.0,
     ) -> None:
-        """`store` is kept for callers' sake: every read goes through the cache's context of the frame."""
+        """`store` is kept for callers' sake: every read goes through the cache's context of the frame.
+
+        `camera_yaw_offset_deg`: how far the image top is turned clockwise from the vehicle's nose (fixes
+        report the vehicle's yaw as their heading minus this)."""
         self.region_id = region_id
+        self.camera_yaw_offset_deg = camera_yaw_offset_deg
+        self.convergence_deg = 0.0  # grid convergence where the last frame was matched (true = grid + this)
         self.cache = cache
         self.store = store
         self.generation = 0  # the region generation the sliding window's vectors belong to
@@ -84,9 +90,12 @@ class StreamSession:
             self.window.clear()
             self.generation = ctx.generation
         telemetry = telemetry.validate()
+        tracked = self.filter.state is not None and self.state == "tracking"
+        where = (float(self.filter.state[0]), float(self.filter.state[1])) if tracked else (None, None)  # type: ignore[index]
+        self.convergence_deg = ctx.convergence_deg(*where)
         self._frame_width = rgb.shape[1]
         self._hfov = telemetry.hfov_deg or self.default_hfov
-        hyps = self._hypotheses(ctx, rgb, telemetry, t)
+        hyps = self._hypotheses(ctx, rgb, grid_telemetry(telemetry, self.convergence_deg), t)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         t_norm = time.perf_counter()
         self._odometry_step(ctx, main, t)
@@ -102,14 +111,41 @@ class StreamSession:
             result = self._track(ctx, rgb, hyps, t)
         else:
             result = self._relocalize(ctx, rgb, hyps, t)
+        self._complete(ctx, result, telemetry)
         t_end = time.perf_counter()
         result.fix.timing_ms.update({
             "normalise": (t_norm - t0) * 1e3, "odometry": (t_odo - t_norm) * 1e3, "encode": (t_enc - t_odo) * 1e3,
             "match": (t_end - t_enc) * 1e3, "total": (t_end - t0) * 1e3,
         })
-        self.track.append({"t": t, "lat": result.fix.lat, "lon": result.fix.lon, "state": result.state,
-                           "confidence": result.fix.confidence})
+        fix = result.fix
+        self.track.append({"t": t, "lat": fix.lat, "lon": fix.lon, "state": result.state,
+                           "confidence": fix.confidence, "time_usec": fix.time_usec,
+                           "uncertainty_m": fix.uncertainty_m, "altitude_msl_m": fix.altitude_msl_m})
         return result
+
+    @property
+    def heading_deg(self) -> float | None:
+        """The track's heading estimate, clockwise from true north (None before the first match)."""
+        return None if self.heading_est is None else (self.heading_est + self.convergence_deg) % 360.0
+
+    def _complete(self, ctx: RegionContext, result: StreamFix, telemetry: Telemetry) -> None:
+        """Capture time, altitudes, yaw, and (while tracking) the filter's velocity and covariance, to true north."""
+        fix = result.fix
+        if fix.x is not None and fix.y is not None:
+            self.convergence_deg = ctx.convergence_deg(fix.x, fix.y)
+        velocity, cov = None, None
+        state = self.filter.state
+        if result.state == "tracking" and self.config.use_filter and state is not None:
+            cov = self.filter.cov[:2, :2]
+            v_sigma = math.sqrt(max(float(np.linalg.eigvalsh(self.filter.cov[2:, 2:]).max()), 0.0))
+            if v_sigma <= self.config.reported_velocity_sigma_mps:
+                velocity = (state[2:].copy(), v_sigma)
+        altitude = telemetry.altitude_m
+        if altitude is None and self.scale_est is not None and self._frame_width:
+            altitude = altitude_from_scale(self.scale_est, ctx.grid.gsd_m, self._frame_width, self._hfov)
+        complete(fix, telemetry, convergence_deg=self.convergence_deg, yaw_offset_deg=self.camera_yaw_offset_deg,
+                 ground_elevation_m=ctx.region.ground_elevation_m, altitude_m=altitude, velocity=velocity,
+                 cov_grid=cov)
 
     def _hypotheses(self, ctx: RegionContext, rgb: np.ndarray, telemetry: Telemetry, t: float) -> list[Hypothesis]:
         """Hypotheses for this frame: what telemetry leaves open, narrowed by the track's estimates."""

@@ -40,6 +40,7 @@ class Region:
     params: dict[str, Any] = field(default_factory=dict)
     model_dir: str | None = None  # the published generation's encoder pair; None = the service default
     model_version: str | None = None  # the version of the pair its vectors were made with
+    ground_elevation_m: float | None = None  # elevation of the region's ground above mean sea level
 
 
 @dataclass

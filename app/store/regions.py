@@ -38,6 +38,7 @@ def _region(row: sqlite3.Row) -> Region:
         cells=row["cells"], generation=row["generation"], raster_path=row["raster_path"],
         params=json.loads(row["params"]), created_at=row["created_at"], updated_at=row["updated_at"],
         model_dir=row["model_dir"], model_version=row["model_version"],
+        ground_elevation_m=row["ground_elevation_m"],
     )
 
 
@@ -48,16 +49,24 @@ class SqliteRegionStore:
         self.db = db
         self._ivf_cache: dict[tuple[str, int], np.ndarray | None] = {}
 
-    def create_region(self, name: str, params: dict[str, Any]) -> Region:
+    def create_region(self, name: str, params: dict[str, Any], ground_elevation_m: float | None = None) -> Region:
         """Insert a new region in state `pending`."""
         now = utcnow()
         region_id = uuid.uuid4().hex[:12]
         with self.db.tx() as c:
             c.execute(
-                "INSERT INTO regions (id, name, state, params, created_at, updated_at)"
-                " VALUES (?, ?, 'pending', ?, ?, ?)",
-                (region_id, name, json.dumps(params), now, now),
+                "INSERT INTO regions (id, name, state, params, created_at, updated_at, ground_elevation_m)"
+                " VALUES (?, ?, 'pending', ?, ?, ?, ?)",
+                (region_id, name, json.dumps(params), now, now, ground_elevation_m),
             )
+        return self.get_region(region_id)
+
+    def set_ground_elevation(self, region_id: str, ground_elevation_m: float | None) -> Region:
+        """Set (or with None, forget) the elevation of the region's ground above mean sea level."""
+        with self.db.tx() as c:
+            if c.execute("UPDATE regions SET ground_elevation_m = ?, updated_at = ? WHERE id = ?",
+                         (ground_elevation_m, utcnow(), region_id)).rowcount == 0:
+                raise NotFound(f"region {region_id!r} does not exist")
         return self.get_region(region_id)
 
     def get_region(self, region_id: str) -> Region:
