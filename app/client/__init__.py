@@ -7,13 +7,16 @@
             for answer in stream.send_all(frames):  # (header, image) pairs in, `fix`/`error` messages out
                 ...
 
-`AsyncClient` has the same methods as coroutines (`async with client.stream(id) as stream`, `async for`).
+`AsyncClient` has the same methods as coroutines (`async with client.stream(id) as stream`, `async for`);
+`ReconnectingStream` reopens a stream with backoff when the service goes away (what `vnps bridge` uses);
+`sessions`, `session`, `track` (GeoJSON, GPX or KML) and `report_gnss` read and annotate sessions.
 Only the standard library, httpx and websockets: nothing from the server side.
 """
 
 from app.client.errors import APIError, JobFailed, StreamRefused
-from app.client.http import AsyncClient, Client, GridFields, Prior, Progress
+from app.client.http import AsyncClient, Client, GridFields, OneShotFields, Prior, Progress
+from app.client.reconnect import Backoff, ReconnectingStream
 from app.client.stream import JSON, AsyncStream, Frame, Stream, stream_url
 
-__all__ = ["JSON", "APIError", "AsyncClient", "AsyncStream", "Client", "Frame", "GridFields", "JobFailed", "Prior",
-           "Progress", "Stream", "StreamRefused", "stream_url"]
+__all__ = ["JSON", "APIError", "AsyncClient", "AsyncStream", "Backoff", "Client", "Frame", "GridFields", "JobFailed",
+           "OneShotFields", "Prior", "Progress", "ReconnectingStream", "Stream", "StreamRefused", "stream_url"]

@@ -27,6 +27,7 @@ class GridFields(TypedDict, total=False):
     stride_m: float
     altitude_m_min: float
     altitude_m_max: float
+    ground_elevation_m: float  # the region's ground above mean sea level (fixes get altitude_msl_m)
 
 
 class Prior(NamedTuple):
@@ -66,9 +67,27 @@ def _upload_form(name: str, fields: GridFields) -> dict[str, str]:
     return {"name": name} | {k: str(v) for k, v in fields.items() if v is not None}
 
 
+class OneShotFields(TypedDict, total=False):
+    """The optional one-shot fields beyond the telemetry (README, "API")."""
+
+    time_usec: int
+    altitude_msl_m: float
+    camera_yaw_offset_deg: float
+
+
+TRACK_FORMATS = {"geojson": "track", "gpx": "track.gpx", "kml": "track.kml"}
+
+
+def _track_path(session_id: str, format: str) -> str:
+    if format not in TRACK_FORMATS:
+        raise ValueError(f"unknown track format {format!r}; choose from {', '.join(TRACK_FORMATS)}")
+    return f"/v1/sessions/{quote(session_id, safe='')}/{TRACK_FORMATS[format]}"
+
+
 def _localize_form(region_id: str, altitude_m: float | None, heading_deg: float | None, hfov_deg: float | None,
-                   prior: tuple[float, float, float] | None) -> dict[str, str]:
-    values = {"altitude_m": altitude_m, "heading_deg": heading_deg, "hfov_deg": hfov_deg}
+                   prior: tuple[float, float, float] | None, extra: OneShotFields | None = None) -> dict[str, str]:
+    values: dict[str, object] = {"altitude_m": altitude_m, "heading_deg": heading_deg, "hfov_deg": hfov_deg}
+    values |= dict(extra or {})
     if prior is not None:
         values |= dict(zip(("prior_lat", "prior_lon", "prior_radius_m"), prior, strict=True))
     return {"region_id": region_id} | {k: str(v) for k, v in values.items() if v is not None}
@@ -164,15 +183,35 @@ class Client(_Base):
         return self.region(created["region"]["id"])
 
     def localize(self, region_id: str, image: bytes, altitude_m: float | None = None, heading_deg: float | None = None,
-                 hfov_deg: float | None = None, prior: tuple[float, float, float] | None = None) -> JSON:
+                 hfov_deg: float | None = None, prior: tuple[float, float, float] | None = None,
+                 **extra: Unpack[OneShotFields]) -> JSON:
         """One-shot fix of an encoded image (JPEG/PNG/TIFF); `prior` is (lat, lon, radius_m), see `Prior`."""
-        form = _localize_form(region_id, altitude_m, heading_deg, hfov_deg, prior)
+        form = _localize_form(region_id, altitude_m, heading_deg, hfov_deg, prior, extra)
         return _object(self.http.post(self._url("/v1/localize"), files={"image": ("frame.jpg", image, "image/jpeg")},
                                       data=form, headers=self.headers))
 
-    def stream(self, region_id: str, timeout: float | None = None) -> Stream:
+    def stream(self, region_id: str, timeout: float | None = None, camera_yaw_offset_deg: float | None = None) -> Stream:
         """A streaming session on a region, opened by `with` (or `open()`); `timeout` bounds each answer."""
-        return Stream(stream_url(self.base_url, region_id), self.headers, self.timeout if timeout is None else timeout)
+        return Stream(stream_url(self.base_url, region_id, camera_yaw_offset_deg), self.headers,
+                      self.timeout if timeout is None else timeout)
+
+    def sessions(self) -> list[JSON]:
+        """Live, then recently closed, streaming sessions."""
+        return _list(self.http.get(self._url("/v1/sessions"), headers=self.headers))
+
+    def session(self, session_id: str) -> JSON:
+        """One live or recently closed session."""
+        return _object(self.http.get(self._url(f"/v1/sessions/{quote(session_id, safe='')}"), headers=self.headers))
+
+    def track(self, session_id: str, format: str = "geojson") -> JSON | bytes:
+        """A session's track: GeoJSON (a dict), or the bytes of a `gpx` or `kml` document."""
+        response = _checked(self.http.get(self._url(_track_path(session_id, format)), headers=self.headers))
+        return _object(response) if format == "geojson" else response.content
+
+    def report_gnss(self, session_id: str, report: Mapping[str, object]) -> JSON:
+        """Record a GNSS comparison on a session (`POST /v1/sessions/{id}/gnss`); returns the session."""
+        return _object(self.http.post(self._url(f"/v1/sessions/{quote(session_id, safe='')}/gnss"), json=dict(report),
+                                      headers=self.headers))
 
 
 class AsyncClient(_Base):
@@ -247,16 +286,36 @@ class AsyncClient(_Base):
 
     async def localize(self, region_id: str, image: bytes, altitude_m: float | None = None,
                        heading_deg: float | None = None, hfov_deg: float | None = None,
-                       prior: tuple[float, float, float] | None = None) -> JSON:
+                       prior: tuple[float, float, float] | None = None, **extra: Unpack[OneShotFields]) -> JSON:
         """One-shot fix of an encoded image (JPEG/PNG/TIFF); `prior` is (lat, lon, radius_m), see `Prior`."""
-        form = _localize_form(region_id, altitude_m, heading_deg, hfov_deg, prior)
+        form = _localize_form(region_id, altitude_m, heading_deg, hfov_deg, prior, extra)
         return _object(await self.http.post(self._url("/v1/localize"),
                                             files={"image": ("frame.jpg", image, "image/jpeg")}, data=form,
                                             headers=self.headers))
 
-    def stream(self, region_id: str, timeout: float | None = None) -> AsyncStream:
+    def stream(self, region_id: str, timeout: float | None = None,
+               camera_yaw_offset_deg: float | None = None) -> AsyncStream:
         """A streaming session on a region, opened by `async with` (or `await open()`); `timeout` bounds each answer."""
-        return AsyncStream(stream_url(self.base_url, region_id), self.headers,
+        return AsyncStream(stream_url(self.base_url, region_id, camera_yaw_offset_deg), self.headers,
                            self.timeout if timeout is None else timeout)
+
+    async def sessions(self) -> list[JSON]:
+        """Live, then recently closed, streaming sessions."""
+        return _list(await self.http.get(self._url("/v1/sessions"), headers=self.headers))
+
+    async def session(self, session_id: str) -> JSON:
+        """One live or recently closed session."""
+        return _object(await self.http.get(self._url(f"/v1/sessions/{quote(session_id, safe='')}"),
+                                           headers=self.headers))
+
+    async def track(self, session_id: str, format: str = "geojson") -> JSON | bytes:
+        """A session's track: GeoJSON (a dict), or the bytes of a `gpx` or `kml` document."""
+        response = _checked(await self.http.get(self._url(_track_path(session_id, format)), headers=self.headers))
+        return _object(response) if format == "geojson" else response.content
+
+    async def report_gnss(self, session_id: str, report: Mapping[str, object]) -> JSON:
+        """Record a GNSS comparison on a session (`POST /v1/sessions/{id}/gnss`); returns the session."""
+        return _object(await self.http.post(self._url(f"/v1/sessions/{quote(session_id, safe='')}/gnss"),
+                                            json=dict(report), headers=self.headers))
 
 

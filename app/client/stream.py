@@ -23,11 +23,16 @@ MAX_MESSAGE = 2**24
 CLOSE_WAIT_S = 5.0
 
 
-def stream_url(base_url: str, region_id: str) -> str:
-    """The `/v1/stream` URL of a region: ws:// for an http:// base, wss:// for https://."""
+def stream_url(base_url: str, region_id: str, camera_yaw_offset_deg: float | None = None) -> str:
+    """The `/v1/stream` URL of a region: ws:// for an http:// base, wss:// for https://.
+
+    `camera_yaw_offset_deg`: the camera's yaw from the vehicle's nose (fixes then report the vehicle's yaw)."""
     parts = urlsplit(base_url)
     scheme = {"http": "ws", "https": "wss"}.get(parts.scheme, parts.scheme)
-    query = urlencode({"region_id": region_id})
+    params: dict[str, str] = {"region_id": region_id}
+    if camera_yaw_offset_deg is not None:
+        params["camera_yaw_offset_deg"] = repr(float(camera_yaw_offset_deg))
+    query = urlencode(params)
     return urlunsplit((scheme, parts.netloc, parts.path.rstrip("/") + "/v1/stream", query, ""))
 
 

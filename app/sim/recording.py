@@ -25,7 +25,8 @@ A flight is a directory::
 
 Conventions: ``t`` in seconds from the first frame; ``truth.x/y`` the camera's ground point (nadir) in ``crs``
 metres, ``lat/lon`` WGS84 (written for convenience; x/y win when both are given); ``heading_deg`` is the
-bearing, clockwise from north, that the TOP of the image faces; ``altitude_m`` is height above ground.
+bearing, clockwise from true north, that the TOP of the image faces (``vnps simulate`` renders in the map's
+grid and adds the grid convergence); ``altitude_m`` is height above ground.
 A recorded flight (real drone) puts its GNSS/RTK position in ``truth`` and what the autopilot would send
 (barometric height, compass heading) in ``telemetry``; any truth field but x/y (or lat/lon) may be null.
 """

@@ -7,9 +7,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import rasterio
+from rasterio.crs import CRS
 from tqdm import tqdm
 
 from app.geo.camera import footprint_m
+from app.geo.grid import FastWgs84
 from app.sim.flight import Camera, Occluders, TelemetryNoise, load_rgb, render_flight
 from app.sim.recording import Flight, FlightWriter
 from app.sim.route import paper_route, route_length_m
@@ -66,10 +68,15 @@ def simulate(map_path: Path, frames_path: Path, out: Path, config: SimConfig, pr
     )
     frames = render_flight(image, transform, poses, cam, seed=config.seed, photometric=config.photometric,
                            noise=config.noise, occluders=config.occluders)
+    # frames are rendered in the map's grid; the flight file's headings are from true north (see recording.py)
+    to_true = FastWgs84(CRS.from_user_input(crs), (box[0], box[2]), (box[1], box[3]))
     for f in tqdm(frames, total=len(poses), desc=f"simulate {config.route}", disable=not progress, unit="frame"):
         p = f.pose
-        writer.add(f.jpeg, p.t, {"x": p.x, "y": p.y, "altitude_m": p.altitude_m, "heading_deg": p.heading_deg},
-                   {"altitude_m": f.altitude_m, "heading_deg": f.heading_deg, "hfov_deg": cam.hfov_deg})
+        convergence = to_true.convergence_deg(p.x, p.y)
+        told = None if f.heading_deg is None else (f.heading_deg + convergence) % 360.0
+        writer.add(f.jpeg, p.t, {"x": p.x, "y": p.y, "altitude_m": p.altitude_m,
+                                 "heading_deg": (p.heading_deg + convergence) % 360.0},
+                   {"altitude_m": f.altitude_m, "heading_deg": told, "hfov_deg": cam.hfov_deg})
     return writer.close()
 
 
