@@ -88,6 +88,10 @@ def _parser() -> argparse.ArgumentParser:
 
     add_demo_arguments(add("demo", "Start the server with the sample region and fly a simulated flight over it.",
                            "vnps demo --frames 60", cmd_demo))
+
+    from app.bridge.command import EXAMPLE, HELP, cmd_bridge, configure
+
+    configure(add("bridge", HELP, EXAMPLE, cmd_bridge))
     _register_optional(sub)
     return parser
 

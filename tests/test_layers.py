@@ -12,6 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 LAYERS: list[tuple[str, ...]] = [
     ("app.cli",),
     ("app.demo",),
+    ("app.bridge",),
     ("app.eval",),
     ("app.api",),
     ("app.services",),
