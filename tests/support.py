@@ -138,12 +138,12 @@ def free_port() -> int:
 
 
 class ServerThread:
-    """A real uvicorn server for `create_app(settings)` in a background thread."""
+    """A real uvicorn server for `create_app(settings)` in a background thread (on `port`, else a free one)."""
 
-    def __init__(self, settings: Settings) -> None:
+    def __init__(self, settings: Settings, port: int | None = None) -> None:
         from app.api.app import create_app
 
-        self.port = free_port()
+        self.port = port or free_port()
         config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=self.port, log_level="warning",
                                 ws_max_size=2**24)
         self.server = uvicorn.Server(config)

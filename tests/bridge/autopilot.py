@@ -16,7 +16,7 @@ from pymavlink import mavutil  # noqa: E402
 
 mavutil.set_dialect("ardupilotmega")
 
-Position = Callable[[float], tuple[float, float]]  # seconds since start -> (lat, lon)
+Position = Callable[[float], tuple[float, float] | None]  # seconds since start -> (lat, lon), or None: no fix yet
 
 
 @dataclass
@@ -101,8 +101,9 @@ class Autopilot:
             mav.attitude_send(boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
             mav.global_position_int_send(boot_ms, 470_000_000, -991_000_000, 900_000,
                                          int(self.relative_alt_m * 1000), 0, 0, 0, int(self.yaw_deg * 100) % 36000)
-            if self.gnss is not None:
-                lat, lon = self.gnss(elapsed)
+            where = self.gnss(elapsed) if self.gnss is not None else None
+            if where is not None:
+                lat, lon = where
                 mav.gps_raw_int_send(time.time_ns() // 1000, 3, round(lat * 1e7), round(lon * 1e7), 900_000,
                                      120, 65535, 0, 65535, 12, 0, self.gnss_h_acc_mm, 0, 0, 0, 0)
             self.sent += 1
