@@ -32,34 +32,36 @@ class BadArguments(VNPSError):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The bridge's flags (README, "Connecting an autopilot")."""
-    p.add_argument("--server", required=True, help="the service, http://HOST:PORT")
-    p.add_argument("--region", required=True, help="the region to localize in")
-    p.add_argument("--source", required=True, help="a vnps-flight/1 directory, an image directory, a video file, "
-                                                   "or a stream URL / device (rtsp://..., /dev/video0)")
-    p.add_argument("--key", help="API key (station role)")
-    p.add_argument("--hfov-deg", type=float, help="camera horizontal field of view (default: the flight's, else the "
-                                                  "server's)")
-    p.add_argument("--rate", type=float, help="frames per second sent (default: a flight by its t, images 1, "
-                                              "video at most 5)")
-    p.add_argument("--mavlink", help="one bidirectional link: telemetry in and GPS_INPUT out (e.g. /dev/ttyACM0,57600)")
-    p.add_argument("--mavlink-in", help="autopilot telemetry, e.g. udpin:0.0.0.0:14550")
-    p.add_argument("--mavlink-out", help="GPS_INPUT out, e.g. udpout:127.0.0.1:14551")
-    p.add_argument("--sysid", type=int, default=1, help="our MAVLink system id (default 1)")
-    p.add_argument("--compid", type=int, default=191, help="our MAVLink component id (default 191, onboard computer)")
-    p.add_argument("--gps-id", type=int, default=0, help="GPS_INPUT gps_id: the autopilot's GPS instance we feed")
-    p.add_argument("--camera-yaw-offset-deg", type=float, default=0.0,
-                   help="camera yaw from the vehicle's nose, clockwise (image top = vehicle yaw + this)")
-    p.add_argument("--stale-timeout-s", type=float, default=2.0,
-                   help="a fix older than this (from its capture time) is never sent as a fix (default 2)")
-    p.add_argument("--nmea-out", help="udp:HOST:PORT, tcp:HOST:PORT (a listening socket) or serial:/dev/ttyUSB0,9600")
-    p.add_argument("--max-uncertainty-m", type=float, default=50.0,
-                   help="a fix whose 95 %% radius exceeds this is sent as no fix (default 50)")
-    p.add_argument("--gnss-frames", type=int, default=3,
-                   help="consecutive disagreeing frames before a GNSS disagreement is reported (default 3)")
-    p.add_argument("--gnss-radius-m", type=float, default=10.0,
-                   help="95 %% radius assumed for a GNSS position that reports no accuracy (default 10)")
-    p.add_argument("--telemetry-age-s", type=float, default=1.0,
-                   help="autopilot telemetry older than this at a frame's time is not used (default 1)")
+    add = p.add_argument
+    add("--server", metavar="http://HOST:PORT", required=True, help="the service")
+    add("--region", metavar="REGION_ID", required=True, help="the region to localize in")
+    add("--source", metavar="SOURCE", required=True,
+        help="a vnps-flight/1 directory, an image directory, a video file, or a stream URL / device "
+             "(rtsp://..., /dev/video0)")
+    add("--key", metavar="KEY", help="API key (station role)")
+    add("--hfov-deg", metavar="DEG", type=float, help="camera HFOV (default: the flight's, else the server's)")
+    add("--rate", metavar="HZ", type=float,
+        help="frames per second sent (default: a flight by its t, images 1, video at most 5)")
+    add("--mavlink", metavar="CONN", help="one link both ways: telemetry in, GPS_INPUT out (e.g. /dev/ttyACM0,57600)")
+    add("--mavlink-in", metavar="CONN", help="autopilot telemetry, e.g. udpin:0.0.0.0:14550")
+    add("--mavlink-out", metavar="CONN", help="GPS_INPUT out, e.g. udpout:127.0.0.1:14551")
+    add("--sysid", metavar="N", type=int, default=1, help="our MAVLink system id (default 1)")
+    add("--compid", metavar="N", type=int, default=191, help="our MAVLink component id (default 191: onboard computer)")
+    add("--gps-id", metavar="N", type=int, default=0, help="GPS_INPUT gps_id: the autopilot's GPS instance we feed")
+    add("--camera-yaw-offset-deg", metavar="DEG", type=float, default=0.0,
+        help="camera yaw from the vehicle's nose, clockwise (image top = vehicle yaw + this)")
+    add("--stale-timeout-s", metavar="S", type=float, default=2.0,
+        help="a fix older than this (from its capture time) is never sent as a fix (default 2)")
+    add("--nmea-out", metavar="DEST",
+        help="udp:HOST:PORT, tcp:HOST:PORT (a listening socket) or serial:/dev/ttyUSB0,9600")
+    add("--max-uncertainty-m", metavar="M", type=float, default=50.0,
+        help="a fix whose 95 %% radius exceeds this is sent as no fix (default 50)")
+    add("--gnss-frames", metavar="N", type=int, default=3,
+        help="consecutive disagreeing frames before a GNSS disagreement is reported (default 3)")
+    add("--gnss-radius-m", metavar="M", type=float, default=10.0,
+        help="95 %% radius assumed for a GNSS position that reports no accuracy (default 10)")
+    add("--telemetry-age-s", metavar="S", type=float, default=1.0,
+        help="autopilot telemetry older than this at a frame's time is not used (default 1)")
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Exit status: 0 at the end of a finite source, after the last fix went out; 2 on 
 and `BadArguments`/`BadSource`, printed as `error: ...`); 1 when the bridge cannot go on, with one of these
 messages on stderr: `error: cannot open the MAVLink ... link ...`, `error: cannot open NMEA ...` / `cannot
 listen for NMEA clients ...`, `error: OpenCV cannot open the video ...`, `error: the video stream ... sent no
-frame for 10 s` / `... ended`, `error: the service refused the stream: ...` (an unknown region, a bad key),
+frame for 10 s` / `... ended`, `error: the server refused the stream: ...` (an unknown region, a bad key),
 `error: the service at URL answered no frame`; 130 when interrupted.
 """
 

@@ -237,7 +237,7 @@ class Bridge:
                 await self._stream(client)
                 await producer  # re-raises a source failure
             except StreamRefused as exc:
-                raise BridgeStopped(f"the service refused the stream: {exc.detail} ({exc.code})") from exc
+                raise BridgeStopped(f"{exc.detail} ({exc.code})") from exc  # "the server refused the stream: ..."
             finally:
                 for task in (producer, ticker):
                     task.cancel()
