@@ -1,7 +1,9 @@
-// Live streaming sessions: each track as a polyline, the current position with its uncertainty circle
-// and heading arrow, coloured by tracking state, and a side-panel card with the latest fix.
+// Streaming sessions, live and recently closed (the server keeps closed ones a while, so they survive a page
+// reload): each track as a polyline, the current position with its uncertainty circle and heading arrow,
+// coloured by tracking state, and a side-panel card with the latest fix, the GNSS check a bridge reported,
+// and the track's exports (GeoJSON, GPX, KML).
 
-import { api } from "./api.js";
+import { api, withToken } from "./api.js";
 import { badge, el, facts, fixed } from "./ui.js";
 
 const COLOURS = { initializing: "#f2b21c", tracking: "#22c55e", lost: "#ef4444", closed: "#8b96a3" };
@@ -30,6 +32,7 @@ export class Sessions {
       entry.state = s.live ? s.state : "closed";
       entry.live = s.live;
       entry.frames = s.frames;
+      entry.gnss = s.gnss ? s.gnss.state : entry.gnss;
       const track = await api(`/v1/sessions/${s.id}/track`);
       const line = track.features.find((f) => f.properties.kind === "track");
       const point = track.features.find((f) => f.properties.kind === "position");
@@ -47,7 +50,8 @@ export class Sessions {
   ensure(id, regionId) {
     let entry = this.sessions.get(id);
     if (!entry) {
-      entry = { id, regionId, state: "initializing", live: true, frames: 0, points: [], last: null, layers: null };
+      entry = { id, regionId, state: "initializing", live: true, frames: 0, points: [], last: null, layers: null,
+                gnss: null };
       this.sessions.set(id, entry);
     }
     return entry;
@@ -58,6 +62,8 @@ export class Sessions {
       this.ensure(event.session_id, event.region_id);
     } else if (event.type === "fix") {
       this.onFix(event);
+    } else if (event.type === "gnss") {
+      this.ensure(event.session_id, event.region_id).gnss = event.state;
     } else if (event.type === "session_closed") {
       const entry = this.ensure(event.session_id, event.region_id);
       entry.live = false;
@@ -156,6 +162,11 @@ export class Sessions {
     const position = last.lat !== null && last.lat !== undefined ? `${fixed(last.lat, 6)}, ${fixed(last.lon, 6)}` : "no fix yet";
     const zoom = el("button", { class: "zoom-track", title: "zoom to the track", onclick: () => this.zoomTo(entry.id) }, "zoom");
     const clear = entry.live ? null : el("button", { onclick: () => this.clear(entry.id) }, "clear");
+    const base = `/v1/sessions/${encodeURIComponent(entry.id)}`;
+    const exports = el("div", { class: "exports" }, "track: ",
+      ...[["GeoJSON", "track", "geojson"], ["GPX", "track.gpx", "gpx"], ["KML", "track.kml", "kml"]].flatMap(
+        ([label, path, ext], i) => [i ? " · " : "", el("a", { href: withToken(`${base}/${path}`),
+          download: `vnps-${entry.id}.${ext}`, dataset: { format: ext } }, label)]));
     return el("li", { class: "session", dataset: { sessionId: entry.id, state: entry.state, live: String(entry.live) } },
       el("div", { class: "title" }, el("strong", {}, `${entry.id} · ${this.regions.name(entry.regionId)}`),
         badge(entry.state), zoom, clear),
@@ -167,6 +178,7 @@ export class Sessions {
         ["heading", typeof last.heading_deg === "number" ? `${fixed(last.heading_deg, 0)}°` : null],
         ["latency", typeof last.latency_ms === "number" ? `${fixed(last.latency_ms, 0)} ms` : null],
         ["match", last.match],
-      ]));
+        ["GNSS", entry.gnss],
+      ]), exports);
   }
 }

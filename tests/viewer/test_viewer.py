@@ -119,9 +119,19 @@ def test_viewer_end_to_end(browser, base_url: str, live_server, sample_region: d
             page.wait_for_selector("path.oneshot-fix", state="attached")
         assert page.locator("path.candidate").count() >= 1
 
-        # the stream closes: the session stays on the map as closed
+        # the stream closes: the session stays on the map as closed, after a page reload too, with its exports
         flight.land()
         page.wait_for_selector(f"{card}[data-live=false]")
+        page.reload()
+        page.wait_for_selector("#feed-status[data-state=live]")
+        page.wait_for_selector(f"{card}[data-live=false][data-state=closed]")
+        page.wait_for_selector(f"path.track[data-session-id='{sid}']", state="attached")
+        links = {a.get_attribute("data-format"): a.get_attribute("href")
+                 for a in page.locator(f"{card} .exports a").all()}
+        assert links == {f: f"/v1/sessions/{sid}/{p}" for f, p in
+                         (("geojson", "track"), ("gpx", "track.gpx"), ("kml", "track.kml"))}
+        for href in links.values():
+            assert client.get(href).status_code == 200
 
         # adapting the uploaded region (two clicks): its job shows, and fails saying why (the map is too
         # small to hold out a validation strip); the region keeps serving
