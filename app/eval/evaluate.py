@@ -89,7 +89,7 @@ def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method
     else:
         res, _ = svc.stream(region["id"], flight, telemetry)
         lonlat, ms = res.xy, res.ms
-        extra = {"states": res.states}
+        extra = {"states": res.states, "uncertainty_m": res.uncertainty_m, "speed_accuracy_mps": res.speed_accuracy_mps}
     xy = _to_crs(flight.crs, lonlat)
     return MethodRun(method, xy, ms, math.nan, _model_mb(svc.settings.model_dir), extra)
 
@@ -202,5 +202,6 @@ def _record(sc: Scenario, flight: Flight, fd: Path, tel: bool, run: MethodRun, r
                for p in run.xy],
         "region": {"id": region["id"], "gsd_m": region["gsd_m"], "cell_size_m": region["cell_size_m"],
                    "cells": region["cells"], "ingest_s": round(ingest_s, 1)},
-        "notes": sc.notes, **{k: v for k, v in run.extra.items() if k in ("states", "train_steps")},
+        "notes": sc.notes, **{k: v for k, v in run.extra.items()
+                              if k in ("states", "train_steps", "uncertainty_m", "speed_accuracy_mps")},
     }

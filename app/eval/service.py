@@ -54,6 +54,8 @@ class StreamResult:
     ms: list[float] = field(default_factory=list)
     states: list[str] = field(default_factory=list)
     confidence: list[float] = field(default_factory=list)
+    uncertainty_m: list[float | None] = field(default_factory=list)  # the fix's 95 % radius (None: no position)
+    speed_accuracy_mps: list[float | None] = field(default_factory=list)  # 1-sigma of its velocity (None: unknown)
 
 
 class Service:
@@ -132,6 +134,8 @@ class Service:
             out.ms.append(float(fix.get("latency_ms", float("nan"))))
             out.states.append(str(fix.get("status", fix.get("type", "?"))))
             out.confidence.append(float(fix.get("confidence") or 0.0))
+            out.uncertainty_m.append(fix.get("uncertainty_m") if ok else None)
+            out.speed_accuracy_mps.append(fix.get("speed_accuracy_mps") if ok else None)
         return out, [{k: v for k, v in f.items() if k != "candidates"} for f in raw]
 
     def localize(self, region_id: str, jpeg: bytes, telemetry: dict[str, float | None]) -> tuple[dict, float]:
