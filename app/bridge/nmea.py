@@ -112,7 +112,9 @@ def gst(fix: dict[str, Any], valid: bool) -> str | None:
     if not valid:
         return None
     cov = fix.get("covariance_m2")
-    if not isinstance(cov, dict):
+    numbers = isinstance(cov, dict) and all(isinstance(cov.get(k), int | float) and math.isfinite(cov[k])
+                                             for k in ("ee", "en", "nn"))
+    if not numbers or not isinstance(cov, dict):  # missing or malformed: the circle of the 95 % radius
         sigma = float(fix["uncertainty_m"]) / SIGMA_95
         cov = {"ee": sigma**2, "en": 0.0, "nn": sigma**2}
     major, minor, bearing = ellipse(cov)

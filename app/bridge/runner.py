@@ -161,7 +161,10 @@ class Bridge:
         if answer.get("type") != "fix":
             log.warning("frame %s: %s (%s)", header["seq"], answer.get("message"), answer.get("code"))
             return
-        answer.setdefault("time_usec", header["time_usec"])
+        if answer.get("seq") != header["seq"]:  # one frame in flight at a time: anything else is not its answer
+            log.warning("frame %s: the answer is for frame %r; dropped", header["seq"], answer.get("seq"))
+            return
+        answer["time_usec"] = header["time_usec"]  # the capture time is ours: the fix is of that instant
         valid = self.outputs.send_answer(answer, send_yaw="heading_deg" not in header, now_usec=now_usec())
         log.debug("frame %s: %s %s sent as %s", header["seq"], answer.get("status"), answer.get("match"),
                   "fix" if valid else "no position")

@@ -15,7 +15,7 @@ import pynmea2
 import pytest
 from support import ServerThread, free_port
 
-from app.bridge.nmea import ellipse, sentence
+from app.bridge.nmea import ellipse, sentence, sentences
 from app.sim.recording import Flight
 
 from .conftest import sessions_in, url
@@ -150,3 +150,16 @@ def test_sentences_checksums_and_the_error_ellipse() -> None:
     assert (major, minor, bearing) == pytest.approx((2.0, 1.0, 0.0))
     major, minor, bearing = ellipse({"ee": 2.5, "en": 1.5, "nn": 2.5})  # along north-east
     assert (major, minor, bearing) == pytest.approx((2.0, 1.0, 45.0))
+
+
+def test_hostile_fix_values_do_not_break_the_sentences() -> None:
+    fix = {"type": "fix", "status": "tracking", "match": "ok", "lat": -33.5, "lon": 151.25, "uncertainty_m": 4.8954,
+           "time_usec": 1_790_000_000_250_000, "covariance_m2": {"ee": "wide", "en": None, "nn": math.nan},
+           "velocity_mps": {"east": math.inf, "north": 1.0}, "altitude_msl_m": "high"}
+    lines = sentences(fix, 50.0)
+    gga, rmc, gst = (pynmea2.parse(line.strip(), check=True) for line in lines)
+    assert (gga.lat_dir, gga.lon_dir, gga.altitude) == ("S", "E", None)
+    assert degrees(gga.lat, gga.lat_dir) == pytest.approx(-33.5) and degrees(gga.lon, gga.lon_dir) == pytest.approx(151.25)
+    assert rmc.spd_over_grnd is None and rmc.true_course is None  # an infinite velocity is no velocity
+    assert float(gst.std_dev_major) == float(gst.std_dev_minor) == pytest.approx(2.0, abs=0.006)  # the 95 % circle
+    assert [pynmea2.parse(x.strip()).sentence_type for x in sentences({"time_usec": 0}, 50.0)] == ["GGA", "RMC"]
