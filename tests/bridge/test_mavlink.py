@@ -76,9 +76,14 @@ def test_gps_input_carries_the_service_fixes(server: ServerThread, naip_region: 
             assert g["speed_accuracy"] == pytest.approx(fix["speed_accuracy_mps"], rel=1e-6)
     assert states["initializing"] >= 1 and states["lost"] >= 3 and states["tracking"] >= 12 and states["coasting"] >= 2
     assert all(g["fix_type"] == 0 for g in gps.values())  # the rest: keepalives saying "no position"
-    # coasting frames keep fix_type 3 while their uncertainty grows
-    coasting = [f["uncertainty_m"] for f in fixes if f["status"] == "tracking" and f["match"] == "no_match"]
-    assert coasting == sorted(coasting)
+    # coasting frames keep fix_type 3 while their uncertainty grows, frame after frame
+    runs: list[list[float]] = [[]]
+    for f in fixes:
+        if f["status"] == "tracking" and f["match"] == "no_match":
+            runs[-1].append(f["uncertainty_m"])
+        elif runs[-1]:
+            runs.append([])
+    assert any(len(run) >= 2 for run in runs) and all(run == sorted(run) for run in runs)
     beats = autopilot.messages("HEARTBEAT")
     assert beats and all(b.fields["type"] == 18 for b in beats)  # an onboard controller
     asked = {int(m.fields["param1"]) for m in autopilot.messages("COMMAND_LONG") if m.fields["command"] == 511}
