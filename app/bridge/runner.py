@@ -31,6 +31,7 @@ log = logging.getLogger("vnps.bridge")
 TICK_S = 0.2
 ANSWER_TIMEOUT_S = 10.0
 TELEMETRY_WAIT_S = 3.0  # before the first frame, wait this long at most for the autopilot to speak
+PROGRESS_S = 10.0  # a progress line this often
 
 
 class BridgeStopped(Exception):
@@ -203,9 +204,14 @@ class Bridge:
 
     async def _tick(self) -> None:
         last_beat = 0.0
-        started = time.monotonic()
+        started = last_progress = time.monotonic()
         while True:
             now = time.monotonic()
+            if now - last_progress >= PROGRESS_S:
+                last_progress = now
+                c = self.outputs.counts
+                log.info("progress: %d frames, %d answered, %d fixes sent, %d no-position, GNSS %s", self.stats.frames,
+                         self.stats.answers, c.fixes, c.no_fix + c.keepalive, self.monitor.state)
             if now - last_beat >= 1.0:
                 last_beat = now
                 for link in {id(x): x for x in (self.outputs.link, self.telemetry_link) if x is not None}.values():

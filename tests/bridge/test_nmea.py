@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+import os
+import select
 import socket
 import threading
 import time
@@ -163,3 +165,32 @@ def test_hostile_fix_values_do_not_break_the_sentences() -> None:
     assert rmc.spd_over_grnd is None and rmc.true_course is None  # an infinite velocity is no velocity
     assert float(gst.std_dev_major) == float(gst.std_dev_minor) == pytest.approx(2.0, abs=0.006)  # the 95 % circle
     assert [pynmea2.parse(x.strip()).sentence_type for x in sentences({"time_usec": 0}, 50.0)] == ["GGA", "RMC"]
+
+
+def test_nmea_over_a_serial_port(server: ServerThread, naip_region: Any, told_flight: Flight) -> None:
+    """A pseudo-terminal stands in for the serial cable: pyserial writes one end, the test reads the other."""
+    master, slave = os.openpty()
+    received = bytearray()
+    stop = threading.Event()
+
+    def read() -> None:
+        while not stop.is_set():
+            if select.select([master], [], [], 0.2)[0]:
+                received.extend(os.read(master, 4096))
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        run = bridge("--server", url(server), "--region", naip_region[1].id, "--source", str(told_flight.root),
+                     "--nmea-out", f"serial:{os.ttyname(slave)},115200", "--rate", "10")
+        time.sleep(0.3)
+    finally:
+        stop.set()
+        reader.join(5)
+        os.close(master)
+        os.close(slave)
+    assert run.returncode == 0, run.stderr
+    lines = [line for line in received.decode("ascii", errors="replace").split("\r\n") if line.startswith("$")]
+    parsed = [pynmea2.parse(line, check=True) for line in lines]
+    assert sum(p.sentence_type == "GGA" for p in parsed) >= 25
+    assert any(p.sentence_type == "GGA" and int(p.gps_qual) == 1 for p in parsed)
