@@ -70,9 +70,9 @@ def with_precise(ctx: RegionContext, fix: Fix, pose: PrecisePose) -> Fix:
     inliers = pose.fit.inliers
     confidence = max(fix.confidence if fix.status == "ok" else 0.0, inliers / (inliers + 10.0))
     timing = {**fix.timing_ms, "metric": pose.ms}
+    heading = (pose.heading_deg + ctx.convergence_deg(pose.x, pose.y)) % 360.0  # grid -> true north
     return replace(fix, status="ok", x=pose.x, y=pose.y, lat=lat, lon=lon, uncertainty_m=pose.uncertainty_m,
-                   heading_deg=pose.heading_deg % 360.0, confidence=float(confidence), method="keypoints",
-                   timing_ms=timing)
+                   heading_deg=heading, confidence=float(confidence), method="keypoints", timing_ms=timing)
 
 
 def precise_hypothesis(hyp: Hypothesis, pose: PrecisePose, cfg: MetricConfig) -> Hypothesis:
