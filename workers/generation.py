@@ -4,10 +4,13 @@ failure. A generation stays invisible to readers until `publish_generation` swit
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -21,6 +24,7 @@ from app.store.models import Cell, Job
 
 MIN_VALID_FRACTION = 0.5  # cells with less valid (non-nodata) area are skipped
 WRITE_BATCH = 2000
+VECTOR_WIDTH = 1000  # values per cell from the baseline encoder
 
 Progress = Callable[[float, str], None]
 
@@ -40,51 +44,107 @@ def within(progress: Progress, lo: float, hi: float) -> Progress:
 
 
 
-def plan_cells(grid: Grid, valid: np.ndarray) -> CellPlan:
-    """Every grid cell that is at least half valid data."""
-    integral = np.pad(valid.astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+def plan_cells(grid: Grid, valid: np.ndarray | None = None, counts: np.ndarray | None = None) -> CellPlan:
+    """Every grid cell that is at least half valid data, from the valid mask or from per-cell `counts`
+    (`app.geo.blocks.valid_counts`, which reads the raster a band at a time)."""
     n = grid.cell_px
-    positions = []
-    for row in range(grid.rows):
-        for col in range(grid.cols):
-            x0, y0 = grid.cell_origin_px(row, col)
-            count = integral[y0 + n, x0 + n] - integral[y0, x0 + n] - integral[y0 + n, x0] + integral[y0, x0]
-            if count >= MIN_VALID_FRACTION * n * n:
-                positions.append((row, col))
+    if counts is None:
+        if valid is None:
+            raise ValueError("plan_cells needs the valid mask or the per-cell counts")
+        integral = np.pad(valid.astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+        counts = np.zeros((grid.rows, grid.cols), np.int64)
+        for row in range(grid.rows):
+            for col in range(grid.cols):
+                x0, y0 = grid.cell_origin_px(row, col)
+                counts[row, col] = (integral[y0 + n, x0 + n] - integral[y0, x0 + n] - integral[y0 + n, x0]
+                                    + integral[y0, x0])
+    positions = [(int(r), int(c)) for r, c in zip(*np.nonzero(counts >= MIN_VALID_FRACTION * n * n), strict=True)]
     return CellPlan(grid, positions)
 
 
+class CropSource(Protocol):
+    """Where cell crops come from: a raster read by bands (`CellWindows`) or an array in memory."""
+
+    def crop(self, x0: int, y0: int, n: int) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class ArrayCrops:
+    """Cell crops of an H x W x 3 array."""
+
+    rgb: np.ndarray
+
+    def crop(self, x0: int, y0: int, n: int) -> np.ndarray:
+        return self.rgb[y0 : y0 + n, x0 : x0 + n]
+
 
 def encode_cells(
-    plan: CellPlan, rgb: np.ndarray, encoders: Encoders, scratch: Path, batch: int, progress: Progress
+    plan: CellPlan, source: CropSource | np.ndarray, encoders: Encoders, scratch: Path, batch: int, progress: Progress
 ) -> np.ndarray:
-    """Encode every planned cell with the baseline encoder, resumable through `scratch` (progress 0..1)."""
+    """Encode every planned cell with the baseline encoder, resumable through `scratch` (progress 0..1).
+
+    The vectors go to a file written with plain file I/O, its space reserved up front: a full disk is an
+    OSError here (the job fails), never a signal from a memory-mapped page. Returns them read-only mapped.
+    """
+    crops = ArrayCrops(source) if isinstance(source, np.ndarray) else source
     n = plan.grid.cell_px
     scratch.mkdir(parents=True, exist_ok=True)
-    state_path, vec_path = scratch / "state.json", scratch / "vectors.npy"
-    signature = {"cells": len(plan.positions), "cell_px": n, "stride_px": plan.grid.stride_px}
+    state_path, vec_path = scratch / "state.json", scratch / "vectors.f32"
+    total = len(plan.positions)
+    signature = {"cells": total, "cell_px": n, "stride_px": plan.grid.stride_px, "dim": VECTOR_WIDTH}
+    row_bytes = VECTOR_WIDTH * 4
     done = 0
-    if state_path.exists() and vec_path.exists():
+    if state_path.exists() and vec_path.exists() and vec_path.stat().st_size == total * row_bytes:
         state = json.loads(state_path.read_text())
         if state.get("signature") == signature:
             done = int(state["done"])
     if done == 0:
-        vectors = np.lib.format.open_memmap(vec_path, mode="w+", dtype=np.float32, shape=(len(plan.positions), 1000))
-    else:
-        vectors = np.load(vec_path, mmap_mode="r+")
+        with vec_path.open("wb") as fh:
+            _reserve(fh.fileno(), total * row_bytes)
     encoder = encoders.baseline
-    for start in range(done, len(plan.positions), batch):
-        chunk = plan.positions[start : start + batch]
-        crops = []
-        for row, col in chunk:
-            x0, y0 = plan.grid.cell_origin_px(row, col)
-            crops.append(rgb[y0 : y0 + n, x0 : x0 + n])
-        vectors[start : start + len(chunk)] = encoder.encode(crops)
-        vectors.flush()
-        done = start + len(chunk)
-        state_path.write_text(json.dumps({"signature": signature, "done": done}))
-        progress(done / len(plan.positions), f"encoded {done}/{len(plan.positions)} cells")
-    return np.asarray(vectors)
+    with vec_path.open("r+b") as fh:
+        for start in range(done, total, batch):
+            chunk = plan.positions[start : start + batch]
+            images = []
+            for row, col in chunk:
+                x0, y0 = plan.grid.cell_origin_px(row, col)
+                images.append(crops.crop(x0, y0, n))
+            vectors = np.ascontiguousarray(encoder.encode(images), dtype=np.float32)
+            if vectors.shape[1] != VECTOR_WIDTH:
+                raise ValueError(f"the baseline encoder gives {vectors.shape[1]} values, not {VECTOR_WIDTH}")
+            fh.seek(start * row_bytes)
+            fh.write(vectors.tobytes())
+            fh.flush()
+            os.fsync(fh.fileno())
+            done = start + len(chunk)
+            _write_state(state_path, {"signature": signature, "done": done})
+            progress(done / total, f"encoded {done}/{total} cells")
+    if total == 0:
+        return np.zeros((0, VECTOR_WIDTH), np.float32)
+    return np.memmap(vec_path, dtype=np.float32, mode="r", shape=(total, VECTOR_WIDTH))
+
+
+def _reserve(fd: int, size: int) -> None:
+    """Allocate `size` bytes of disk for a file now (ENOSPC here, not later)."""
+    if size == 0:
+        return
+    try:
+        os.posix_fallocate(fd, 0, size)
+    except OSError as exc:
+        if exc.errno not in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+            raise
+        os.ftruncate(fd, 0)  # no fallocate on this file system: write the zeros ourselves
+        zeros = bytes(min(size, 1 << 20))
+        written = 0
+        while written < size:
+            written += os.write(fd, zeros[: min(len(zeros), size - written)])
+
+
+def _write_state(path: Path, state: dict[str, object]) -> None:
+    """Replace the resume state atomically (a full disk leaves the previous one)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, path)
 
 
 

@@ -6,9 +6,10 @@ from pathlib import Path
 
 from app.config import Settings
 from app.errors import BadRaster, VNPSError
+from app.geo.blocks import CellWindows, valid_counts
 from app.geo.grid import Grid
 from app.geo.layout import choose_layout
-from app.geo.raster import build_working_raster, inspect_source, read_working_raster
+from app.geo.raster import build_working_raster, inspect_source, raster_georeferencing
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job
@@ -55,11 +56,11 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     progress(0.02, "warping to the working raster")
     working = build_working_raster(source, out, layout.gsd_m, settings.max_raster_pixels)
     progress(0.1, "laying the grid")
-    rgb, valid, transform, crs = read_working_raster(out)
+    transform, crs = raster_georeferencing(out)  # as written (and as the engine will read it)
     cell_px = max(8, round(layout.cell_size_m / layout.gsd_m))
     stride_px = max(1, round(layout.stride_m / layout.gsd_m))
     grid = Grid(transform, crs, working.width, working.height, cell_px, stride_px)
-    plan = plan_cells(grid, valid)
+    plan = plan_cells(grid, counts=valid_counts(str(out), grid))  # read by bands of cell rows
     if not plan.positions:
         out.unlink(missing_ok=True)  # a failed ingestion leaves no working raster behind
         raise BadRaster(
@@ -74,7 +75,8 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
         stores.regions.set_region_layout(region_id, **grid_layout)
     scratch = settings.files.scratch(job.id)
     model = encoders.for_model(region.model_dir)  # a re-ingest keeps the region's adapted encoders
-    raw = encode_cells(plan, rgb, model, scratch, settings.encode_batch, within(progress, 0.1, 0.9))
+    with CellWindows(str(out)) as crops:
+        raw = encode_cells(plan, crops, model, scratch, settings.encode_batch, within(progress, 0.1, 0.9))
     count = store_generation(stores, region_id, generation, grid, plan, raw, within(progress, 0.9, 0.99))
     requested = {k: params[k] for k in GRID_PARAMS if params.get(k) is not None}
     progress(0.99, "publishing")
@@ -82,7 +84,6 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
                                       requested, lease=(job.id, job.worker_id))
     _after_publish(settings, job, out)
     progress(1.0, f"ready: {count} cells")
-
 
 
 def _after_publish(settings: Settings, job: Job, out: Path) -> None:
