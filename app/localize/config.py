@@ -101,6 +101,7 @@ class StreamConfig:
     vote_min_share: float = knob(0.3, "share of all votes the winning cluster needs for that")
     consistent_strides: int = knob(3, "two relocalizations agree within this many grid strides...")
     consistent_min_m: float = knob(30.0, "... or this many metres, whichever is larger")
+    track_max_points: int = knob(20_000, "a session keeps its latest this many track points (older ones drop)")
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,7 @@ class RegisterConfig:
     refine_scale_step_known: float = knob(0.02, "... when the station sent the altitude")
     refine_rounds: int = knob(2, "refinement rounds, each halving the steps")
     final_radius_px: float = knob(2.0, "search radius of the refined full template, working px")
+    max_window_px: int = knob(8_000_000, "largest map window one placement correlates over, px")
     keep_ratio: float = knob(0.98, "the refined placement replaces the start only when scoring this share of it")
 
 
@@ -162,6 +164,11 @@ class FrameConfig:
     min_side_px: int = knob(16, "smallest frame side and normalised square, px")
     antialias_sigma: float = knob(0.5, "pre-blur sigma per unit of shrink factor, px")
     antialias_min_sigma: float = knob(0.6, "shrinks needing less blur than this are not blurred, px")
+    work_max_px: int = knob(4_000_000, "decoded frames larger than this are shrunk to it before any other stage, px")
+    max_side_px: int = knob(4096, "largest normalised square side; telemetry asking for more is refused, px")
+    hypotheses_max_px: int = knob(32_000_000, "all hypotheses of a frame together (beyond: central crops), px")
+    scale_margin: tuple[float, float] = knob((0.5, 2.0),
+                                             "factors by which proposed scales may leave the region's altitude range")
 
 
 @dataclass(frozen=True)
@@ -181,6 +188,7 @@ class KeypointConfig:
     max_map_px: int = knob(16_000_000, "larger maps get no keypoint index (too slow to build), px")
     map_features: int = knob(40_000, "SIFT features of the map")
     frame_features: int = knob(1500, "SIFT features of a frame")
+    frame_max_px: int = knob(1_500_000, "frames are shrunk to at most this before their keypoints are found, px")
     ratio: float = knob(0.8, "Lowe's ratio test")
     min_inliers: int = knob(12, "fewer agreeing keypoints give no guess")
     ransac_px: float = knob(4.0, "RANSAC reprojection threshold, map px")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 import uuid
@@ -14,7 +15,7 @@ from app.errors import Busy, InvalidInput, NotFound
 from app.geo.camera import frame_gsd_m
 from app.geo.grid import from_wgs84
 from app.localize.config import EngineConfig
-from app.localize.context import RegionCache
+from app.localize.context import RegionCache, RegionContext
 from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
 from app.localize.oneshot import localize_once
@@ -55,17 +56,13 @@ class Engine:
         t0 = time.perf_counter()
         telemetry = telemetry.validate()
         ctx = self.cache.get(region_id)  # the fix's one read of the region: everything below uses ctx
+        prior_xyr = _prior_in(ctx, prior) if prior is not None else None
+        keep = max(self.config.register.max_template_px, ctx.grid.cell_px)
         hyps = hypotheses(rgb, telemetry, ctx.grid.gsd_m, self.settings.default_hfov_deg, ctx.altitude_range_m,
-                          cfg=self.config.frame)
-        prior_xyr = None
-        if prior is not None:
-            if prior.radius_m <= 0:
-                raise InvalidInput("prior_radius_m must be positive")
-            x, y = from_wgs84(ctx.crs, [prior.lon], [prior.lat])
-            prior_xyr = (float(x[0]), float(y[0]), prior.radius_m)
-        fix, best = localize_once(ctx, ctx.realtime, rgb, hyps, self.config, prior_xyr)
+                          cfg=self.config.frame, keep_px=keep)
+        hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
+        fix, best = localize_once(ctx, ctx.realtime, rgb, hyps, self.config, prior_xyr, hfov)
         if best is not None and fix.x is not None:
-            hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
             gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
             fix.altitude_m = telemetry.altitude_m or _altitude(gsd_frame, rgb.shape[1], hfov)
         fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
@@ -108,6 +105,23 @@ class Engine:
     def forget_region(self, region_id: str) -> None:
         """Drop cached state of a deleted region."""
         self.cache.drop(region_id)
+
+
+def _prior_in(ctx: RegionContext, prior: Prior) -> tuple[float, float, float]:
+    """The prior as (x, y, radius_m) in the working CRS; InvalidInput when it cannot overlap the map."""
+    if not (math.isfinite(prior.radius_m) and prior.radius_m > 0):
+        raise InvalidInput("prior_radius_m must be a positive, finite number of metres")
+    if not (math.isfinite(prior.lat) and math.isfinite(prior.lon)):
+        raise InvalidInput("prior_lat and prior_lon must be finite")
+    x, y = (float(v[0]) for v in from_wgs84(ctx.crs, [prior.lon], [prior.lat]))
+    (x0, x1), (y1, y0) = ctx.grid.px_to_crs(np.array([0, ctx.grid.width]), np.array([0, ctx.grid.height]))
+    x0, x1, y0, y1 = float(x0), float(x1), float(y0), float(y1)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InvalidInput("the prior lies far outside the region's map")
+    gap = math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1))
+    if gap > prior.radius_m:
+        raise InvalidInput(f"the prior's circle lies {gap - prior.radius_m:.0f} m outside the region's map")
+    return x, y, min(prior.radius_m, math.hypot(x1 - x0, y1 - y0))
 
 
 def _altitude(gsd_frame_m: float, width_px: int, hfov_deg: float) -> float:

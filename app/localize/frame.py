@@ -10,7 +10,12 @@ import numpy as np
 
 from app.errors import BadImage, InvalidInput
 from app.geo.camera import frame_gsd_m
+from app.localize.cancel import checkpoint
 from app.localize.config import DEFAULT, FrameConfig
+from app.localize.imageinfo import check_budget, image_info
+
+MAX_DECODE_PX = 25_000_000  # the server-wide defaults (VNPS_MAX_IMAGE_PIXELS, VNPS_REQUEST_MEMORY_MB)
+MAX_DECODE_BYTES = 512 * 2**20
 
 
 @dataclass(frozen=True)
@@ -47,10 +52,20 @@ class Hypothesis:
     scale_known: bool
 
 
-def decode_image(data: bytes, min_side_px: int = DEFAULT.frame.min_side_px) -> np.ndarray:
-    """JPEG/PNG/TIFF bytes -> H x W x 3 uint8 RGB; raises BadImage when it does not decode or is too small."""
+def decode_image(
+    data: bytes, min_side_px: int = DEFAULT.frame.min_side_px, max_pixels: int | None = None,
+    max_bytes: int | None = None, work_max_px: int = DEFAULT.frame.work_max_px,
+) -> np.ndarray:
+    """JPEG/PNG/TIFF bytes -> H x W x 3 uint8 RGB; raises BadImage when it does not decode or is too small.
+
+    The header is read first: more than `max_pixels`, or more than `max_bytes` once decoded, is TooLarge
+    before any pixel is decoded. A decoded image larger than `work_max_px` is shrunk to it (same aspect):
+    no later stage works on more pixels than that.
+    """
     if not data:
         raise BadImage("the image is empty")
+    info = image_info(data)
+    check_budget(info, max_pixels or MAX_DECODE_PX, max_bytes or MAX_DECODE_BYTES)
     buf = np.frombuffer(data, np.uint8)
     img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     if img is None:
@@ -61,11 +76,23 @@ def decode_image(data: bytes, min_side_px: int = DEFAULT.frame.min_side_px) -> n
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     elif img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    elif img.shape[2] == 2:  # gray + alpha
+        img = cv2.cvtColor(np.ascontiguousarray(img[:, :, 0]), cv2.COLOR_GRAY2RGB)
     else:
         img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2RGB)
     if min(img.shape[:2]) < min_side_px:
         raise BadImage(f"the image is {img.shape[1]} x {img.shape[0]} px; at least {min_side_px} px a side is needed")
-    return img
+    return shrink_to(img, work_max_px)
+
+
+def shrink_to(img: np.ndarray, max_px: int) -> np.ndarray:
+    """The image resized (area averaging, same aspect) to at most `max_px` pixels."""
+    h, w = img.shape[:2]
+    if h * w <= max_px:
+        return img
+    factor = math.sqrt(max_px / (h * w))
+    size = (max(1, int(w * factor)), max(1, int(h * factor)))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
 
 
 def north_up(
@@ -73,13 +100,17 @@ def north_up(
 ) -> np.ndarray:
     """Rotate by the heading (so north is up) and scale; returns the largest centred square inside.
 
-    `crop` renders only the central `crop` x `crop` pixels of that square (cheaper, same centre).
+    `crop` renders only the central `crop` x `crop` pixels of that square (cheaper, same centre); the square
+    is never rendered larger than `cfg.max_side_px` (its centre then, too).
     """
+    if not (math.isfinite(scale) and scale > 0 and math.isfinite(heading_deg)):
+        raise InvalidInput(f"a frame hypothesis needs a positive scale and a finite heading, not {scale}, {heading_deg}")
     h, w = rgb.shape[:2]
     theta = math.radians(heading_deg)
     half = min(w, h) / 2.0 / (abs(math.cos(theta)) + abs(math.sin(theta)))
     side = max(cfg.min_side_px, int(2 * half * scale))
-    if crop is not None and crop < side:
+    crop = min(crop, cfg.max_side_px) if crop is not None else cfg.max_side_px
+    if crop < side:
         side = crop if (side - crop) % 2 == 0 else crop + 1  # keep the same centre
     # rotate content clockwise by the heading about the frame centre, scale, centre in the output
     # pixel centres are integers: the frame's centre is ((w-1)/2, (h-1)/2), the output's (side-1)/2
@@ -92,6 +123,27 @@ def north_up(
     return cv2.warpAffine(rgb, m, (side, side), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
 
+def scale_limits(
+    shape: tuple[int, ...], hfov_deg: float, gsd_m: float, altitude_range_m: tuple[float, float],
+    cfg: FrameConfig = DEFAULT.frame,
+) -> tuple[float, float]:
+    """The scales (working px per frame px) a proposed hypothesis may take: the region's altitude range
+    widened by `cfg.scale_margin`, within what the pixel budget allows (`cfg.min_side_px`..`cfg.max_side_px`)."""
+    h, w = shape[:2]
+    per_metre = frame_gsd_m(1.0, hfov_deg, w) / gsd_m
+    lo_alt, hi_alt = altitude_range_m
+    lo = max(lo_alt * cfg.scale_margin[0] * per_metre, cfg.min_side_px / 2 / min(h, w))
+    hi = min(hi_alt * cfg.scale_margin[1] * per_metre, cfg.max_side_px / min(h, w))
+    return min(lo, hi), hi
+
+
+def clamp_scale(scale: float, limits: tuple[float, float]) -> float | None:
+    """`scale` inside `limits`; None for a scale that is no scale at all (zero, negative, not finite)."""
+    if not (math.isfinite(scale) and scale > 0):
+        return None
+    return float(min(max(scale, limits[0]), limits[1]))
+
+
 def hypotheses(
     rgb: np.ndarray,
     telemetry: Telemetry,
@@ -101,32 +153,45 @@ def hypotheses(
     headings: tuple[float, ...] | None = None,
     scales: tuple[float, ...] | None = None,
     cfg: FrameConfig = DEFAULT.frame,
+    keep_px: int = 256,
 ) -> list[Hypothesis]:
     """The frame as it would look on the map, for each heading/scale the telemetry leaves open.
 
     Without a heading, `headings` (default `cfg.headings_deg`) are tried; without an altitude, `scales`
-    (working px per frame px) when given, else `cfg.scale_steps` scales spanning the region's altitude range.
+    (working px per frame px) when given, else `cfg.scale_steps` scales spanning the region's altitude range;
+    proposed scales are clamped to `scale_limits`. Telemetry whose normalised frame would exceed
+    `cfg.max_side_px` is refused (InvalidInput). When all hypotheses together would exceed
+    `cfg.hypotheses_max_px`, each is rendered as a central crop (never smaller than `keep_px`).
     """
     hfov = telemetry.hfov_deg or default_hfov_deg
-    width = rgb.shape[1]
-    if telemetry.altitude_m is None and scales is not None:
-        scales_list = list(scales)
-    elif telemetry.altitude_m is not None:
-        scales_list = [frame_gsd_m(telemetry.altitude_m, hfov, width) / gsd_m]
+    short, width = min(rgb.shape[:2]), rgb.shape[1]
+    limits = scale_limits(rgb.shape, hfov, gsd_m, altitude_range_m, cfg)
+    if telemetry.altitude_m is not None:
+        scale = frame_gsd_m(telemetry.altitude_m, hfov, width) / gsd_m
+        if short * scale > cfg.max_side_px:
+            raise InvalidInput(
+                f"altitude_m {telemetry.altitude_m:g} with hfov_deg {hfov:g} makes this frame {short * scale:.0f} map "
+                f"pixels across, over the limit of {cfg.max_side_px}: check the telemetry")
+        scales_list = [scale]
     else:
-        lo, hi = altitude_range_m
-        alts = np.geomspace(lo, hi, cfg.scale_steps) if hi > lo else np.array([lo])
-        scales_list = [frame_gsd_m(float(a), hfov, width) / gsd_m for a in alts]
+        if scales is None:
+            lo, hi = altitude_range_m
+            alts = np.geomspace(lo, hi, cfg.scale_steps) if hi > lo else np.array([lo])
+            scales = tuple(frame_gsd_m(float(a), hfov, width) / gsd_m for a in alts)
+        scales_list = [c for c in (clamp_scale(s, limits) for s in scales) if c is not None]
     if headings is None:
         headings = cfg.headings_deg
     heads = [telemetry.heading_deg % 360.0] if telemetry.heading_deg is not None else [float(h) for h in headings]
+    total = sum((short * s) ** 2 for s in scales_list) * len(heads)
+    crop = None
+    if total > cfg.hypotheses_max_px:
+        crop = max(keep_px, int(math.sqrt(cfg.hypotheses_max_px / (len(scales_list) * len(heads)))))
     out = []
     for s in scales_list:
-        if min(rgb.shape[:2]) * s < cfg.min_side_px / 2:
-            raise InvalidInput(
-                f"at this altitude the frame covers only {min(rgb.shape[:2]) * s:.1f} map pixels; too small to match"
-            )
+        if short * s < cfg.min_side_px / 2:
+            raise InvalidInput(f"at this altitude the frame covers only {short * s:.1f} map pixels; too small to match")
         for hd in heads:
-            out.append(Hypothesis(north_up(rgb, hd, s, cfg=cfg), hd, s, telemetry.heading_deg is not None,
+            checkpoint()
+            out.append(Hypothesis(north_up(rgb, hd, s, crop=crop, cfg=cfg), hd, s, telemetry.heading_deg is not None,
                                   telemetry.altitude_m is not None))
     return out

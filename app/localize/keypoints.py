@@ -51,7 +51,11 @@ class MapKeypoints:
         cfg = self.cfg
         if len(self.descriptors) < cfg.min_inliers:
             return None
-        gray = cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2GRAY)
+        h0, w0 = frame_rgb.shape[:2]
+        shrink = min(1.0, math.sqrt(cfg.frame_max_px / (h0 * w0)))  # SIFT's pyramid is many times the frame
+        small = frame_rgb if shrink == 1.0 else cv2.resize(
+            frame_rgb, (max(1, round(w0 * shrink)), max(1, round(h0 * shrink))), interpolation=cv2.INTER_AREA)
+        gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
         sift = cv2.SIFT.create(nfeatures=cfg.frame_features)
         keypoints, descriptors = sift.detectAndCompute(gray, None)
         if descriptors is None or len(keypoints) < cfg.min_inliers:
@@ -67,7 +71,7 @@ class MapKeypoints:
                                                  maxIters=cfg.ransac_iterations, confidence=cfg.ransac_confidence)
         if m is None or inliers is None or int(inliers.sum()) < cfg.min_inliers:
             return None
-        scale = math.hypot(m[0, 0], m[1, 0])
+        scale = math.hypot(m[0, 0], m[1, 0]) * (small.shape[1] / w0)  # map px per pixel of the frame as given
         heading = math.degrees(math.atan2(m[1, 0], m[0, 0])) % 360.0
         h, w = gray.shape
         cx, cy = m @ np.array([(w - 1) / 2.0, (h - 1) / 2.0, 1.0])

@@ -7,10 +7,11 @@ import time
 
 import numpy as np
 
+from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, FixConfig, OneShotConfig
 from app.localize.context import RegionContext
 from app.localize.fix import Candidate, Fix, FixStatus
-from app.localize.frame import Hypothesis, north_up
+from app.localize.frame import Hypothesis, clamp_scale, north_up, scale_limits
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
@@ -49,9 +50,14 @@ def retrieve(
 
 def prior_box(ctx: RegionContext, x: float, y: float, radius_m: float) -> tuple[tuple[int, int], tuple[int, int]]:
     """Grid row/col ranges of cells whose centres may lie within `radius_m` of (x, y)."""
-    r, c = ctx.grid.crs_to_cell(x, y)
-    span = radius_m / (ctx.grid.stride_px * ctx.grid.gsd_m)
-    return (math.floor(r - span), math.ceil(r + span)), (math.floor(c - span), math.ceil(c + span))
+    grid = ctx.grid
+    r, c = grid.crs_to_cell(x, y)
+    span = radius_m / (grid.stride_px * grid.gsd_m)
+
+    def clip(lo: float, hi: float, n: int) -> tuple[int, int]:  # inside the grid (and finite) whatever the prior
+        return int(np.clip(math.floor(lo), -1, n)), int(np.clip(math.ceil(hi), -1, n))
+
+    return clip(r - span, r + span, grid.rows), clip(c - span, c + span, grid.cols)
 
 
 def localize_once(
@@ -61,8 +67,10 @@ def localize_once(
     hyps: list[Hypothesis],
     config: EngineConfig,
     prior: tuple[float, float, float] | None = None,
+    hfov_deg: float = 60.0,
 ) -> tuple[Fix, Placement | None]:
-    """Localize one frame given its hypotheses; `prior` is (x, y, radius_m) in the working CRS."""
+    """Localize one frame given its hypotheses; `prior` is (x, y, radius_m) in the working CRS, `hfov_deg` the
+    frame's field of view (it bounds the scales keypoints may propose)."""
     t0 = time.perf_counter()
     conf = config.oneshot
     grid = ctx.grid
@@ -76,6 +84,7 @@ def localize_once(
     for _, i, cand in hits:
         if len(seen) >= conf.verify:
             break
+        checkpoint()
         px, py = grid.crs_to_px(cand.x, cand.y)
         key = (i, int(px) // max(1, grid.stride_px), int(py) // max(1, grid.stride_px))
         if key in seen:
@@ -85,7 +94,7 @@ def localize_once(
         if placed is not None:
             placements.append(placed)
     if conf.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
-        guessed = keypoint_placement(ctx, rgb, hyps[0], prior, config)
+        guessed = keypoint_placement(ctx, rgb, hyps[0], prior, config, hfov_deg)
         if guessed is not None:
             placements.append(guessed)
     best = max(placements, key=lambda p: (conf.accepts(p.peak), p.peak.score), default=None)
@@ -111,9 +120,10 @@ def localize_once(
 
 def keypoint_placement(
     ctx: RegionContext, rgb: np.ndarray, like: Hypothesis, prior: tuple[float, float, float] | None,
-    config: EngineConfig,
+    config: EngineConfig, hfov_deg: float = 60.0,
 ) -> Placement | None:
     """A placement from the keypoint similarity, verified densely (None when keypoints disagree)."""
+    checkpoint()
     index = ctx.keypoints(config.keypoints)
     guess = index.guess(rgb) if index is not None else None
     if guess is None:
@@ -122,7 +132,13 @@ def keypoint_placement(
         px, py = ctx.grid.crs_to_px(prior[0], prior[1])
         if math.hypot(guess.cx - float(px), guess.cy - float(py)) * ctx.grid.gsd_m > prior[2]:
             return None
-    hyp = Hypothesis(north_up(rgb, guess.heading_deg, guess.scale, cfg=config.frame), guess.heading_deg, guess.scale,
+    # keypoints propose any similarity: a scale outside what the region's altitudes allow is clamped to them,
+    # and a degenerate one (zero, not finite) is no proposal at all
+    limits = scale_limits(rgb.shape, hfov_deg, ctx.grid.gsd_m, ctx.altitude_range_m, config.frame)
+    scale = clamp_scale(guess.scale, limits)
+    if scale is None or not math.isfinite(guess.heading_deg):
+        return None
+    hyp = Hypothesis(north_up(rgb, guess.heading_deg, scale, cfg=config.frame), guess.heading_deg, scale,
                      like.heading_known, like.scale_known)
     return place(ctx, hyp, template_of(hyp, config), guess.cx, guess.cy, config.oneshot.keypoint_radius_px, config)
 

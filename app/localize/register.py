@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from app.localize.cancel import checkpoint
 from app.localize.config import DEFAULT, EngineConfig
 from app.localize.context import RegionContext
 from app.localize.correlate import Peak, match, orientation_field
@@ -47,6 +48,8 @@ def place(
     """
     cfg = config.register
     side = template.shape[0]
+    checkpoint()
+    radius = min(radius, max(1.0, (math.sqrt(cfg.max_window_px) - side) / 2.0 - 1.0))  # the window's pixel budget
     factor = side / cfg.coarse_template_px
     if side > cfg.coarse_above_px and radius > cfg.coarse_radius_px:
         return _place_coarse_to_fine(ctx, hyp, template, cx, cy, radius, factor, config)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 
 from app.geo.camera import footprint_m
+from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
 from app.localize.fix import Fix
@@ -71,7 +73,7 @@ class StreamSession:
         self._previous_t: float | None = None
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
         self._track_fixes = 0  # fixes accepted since the last lock
-        self.track: list[dict[str, float | str | None]] = []
+        self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
         self.last_active = time.monotonic()
 
     def process(self, rgb: np.ndarray, telemetry: Telemetry, t: float) -> StreamFix:
@@ -89,6 +91,7 @@ class StreamSession:
         hyps = self._hypotheses(ctx, rgb, telemetry, t)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         t_norm = time.perf_counter()
+        checkpoint()
         self._odometry_step(ctx, main, t)
         t_odo = time.perf_counter()
         if self.state != "tracking" or self.frames % self.config.window_every_tracking == 0:
@@ -115,12 +118,13 @@ class StreamSession:
         """Hypotheses for this frame: what telemetry leaves open, narrowed by the track's estimates."""
         args = (rgb, telemetry, ctx.grid.gsd_m, self.default_hfov, ctx.altitude_range_m)
         frame = self.engine_config.frame
+        keep = max(self.engine_config.register.max_template_px, ctx.grid.cell_px)
         if self.state != "tracking" or self.heading_est is None or self.scale_est is None:
-            return hypotheses(*args, cfg=frame)
+            return hypotheses(*args, cfg=frame, keep_px=keep)
         heading, scale = self._predicted_pose(t)
         headings = tuple(heading + d for d in self.config.track_heading_steps_deg)
         scales = tuple(scale * f for f in self.config.track_scale_steps)
-        return hypotheses(*args, headings=headings, scales=scales, cfg=frame)
+        return hypotheses(*args, headings=headings, scales=scales, cfg=frame, keep_px=keep)
 
     def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
         """Integrate frame-to-frame motion; while tracking it also feeds the filter a velocity."""
@@ -154,7 +158,8 @@ class StreamSession:
         oneshot = engine.oneshot
         if oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
             # no heading or altitude from the station: keypoints measure both, for one dense placement
-            placement = keypoint_placement(ctx, rgb, hyps[0], (float(pred[0]), float(pred[1]), radius_m), engine)
+            placement = keypoint_placement(ctx, rgb, hyps[0], (float(pred[0]), float(pred[1]), radius_m), engine,
+                                           self._hfov)
         if placement is None or not oneshot.accepts(placement.peak):
             placements = [place(ctx, h, template_of(h, engine), float(px), float(py), radius_px, engine) for h in hyps]
             placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
@@ -258,9 +263,9 @@ class StreamSession:
         prior = None
         if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:
             prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
-        fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior)
+        fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior, self._hfov)
         if prior is not None and fix.status == "no_match":
-            fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None)
+            fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov)
         if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
