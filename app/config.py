@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -31,6 +32,11 @@ class Settings(BaseSettings):
     max_upload_mb: float = Field(512.0, description="Largest GeoTIFF upload.")
     max_image_mb: float = Field(20.0, description="Largest frame or one-shot image.")
     max_raster_pixels: int = Field(400_000_000, description="Largest working raster (width x height).")
+    max_image_pixels: int = Field(25_000_000, gt=0, description="Largest frame or one-shot image in pixels, read "
+                                  "from its header before decoding (413 above).")
+    request_memory_mb: float = Field(512.0, gt=0, description="Memory one frame's decoding may take (checked from "
+                                     "its header: the decoded image and its conversions; 413 above).")
+    work_concurrency: int = Field(4, ge=1, description="Frames (stream and one-shot) processed at once; more wait.")
     max_sessions: int = Field(32, description="Concurrent WebSocket sessions.")
     session_idle_s: float = Field(60.0, description="A stream silent this long is closed.")
 
@@ -42,6 +48,12 @@ class Settings(BaseSettings):
     encode_batch: int = 32
     ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
     train_threads: int = Field(2, description="torch threads of an adaptation job.")
+
+    allowed_hosts: list[str] = Field(default_factory=list, description="With auth off: Host names answered besides "
+                                     "loopback ones (a JSON list).")
+    cors_origins: list[str] = Field(default_factory=list, description="Origins allowed cross-origin requests (CORS, a "
+                                    "JSON list; empty: no CORS headers).")
+    log_format: Literal["text", "json"] = Field("text", description="Log lines as text or as one JSON object each.")
 
     run_worker: bool = Field(True, description="`vnps serve` runs one ingestion worker in process.")
     job_heartbeat_s: float = 5.0

@@ -32,6 +32,7 @@ NAIP_2020 = NAIP_DIR / "m_4709963_se_14_1_20200831.tif"
 SHIPPED_MODELS = REPO / "app" / "assets" / "models"
 VNPS = REPO / ".venv" / "bin" / "vnps"
 DEMO_ALTITUDES = (380.0, 480.0)
+LOCAL_URL = "http://127.0.0.1"  # base URL of in-process test clients
 MEAN = [0.485, 0.456, 0.406]
 STD = [0.229, 0.224, 0.225]
 
@@ -141,11 +142,11 @@ class ServerThread:
     """A real uvicorn server for `create_app(settings)` in a background thread."""
 
     def __init__(self, settings: Settings) -> None:
-        from app.api.app import create_app
+        from app.api.app import create_app, server_options
 
         self.port = free_port()
         config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=self.port, log_level="warning",
-                                ws_max_size=2**24)
+                                **server_options(settings))
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
@@ -173,7 +174,8 @@ def api_client(settings: Settings, headers: dict[str, str] | None = None) -> Ite
     """An HTTP client for `create_app(settings)` with its lifespan (stores, worker) running."""
     from app.api.app import create_app
 
-    with TestClient(create_app(settings), headers=headers or {}) as client:
+    # the in-process transport reports the server socket from this URL: a loopback one, as on a real server
+    with TestClient(create_app(settings), base_url=LOCAL_URL, headers=headers or {}) as client:
         yield client
 
 

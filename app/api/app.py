@@ -6,44 +6,74 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator
+from typing import Any
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.api import errors, feed, health, jobs, localize, regions, sessions, stream, tiles
+from app.api.guard import Guard
+from app.api.logs import install_redaction
+from app.api.metrics import Metrics, RequestIds
+from app.api.openapi import operation_id
+from app.api.sockets import LiveSockets
 from app.config import Settings
 from app.localize.config import EngineConfig
 from app.services import Services, open_services
 
 log = logging.getLogger("vnps")
 
+DESCRIPTION = """Visual navigation and positioning for drones without GPS.
+
+Authentication: `Authorization: Bearer <key>` (keys from `vnps keys create`); `?token=<key>` only for
+tiles and the WebSockets (`/v1/stream`, `/v1/events`, documented in docs/asyncapi.yaml). Every error is
+`{"detail": "...", "code": "..."}`."""
+
 
 def create_app(settings: Settings | None = None, engine_config: EngineConfig | None = None) -> FastAPI:
     """The ASGI app for `settings` (read from VNPS_* variables when omitted), its engine run with
     `engine_config` (default: `EngineConfig()`)."""
     settings = settings or Settings()
+    install_redaction()
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         with open_services(settings, run_worker=settings.run_worker, engine_config=engine_config) as services:
             app.state.services = services
+            app.state.metrics = Metrics(services)
+            app.state.work_gate = asyncio.Semaphore(settings.work_concurrency)
             if services.worker is not None:
                 services.worker.start_thread()
-            reaper = asyncio.create_task(_reap_idle_sessions(services))
+            tasks = [asyncio.create_task(_reap_idle_sessions(services)),
+                     asyncio.create_task(app.state.sockets.watch(services))]
             try:
                 yield
             finally:
-                reaper.cancel()
+                for task in tasks:
+                    task.cancel()
 
-    app = FastAPI(title="VNPS", version=__version__, lifespan=lifespan,
-                  description="Visual navigation and positioning for drones without GPS.")
+    app = FastAPI(title="VNPS", version=__version__, lifespan=lifespan, description=DESCRIPTION,
+                  generate_unique_id_function=operation_id)
+    app.state.sockets = LiveSockets()
     errors.install(app)
     for module in (health, regions, tiles, jobs, localize, stream, sessions, feed):
         app.include_router(module.router)
     if settings.static_dir.is_dir():
         app.mount("/", StaticFiles(directory=settings.static_dir, html=True), name="static")
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_credentials=False,
+                           allow_methods=["GET", "POST", "DELETE"], allow_headers=["Authorization", "Content-Type"])
+    app.add_middleware(Guard, settings=settings)
+    app.add_middleware(RequestIds, state=app.state)
     return app
+
+
+def server_options(settings: Settings) -> dict[str, Any]:
+    """uvicorn options every server of this app needs: WebSocket messages a little over the image limit
+    (so an oversized frame is answered `too_large`; beyond twice the limit the protocol closes with 1009)."""
+    return {"ws_max_size": int(settings.max_image_mb * 2**20 * 2) + (1 << 16)}
 
 
 async def _reap_idle_sessions(services: Services) -> None:

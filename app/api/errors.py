@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import errno
+import logging
+import uuid
+
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from app import errors
+from app.localize.cancel import Cancelled
+
+log = logging.getLogger("vnps.api")
 
 STATUS: dict[type[errors.VNPSError], int] = {
     errors.NotFound: 404,
@@ -58,5 +65,26 @@ def install(app: FastAPI) -> None:
         where = ".".join(str(p) for p in first["loc"] if p not in ("body", "query", "path")) or "request"
         return JSONResponse({"detail": f"{where}: {first['msg']}", "code": "invalid_input"}, status_code=422)
 
+    async def handle_unexpected(request: Request, exc: Exception) -> JSONResponse:
+        # a full disk is a condition of the server, not a bug: 503 (never the path it happened on)
+        if disk_full(exc):
+            log.error("%s %s: the disk is full (%s)", request.method, request.url.path, type(exc).__name__)
+            return JSONResponse({"detail": "the server's disk is full; try again later", "code": "unavailable"},
+                                status_code=503)
+        if isinstance(exc, Cancelled):
+            return JSONResponse({"detail": "the request was cancelled", "code": "cancelled"}, status_code=503)
+        trace = uuid.uuid4().hex[:12]
+        log.error("%s %s failed (trace %s)", request.method, request.url.path, trace, exc_info=exc,
+                  extra={"trace_id": trace})
+        return JSONResponse({"detail": f"internal error (trace {trace})", "code": "internal"}, status_code=500)
+
     app.add_exception_handler(errors.VNPSError, handle)
     app.add_exception_handler(RequestValidationError, handle_validation)
+    app.add_exception_handler(Exception, handle_unexpected)
+
+
+def disk_full(exc: BaseException) -> bool:
+    """Whether an exception says the disk (or a file size limit) is full."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return True
+    return type(exc).__name__ == "OperationalError" and "full" in str(exc)

@@ -89,6 +89,11 @@ async def events(ws: WebSocket) -> None:
         return
     operator = not services.settings.auth or (key is not None and key.role == "operator")
     await ws.accept()
+    with ws.app.state.sockets.opened(key, ws):
+        await _feed(ws, services, operator)
+
+
+async def _feed(ws: WebSocket, services: Services, operator: bool) -> None:
     queue = services.events.subscribe()
     archive = archive_of(ws.app)
     watcher = StoreWatcher(services, jobs=operator)

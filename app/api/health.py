@@ -1,21 +1,24 @@
-"""Liveness and what the service runs."""
+"""Liveness (`/healthz`), readiness (`/readyz`) and the Prometheus metrics (`/metrics`)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request, Response
+from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from app import __version__
 from app.api.deps import ServicesDep
-from app.api.schemas import Health
+from app.api.schemas import Health, Ready
 from app.errors import VNPSError
 from app.runtime.encoder import load_manifest
+from app.services import Services
 
 router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health)
 def healthz(services: ServicesDep) -> Health:
-    """Liveness with a few counters."""
+    """Liveness with a few counters (answers while the process runs, ready or not)."""
     try:
         manifest = load_manifest(services.settings.model_dir)
         models = {"version": manifest.get("version"), "embedding_dim": manifest.get("embedding_dim")}
@@ -26,3 +29,43 @@ def healthz(services: ServicesDep) -> Health:
         regions=len(services.stores.regions.list_regions()), sessions=len(services.engine.sessions),
         worker=services.worker is not None, models=models,
     )
+
+
+def readiness(services: Services) -> dict[str, str]:
+    """Each readiness check: `ok`, or why not."""
+    checks: dict[str, str] = {}
+    try:
+        with services.stores.db.read() as c:
+            c.execute("SELECT 1").fetchone()
+            applied = {r[0] for r in c.execute("SELECT version FROM schema_migrations")}
+        checks["database"] = "ok"
+        known = {int(p.name.split("_", 1)[0]) for p in services.settings.migrations_dir.glob("[0-9]*_*.sql")}
+        missing = sorted(known - applied)
+        checks["migrations"] = "ok" if not missing else f"not applied: {missing}"
+    except Exception as exc:  # noqa: BLE001 - any failure means not ready
+        checks["database"] = f"unavailable ({type(exc).__name__})"
+        checks["migrations"] = "unknown"
+    try:
+        services.encoders.realtime  # noqa: B018 - loads (once) the encoder the frames need
+        services.encoders.baseline  # noqa: B018
+        checks["models"] = "ok"
+    except Exception as exc:  # noqa: BLE001
+        checks["models"] = f"not loaded: {type(exc).__name__}"
+    return checks
+
+
+@router.get("/readyz", response_model=Ready, responses={503: {"model": Ready, "description": "not ready yet"}})
+def readyz(services: ServicesDep) -> Response:
+    """Ready to serve: migrations applied, the models loaded, the database answering (503 until then)."""
+    checks = readiness(services)
+    ready = all(v == "ok" for v in checks.values())
+    body = Ready(status="ready" if ready else "not_ready", checks=checks)
+    return JSONResponse(body.model_dump(), status_code=200 if ready else 503)
+
+
+@router.get("/metrics", response_class=Response,
+            responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}},
+                             "description": "Prometheus text exposition format"}})
+def metrics(request: Request) -> Response:
+    """Metrics in the Prometheus text format (requests, stage latencies, sessions, frames, jobs, cache)."""
+    return Response(generate_latest(request.app.state.metrics.registry), media_type=CONTENT_TYPE_LATEST)

@@ -2,42 +2,51 @@
 
 from __future__ import annotations
 
-from typing import Annotated
-
-from fastapi import APIRouter, File, Form, UploadFile
-from fastapi.concurrency import run_in_threadpool
+from fastapi import APIRouter, Request
 
 from app.api.deps import ServicesDep, StationDep
+from app.api.errors import status_of
+from app.api.forms import LocalizeForm, parse_fields
+from app.api.frames import decode_frame, run_frame_work, work_gate
+from app.api.multipart import read_form
+from app.api.openapi import AUTHED, errors, form_body
 from app.api.schemas import FixPublic
-from app.api.uploads import read_upload
-from app.errors import InvalidInput
+from app.errors import InvalidInput, VNPSError
 from app.localize.engine import Prior
-from app.localize.frame import Telemetry, decode_image
+from app.localize.frame import Telemetry
 
 router = APIRouter(prefix="/v1", tags=["localize"], dependencies=[StationDep])
 
 
-@router.post("/localize", response_model=FixPublic)
-async def localize(
-    services: ServicesDep,
-    image: Annotated[UploadFile, File(description="JPEG, PNG or TIFF")],
-    region_id: Annotated[str, Form()],
-    altitude_m: Annotated[float | None, Form(description="camera height above ground, metres")] = None,
-    heading_deg: Annotated[float | None, Form(description="bearing the image top faces, clockwise from north")] = None,
-    hfov_deg: Annotated[float | None, Form(description="horizontal field of view across the width")] = None,
-    prior_lat: Annotated[float | None, Form(ge=-90, le=90)] = None,
-    prior_lon: Annotated[float | None, Form(ge=-180, le=180)] = None,
-    prior_radius_m: Annotated[float | None, Form(gt=0)] = None,
-) -> FixPublic:
-    """Locate one image in a ready region."""
-    data = await read_upload(image, int(services.settings.max_image_mb * 2**20))
-    given = [v is not None for v in (prior_lat, prior_lon, prior_radius_m)]
-    if any(given) and not all(given):
-        raise InvalidInput("a prior needs all of prior_lat, prior_lon and prior_radius_m")
-    prior = Prior(prior_lat, prior_lon, prior_radius_m) if all(given) else None  # type: ignore[arg-type]
-    telemetry = Telemetry(altitude_m=altitude_m, heading_deg=heading_deg, hfov_deg=hfov_deg).validate()
+@router.post("/localize", response_model=FixPublic, responses=errors(*AUTHED, 404, 409, 413, 422, 503),
+             openapi_extra=form_body(LocalizeForm, "image", True, "the frame: JPEG, PNG or TIFF"))
+async def localize(request: Request, services: ServicesDep) -> FixPublic:
+    """Locate one image in a ready region.
 
-    def run() -> FixPublic:  # the engine reads the region once (404 / 409 from there)
-        return FixPublic.of(services.engine.localize(region_id, decode_image(data), telemetry, prior))
+    The image's size is read from its header and refused (413) past VNPS_MAX_IMAGE_PIXELS or the memory
+    ceiling before it is decoded; the work stops when the client goes away."""
+    metrics = request.app.state.metrics
+    try:
+        form = await read_form(request, "image", int(services.settings.max_image_mb * 2**20))
+        fields = parse_fields(LocalizeForm, form.fields)
+        if not form.data:
+            raise InvalidInput("image: the image is required" if form.filename is None else "the image is empty")
+        given = [v is not None for v in (fields.prior_lat, fields.prior_lon, fields.prior_radius_m)]
+        if any(given) and not all(given):
+            raise InvalidInput("a prior needs all of prior_lat, prior_lon and prior_radius_m")
+        prior = Prior(fields.prior_lat, fields.prior_lon, fields.prior_radius_m) if all(given) else None  # type: ignore[arg-type]
+        telemetry = Telemetry(altitude_m=fields.altitude_m, heading_deg=fields.heading_deg,
+                              hfov_deg=fields.hfov_deg).validate()
+        data, region_id = form.data, fields.region_id
 
-    return await run_in_threadpool(run)
+        def run() -> FixPublic:  # the engine reads the region once (404 / 409 from there)
+            fix = services.engine.localize(region_id, decode_frame(services, data), telemetry, prior)
+            return FixPublic.of(fix)
+
+        answer = await run_frame_work(work_gate(request.app), run, gone=request.is_disconnected)
+    except VNPSError as exc:
+        metrics.oneshots.labels(status_of(exc)[1]).inc()
+        raise
+    metrics.oneshots.labels(answer.status).inc()
+    metrics.stage_times("oneshot", answer.timing_ms)
+    return answer

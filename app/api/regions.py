@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
 
-from fastapi import APIRouter, Depends, File, Form, UploadFile
+from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 
 from app.api.deps import OperatorDep, Services, ServicesDep, StationDep
+from app.api.forms import GridForm, RegionForm, parse_fields
+from app.api.multipart import Form, read_form
+from app.api.openapi import AUTHED, errors, form_body
 from app.api.schemas import AdaptRequest, JobPublic, RegionCreated, RegionPublic
-from app.api.uploads import save_upload
 from app.errors import InvalidInput, Unavailable
 from app.store.models import Region
 from workers.adapt import TORCH_MISSING
@@ -18,59 +19,55 @@ from workers.adapt import TORCH_MISSING
 router = APIRouter(prefix="/v1/regions", tags=["regions"])
 
 
-def grid_params(
-    gsd_m: Annotated[float | None, Form(gt=0, description="working GSD, m/px (default: the layout rule)")] = None,
-    cell_size_m: Annotated[float | None, Form(gt=0)] = None,
-    stride_m: Annotated[float | None, Form(gt=0)] = None,
-    altitude_m_min: Annotated[float | None, Form(gt=0, description="lowest expected flight altitude")] = None,
-    altitude_m_max: Annotated[float | None, Form(gt=0, description="highest expected flight altitude")] = None,
-) -> dict[str, float | None]:
-    """The optional grid fields shared by upload and re-ingest."""
-    return dict(gsd_m=gsd_m, cell_size_m=cell_size_m, stride_m=stride_m, altitude_m_min=altitude_m_min,
-                altitude_m_max=altitude_m_max)
+UPLOAD_DOC = "the GeoTIFF (or COG) map; or give `source` instead"
+UPLOAD_ERRORS = errors(*AUTHED, 404, 409, 413, 422, 503)
 
 
-GridParams = Annotated[dict[str, float | None], Depends(grid_params)]
-FileField = Annotated[UploadFile | None, File(description="GeoTIFF")]
-SourceField = Annotated[str | None, Form(description="server-side path inside VNPS_IMPORT_DIR")]
+@router.post("", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep], responses=UPLOAD_ERRORS,
+             openapi_extra=form_body(RegionForm, "file", False, UPLOAD_DOC))
+async def upload_region(request: Request, services: ServicesDep) -> RegionCreated:
+    """Add a region from an uploaded GeoTIFF (or a server-side `source`); ingestion runs as a job.
+
+    The key is checked before the body is read; the file is streamed to disk with the size limit
+    (VNPS_MAX_UPLOAD_MB) enforced while it arrives."""
+    form = await _read(request, services)
+    try:
+        fields = parse_fields(RegionForm, form.fields)
+        return await _ingest_from(services, form, fields, fields.name, None)
+    finally:
+        form.discard()  # an upload that was not queued (a queued one was renamed for its job)
 
 
-@router.post("", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
-async def upload_region(
-    services: ServicesDep,
-    name: Annotated[str, Form(min_length=1, max_length=200)],
-    params: GridParams,
-    file: FileField = None,
-    source: SourceField = None,
-) -> RegionCreated:
-    """Add a region from an uploaded GeoTIFF (or a server-side `source`); ingestion runs as a job."""
-    return await _ingest_from(services, file, source, name, params, None)
-
-
-@router.post("/{region_id}/ingest", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
-async def reingest_region(
-    region_id: str, services: ServicesDep, params: GridParams, file: FileField = None, source: SourceField = None,
-) -> RegionCreated:
+@router.post("/{region_id}/ingest", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep],
+             responses=UPLOAD_ERRORS, openapi_extra=form_body(GridForm, "file", False, UPLOAD_DOC))
+async def reingest_region(region_id: str, request: Request, services: ServicesDep) -> RegionCreated:
     """Replace a region's map: the new generation is switched in atomically when its job succeeds."""
     services.stores.regions.get_region(region_id)  # 404 before reading an upload
-    return await _ingest_from(services, file, source, "", params, region_id)
+    form = await _read(request, services)
+    try:
+        return await _ingest_from(services, form, parse_fields(GridForm, form.fields), "", region_id)
+    finally:
+        form.discard()
+
+
+async def _read(request: Request, services: Services) -> Form:
+    settings = services.settings
+    return await read_form(request, "file", int(settings.max_upload_mb * 2**20), folder=settings.files.uploads)
 
 
 async def _ingest_from(
-    services: Services, file: UploadFile | None, source: str | None, name: str,
-    params: dict[str, float | None], region_id: str | None,
+    services: Services, form: Form, fields: GridForm, name: str, region_id: str | None,
 ) -> RegionCreated:
-    if (file is None) == (source is None):
+    if (form.path is None) == (fields.source is None):
         raise InvalidInput("give exactly one of `file` (upload) or `source` (server-side path)")
-    settings = services.settings
-    if file is not None:
-        path = await save_upload(file, settings.files.uploads, int(settings.max_upload_mb * 2**20))
-        try:
-            return await run_in_threadpool(_queue_ingest, services, path, name, params, False, region_id)
-        except BaseException:
-            path.unlink(missing_ok=True)
-            raise
-    path = services.import_path(str(source))
+    params = fields.grid()
+    if form.path is not None:
+        if form.path.stat().st_size == 0:
+            raise InvalidInput("the uploaded file is empty")
+        queued = await run_in_threadpool(_queue_ingest, services, form.path, name, params, False, region_id)
+        form.path = None  # the job owns the file now
+        return queued
+    path = services.import_path(str(fields.source))
     return await run_in_threadpool(_queue_ingest, services, path, name, params, True, region_id)
 
 
@@ -85,7 +82,8 @@ def _queue_ingest(
     return RegionCreated(region=RegionPublic.of(region), job=JobPublic.of(job))
 
 
-@router.post("/{region_id}/adapt", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep])
+@router.post("/{region_id}/adapt", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep],
+             responses=errors(*AUTHED, 404, 409, 413, 422, 503))
 def adapt_region(region_id: str, services: ServicesDep, body: AdaptRequest | None = None) -> RegionCreated:
     """Fine-tune the encoders on the region's own map; the region switches to them when the job
     shows a gain on its held-out strip (or with `force`), re-encoded in one atomic step."""
@@ -104,26 +102,28 @@ def _public(services: Services, region: Region) -> RegionPublic:
     return RegionPublic.of(region, services.model_version(region))
 
 
-@router.get("", response_model=list[RegionPublic], dependencies=[StationDep])
+@router.get("", response_model=list[RegionPublic], dependencies=[StationDep], responses=errors(*AUTHED))
 def list_regions(services: ServicesDep) -> list[RegionPublic]:
     """All regions, newest first."""
     return [_public(services, r) for r in services.stores.regions.list_regions()]
 
 
-@router.get("/{region_id}", response_model=RegionPublic, dependencies=[StationDep])
+@router.get("/{region_id}", response_model=RegionPublic, dependencies=[StationDep],
+            responses=errors(*AUTHED, 404))
 def get_region(region_id: str, services: ServicesDep) -> RegionPublic:
     """One region."""
     return _public(services, services.stores.regions.get_region(region_id))
 
 
-@router.get("/{region_id}/jobs", response_model=list[JobPublic], dependencies=[OperatorDep])
+@router.get("/{region_id}/jobs", response_model=list[JobPublic], dependencies=[OperatorDep],
+            responses=errors(*AUTHED, 404))
 def region_jobs(region_id: str, services: ServicesDep) -> list[JobPublic]:
     """The region's jobs, newest first."""
     services.stores.regions.get_region(region_id)
     return [JobPublic.of(j) for j in services.stores.jobs.list_jobs(region_id)]
 
 
-@router.delete("/{region_id}", status_code=204, dependencies=[OperatorDep])
+@router.delete("/{region_id}", status_code=204, dependencies=[OperatorDep], responses=errors(*AUTHED, 404, 503))
 def delete_region(region_id: str, services: ServicesDep) -> None:
     """Delete a region, its vectors, jobs, working rasters and adapted encoders."""
     services.delete_region(region_id)

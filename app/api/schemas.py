@@ -10,6 +10,17 @@ from app.localize.fix import Fix
 from app.store.models import Job, Region
 
 
+class ErrorBody(BaseModel):
+    """Every error answer: a message for people and a short code for programs."""
+
+    model_config = {"json_schema_extra": {"examples": [{"detail": "region 'abc' does not exist", "code": "not_found"}]}}
+
+    detail: str = Field(description="what went wrong, for people")
+    code: str = Field(description="what went wrong, for programs: not_found, not_ready, conflict, too_large, "
+                                  "bad_image, bad_raster, invalid_input, unauthorized, forbidden, busy, unavailable, "
+                                  "internal")
+
+
 class BoundsPublic(BaseModel):
     west: float
     south: float
@@ -134,6 +145,11 @@ class FrameHeader(BaseModel):
     altitude_m: float | None = None
     heading_deg: float | None = None
     hfov_deg: float | None = None
+
+
+class Ready(BaseModel):
+    status: Literal["ready", "not_ready"]
+    checks: dict[str, str] = Field(description="each check (database, migrations, models): ok, or why not")
 
 
 class Health(BaseModel):

@@ -16,6 +16,7 @@ from fastapi import APIRouter, FastAPI, Request
 from pydantic import BaseModel
 
 from app.api.deps import ServicesDep, StationDep
+from app.api.openapi import AUTHED, errors
 from app.errors import NotFound
 from app.localize.engine import Engine
 from app.localize.session import StreamSession
@@ -120,19 +121,19 @@ def _public(session_id: str, seen: Seen) -> SessionPublic:
     )
 
 
-@router.get("", response_model=list[SessionPublic])
+@router.get("", response_model=list[SessionPublic], responses=errors(*AUTHED))
 def list_sessions(request: Request, services: ServicesDep) -> list[SessionPublic]:
     """Live sessions, then recently closed ones (`live: false`), newest first."""
     return [_public(sid, seen) for sid, seen in archive_of(request.app).snapshot(services.engine)]
 
 
-@router.get("/{session_id}", response_model=SessionPublic)
+@router.get("/{session_id}", response_model=SessionPublic, responses=errors(*AUTHED, 404))
 def get_session(session_id: str, request: Request, services: ServicesDep) -> SessionPublic:
     """One session's state and latest fix."""
     return _public(session_id, archive_of(request.app).get(services.engine, session_id))
 
 
-@router.get("/{session_id}/track")
+@router.get("/{session_id}/track", responses=errors(*AUTHED, 404))
 def get_track(session_id: str, request: Request, services: ServicesDep) -> dict[str, Any]:
     """The session's track as GeoJSON: a LineString of its fixes and a Point at the current position."""
     seen = archive_of(request.app).get(services.engine, session_id)

@@ -3,23 +3,30 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import logging
+import threading
 import time
+import uuid
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
-from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from app.api.deps import Services, authenticate_ws
 from app.api.errors import status_of
+from app.api.frames import decode_frame, run_frame_work, work_gate
+from app.api.logs import session_id as session_var
 from app.api.schemas import FixPublic, FrameHeader
 from app.errors import TooLarge, VNPSError
-from app.localize.frame import Telemetry, decode_image
-from app.localize.session import StreamSession
+from app.localize.frame import Telemetry
+from app.localize.session import StreamFix, StreamSession
 
 router = APIRouter(tags=["stream"])
+log = logging.getLogger("vnps.api")
 
 CLOSE_POLICY = 1008
 CLOSE_TRY_AGAIN = 1013
@@ -68,39 +75,54 @@ async def _refuse(ws: WebSocket, exc: VNPSError) -> None:
 
 @router.websocket("/v1/stream")
 async def stream(ws: WebSocket, region_id: str) -> None:
-    """One ground station stream; see the README for the message protocol."""
+    """One ground station stream; see the README (and docs/asyncapi.yaml) for the message protocol."""
     services: Services = ws.app.state.services
     try:
-        authenticate_ws(ws, "station")
+        key = authenticate_ws(ws, "station")
         services.stores.regions.get_region(region_id)
-        session_id, session = services.engine.open_session(region_id)
+        session_id, session = services.engine.open_session(region_id, attached=True)
     except VNPSError as exc:
         await _refuse(ws, exc)
         return
+    sid_token = session_var.set(session_id)
     await ws.accept()
     events = services.events
-    await ws.send_json({"type": "session", "session_id": session_id, "region_id": region_id})
-    events.publish({"type": "session_open", "session_id": session_id, "region_id": region_id})
+    cancel = threading.Event()
     mailbox = Mailbox()
-    worker = asyncio.create_task(_process(ws, services, session_id, session, mailbox))
+    worker: asyncio.Task[None] | None = None
     try:
-        await _receive(ws, services, mailbox)
-    except WebSocketDisconnect:
-        pass
+        with ws.app.state.sockets.opened(key, ws):
+            await ws.send_json({"type": "session", "session_id": session_id, "region_id": region_id})
+            events.publish({"type": "session_open", "session_id": session_id, "region_id": region_id})
+            log.info("session opened on region %s", region_id)
+            worker = asyncio.create_task(_process(ws, services, session_id, session, mailbox, cancel))
+            await _receive(ws, services, mailbox)
+    except (WebSocketDisconnect, RuntimeError, OSError):
+        pass  # the client went away (mid-send too)
     finally:
-        worker.cancel()
+        cancel.set()
+        if worker is not None:
+            worker.cancel()
+            with contextlib.suppress(BaseException):
+                await worker
         services.engine.close_session(session_id)
         events.publish({"type": "session_closed", "session_id": session_id, "region_id": region_id})
+        log.info("session closed")
+        session_var.reset(sid_token)
 
 
 async def _receive(ws: WebSocket, services: Services, mailbox: Mailbox) -> None:
+    """Read messages until the client leaves or no frame has come for VNPS_SESSION_IDLE_S (text messages
+    do not keep a session alive: only frames do)."""
     header: FrameHeader | None = None
     idle = services.settings.session_idle_s
+    loop = asyncio.get_running_loop()
+    last_frame = loop.time()
     while True:
         try:
-            message = await asyncio.wait_for(ws.receive(), timeout=idle)
+            message = await asyncio.wait_for(ws.receive(), timeout=max(0.0, last_frame + idle - loop.time()))
         except TimeoutError:
-            await ws.send_json(_error(None, "idle", f"no message for {idle:g} s; closing the session"))
+            await ws.send_json(_error(None, "idle", f"no frame for {idle:g} s; closing the session"))
             await ws.close(1000, reason="idle")
             return
         if message["type"] == "websocket.disconnect":
@@ -118,23 +140,42 @@ async def _receive(ws: WebSocket, services: Services, mailbox: Mailbox) -> None:
         if header is None:
             await ws.send_json(_error(None, "unexpected_binary", "send a frame header (text) before each image"))
             continue
+        last_frame = loop.time()
         mailbox.put(Pending(header, data, time.perf_counter()))
         header = None
 
 
-async def _process(ws: WebSocket, services: Services, session_id: str, session: StreamSession, mailbox: Mailbox) -> None:
+async def _process(
+    ws: WebSocket, services: Services, session_id: str, session: StreamSession, mailbox: Mailbox,
+    cancel: threading.Event,
+) -> None:
+    """Answer the newest frame, one at a time: a fix, or an error message; whatever fails, the session goes on."""
     max_bytes = int(services.settings.max_image_mb * 2**20)
+    metrics = ws.app.state.metrics
+    gate = work_gate(ws.app)
     while True:
         item, skipped = await mailbox.take()
+        metrics.skipped.inc(skipped)
         h = item.header
         try:
             if len(item.data) > max_bytes:
                 raise TooLarge(f"frame larger than {services.settings.max_image_mb:g} MiB")
             telemetry = Telemetry(altitude_m=h.altitude_m, heading_deg=h.heading_deg, hfov_deg=h.hfov_deg)
-            result = await run_in_threadpool(_localize_frame, session, item.data, telemetry, h.t)
+            work = partial(_localize_frame, services, session, item.data, telemetry, h.t)
+            result = await run_frame_work(gate, work, cancel)
+        except asyncio.CancelledError:
+            raise
         except VNPSError as exc:
             _, code = status_of(exc)
+            metrics.frames.labels(code).inc()
             await ws.send_json(_error(h.seq, code, str(exc)))
+            continue
+        except Exception:  # a bug or an exhausted resource: say so, keep the session
+            trace = uuid.uuid4().hex[:12]
+            log.exception("frame %s failed (trace %s)", h.seq, trace, extra={"trace_id": trace})
+            metrics.frames.labels("internal").inc()
+            await ws.send_json(_error(h.seq, "internal", f"the frame could not be processed (trace {trace})")
+                               | {"trace_id": trace})
             continue
         fix = FixPublic.of(result.fix).model_dump()
         message = {
@@ -142,12 +183,14 @@ async def _process(ws: WebSocket, services: Services, session_id: str, session: 
             "accepted": result.accepted, "skipped": skipped, "session_id": session_id,
             "latency_ms": round((time.perf_counter() - item.received) * 1e3, 2),
         }
+        metrics.frames.labels("fix").inc()
+        metrics.stage_times("stream", result.fix.timing_ms)
         await ws.send_json(message)
         services.events.publish({k: v for k, v in message.items() if k != "candidates"} | {"type": "fix"})
 
 
-def _localize_frame(session: StreamSession, data: bytes, telemetry: Telemetry, t: float):  # noqa: ANN202
-    return session.process(decode_image(data), telemetry, t)
+def _localize_frame(services: Services, session: StreamSession, data: bytes, telemetry: Telemetry, t: float) -> StreamFix:
+    return session.process(decode_frame(services, data), telemetry, t)
 
 
 def _seq_of(text: str) -> int | None:

@@ -12,20 +12,23 @@ from typing import Any
 
 from fastapi import APIRouter, Request, Response
 
-from app.api.deps import Services, ServicesDep, StationDep
+from app.api.deps import Services, ServicesDep, TileKeyDep
+from app.api.openapi import AUTHED, errors
 from app.errors import NotFound, NotReady
 from app.geo.tiles import TileRenderer, tile_overlaps, valid_tile, zoom_range
 from app.store.models import Bounds, Region
 
-router = APIRouter(prefix="/v1/regions", tags=["tiles"], dependencies=[StationDep])
+router = APIRouter(prefix="/v1/regions", tags=["tiles"], dependencies=[TileKeyDep])
 
 CACHE_CONTROL = "public, max-age=300"
 PNG_RESPONSES: dict[int | str, dict[str, Any]] = {
-    200: {"content": {"image/png": {}}, "description": "a 256 px RGBA PNG, transparent outside the data"},
+    **errors(*AUTHED, 404, 409),
+    200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+          "description": "a 256 px RGBA PNG, transparent outside the data"},
     304: {"description": "not modified (If-None-Match matched the ETag)"},
-    404: {"description": "unknown region, or a tile outside its bounds or zoom range"},
-    409: {"description": "the region has no published imagery yet"},
 }
+PNG_RESPONSES[404] = {**PNG_RESPONSES[404], "description": "unknown region, or a tile outside its bounds or zoom range"}
+PNG_RESPONSES[409] = {**PNG_RESPONSES[409], "description": "the region has no published imagery yet"}
 
 
 def renderer(request: Request) -> TileRenderer:
@@ -73,7 +76,7 @@ def get_tile(region_id: str, z: int, x: int, y: int, request: Request, services:
     return Response(png, media_type="image/png", headers=headers)
 
 
-@router.get("/{region_id}/tilejson.json")
+@router.get("/{region_id}/tilejson.json", responses=errors(*AUTHED, 404, 409))
 def get_tilejson(region_id: str, request: Request, services: ServicesDep) -> dict[str, Any]:
     """TileJSON 3.0 of the region's tiles: URL template (root-relative), zoom range, bounds, generation."""
     region, b, gsd_m, _ = _published(services, region_id)

@@ -109,13 +109,16 @@ class RegionCache:
         self.config = config or DEFAULT
         self.size = self.config.context.cache_size
         self._items: OrderedDict[tuple[str, int], RegionContext] = OrderedDict()
+        self._flights: dict[tuple[str, int], threading.Lock] = {}  # one load at a time per region generation
         self._lock = threading.Lock()
+        self.hits = self.misses = self.loads = 0
 
     def get(self, region_id: str) -> RegionContext:
         """The context of a ready region (NotFound / NotReady otherwise).
 
         A cached context costs one read of the region row (is its generation still the published one?);
-        callers fetch it once per frame and pass it on.
+        callers fetch it once per frame and pass it on. Concurrent callers of a region that is not loaded
+        wait for one load (single flight) instead of loading it each.
         """
         region = self.store.get_region(region_id)
         if region.generation == 0 or region.raster_path is None:
@@ -123,11 +126,29 @@ class RegionCache:
         key = (region_id, region.generation)
         with self._lock:
             if key in self._items:
+                self.hits += 1
                 self._items.move_to_end(key)
                 return self._items[key]
+            flight = self._flights.setdefault(key, threading.Lock())
+        try:
+            with flight:
+                with self._lock:
+                    if key in self._items:  # another caller loaded it while this one waited
+                        self.hits += 1
+                        return self._items[key]
+                    self.misses += 1
+                return self._load_published(region_id, region)
+        finally:
+            with self._lock:
+                if self._flights.get(key) is flight and not flight.locked():
+                    del self._flights[key]
+
+    def _load_published(self, region_id: str, region: Region) -> RegionContext:
+        key = (region_id, region.generation)
         # a publish between reading the region and its data: load the new one
         for _ in range(self.config.context.load_attempts):
             try:
+                self.loads += 1
                 ctx: RegionContext | None = self._load(region)
             except NotReady:
                 raise

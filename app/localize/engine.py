@@ -47,6 +47,7 @@ class Engine:
             store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m), self.config
         )
         self.sessions: dict[str, StreamSession] = {}
+        self._attached: set[str] = set()  # sessions a stream owns (it closes them)
         self._lock = threading.Lock()
 
     def localize(
@@ -68,8 +69,12 @@ class Engine:
         fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
         return fix
 
-    def open_session(self, region_id: str) -> tuple[str, StreamSession]:
-        """Start a stream over a ready region; raises Busy at the session limit."""
+    def open_session(self, region_id: str, attached: bool = False) -> tuple[str, StreamSession]:
+        """Start a stream over a ready region; raises Busy at the session limit.
+
+        Every open session counts against VNPS_MAX_SESSIONS until `close_session`; an `attached` one (a
+        WebSocket stream, which closes it itself) is never expired for idling here.
+        """
         self.cache.get(region_id)
         self.expire_idle()
         with self._lock:
@@ -78,12 +83,15 @@ class Engine:
             session_id = uuid.uuid4().hex[:12]
             session = StreamSession(region_id, self.cache, self.store, self.settings.default_hfov_deg, self.config)
             self.sessions[session_id] = session
+            if attached:
+                self._attached.add(session_id)
         return session_id, session
 
     def close_session(self, session_id: str) -> None:
         """Free a session's state."""
         with self._lock:
             self.sessions.pop(session_id, None)
+            self._attached.discard(session_id)
 
     def session(self, session_id: str) -> StreamSession:
         """A live session, or NotFound."""
@@ -97,7 +105,8 @@ class Engine:
         limit = self.settings.session_idle_s
         now = time.monotonic()
         with self._lock:
-            stale = [sid for sid, s in self.sessions.items() if now - s.last_active > limit]
+            stale = [sid for sid, s in self.sessions.items()
+                     if sid not in self._attached and now - s.last_active > limit]
             for sid in stale:
                 del self.sessions[sid]
         return stale

@@ -93,6 +93,12 @@ class SqliteJobQueue:
             rows = c.execute(sql + " ORDER BY created_at DESC, rowid DESC", args).fetchall()
         return [_job(r) for r in rows]
 
+    def counts(self) -> dict[tuple[str, str], int]:
+        """Jobs by (kind, state)."""
+        with self.db.read() as c:
+            rows = c.execute("SELECT kind, state, COUNT(*) FROM jobs GROUP BY kind, state").fetchall()
+        return {(r[0], r[1]): int(r[2]) for r in rows}
+
     def claim(self, worker_id: str, kinds: Sequence[str] | None = None) -> Job | None:
         """Take the oldest queued job (of one of `kinds`, default any), reclaiming jobs whose heartbeat
         is older than the timeout."""

@@ -48,6 +48,17 @@ class SqliteKeyStore:
             return None
         return ApiKey(row[0], row[1], row[2], row[3], row[4])
 
+    def revoked(self, key_ids: set[str]) -> set[str]:
+        """Those of `key_ids` that are revoked (or no longer exist)."""
+        if not key_ids:
+            return set()
+        ids = sorted(key_ids)[:500]
+        marks = ",".join("?" * len(ids))
+        with self.db.read() as c:
+            live = {r[0] for r in c.execute(
+                f"SELECT id FROM api_keys WHERE id IN ({marks}) AND revoked_at IS NULL", ids).fetchall()}
+        return set(ids) - live
+
     def list_keys(self) -> list[ApiKey]:
         """All keys (without secrets)."""
         with self.db.read() as c:

@@ -17,6 +17,7 @@ from app.store.jobs import LeaseLost
 from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
+VECTOR_BATCH = 500  # cell ids per query (SQLite limits the variables of one statement)
 
 
 def _part(region_id: str, generation: int, ivf_list: int | None = None) -> str:
@@ -73,6 +74,12 @@ class SqliteRegionStore:
         with self.db.read() as c:
             rows = c.execute("SELECT * FROM regions ORDER BY created_at DESC, rowid DESC").fetchall()
         return [_region(r) for r in rows]
+
+    def counts(self) -> dict[str, int]:
+        """Regions by state."""
+        with self.db.read() as c:
+            rows = c.execute("SELECT state, COUNT(*) FROM regions GROUP BY state").fetchall()
+        return {r[0]: int(r[1]) for r in rows}
 
     def delete_region(self, region_id: str) -> None:
         """Remove the region with its cells, vectors, PCA and jobs."""
@@ -301,16 +308,26 @@ class SqliteRegionStore:
         return [_cell(r) for r in rows]
 
     def cell_vectors(self, region_id: str, cell_ids: Sequence[int]) -> np.ndarray:
-        """Stored vectors of the given cells (in the given order), len(cell_ids) x VECTOR_DIM."""
+        """Stored vectors of the given cells (in the given order), len(cell_ids) x VECTOR_DIM.
+
+        Read in batches of `VECTOR_BATCH` ids: any number of cells, whatever SQLite's variable limit.
+        """
         if not cell_ids:
             return np.zeros((0, VECTOR_DIM), np.float32)
-        marks = ",".join("?" * len(cell_ids))
-        with self.db.read() as c:
-            rows = c.execute(
-                f"SELECT cell_id, embedding FROM cell_vectors WHERE cell_id IN ({marks})", list(cell_ids)
-            ).fetchall()
-        found = {r[0]: np.frombuffer(r[1], dtype=np.float32) for r in rows}
-        missing = [i for i in cell_ids if i not in found]
-        if missing:
-            raise NotFound(f"cells {missing[:5]} have no vectors")
-        return np.stack([found[i] for i in cell_ids])
+        ids = list(cell_ids)
+        out = np.empty((len(ids), VECTOR_DIM), np.float32)
+        where = {cid: i for i, cid in enumerate(ids)}
+        found = np.zeros(len(ids), bool)
+        for start in range(0, len(ids), VECTOR_BATCH):
+            batch = ids[start : start + VECTOR_BATCH]
+            marks = ",".join("?" * len(batch))
+            with self.db.read() as c:
+                rows = c.execute(f"SELECT cell_id, embedding FROM cell_vectors WHERE cell_id IN ({marks})", batch).fetchall()
+            for cid, blob in rows:
+                i = where[cid]
+                out[i] = np.frombuffer(blob, dtype=np.float32)
+                found[i] = True
+        if not found.all():
+            missing = [ids[i] for i in np.flatnonzero(~found)[:5]]
+            raise NotFound(f"cells {missing} have no vectors")
+        return out

@@ -13,7 +13,7 @@ import pytest
 import websockets
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
-from support import make_settings
+from support import LOCAL_URL, make_settings
 
 from app.api.app import create_app
 from app.store import open_stores
@@ -109,7 +109,7 @@ def test_feed_and_tiles_take_the_key_as_a_token(tmp_path: Path, model_dir: Path,
     _, operator = stores.keys.create_key("op", "operator")
     _, station = stores.keys.create_key("gs", "station")
     stores.close()
-    with TestClient(create_app(settings)) as api:
+    with TestClient(create_app(settings), base_url=LOCAL_URL) as api:
         with small_geotiff.open("rb") as fh:
             rid = api.post("/v1/regions", files={"file": ("s.tif", fh, "image/tiff")}, data={"name": "s"},
                            headers={"Authorization": f"Bearer {operator}"}).raise_for_status().json()["region"]["id"]

@@ -12,7 +12,7 @@ import pytest
 import rasterio
 from fastapi.testclient import TestClient
 from rasterio.warp import transform as warp_transform
-from support import make_settings, run_jobs
+from support import LOCAL_URL, make_settings, run_jobs
 
 from app.api.app import create_app
 from app.config import Settings
@@ -135,7 +135,7 @@ def test_not_ready_is_409_and_a_new_generation_changes_the_etag(
     tmp_path: Path, model_dir: Path, encoders: Encoders, small_geotiff: Path
 ) -> None:
     settings = make_settings(tmp_path / "data", model_dir)  # no worker: jobs run when the test says
-    with TestClient(create_app(settings)) as api:
+    with TestClient(create_app(settings), base_url=LOCAL_URL) as api:
         with small_geotiff.open("rb") as fh:
             created = api.post("/v1/regions", files={"file": ("small.tif", fh, "image/tiff")},
                                data={"name": "small"}).raise_for_status().json()

@@ -1,0 +1,77 @@
+"""The form fields of the routes that take files, validated like any request body."""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, Field, ValidationError, field_validator
+
+from app.errors import InvalidInput
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class GridForm(BaseModel):
+    """The optional grid fields shared by upload and re-ingest (none: the layout rule)."""
+
+    model_config = {"extra": "ignore"}
+
+    gsd_m: float | None = Field(None, gt=0, allow_inf_nan=False, description="working GSD, m/px (default: the layout rule)")
+    cell_size_m: float | None = Field(None, gt=0, allow_inf_nan=False, description="grid cell side, metres")
+    stride_m: float | None = Field(None, gt=0, allow_inf_nan=False, description="grid stride, metres")
+    altitude_m_min: float | None = Field(None, gt=0, le=100_000, allow_inf_nan=False,
+                                     description="lowest expected flight altitude, metres")
+    altitude_m_max: float | None = Field(None, gt=0, le=100_000, allow_inf_nan=False,
+                                     description="highest expected flight altitude, metres")
+    source: str | None = Field(None, min_length=1, max_length=1024,
+                               description="server-side path inside VNPS_IMPORT_DIR (instead of `file`)")
+
+    @field_validator("source")
+    @classmethod
+    def _no_nul(cls, value: str | None) -> str | None:
+        if value is not None and "\x00" in value:
+            raise ValueError("must not contain a NUL character")
+        return value
+
+    def grid(self) -> dict[str, float | None]:
+        return self.model_dump(exclude={"source", "name"})
+
+
+class RegionForm(GridForm):
+    """`POST /v1/regions`."""
+
+    name: str = Field(min_length=1, max_length=200, pattern=r"^[^\x00]*$", description="the region's name")
+
+
+class LocalizeForm(BaseModel):
+    """`POST /v1/localize` (besides the image)."""
+
+    model_config = {"extra": "ignore"}
+
+    region_id: str = Field(min_length=1, max_length=64, description="a ready region")
+    altitude_m: float | None = Field(None, allow_inf_nan=False, description="camera height above ground, metres")
+    heading_deg: float | None = Field(None, allow_inf_nan=False,
+                                      description="bearing the image top faces, clockwise from north")
+    hfov_deg: float | None = Field(None, allow_inf_nan=False, description="horizontal field of view across the width")
+    prior_lat: float | None = Field(None, ge=-90, le=90, allow_inf_nan=False)
+    prior_lon: float | None = Field(None, ge=-180, le=180, allow_inf_nan=False)
+    prior_radius_m: float | None = Field(None, gt=0, le=1e7, allow_inf_nan=False,
+                                         description="search radius around the prior, metres")
+
+
+def parse_fields(model: type[M], fields: dict[str, str]) -> M:
+    """The form's fields as `model` (empty optional values count as absent); InvalidInput with the first error."""
+    given: dict[str, Any] = {}
+    for name, value in fields.items():
+        info = model.model_fields.get(name)
+        if info is None:
+            continue
+        if value == "" and not info.is_required():
+            continue
+        given[name] = value
+    try:
+        return model.model_validate(given)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "form"
+        raise InvalidInput(f"{where}: {first['msg']}") from exc
