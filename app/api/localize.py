@@ -39,8 +39,8 @@ async def localize(request: Request, services: ServicesDep) -> FixPublic:
                               hfov_deg=fields.hfov_deg).validate()
         data, region_id = form.data, fields.region_id
 
-        def run() -> FixPublic:  # the engine reads the region once (404 / 409 from there)
-            fix = services.engine.localize(region_id, decode_frame(services, data), telemetry, prior)
+        def run() -> FixPublic:  # the engine reads the region once (404, then a bad image 422, then 409)
+            fix = services.engine.localize(region_id, lambda: decode_frame(services, data), telemetry, prior)
             return FixPublic.of(fix)
 
         answer = await run_frame_work(work_gate(request.app), run, gone=request.is_disconnected)

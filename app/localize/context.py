@@ -120,7 +120,11 @@ class RegionCache:
         callers fetch it once per frame and pass it on. Concurrent callers of a region that is not loaded
         wait for one load (single flight) instead of loading it each.
         """
-        region = self.store.get_region(region_id)
+        return self.of(self.store.get_region(region_id))
+
+    def of(self, region: Region) -> RegionContext:
+        """The context of a region row just read (NotReady unless it is published)."""
+        region_id = region.id
         if region.generation == 0 or region.raster_path is None:
             raise NotReady(f"region {region_id!r} is {region.state}, not ready yet")
         key = (region_id, region.generation)
