@@ -29,15 +29,15 @@ async def localize(request: Request, services: ServicesDep) -> FixPublic:
     try:
         form = await read_form(request, "image", int(services.settings.max_image_mb * 2**20))
         fields = parse_fields(LocalizeForm, form.fields)
-        if not form.data:
-            raise InvalidInput("image: the image is required" if form.filename is None else "the image is empty")
+        if form.filename is None:
+            raise InvalidInput("image: Field required")
         given = [v is not None for v in (fields.prior_lat, fields.prior_lon, fields.prior_radius_m)]
         if any(given) and not all(given):
             raise InvalidInput("a prior needs all of prior_lat, prior_lon and prior_radius_m")
         prior = Prior(fields.prior_lat, fields.prior_lon, fields.prior_radius_m) if all(given) else None  # type: ignore[arg-type]
         telemetry = Telemetry(altitude_m=fields.altitude_m, heading_deg=fields.heading_deg,
                               hfov_deg=fields.hfov_deg).validate()
-        data, region_id = form.data, fields.region_id
+        data, region_id = form.data or b"", fields.region_id
 
         def run() -> FixPublic:  # the engine reads the region once (404, then a bad image 422, then 409)
             fix = services.engine.localize(region_id, lambda: decode_frame(services, data), telemetry, prior)

@@ -63,13 +63,13 @@ def check_budget(info: ImageInfo, max_pixels: int, max_bytes: int) -> None:
 
 def _checked(fmt: str, width: int, height: int, channels: int, bits: int) -> ImageInfo:
     if width <= 0 or height <= 0:
-        raise BadImage(f"the {fmt.upper()} header gives no image size")
+        raise BadImage(f"the image does not decode: the {fmt.upper()} header gives no image size")
     return ImageInfo(fmt, width, height, max(1, channels), max(1, (bits + 7) // 8))
 
 
 def _png(data: bytes) -> ImageInfo:
     if len(data) < 29 or data[12:16] != b"IHDR":
-        raise BadImage("the PNG has no header (IHDR)")
+        raise BadImage("the image does not decode: the PNG has no header (IHDR)")
     width, height, bits, colour = struct.unpack(">IIBB", data[16:26])
     return _checked("png", width, height, PNG_CHANNELS.get(colour, 4), bits)
 
@@ -94,7 +94,7 @@ def _jpeg(data: bytes) -> ImageInfo:
         if marker in (0xDA, 0xD9) or length < 2:  # start of scan or end of image before any frame header
             break
         pos += 2 + length
-    raise BadImage("the JPEG has no frame header (SOF)")
+    raise BadImage("the image does not decode: the JPEG has no frame header (SOF)")
 
 
 def _tiff(data: bytes) -> ImageInfo:
@@ -124,5 +124,5 @@ def _tiff(data: bytes) -> ImageInfo:
                 field = data[at : at + width]
             tags[tag] = struct.unpack(order + code, field)[0]
     except struct.error as exc:
-        raise BadImage("the TIFF header is truncated") from exc
+        raise BadImage("the image does not decode: the TIFF header is truncated") from exc
     return _checked("tiff", tags.get(256, 0), tags.get(257, 0), tags.get(277, 1), tags.get(258, 8))

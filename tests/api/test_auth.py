@@ -70,15 +70,20 @@ def test_operator_key_may_do_everything(auth_settings: Settings) -> None:
         assert r.status_code == 422 and "exactly one of" in r.json()["detail"]
 
 
-def test_token_query_parameter_and_revocation(auth_settings: Settings) -> None:
+def test_token_query_parameter_only_for_tiles_and_revocation(auth_settings: Settings) -> None:
     made = keys(auth_settings)
     key_id, secret = made["operator"]
     with api_client(auth_settings) as client:
-        assert client.get("/v1/jobs", params={"token": secret}).status_code == 200
-        assert client.get("/v1/jobs", params={"token": made["station"][1]}).status_code == 403
+        refused = client.get("/v1/jobs", params={"token": secret})  # a header can be sent here: no key in URLs
+        assert refused.status_code == 401 and "only for WebSockets and tiles" in refused.json()["detail"]
+        assert client.get("/v1/regions/nope/tilejson.json", params={"token": secret}).status_code == 404  # admitted
+        assert client.get("/v1/regions/nope/tilejson.json").status_code == 401
+        assert client.get("/v1/jobs", headers=bearer(secret)).status_code == 200
+        assert client.get("/v1/jobs", headers=bearer(made["station"][1])).status_code == 403
         client.app.state.services.stores.keys.revoke_key(key_id)
-        r = client.get("/v1/jobs", params={"token": secret})
+        r = client.get("/v1/jobs", headers=bearer(secret))
         assert r.status_code == 401 and r.json()["detail"] == "unknown or revoked API key"
+        assert client.get("/v1/regions/nope/tilejson.json", params={"token": secret}).status_code == 401
         assert client.get("/v1/regions", headers=bearer(secret)).status_code == 401
         assert client.get("/v1/regions", headers=bearer(made["station"][1])).status_code == 200
 

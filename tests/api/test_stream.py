@@ -206,7 +206,7 @@ def test_idle_session_is_closed(naip_region: tuple[Settings, Region]) -> None:
         hello, notice, code, waited = asyncio.run(idle(running))
         closed = wait_no_sessions(running)
     assert hello["type"] == "session"
-    assert notice["code"] == "idle" and "no message for 1 s" in notice["message"]
+    assert notice["code"] == "idle" and "no frame for 1 s" in notice["message"]
     assert code == 1000 and 0.9 <= waited < 5.0
     assert closed
 

@@ -93,7 +93,8 @@ def test_feed_reports_job_progress_and_region_changes(live_server, client: httpx
                                            data={"name": "feed-test"}).raise_for_status().json())
         rid, job_id = created.get("region", {}).get("id"), created.get("job", {}).get("id")
         return any(m["type"] == "region" and m["region"]["id"] == rid and m["region"]["state"] == "ready"
-                   for m in messages) and any(m["type"] == "job" and m["job"]["id"] == job_id for m in messages)
+                   for m in messages) and any(m["type"] == "job" and m["job"]["id"] == job_id
+                                              and m["job"]["state"] == "succeeded" for m in messages)
 
     messages = asyncio.run(collect(f"{live_server.ws_url}/v1/events", done))
     jobs = [m["job"] for m in messages if m["type"] == "job" and m["job"]["id"] == created["job"]["id"]]
