@@ -8,6 +8,8 @@ the CLI to text.
 
 from __future__ import annotations
 
+import signal
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -29,6 +31,7 @@ from workers.runner import Worker
 
 GridParams = dict[str, Any]  # gsd_m, cell_size_m, stride_m, altitude_m_min, altitude_m_max (None: the layout rule)
 OnProgress = Callable[[Job, float, str], None]
+MAX_SOURCE_CHARS = 1024
 
 
 @dataclass
@@ -49,11 +52,18 @@ class Services:
         root = self.settings.import_dir
         if root is None:
             raise Forbidden("server-side `source` imports are disabled (set VNPS_IMPORT_DIR)")
-        path = (root / source).resolve() if not Path(source).is_absolute() else Path(source).resolve()
-        if not path.is_relative_to(root.resolve()):
-            raise Forbidden(f"`source` must lie inside the import directory {root}")
-        if not path.is_file():
-            raise InvalidInput(f"`source` {source!r} is not a file in the import directory")
+        if not source or "\x00" in source or len(source) > MAX_SOURCE_CHARS:
+            raise InvalidInput(f"`source` must be a file name of 1 to {MAX_SOURCE_CHARS} characters without NUL")
+        try:
+            path = (root / source).resolve() if not Path(source).is_absolute() else Path(source).resolve()
+            inside = path.is_relative_to(root.resolve())
+            is_file = inside and path.is_file()
+        except (OSError, ValueError) as exc:  # a name too long for the file system, a loop of links...
+            raise InvalidInput(f"`source` {source[:80]!r} is not a usable file name") from exc
+        if not inside:
+            raise Forbidden("`source` must lie inside the import directory")
+        if not is_file:
+            raise InvalidInput(f"`source` {source[:200]!r} is not a file in the import directory")
         return path
 
     def add_region(self, source: Path, name: str, params: GridParams, keep_source: bool = True) -> tuple[Region, Job]:
@@ -144,6 +154,13 @@ class Services:
         return {**params, "source": str(source), "keep_source": keep_source}
 
 
+def ignore_file_size_signal() -> None:
+    """A write past the file size limit (RLIMIT_FSIZE) fails with EFBIG instead of killing the process
+    (SIGXFSZ's default): the job fails, the server goes on. Only the main thread may set it."""
+    if hasattr(signal, "SIGXFSZ") and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+
 @contextmanager
 def open_services(
     settings: Settings, *, run_worker: bool = False, engine_config: EngineConfig | None = None,
@@ -154,6 +171,7 @@ def open_services(
     `run_worker` builds the in-process job worker (started by the caller); `engine_config` the engine's
     behaviour (default: `EngineConfig()`); `ort_threads` overrides VNPS_ORT_THREADS for this process.
     """
+    ignore_file_size_signal()
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     stores = open_stores(settings)
     try:

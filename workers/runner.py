@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import logging
 import os
@@ -10,6 +11,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from app.config import Settings
@@ -29,6 +31,23 @@ Cleanup = Callable[[Settings, Stores, Job, int], None]
 HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt}
 CLEANUP: dict[str, Cleanup] = {"ingest": discard_generation, "adapt": discard_partial_adapt}
 WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation"}
+MAX_BACKOFF_S = 60.0
+
+
+def io_error_text(exc: OSError) -> str:
+    """What a job's error says about an I/O error: its reason, never the server path it happened on."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk is full ({exc.strerror}); free space and try again"
+    if exc.errno == errno.EFBIG:
+        return f"a file grew over the size limit ({exc.strerror})"
+    return f"I/O error: {exc.strerror or type(exc).__name__}"
+
+
+def scrub_paths(text: str, roots: list[str]) -> str:
+    """`text` without the server-side directories in `roots` (longest first)."""
+    for root in sorted({r for r in roots if r and r != "."}, key=len, reverse=True):
+        text = text.replace(root + os.sep, "").replace(root, "")
+    return text
 
 
 def available_kinds() -> tuple[str, ...]:
@@ -50,9 +69,13 @@ class Worker:
         self.encoders = encoders
         self.worker_id = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
         self.stop_event = threading.Event()
+        self.io_errors = 0  # jobs failed by I/O errors (a full disk), for the back-off
 
     def run_once(self) -> Job | None:
         """Claim and run one job; returns it (finished or failed), or None when the queue is empty."""
+        for given_up in self.stores.jobs.reap_stale():  # out of attempts: its region and files are cleaned up
+            log.warning("job %s gave up after %d attempts", given_up.id, given_up.attempts)
+            self._clean_up_failed(given_up, given_up.error or "gave up")
         job = self.stores.jobs.claim(self.worker_id, self.kinds)
         if job is None:
             return None
@@ -101,10 +124,14 @@ class Worker:
             log.warning("job %s was taken over by another worker (or its region deleted); stopping it here", job.id)
             self._after_region_deleted(job)
         except VNPSError as exc:
-            self._fail(job, str(exc))
+            self._fail(job, scrub_paths(str(exc), self._roots(job)))
+        except OSError as exc:  # a full disk or an I/O error: the job fails, the process goes on
+            log.error("job %s: I/O error: %s", job.id, exc.strerror or exc)
+            self.io_errors += 1
+            self._fail(job, io_error_text(exc))
         except Exception as exc:  # an unexpected bug: record it so the job does not hang
             log.exception("job %s crashed", job.id)
-            self._fail(job, f"internal error: {type(exc).__name__}: {exc}")
+            self._fail(job, scrub_paths(f"internal error: {type(exc).__name__}: {exc}", self._roots(job)))
         finally:
             done.set()
             pulse.join()
@@ -122,12 +149,29 @@ class Worker:
         except NotFound:
             self.settings.files.remove_region(job.region_id, job_ids=[job.id])
 
+    def _roots(self, job: Job) -> list[str]:
+        """Server paths that must not appear in a job's error (the data and import directories, its source)."""
+        roots = [str(self.settings.data_dir.resolve()), str(self.settings.data_dir)]
+        if self.settings.import_dir is not None:
+            roots += [str(self.settings.import_dir.resolve()), str(self.settings.import_dir)]
+        if "source" in job.params:
+            roots.append(str(Path(job.params["source"]).parent))
+        return roots
+
     def _fail(self, job: Job, error: str) -> None:
         try:
             self.stores.jobs.fail(job.id, self.worker_id, error)
         except LeaseLost:
             self._after_region_deleted(job)
             return
+        self._clean_up_failed(job, error)
+
+    def _clean_up_failed(self, job: Job, error: str) -> None:
+        """After a job failed for good: its partial generation and scratch go, an uploaded source goes,
+        and its region is failed (never ingested) or back to ready with the error (a published one)."""
+        source = job.params.get("source")
+        if source and not job.params.get("keep_source", True) and self.settings.files.is_upload(Path(source)):
+            Path(source).unlink(missing_ok=True)
         if job.region_id is None:
             return
         try:
@@ -143,14 +187,22 @@ class Worker:
             self.stores.regions.set_region_state(job.region_id, "ready", f"{what} failed: {error}")
 
     def run_forever(self) -> None:
-        """Poll the queue until `stop_event` is set."""
+        """Poll the queue until `stop_event` is set; after I/O errors (a full disk) or failures of the loop
+        itself it backs off, doubling its wait up to `MAX_BACKOFF_S`, until a job goes through again."""
+        failures = 0
         while not self.stop_event.is_set():
+            errors_before = self.io_errors
             try:
                 job = self.run_once()
+                failures = failures + 1 if self.io_errors > errors_before else 0
             except Exception:
                 log.exception("worker loop error")
-                job = None
-            if job is None:
+                job, failures = None, failures + 1
+            if failures:
+                wait = min(MAX_BACKOFF_S, self.settings.worker_poll_s * 2 ** min(failures, 16))
+                log.warning("worker backing off for %.1f s after %d failure(s)", wait, failures)
+                self.stop_event.wait(wait)
+            elif job is None:
                 self.stop_event.wait(self.settings.worker_poll_s)
 
     def run_until(self, job: Job) -> tuple[Region, Job]:

@@ -104,18 +104,7 @@ class SqliteJobQueue:
         is older than the timeout."""
         now = time.time()
         with self.db.tx() as c:
-            stale = c.execute(
-                "SELECT id, attempts FROM jobs WHERE state = 'running' AND heartbeat_at < ?",
-                (now - self.timeout_s,),
-            ).fetchall()
-            for job_id, attempts in stale:
-                if attempts >= self.max_attempts:
-                    c.execute(
-                        "UPDATE jobs SET state = 'failed', error = ?, updated_at = ? WHERE id = ?",
-                        (f"worker stopped responding {attempts} times; giving up", utcnow(), job_id),
-                    )
-                else:
-                    c.execute("UPDATE jobs SET state = 'queued', worker_id = NULL WHERE id = ?", (job_id,))
+            self._reap(c, now)
             kind_sql, args = "", []
             if kinds is not None:
                 kind_sql, args = f" AND kind IN ({', '.join('?' * len(kinds))})", list(kinds)
@@ -130,6 +119,29 @@ class SqliteJobQueue:
                 (worker_id, now, utcnow(), row[0]),
             )
         return self.get_job(row[0])
+
+    def reap_stale(self) -> list[Job]:
+        """Queue again the running jobs whose worker stopped responding; those out of attempts fail, and are
+        returned (their region and files still need cleaning up by the caller)."""
+        with self.db.tx() as c:
+            given_up = self._reap(c, time.time())
+        return [self.get_job(job_id) for job_id in given_up]
+
+    def _reap(self, c: sqlite3.Connection, now: float) -> list[str]:
+        stale = c.execute(
+            "SELECT id, attempts FROM jobs WHERE state = 'running' AND heartbeat_at < ?", (now - self.timeout_s,),
+        ).fetchall()
+        given_up = []
+        for job_id, attempts in stale:
+            if attempts >= self.max_attempts:
+                c.execute(
+                    "UPDATE jobs SET state = 'failed', error = ?, updated_at = ? WHERE id = ?",
+                    (f"worker stopped responding {attempts} times; giving up", utcnow(), job_id),
+                )
+                given_up.append(job_id)
+            else:
+                c.execute("UPDATE jobs SET state = 'queued', worker_id = NULL WHERE id = ?", (job_id,))
+        return given_up
 
     def heartbeat(self, job_id: str, worker_id: str, progress: float, message: str | None = None) -> None:
         """Record progress (0..1); raises LeaseLost when another worker owns the job now."""
