@@ -110,13 +110,15 @@ def _register_optional(sub: argparse._SubParsersAction) -> None:
 def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     import uvicorn
 
-    from app.api.app import create_app
+    from app.api.app import create_app, server_options
+    from app.api.logs import log_config
 
     updates = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
     if args.no_worker:
         updates["run_worker"] = False
     settings = Settings(**{**settings.model_dump(), **updates})
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info",
+                log_config=log_config(settings), **server_options(settings))
     return 0
 
 

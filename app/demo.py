@@ -37,9 +37,10 @@ class ServerThread:
     """uvicorn in a background thread."""
 
     def __init__(self, settings: Settings) -> None:
-        from app.api.app import create_app
+        from app.api.app import create_app, server_options
 
-        config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+        config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port, log_level="warning",
+                                **server_options(settings))
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 

@@ -8,8 +8,6 @@ the CLI to text.
 
 from __future__ import annotations
 
-import signal
-import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -154,13 +152,6 @@ class Services:
         return {**params, "source": str(source), "keep_source": keep_source}
 
 
-def ignore_file_size_signal() -> None:
-    """A write past the file size limit (RLIMIT_FSIZE) fails with EFBIG instead of killing the process
-    (SIGXFSZ's default): the job fails, the server goes on. Only the main thread may set it."""
-    if hasattr(signal, "SIGXFSZ") and threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-
-
 @contextmanager
 def open_services(
     settings: Settings, *, run_worker: bool = False, engine_config: EngineConfig | None = None,
@@ -171,7 +162,6 @@ def open_services(
     `run_worker` builds the in-process job worker (started by the caller); `engine_config` the engine's
     behaviour (default: `EngineConfig()`); `ort_threads` overrides VNPS_ORT_THREADS for this process.
     """
-    ignore_file_size_signal()
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     stores = open_stores(settings)
     try:

@@ -11,7 +11,7 @@ import os
 
 import uvicorn
 
-from app.api.app import create_app
+from app.api.app import create_app, server_options
 from app.config import Settings
 from app.localize.config import PRESETS, EngineConfig
 
@@ -29,7 +29,7 @@ def main() -> None:
     settings = Settings()
     config = preset_config(os.environ.get(PRESET_VAR, "ours"))
     app = create_app(settings, engine_config=config)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning", **server_options(settings))
 
 
 if __name__ == "__main__":
