@@ -200,7 +200,7 @@ class Worker:
                 job, failures = None, failures + 1
             if failures:
                 wait = min(MAX_BACKOFF_S, self.settings.worker_poll_s * 2 ** min(failures, 16))
-                log.warning("worker backing off for %.1f s after %d failure(s)", wait, failures)
+                log.warning("worker backing off for %.2f s after %d failure(s)", wait, failures)
                 self.stop_event.wait(wait)
             elif job is None:
                 self.stop_event.wait(self.settings.worker_poll_s)
