@@ -11,11 +11,8 @@ from typing import Any
 import httpx
 import pytest
 import websockets
-from support import NAIP_2020
 
 from app.config import Settings
-from app.sim.flight import Camera, load_rgb, render_flight
-from app.sim.route import RouteSpec, make_route
 from app.store.models import Region
 from reliability.servers import ServerProcess
 
@@ -29,16 +26,6 @@ def post_image(server: ServerProcess, region: Region, image: bytes, timeout: flo
     r = httpx.post(f"{server.url}/v1/localize", data={"region_id": region.id, **fields},
                    files={"image": ("frame.png", image, "image/png")}, timeout=timeout)
     return r, time.monotonic() - start
-
-
-@pytest.fixture(scope="module")
-def frame() -> bytes:
-    """One simulated JPEG frame over the 2020 NAIP image (the region's map is 2012)."""
-    image, transform = load_rgb(NAIP_2020)
-    x0, y1 = transform.c, transform.f
-    spec = RouteSpec((x0 + 800, x0 + 1600), (y1 - 1600, y1 - 800), length_m=60.0, speed_mps=30.0, fps=2.0,
-                     altitude_m=(400.0, 400.0), seed=5)
-    return next(iter(render_flight(image, transform, make_route(spec)[:1], Camera(), seed=5))).jpeg
 
 
 @pytest.mark.parametrize("size", ["8000", "30000"])
