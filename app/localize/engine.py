@@ -126,7 +126,10 @@ def _prior_in(ctx: RegionContext, prior: Prior) -> tuple[float, float, float]:
         raise InvalidInput("prior_radius_m must be a positive, finite number of metres")
     if not (math.isfinite(prior.lat) and math.isfinite(prior.lon)):
         raise InvalidInput("prior_lat and prior_lon must be finite")
-    x, y = (float(v[0]) for v in from_wgs84(ctx.crs, [prior.lon], [prior.lat]))
+    try:
+        x, y = (float(v[0]) for v in from_wgs84(ctx.crs, [prior.lon], [prior.lat]))
+    except Exception as exc:  # outside the working projection's domain: far from the map
+        raise InvalidInput("the prior lies far outside the region's map") from exc
     (x0, x1), (y1, y0) = ctx.grid.px_to_crs(np.array([0, ctx.grid.width]), np.array([0, ctx.grid.height]))
     x0, x1, y0, y1 = float(x0), float(x1), float(y0), float(y1)
     if not (math.isfinite(x) and math.isfinite(y)):
