@@ -10,14 +10,15 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
-from app.api import errors, feed, health, jobs, localize, regions, sessions, stream, tiles
+from app.api import errors, feed, health, jobs, localize, openapi, regions, sessions, stream, tiles
 from app.api.guard import Guard
 from app.api.logs import install_redaction
 from app.api.metrics import Metrics, RequestIds
-from app.api.openapi import operation_id
+from app.api.openapi import allowed_methods, operation_id
 from app.api.sockets import LiveSockets
 from app.config import Settings
 from app.localize.config import EngineConfig
@@ -60,14 +61,30 @@ def create_app(settings: Settings | None = None, engine_config: EngineConfig | N
     errors.install(app)
     for module in (health, regions, tiles, jobs, localize, stream, sessions, feed):
         app.include_router(module.router)
+    openapi.install(app)
     if settings.static_dir.is_dir():
-        app.mount("/", StaticFiles(directory=settings.static_dir, html=True), name="static")
+        app.mount("/", SiteFiles(directory=settings.static_dir, html=True), name="static")
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_credentials=False,
                            allow_methods=["GET", "POST", "DELETE"], allow_headers=["Authorization", "Content-Type"])
     app.add_middleware(Guard, settings=settings)
     app.add_middleware(RequestIds, state=app.state)
     return app
+
+
+class SiteFiles(StaticFiles):
+    """The viewer's files at `/`; an API path asked with a method it does not take is a 405 with its `Allow`
+    (not the file server's)."""
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            allowed = allowed_methods(scope["app"], scope["path"])
+            if allowed and scope["method"] not in allowed:
+                response = JSONResponse({"detail": "Method Not Allowed", "code": "method_not_allowed"},
+                                        status_code=405, headers={"Allow": ", ".join(sorted(allowed))})
+                await response(scope, receive, send)
+                return
+        await super().__call__(scope, receive, send)
 
 
 def server_options(settings: Settings) -> dict[str, Any]:

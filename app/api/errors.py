@@ -9,8 +9,10 @@ import uuid
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import errors
+from app.api.openapi import allowed_methods
 from app.localize.cancel import Cancelled
 
 log = logging.getLogger("vnps.api")
@@ -41,6 +43,10 @@ CODE: dict[type[errors.VNPSError], str] = {
     errors.Busy: "busy",
     errors.Unavailable: "unavailable",
 }
+
+
+HTTP_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "too_large",
+              422: "invalid_input", 503: "unavailable"}
 
 
 def status_of(exc: errors.VNPSError) -> tuple[int, str]:
@@ -78,6 +84,19 @@ def install(app: FastAPI) -> None:
                   extra={"trace_id": trace})
         return JSONResponse({"detail": f"internal error (trace {trace})", "code": "internal"}, status_code=500)
 
+    async def handle_http(request: Request, exc: Exception) -> JSONResponse:
+        # routing and framework errors (404, 405, an unparsable body) get the same body as every other error
+        status = getattr(exc, "status_code", 500)
+        detail = str(getattr(exc, "detail", "") or "error")
+        headers = dict(getattr(exc, "headers", None) or {})
+        if status == 405:
+            allowed = allowed_methods(request.app, request.url.path)
+            if allowed:
+                headers["Allow"] = ", ".join(sorted(allowed))
+        return JSONResponse({"detail": detail, "code": HTTP_CODES.get(status, "error")}, status_code=status,
+                            headers=headers or None)
+
+    app.add_exception_handler(StarletteHTTPException, handle_http)
     app.add_exception_handler(errors.VNPSError, handle)
     app.add_exception_handler(RequestValidationError, handle_validation)
     app.add_exception_handler(Exception, handle_unexpected)

@@ -9,7 +9,7 @@ from app.api.errors import status_of
 from app.api.forms import LocalizeForm, parse_fields
 from app.api.frames import decode_frame, run_frame_work, work_gate
 from app.api.multipart import read_form
-from app.api.openapi import AUTHED, errors, form_body
+from app.api.openapi import AUTHED, BODY, errors, form_body
 from app.api.schemas import FixPublic
 from app.errors import InvalidInput, VNPSError
 from app.localize.engine import Prior
@@ -18,7 +18,7 @@ from app.localize.frame import Telemetry
 router = APIRouter(prefix="/v1", tags=["localize"], dependencies=[StationDep])
 
 
-@router.post("/localize", response_model=FixPublic, responses=errors(*AUTHED, 404, 409, 413, 422, 503),
+@router.post("/localize", response_model=FixPublic, responses=errors(*AUTHED, *BODY, 404, 409, 503),
              openapi_extra=form_body(LocalizeForm, "image", True, "the frame: JPEG, PNG or TIFF"))
 async def localize(request: Request, services: ServicesDep) -> FixPublic:
     """Locate one image in a ready region.

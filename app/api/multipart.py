@@ -29,7 +29,8 @@ if TYPE_CHECKING:
     from python_multipart.multipart import MultipartCallbacks
 
 MAX_FIELD_BYTES = 64 * 1024  # a text field
-MAX_FIELDS = 32
+MAX_FIELDS = 1000
+MAX_TEXT_BYTES = 1 << 20  # all text fields together
 WRITE_BYTES = 1 << 20  # file data is written in batches of about this much
 
 
@@ -73,6 +74,7 @@ class _Reader:
         self.pending = bytearray()  # file data not yet written
         self.sink: IO[bytes] | None = None
         self.in_file = False
+        self.text_bytes = 0
 
     def callbacks(self) -> MultipartCallbacks:
         return {"on_part_begin": self.on_part_begin, "on_part_data": self.on_part_data,
@@ -131,9 +133,10 @@ class _Reader:
             self.part.data += chunk
 
     def on_part_end(self) -> None:
-        if not self.in_file:
-            if self.part.name in self.form.fields:
-                raise InvalidInput(f"the form field `{self.part.name}` is given twice")
+        if not self.in_file:  # a field given twice: the last one counts (as in any form parser)
+            self.text_bytes += len(self.part.data)
+            if self.text_bytes > MAX_TEXT_BYTES:
+                raise TooLarge(f"the form's text fields are larger than {MAX_TEXT_BYTES // 1024} KiB together")
             self.form.fields[self.part.name] = self.part.data.decode(self.charset, errors="replace")
         self.in_file = False
 
@@ -160,7 +163,7 @@ async def read_form(request: Request, file_field: str, max_file_bytes: int, fold
     content_type = request.headers.get("content-type", "")
     kind, params = parse_options_header(content_type)
     declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > max_file_bytes + MAX_FIELDS * MAX_FIELD_BYTES:
+    if declared is not None and declared.isdigit() and int(declared) > max_file_bytes + 2 * MAX_TEXT_BYTES:
         raise TooLarge(f"the request is larger than the limit of {max_file_bytes / 2**20:g} MiB")
     if kind == b"application/x-www-form-urlencoded":
         return await _urlencoded(request)
@@ -196,7 +199,7 @@ async def _urlencoded(request: Request) -> Form:
     try:
         async for chunk in request.stream():
             body += chunk
-            if len(body) > MAX_FIELDS * MAX_FIELD_BYTES:
+            if len(body) > MAX_TEXT_BYTES:
                 raise TooLarge("the form is too large")
     except ClientDisconnect:
         raise

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
+from fastapi import FastAPI
 from fastapi.routing import APIRoute
 from pydantic import BaseModel
 
@@ -20,6 +22,7 @@ WHY = {
     503: "a capacity limit, a missing optional part, or a full disk (`busy`, `unavailable`)",
 }
 AUTHED = (401, 403)  # every route behind a key
+BODY = (400, 413, 422)  # every route that reads a body
 
 
 def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -48,3 +51,42 @@ def form_body(model: type[BaseModel], file_field: str, file_required: bool, file
     if required:
         body["required"] = required
     return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": body}}}}
+
+
+def allowed_methods(app: FastAPI, path: str) -> set[str]:
+    """The methods the API documents for `path` (empty: no documented path matches it)."""
+    table: list[tuple[re.Pattern[str], set[str]]] | None = getattr(app.state, "method_table", None)
+    if table is None:
+        table = []
+        for template, operations in app.openapi().get("paths", {}).items():
+            pattern = re.compile("^" + re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(template)) + "$")
+            methods = {m.upper() for m in operations}
+            table.append((pattern, methods | ({"HEAD"} if "GET" in methods else set())))
+        app.state.method_table = table
+    return {m for pattern, methods in table if pattern.match(path) for m in methods}
+
+
+def install(app: FastAPI) -> None:
+    """Make the generated document say what the API does: every 422 has the `{"detail", "code"}` body
+    (FastAPI's default validation-error schema is never what it sends)."""
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        doc = generate()
+        error = {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorBody"}}}}
+        for methods in doc.get("paths", {}).values():
+            for op in methods.values():
+                response = op.get("responses", {}).get("422")
+                if response is not None and "HTTPValidationError" in str(response):
+                    op["responses"]["422"] = {"description": WHY[422], **error}
+        schemas = doc.get("components", {}).get("schemas", {})
+        for name in ("HTTPValidationError", "ValidationError"):
+            schemas.pop(name, None)
+        if "ErrorBody" not in schemas:
+            schemas["ErrorBody"] = ErrorBody.model_json_schema()
+        app.openapi_schema = doc
+        return doc
+
+    app.openapi = openapi  # type: ignore[method-assign]

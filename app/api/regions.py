@@ -10,7 +10,7 @@ from fastapi.concurrency import run_in_threadpool
 from app.api.deps import OperatorDep, Services, ServicesDep, StationDep
 from app.api.forms import GridForm, RegionForm, parse_fields
 from app.api.multipart import Form, read_form
-from app.api.openapi import AUTHED, errors, form_body
+from app.api.openapi import AUTHED, BODY, errors, form_body
 from app.api.schemas import AdaptRequest, JobPublic, RegionCreated, RegionPublic
 from app.errors import InvalidInput, Unavailable
 from app.store.models import Region
@@ -20,7 +20,7 @@ router = APIRouter(prefix="/v1/regions", tags=["regions"])
 
 
 UPLOAD_DOC = "the GeoTIFF (or COG) map; or give `source` instead"
-UPLOAD_ERRORS = errors(*AUTHED, 404, 409, 413, 422, 503)
+UPLOAD_ERRORS = errors(*AUTHED, *BODY, 404, 409, 503)
 
 
 @router.post("", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep], responses=UPLOAD_ERRORS,
@@ -83,7 +83,7 @@ def _queue_ingest(
 
 
 @router.post("/{region_id}/adapt", status_code=202, response_model=RegionCreated, dependencies=[OperatorDep],
-             responses=errors(*AUTHED, 404, 409, 413, 422, 503))
+             responses=errors(*AUTHED, *BODY, 404, 409, 503))
 def adapt_region(region_id: str, services: ServicesDep, body: AdaptRequest | None = None) -> RegionCreated:
     """Fine-tune the encoders on the region's own map; the region switches to them when the job
     shows a gain on its held-out strip (or with `force`), re-encoded in one atomic step."""

@@ -18,7 +18,7 @@ class ErrorBody(BaseModel):
     detail: str = Field(description="what went wrong, for people")
     code: str = Field(description="what went wrong, for programs: not_found, not_ready, conflict, too_large, "
                                   "bad_image, bad_raster, invalid_input, unauthorized, forbidden, busy, unavailable, "
-                                  "internal")
+                                  "bad_request, method_not_allowed, internal")
 
 
 class BoundsPublic(BaseModel):
@@ -87,7 +87,7 @@ class JobPublic(BaseModel):
 class AdaptRequest(BaseModel):
     """`POST /v1/regions/{id}/adapt`: how long and how to fine-tune on the region's map."""
 
-    model_config = {"extra": "forbid"}
+    model_config = {"extra": "forbid", "strict": True}  # JSON types as documented (no 0 for false)
 
     steps: int = Field(300, ge=1, le=20000, description="optimisation steps")
     batch: int = Field(16, ge=2, le=128, description="anchors per step (each with three positives)")

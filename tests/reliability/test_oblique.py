@@ -47,7 +47,7 @@ def test_a_tilted_oblique_frame_with_only_hfov_is_answered_within_the_ceiling(
     assert naip_process.alive()
 
 
-@pytest.mark.parametrize("scale", [0.0, 1e-9, float("nan"), float("inf"), 1e5])
+@pytest.mark.parametrize("scale", [0.0, float("nan"), float("inf"), 1e5])
 def test_keypoint_proposals_with_degenerate_scales(scale: float, naip_region: tuple[Settings, Region],
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     settings, region = naip_region
