@@ -10,6 +10,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 from app import errors
 from app.api.openapi import allowed_methods
@@ -77,6 +78,8 @@ def install(app: FastAPI) -> None:
             log.error("%s %s: the disk is full (%s)", request.method, request.url.path, type(exc).__name__)
             return JSONResponse({"detail": "the server's disk is full; try again later", "code": "unavailable"},
                                 status_code=503)
+        if isinstance(exc, ClientDisconnect):  # nobody is there to read an answer
+            return JSONResponse({"detail": "the client went away", "code": "bad_request"}, status_code=400)
         if isinstance(exc, Cancelled):
             return JSONResponse({"detail": "the request was cancelled", "code": "cancelled"}, status_code=503)
         trace = uuid.uuid4().hex[:12]
