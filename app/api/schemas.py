@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from app.localize.fix import Fix
 from app.store.models import Job, Region
@@ -87,7 +87,7 @@ class JobPublic(BaseModel):
 class AdaptRequest(BaseModel):
     """`POST /v1/regions/{id}/adapt`: how long and how to fine-tune on the region's map."""
 
-    model_config = {"extra": "forbid", "strict": True}  # JSON types as documented (no 0 for false)
+    model_config = {"extra": "forbid"}
 
     steps: int = Field(300, ge=1, le=20000, description="optimisation steps")
     batch: int = Field(16, ge=2, le=128, description="anchors per step (each with three positives)")
@@ -98,6 +98,22 @@ class AdaptRequest(BaseModel):
     sources: list[str] = Field(default_factory=list, max_length=16,
                                description="other maps (dates) of the region, paths inside VNPS_IMPORT_DIR")
     force: bool = Field(False, description="switch to the adapted encoders even when validation does not improve")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _json_types(cls, data: Any) -> Any:
+        """Each field as the JSON type the schema gives it: no "300" for 300 or 0 for false (102.0 is 102)."""
+        if not isinstance(data, dict):
+            return data
+        numbers = {"steps", "batch", "seed", "lr", "val_fraction", "keep"}
+        for name, value in data.items():
+            if name in numbers and (isinstance(value, bool) or not isinstance(value, int | float)):
+                raise ValueError(f"{name} must be a number")
+            if name == "force" and not isinstance(value, bool):
+                raise ValueError("force must be true or false")
+            if name == "sources" and not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+                raise ValueError("sources must be a list of paths")
+        return data
 
 
 class RegionCreated(BaseModel):
