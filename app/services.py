@@ -31,6 +31,7 @@ GridParams = dict[str, Any]  # gsd_m, cell_size_m, stride_m, altitude_m_min, alt
 # and ground_elevation_m (the ground above mean sea level: a property of the place, kept apart from the grid)
 ELEVATION = "ground_elevation_m"
 OnProgress = Callable[[Job, float, str], None]
+MAX_SOURCE_CHARS = 1024
 
 
 @dataclass
@@ -51,11 +52,18 @@ class Services:
         root = self.settings.import_dir
         if root is None:
             raise Forbidden("server-side `source` imports are disabled (set VNPS_IMPORT_DIR)")
-        path = (root / source).resolve() if not Path(source).is_absolute() else Path(source).resolve()
-        if not path.is_relative_to(root.resolve()):
-            raise Forbidden(f"`source` must lie inside the import directory {root}")
-        if not path.is_file():
-            raise InvalidInput(f"`source` {source!r} is not a file in the import directory")
+        if not source or "\x00" in source or len(source) > MAX_SOURCE_CHARS:
+            raise InvalidInput(f"`source` must be a file name of 1 to {MAX_SOURCE_CHARS} characters without NUL")
+        try:
+            path = (root / source).resolve() if not Path(source).is_absolute() else Path(source).resolve()
+            inside = path.is_relative_to(root.resolve())
+            is_file = inside and path.is_file()
+        except (OSError, ValueError) as exc:  # a name too long for the file system, a loop of links...
+            raise InvalidInput(f"`source` {source[:80]!r} is not a usable file name") from exc
+        if not inside:
+            raise Forbidden("`source` must lie inside the import directory")
+        if not is_file:
+            raise InvalidInput(f"`source` {source[:200]!r} is not a file in the import directory")
         return path
 
     def add_region(self, source: Path, name: str, params: GridParams, keep_source: bool = True) -> tuple[Region, Job]:

@@ -3,51 +3,56 @@
 from __future__ import annotations
 
 import time
-from typing import Annotated
 
-from fastapi import APIRouter, File, Form, UploadFile
-from fastapi.concurrency import run_in_threadpool
+from fastapi import APIRouter, Request
 
 from app.api.deps import ServicesDep, StationDep
+from app.api.errors import status_of
+from app.api.forms import LocalizeForm, parse_fields
+from app.api.frames import decode_frame, run_frame_work, work_gate
+from app.api.multipart import read_form
+from app.api.openapi import AUTHED, BODY, errors, form_body
 from app.api.schemas import FixPublic
-from app.api.uploads import read_upload
-from app.errors import InvalidInput
+from app.errors import InvalidInput, VNPSError
 from app.localize.engine import Prior
-from app.localize.frame import MAX_TIME_USEC, Telemetry, decode_image
+from app.localize.frame import Telemetry
 
 router = APIRouter(prefix="/v1", tags=["localize"], dependencies=[StationDep])
 
 
-@router.post("/localize", response_model=FixPublic)
-async def localize(
-    services: ServicesDep,
-    image: Annotated[UploadFile, File(description="JPEG, PNG or TIFF")],
-    region_id: Annotated[str, Form()],
-    altitude_m: Annotated[float | None, Form(description="camera height above ground, metres")] = None,
-    heading_deg: Annotated[float | None, Form(description="bearing the image top faces, clockwise from north")] = None,
-    hfov_deg: Annotated[float | None, Form(description="horizontal field of view across the width")] = None,
-    prior_lat: Annotated[float | None, Form(ge=-90, le=90)] = None,
-    prior_lon: Annotated[float | None, Form(ge=-180, le=180)] = None,
-    prior_radius_m: Annotated[float | None, Form(gt=0)] = None,
-    time_usec: Annotated[int | None, Form(ge=0, le=MAX_TIME_USEC, description=(
-        "capture time, microseconds since the Unix epoch (UTC); default: when the request arrived"))] = None,
-    altitude_msl_m: Annotated[float | None, Form(description="altitude above mean sea level, passed through")] = None,
-    camera_yaw_offset_deg: Annotated[float, Form(ge=-360, le=360, description=(
-        "camera yaw from the vehicle's nose, clockwise: yaw_deg = heading_deg - this"))] = 0.0,
-) -> FixPublic:
-    """Locate one image in a ready region."""
+@router.post("/localize", response_model=FixPublic, responses=errors(*AUTHED, *BODY, 404, 409, 503),
+             openapi_extra=form_body(LocalizeForm, "image", True, "the frame: JPEG, PNG or TIFF"))
+async def localize(request: Request, services: ServicesDep) -> FixPublic:
+    """Locate one image in a ready region.
+
+    The image's size is read from its header and refused (413) past VNPS_MAX_IMAGE_PIXELS or the memory
+    ceiling before it is decoded; the work stops when the client goes away."""
+    metrics = request.app.state.metrics
     received_usec = time.time_ns() // 1000
-    data = await read_upload(image, int(services.settings.max_image_mb * 2**20))
-    given = [v is not None for v in (prior_lat, prior_lon, prior_radius_m)]
-    if any(given) and not all(given):
-        raise InvalidInput("a prior needs all of prior_lat, prior_lon and prior_radius_m")
-    prior = Prior(prior_lat, prior_lon, prior_radius_m) if all(given) else None  # type: ignore[arg-type]
-    telemetry = Telemetry(altitude_m=altitude_m, heading_deg=heading_deg, hfov_deg=hfov_deg,
-                          altitude_msl_m=altitude_msl_m,
-                          time_usec=time_usec if time_usec is not None else received_usec).validate()
+    try:
+        form = await read_form(request, "image", int(services.settings.max_image_mb * 2**20))
+        fields = parse_fields(LocalizeForm, form.fields)
+        if form.filename is None:
+            raise InvalidInput("image: Field required")
+        given = [v is not None for v in (fields.prior_lat, fields.prior_lon, fields.prior_radius_m)]
+        if any(given) and not all(given):
+            raise InvalidInput("a prior needs all of prior_lat, prior_lon and prior_radius_m")
+        prior = Prior(fields.prior_lat, fields.prior_lon, fields.prior_radius_m) if all(given) else None  # type: ignore[arg-type]
+        telemetry = Telemetry(altitude_m=fields.altitude_m, heading_deg=fields.heading_deg,
+                              hfov_deg=fields.hfov_deg, altitude_msl_m=fields.altitude_msl_m,
+                              time_usec=fields.time_usec if fields.time_usec is not None else received_usec).validate()
+        yaw_offset = fields.camera_yaw_offset_deg
+        data, region_id = form.data or b"", fields.region_id
 
-    def run() -> FixPublic:  # the engine reads the region once (404 / 409 before the image is decoded)
-        fix = services.engine.localize(region_id, lambda: decode_image(data), telemetry, prior, camera_yaw_offset_deg)
-        return FixPublic.of(fix)
+        def run() -> FixPublic:  # the engine reads the region once (404, then a bad image 422, then 409)
+            fix = services.engine.localize(region_id, lambda: decode_frame(services, data), telemetry, prior,
+                                           yaw_offset)
+            return FixPublic.of(fix)
 
-    return await run_in_threadpool(run)
+        answer = await run_frame_work(work_gate(request.app), run, gone=request.is_disconnected)
+    except VNPSError as exc:
+        metrics.oneshots.labels(status_of(exc)[1]).inc()
+        raise
+    metrics.oneshots.labels(answer.status).inc()
+    metrics.stage_times("oneshot", answer.timing_ms)
+    return answer

@@ -4,11 +4,22 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from app.localize.fix import Fix
 from app.localize.frame import MAX_TIME_USEC
 from app.store.models import Job, Region
+
+
+class ErrorBody(BaseModel):
+    """Every error answer: a message for people and a short code for programs."""
+
+    model_config = {"json_schema_extra": {"examples": [{"detail": "region 'abc' does not exist", "code": "not_found"}]}}
+
+    detail: str = Field(description="what went wrong, for people")
+    code: str = Field(description="what went wrong, for programs: not_found, not_ready, conflict, too_large, "
+                                  "bad_image, bad_raster, invalid_input, unauthorized, forbidden, busy, unavailable, "
+                                  "bad_request, method_not_allowed, internal")
 
 
 class BoundsPublic(BaseModel):
@@ -90,6 +101,22 @@ class AdaptRequest(BaseModel):
                                description="other maps (dates) of the region, paths inside VNPS_IMPORT_DIR")
     force: bool = Field(False, description="switch to the adapted encoders even when validation does not improve")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _json_types(cls, data: Any) -> Any:
+        """Each field as the JSON type the schema gives it: no "300" for 300 or 0 for false (102.0 is 102)."""
+        if not isinstance(data, dict):
+            return data
+        numbers = {"steps", "batch", "seed", "lr", "val_fraction", "keep"}
+        for name, value in data.items():
+            if name in numbers and (isinstance(value, bool) or not isinstance(value, int | float)):
+                raise ValueError(f"{name} must be a number")
+            if name == "force" and not isinstance(value, bool):
+                raise ValueError("force must be true or false")
+            if name == "sources" and not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+                raise ValueError("sources must be a list of paths")
+        return data
+
 
 class RegionCreated(BaseModel):
     region: RegionPublic
@@ -168,6 +195,11 @@ class FrameHeader(BaseModel):
     time_usec: int | None = Field(None, ge=0, le=MAX_TIME_USEC,
                                   description="capture time, microseconds since the Unix epoch (UTC)")
     altitude_msl_m: float | None = Field(None, description="altitude above mean sea level, passed through to the fix")
+
+
+class Ready(BaseModel):
+    status: Literal["ready", "not_ready"]
+    checks: dict[str, str] = Field(description="each check (database, migrations, models): ok, or why not")
 
 
 class Health(BaseModel):

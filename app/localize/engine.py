@@ -16,7 +16,7 @@ from app.errors import Busy, InvalidInput, NotFound
 from app.geo.camera import frame_gsd_m
 from app.geo.grid import from_wgs84
 from app.localize.config import EngineConfig
-from app.localize.context import RegionCache
+from app.localize.context import RegionCache, RegionContext
 from app.localize.enrich import complete, grid_telemetry
 from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
@@ -49,6 +49,7 @@ class Engine:
             store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m), self.config
         )
         self.sessions: dict[str, StreamSession] = {}
+        self._attached: set[str] = set()  # sessions a stream owns (it closes them)
         self._lock = threading.Lock()
 
     def localize(
@@ -62,18 +63,14 @@ class Engine:
         region = self.store.get_region(region_id)  # the fix's one read of the region (404 first)
         rgb = image() if callable(image) else image  # then a bad image (422)
         ctx = self.cache.of(region)  # then a region not ready (409); everything below uses ctx
-        prior_xyr = None
-        if prior is not None:
-            if prior.radius_m <= 0:
-                raise InvalidInput("prior_radius_m must be positive")
-            x, y = from_wgs84(ctx.crs, [prior.lon], [prior.lat])
-            prior_xyr = (float(x[0]), float(y[0]), prior.radius_m)
+        prior_xyr = _prior_in(ctx, prior) if prior is not None else None
         convergence = ctx.convergence_deg(*(prior_xyr[:2] if prior_xyr else (None, None)))
+        keep = max(self.config.register.max_template_px, ctx.grid.cell_px)
         hyps = hypotheses(rgb, grid_telemetry(telemetry, convergence), ctx.grid.gsd_m, self.settings.default_hfov_deg,
-                          ctx.altitude_range_m, cfg=self.config.frame)
-        fix, best = localize_once(ctx, ctx.realtime, rgb, hyps, self.config, prior_xyr)
+                          ctx.altitude_range_m, cfg=self.config.frame, keep_px=keep)
+        hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
+        fix, best = localize_once(ctx, ctx.realtime, rgb, hyps, self.config, prior_xyr, hfov)
         if best is not None and fix.x is not None:
-            hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
             gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
             fix.altitude_m = telemetry.altitude_m or _altitude(gsd_frame, rgb.shape[1], hfov)
         at = (fix.x, fix.y) if fix.x is not None and fix.y is not None else (None, None)
@@ -82,11 +79,16 @@ class Engine:
         fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
         return fix
 
-    def open_session(self, region_id: str, camera_yaw_offset_deg: float = 0.0) -> tuple[str, StreamSession]:
+    def open_session(
+        self, region_id: str, camera_yaw_offset_deg: float = 0.0, attached: bool = False
+    ) -> tuple[str, StreamSession]:
         """Start a stream over a ready region; raises Busy at the session limit.
 
         `camera_yaw_offset_deg`: the camera's yaw relative to the vehicle's nose, clockwise (fixes report
-        `yaw_deg` = heading_deg - this)."""
+        `yaw_deg` = heading_deg - this). Every open session counts against VNPS_MAX_SESSIONS until
+        `close_session`; an `attached` one (a WebSocket stream, which closes it itself) is never expired
+        for idling here.
+        """
         if not math.isfinite(camera_yaw_offset_deg):
             raise InvalidInput("camera_yaw_offset_deg must be a finite number")
         self.cache.get(region_id)
@@ -98,12 +100,15 @@ class Engine:
             session = StreamSession(region_id, self.cache, self.store, self.settings.default_hfov_deg, self.config,
                                     camera_yaw_offset_deg=camera_yaw_offset_deg)
             self.sessions[session_id] = session
+            if attached:
+                self._attached.add(session_id)
         return session_id, session
 
     def close_session(self, session_id: str) -> None:
         """Free a session's state."""
         with self._lock:
             self.sessions.pop(session_id, None)
+            self._attached.discard(session_id)
 
     def session(self, session_id: str) -> StreamSession:
         """A live session, or NotFound."""
@@ -117,7 +122,8 @@ class Engine:
         limit = self.settings.session_idle_s
         now = time.monotonic()
         with self._lock:
-            stale = [sid for sid, s in self.sessions.items() if now - s.last_active > limit]
+            stale = [sid for sid, s in self.sessions.items()
+                     if sid not in self._attached and now - s.last_active > limit]
             for sid in stale:
                 del self.sessions[sid]
         return stale
@@ -125,6 +131,26 @@ class Engine:
     def forget_region(self, region_id: str) -> None:
         """Drop cached state of a deleted region."""
         self.cache.drop(region_id)
+
+
+def _prior_in(ctx: RegionContext, prior: Prior) -> tuple[float, float, float]:
+    """The prior as (x, y, radius_m) in the working CRS; InvalidInput when it cannot overlap the map."""
+    if not (math.isfinite(prior.radius_m) and prior.radius_m > 0):
+        raise InvalidInput("prior_radius_m must be a positive, finite number of metres")
+    if not (math.isfinite(prior.lat) and math.isfinite(prior.lon)):
+        raise InvalidInput("prior_lat and prior_lon must be finite")
+    try:
+        x, y = (float(v[0]) for v in from_wgs84(ctx.crs, [prior.lon], [prior.lat]))
+    except Exception as exc:  # outside the working projection's domain: far from the map
+        raise InvalidInput("the prior lies far outside the region's map") from exc
+    (x0, x1), (y1, y0) = ctx.grid.px_to_crs(np.array([0, ctx.grid.width]), np.array([0, ctx.grid.height]))
+    x0, x1, y0, y1 = float(x0), float(x1), float(y0), float(y1)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InvalidInput("the prior lies far outside the region's map")
+    gap = math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1))
+    if gap > prior.radius_m:
+        raise InvalidInput(f"the prior's circle lies {gap - prior.radius_m:.0f} m outside the region's map")
+    return x, y, min(prior.radius_m, math.hypot(x1 - x0, y1 - y0))
 
 
 def _altitude(gsd_frame_m: float, width_px: int, hfov_deg: float) -> float:

@@ -13,7 +13,7 @@ import pytest
 import websockets
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
-from support import make_settings
+from support import LOCAL_URL, make_settings
 
 from app.api.app import create_app
 from app.store import open_stores
@@ -93,7 +93,8 @@ def test_feed_reports_job_progress_and_region_changes(live_server, client: httpx
                                            data={"name": "feed-test"}).raise_for_status().json())
         rid, job_id = created.get("region", {}).get("id"), created.get("job", {}).get("id")
         return any(m["type"] == "region" and m["region"]["id"] == rid and m["region"]["state"] == "ready"
-                   for m in messages) and any(m["type"] == "job" and m["job"]["id"] == job_id for m in messages)
+                   for m in messages) and any(m["type"] == "job" and m["job"]["id"] == job_id
+                                              and m["job"]["state"] == "succeeded" for m in messages)
 
     messages = asyncio.run(collect(f"{live_server.ws_url}/v1/events", done))
     jobs = [m["job"] for m in messages if m["type"] == "job" and m["job"]["id"] == created["job"]["id"]]
@@ -109,7 +110,7 @@ def test_feed_and_tiles_take_the_key_as_a_token(tmp_path: Path, model_dir: Path,
     _, operator = stores.keys.create_key("op", "operator")
     _, station = stores.keys.create_key("gs", "station")
     stores.close()
-    with TestClient(create_app(settings)) as api:
+    with TestClient(create_app(settings), base_url=LOCAL_URL) as api:
         with small_geotiff.open("rb") as fh:
             rid = api.post("/v1/regions", files={"file": ("s.tif", fh, "image/tiff")}, data={"name": "s"},
                            headers={"Authorization": f"Bearer {operator}"}).raise_for_status().json()["region"]["id"]
