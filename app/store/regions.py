@@ -17,7 +17,7 @@ from app.store.jobs import LeaseLost
 from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
-VECTOR_BATCH = 500  # cell ids per query (SQLite limits the variables of one statement)
+VECTOR_BATCH = 30_000  # cell ids per query: under SQLite's variable limit (32,766 by default since 3.32)
 
 
 def _part(region_id: str, generation: int, ivf_list: int | None = None) -> str:

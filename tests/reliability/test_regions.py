@@ -18,7 +18,7 @@ from app.config import Settings
 from app.localize.context import RegionCache
 from app.runtime.encoder import Encoders
 from app.store import Stores, open_stores
-from app.store.models import Cell, Region
+from app.store.models import Region
 from workers.runner import Worker
 
 
@@ -78,11 +78,13 @@ def test_vectors_of_a_region_over_250k_cells_load(settings: Settings, stores: St
     """SQLite allows 250,000 variables in one statement here: one placeholder per cell failed above that."""
     region = stores.regions.create_region("huge", {})
     n = 250_001
-    rng = np.random.default_rng(0)
-    vectors = rng.standard_normal((n, 128)).astype(np.float32)
-    cells = [Cell(0, i // 1000, i % 1000, float(i), 0.0, 0.0, 0.0, 1.0) for i in range(n)]
-    for start in range(0, n, 20_000):
-        stores.regions.write_cells(region.id, 1, cells[start : start + 20_000], vectors[start : start + 20_000])
+    vectors = np.random.default_rng(0).standard_normal((n, 128)).astype(np.float32)
+    with stores.db.tx() as c:  # written in bulk (as write_cells would, row by row, only slower)
+        c.executemany("INSERT INTO cells (id, region_id, generation, cell_row, cell_col, x, y, lat, lon, norm)"
+                      " VALUES (?, ?, 1, ?, ?, 0, 0, 0, 0, 1)",
+                      ((i + 1, region.id, i // 1000, i % 1000) for i in range(n)))
+        c.executemany("INSERT INTO cell_vectors (cell_id, part, embedding, cell_row, cell_col) VALUES (?, ?, ?, ?, ?)",
+                      ((i + 1, f"{region.id}/1", vectors[i].tobytes(), i // 1000, i % 1000) for i in range(n)))
     with stores.db.read() as c:
         ids = [r[0] for r in c.execute("SELECT id FROM cells WHERE region_id = ? ORDER BY cell_row, cell_col",
                                        (region.id,))]
