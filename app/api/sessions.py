@@ -20,7 +20,7 @@ from fastapi import APIRouter, FastAPI, Request, Response
 from pydantic import BaseModel, Field
 
 from app.api.deps import ServicesDep, StationDep
-from app.api.openapi import AUTHED, errors
+from app.api.openapi import AUTHED, BODY, errors
 from app.api.trackfiles import GPX_TYPE, KML_TYPE, gpx, kml
 from app.errors import NotFound
 from app.localize.engine import Engine
@@ -210,7 +210,8 @@ def _download(body: bytes, media_type: str, name: str) -> Response:
     return Response(body, media_type=media_type, headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 
-@router.get("/{session_id}/track.gpx", response_class=Response, responses={200: {"content": {GPX_TYPE: {}}}})
+@router.get("/{session_id}/track.gpx", response_class=Response,
+            responses={200: {"content": {GPX_TYPE: {}}}, **errors(*AUTHED, 404)})
 def get_track_gpx(session_id: str, request: Request, services: ServicesDep) -> Response:
     """The session's track as GPX 1.1 (a segment per run of located frames; ele = altitude above sea level)."""
     seen = archive_of(request.app).get(services.engine, session_id)
@@ -218,7 +219,8 @@ def get_track_gpx(session_id: str, request: Request, services: ServicesDep) -> R
                      f"vnps-{session_id}.gpx")
 
 
-@router.get("/{session_id}/track.kml", response_class=Response, responses={200: {"content": {KML_TYPE: {}}}})
+@router.get("/{session_id}/track.kml", response_class=Response,
+            responses={200: {"content": {KML_TYPE: {}}}, **errors(*AUTHED, 404)})
 def get_track_kml(session_id: str, request: Request, services: ServicesDep) -> Response:
     """The session's track as KML 2.2 (LineStrings and the last position)."""
     seen = archive_of(request.app).get(services.engine, session_id)
@@ -226,7 +228,7 @@ def get_track_kml(session_id: str, request: Request, services: ServicesDep) -> R
                      f"vnps-{session_id}.kml")
 
 
-@router.post("/{session_id}/gnss", response_model=SessionPublic)
+@router.post("/{session_id}/gnss", response_model=SessionPublic, responses=errors(*AUTHED, *BODY, 404))
 async def post_gnss(session_id: str, report: GnssReport, request: Request, services: ServicesDep) -> SessionPublic:
     """Record a bridge's comparison of the autopilot's GNSS with the visual fixes (the session's `gnss`)."""
     # async: the event feed is published from the event loop
