@@ -4,6 +4,7 @@
 DATA_DIR/vnps.db                          the database (SQLite + sqlite-vec)
 DATA_DIR/uploads/                         uploaded GeoTIFFs until their ingestion job ends
 DATA_DIR/rasters/REGION/gGENERATION.tif   working rasters (one per published or pending generation)
+DATA_DIR/rasters/REGION/gGENERATION.features.npz   that generation's map features (keypoints)
 DATA_DIR/models/REGION/JOB/               encoder pairs written by adaptation jobs
 DATA_DIR/scratch/JOB/                     a running job's resumable state (checkpoints, partial vectors)
 ```
@@ -76,3 +77,8 @@ class DataFiles:
         for path in uploads:
             if self.is_upload(path):
                 path.unlink(missing_ok=True)
+
+
+def features_path(raster_path: Path) -> Path:
+    """Where a generation's map features live: beside its working raster."""
+    return raster_path.with_name(raster_path.stem + ".features.npz")

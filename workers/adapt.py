@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from app.config import Settings
+from app.datafiles import features_path
 from app.errors import BadRaster, NotReady, VNPSError
 from app.geo.raster import inspect_source, read_onto_grid
 from app.localize.context import region_raster
-from app.localize.features import features_path
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job, Region

@@ -17,10 +17,11 @@ import numpy as np
 import rasterio
 
 from app.config import Settings
+from app.datafiles import features_path
 from app.geo.grid import Grid, to_wgs84
 from app.geo.raster import build_working_raster
 from app.localize.config import DEFAULT, FeatureConfig
-from app.localize.features import MapFeatures, extract_map_features, features_path
+from app.localize.features import MapFeatures, extract_map_features
 from app.runtime.encoder import Encoders
 from app.runtime.pca import fit_pca, l2_normalise, project
 from app.store import Stores

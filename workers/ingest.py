@@ -5,12 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from app.config import Settings
+from app.datafiles import features_path
 from app.errors import BadRaster, VNPSError
 from app.geo.blocks import CellWindows, valid_counts
 from app.geo.grid import Grid
 from app.geo.layout import choose_layout
 from app.geo.raster import build_working_raster, inspect_source, raster_georeferencing
-from app.localize.features import features_path, save_levels
+from app.localize.features import save_levels
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Job

@@ -62,21 +62,28 @@ def _frame_text(header: Mapping[str, Any]) -> str:
     return json.dumps({"type": "frame", **header})
 
 
-class Stream:
-    """One session on `/v1/stream` (sync): `send` a frame, get its `fix` or `error` message back.
-
-    Frames go one at a time (each waits for its answer), so the server never drops one as stale."""
+class _Session:
+    """What both streams know of their session: where it is and the server's `session` message."""
 
     def __init__(self, url: str, headers: Mapping[str, str], timeout: float) -> None:
         self.url, self.headers, self.timeout = url, dict(headers), timeout
         self.hello: JSON = {}
-        self._ws: SyncConnection | None = None
-        self._stack = ExitStack()
 
     @property
     def session_id(self) -> str:
         """The server's id of this session."""
         return str(self.hello["session_id"])
+
+
+class Stream(_Session):
+    """One session on `/v1/stream` (sync): `send` a frame, get its `fix` or `error` message back.
+
+    Frames go one at a time (each waits for its answer), so the server never drops one as stale."""
+
+    def __init__(self, url: str, headers: Mapping[str, str], timeout: float) -> None:
+        super().__init__(url, headers, timeout)
+        self._ws: SyncConnection | None = None
+        self._stack = ExitStack()
 
     def open(self) -> Stream:
         """Connect and read the `session` message; `StreamRefused` if the server sends an error instead."""
@@ -122,19 +129,13 @@ class Stream:
         self.close()
 
 
-class AsyncStream:
+class AsyncStream(_Session):
     """`Stream` over websockets' asyncio client."""
 
     def __init__(self, url: str, headers: Mapping[str, str], timeout: float) -> None:
-        self.url, self.headers, self.timeout = url, dict(headers), timeout
-        self.hello: JSON = {}
+        super().__init__(url, headers, timeout)
         self._ws: AsyncConnection | None = None
         self._stack = AsyncExitStack()
-
-    @property
-    def session_id(self) -> str:
-        """The server's id of this session."""
-        return str(self.hello["session_id"])
 
     async def open(self) -> AsyncStream:
         """Connect and read the `session` message; `StreamRefused` if the server sends an error instead."""

@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 from rasterio.crs import CRS
 
+from app.datafiles import features_path
 from app.errors import NotReady
 from app.geo.grid import FastWgs84, Grid
 from app.geo.raster import read_working_raster
 from app.localize.config import DEFAULT, EngineConfig, KeypointConfig
 from app.localize.correlate import orientation_field
-from app.localize.features import MapFeatures, features_path, load_levels
+from app.localize.features import MapFeatures, load_levels
 from app.localize.keypoints import MapKeypoints
 from app.runtime.encoder import Encoders, OnnxEncoder
 from app.store.models import Neighbour, Pca, Region

@@ -99,11 +99,6 @@ class MapFeatures:
         keep = (p[:, 0] >= x0) & (p[:, 0] < x1) & (p[:, 1] >= y0) & (p[:, 1] < y1)
         return idx[keep]
 
-def features_path(raster_path: Path) -> Path:
-    """Where a generation's map features live: beside its working raster."""
-    return raster_path.with_name(raster_path.stem + ".features.npz")
-
-
 def save_levels(levels: list[MapFeatures], path: Path) -> None:
     """Write a generation's feature levels (finest last) in one file, atomically."""
     arrays: dict[str, np.ndarray] = {"format": np.array(FORMAT), "levels": np.array(len(levels))}
