@@ -181,6 +181,8 @@ def test_viewer_sends_the_api_key_when_auth_is_on(browser, tmp_path: Path, model
             src = page.get_attribute(".region-tiles img.leaflet-tile-loaded", "src")
             assert src and f"token={key}" in src
             assert page.evaluate("localStorage.getItem('vnps.apiKey')") == key
+            # jobs load apart from the regions: wait for the list, then there must be exactly the one job
+            page.wait_for_selector(".job[data-state=succeeded]")
             assert page.locator(".job[data-state=succeeded]").count() == 1  # jobs: an operator key
         finally:
             page.close()
