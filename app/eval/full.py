@@ -176,7 +176,12 @@ def odm(data: Path, cache: Path) -> list[Scenario]:
         notes="ODM Brighton Beach: 18 real DJI frames (400 x 225, HFOV 84 deg) against the 0.3 m/px orthophoto "
               "(92 x 84 m, with holes) built from the same frames (easy, self-consistent). Truth = EXIF GPS "
               "(GPS vs SfM 0.4 m mean). Telemetry = heading from the SfM rotation only (no height above ground "
-              "exists; altitude searched over 20-120 m). 3 of 18 frame centres lie outside the orthophoto.")]
+              "exists; altitude searched over 20-120 m). 3 of 18 frame centres lie outside the orthophoto."),
+        Scenario(
+            "odm-brighton-oneshot", src / "orthophoto" / "odm_orthophoto.tif", (20.0, 120.0), [fd], mode="oneshot",
+            methods=("ours", "sift"), telemetry=(False,),
+            notes="The same 18 ODM frames, each localized alone through POST /v1/localize with the HFOV only (no "
+                  "heading, no altitude, no attitude). Truth = the camera's EXIF GPS position.")]
 
 
 def bitemporal(data: Path, cache: Path) -> list[Scenario]:

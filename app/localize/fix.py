@@ -23,6 +23,13 @@ class Candidate:
 class Fix:
     """A georeferenced position estimate (x, y in the region's working CRS, metres).
 
+    `lat`, `lon`, `x`, `y` are the camera's nadir: the ground point vertically below the camera centre.
+    `image_center` is the ground point under the image's principal point ({lat, lon, x, y}); `attitude`
+    the camera's roll, pitch and yaw ({roll_deg, pitch_deg, yaw_deg}, yaw = heading_deg) as used or
+    estimated, with `attitude_source` saying which: "telemetry" (sent by the station), "estimated" (from
+    the frame's perspective against the map) or "assumed" (neither: treated as nadir, the uncertainty
+    widened for the tilt it may have).
+
     Headings and velocities are relative to true north (the working CRS's grid convergence is applied);
     `covariance_m2` is the 1-sigma position covariance (east/north, m^2) scaled so that its major axis
     times 2.45 (the 95 % radius of a 2-D Gaussian) equals `uncertainty_m`.
@@ -47,6 +54,9 @@ class Fix:
     time_usec: int | None = None  # capture time, microseconds since the Unix epoch (UTC)
     altitude_msl_m: float | None = None  # above mean sea level
     yaw_deg: float | None = None  # vehicle yaw: heading_deg minus the session's camera yaw offset
+    image_center: dict[str, float] | None = None  # {"lat", "lon", "x", "y"}
+    attitude: dict[str, float] | None = None  # {"roll_deg", "pitch_deg", "yaw_deg"}
+    attitude_source: str | None = None  # "telemetry", "estimated" or "assumed"
     candidates: list[Candidate] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 
 from app.errors import BadImage, InvalidInput
+from app.geo.attitude import Attitude, attitude_problem
 from app.geo.camera import frame_gsd_m
 from app.localize.cancel import checkpoint
 from app.localize.config import DEFAULT, FrameConfig
@@ -27,7 +28,8 @@ class Telemetry:
     altitude_m: camera height above ground; hfov_deg: horizontal field of view across the image
     width; heading_deg: bearing (clockwise from true north) that the top edge of the image faces;
     altitude_msl_m: altitude above mean sea level (passed through to the fix); time_usec: capture time,
-    microseconds since the Unix epoch (UTC).
+    microseconds since the Unix epoch (UTC); roll_deg, pitch_deg: the camera's attitude away from nadir
+    (conventions in app/geo/attitude.py; both absent: not known, estimated from the frame).
     """
 
     altitude_m: float | None = None
@@ -35,9 +37,18 @@ class Telemetry:
     hfov_deg: float | None = None
     altitude_msl_m: float | None = None
     time_usec: int | None = None
+    roll_deg: float | None = None
+    pitch_deg: float | None = None
 
-    def validate(self) -> Telemetry:
-        """Raise InvalidInput for out-of-range values."""
+    @property
+    def attitude(self) -> Attitude | None:
+        """The camera attitude when the station sent one (a missing angle of the two counts as 0)."""
+        if self.roll_deg is None and self.pitch_deg is None:
+            return None
+        return Attitude(float(self.roll_deg or 0.0), float(self.pitch_deg or 0.0))
+
+    def validate(self, default_hfov_deg: float = 60.0) -> Telemetry:
+        """Raise InvalidInput for out-of-range values (the attitude with this HFOV when the frame has none)."""
         if self.altitude_m is not None and not (0.5 <= self.altitude_m <= 20000):
             raise InvalidInput(f"altitude_m must be between 0.5 and 20000 m, got {self.altitude_m}")
         if self.hfov_deg is not None and not (1.0 <= self.hfov_deg <= 170.0):
@@ -48,6 +59,10 @@ class Telemetry:
             raise InvalidInput(f"altitude_msl_m must be between -1000 and 20000 m, got {self.altitude_msl_m}")
         if self.time_usec is not None and not (0 <= self.time_usec <= MAX_TIME_USEC):
             raise InvalidInput(f"time_usec must be microseconds since 1970 (before 2100), got {self.time_usec}")
+        if self.attitude is not None:
+            problem = attitude_problem(self.roll_deg, self.pitch_deg, self.hfov_deg or default_hfov_deg)
+            if problem is not None:
+                raise InvalidInput(problem)
         return self
 
 
