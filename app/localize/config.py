@@ -258,6 +258,24 @@ class MetricConfig:
 
 
 @dataclass(frozen=True)
+class AttitudeConfig:
+    """The camera's tilt: rectification, estimation from the metric fit, and its share of the uncertainty."""
+
+    rectify: bool = knob(True, "undo a known or estimated tilt before matching (off: frames are taken as nadir)")
+    estimate: bool = knob(True, "estimate the tilt from the metric fit when the station sends no attitude")
+    telemetry_sigma_deg: float = knob(0.7, "1-sigma error of a station's roll and pitch (a gimbal's IMU)")
+    assumed_sigma_deg: float = knob(5.0, "1-sigma tilt of a frame whose attitude is neither sent nor estimated")
+    estimate_min_inliers: int = knob(25, "fewer fit inliers: the tilt is not estimated from the frame")
+    estimate_min_spread: float = knob(0.3, "... nor from inliers covering less of the frame than this")
+    estimate_max_sigma_deg: float = knob(1.5, "an estimated tilt less certain than this (1-sigma) is not used")
+    estimate_max_rms_px: float = knob(1.5, "... nor one whose reprojection RMS exceeds this (frame px)")
+    pose_covariance_inflation: float = knob(3.0, "the pose's least-squares sigmas times this are its real errors")
+    remember_s: float = knob(5.0, "a stream rectifies with its last estimated tilt for this long")
+    drift_deg_per_s: float = knob(1.0, "how fast the remembered tilt's sigma grows, degrees per second")
+    max_tilt_deg: float = knob(45.0, "an estimated tilt beyond this is refused as implausible")
+
+
+@dataclass(frozen=True)
 class KalmanConfig:
     """The constant-velocity filter of a track."""
 
@@ -291,6 +309,7 @@ class EngineConfig:
     keypoints: KeypointConfig = section(KeypointConfig, "keypoint pose guesses")
     features: FeatureConfig = section(FeatureConfig, "local features of maps and frames")
     metric: MetricConfig = section(MetricConfig, "metric (keypoint) registration")
+    attitude: AttitudeConfig = section(AttitudeConfig, "camera tilt")
     tracker: KalmanConfig = section(KalmanConfig, "the track's Kalman filter")
     context: ContextConfig = section(ContextConfig, "loaded regions")
 
@@ -309,6 +328,7 @@ PRESETS: dict[str, EngineConfig] = {
     "ours -refine": _stream(refine=False),
     "ours -filter": _stream(use_filter=False),
     "ours -metric": replace(DEFAULT, metric=replace(DEFAULT.metric, enabled=False)),  # dense registration only
+    "ours -attitude": replace(DEFAULT, attitude=replace(DEFAULT.attitude, rectify=False, estimate=False)),  # as nadir
 }
 
 

@@ -22,6 +22,7 @@ from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
 from app.localize.oneshot import localize_once
 from app.localize.session import StreamSession
+from app.localize.view import at_nadir, estimated_pose, frame_view
 from app.runtime.encoder import Encoders
 from app.store.regions import SqliteRegionStore
 
@@ -59,20 +60,27 @@ class Engine:
         """A one-shot fix of a single frame (RGB, or a function that decodes it once the region is known;
         `camera_yaw_offset_deg`: see `open_session`)."""
         t0 = time.perf_counter()
-        telemetry = telemetry.validate()
+        telemetry = telemetry.validate(self.settings.default_hfov_deg)
         region = self.store.get_region(region_id)  # the fix's one read of the region (404 first)
         rgb = image() if callable(image) else image  # then a bad image (422)
         ctx = self.cache.of(region)  # then a region not ready (409); everything below uses ctx
         prior_xyr = _prior_in(ctx, prior) if prior is not None else None
         convergence = ctx.convergence_deg(*(prior_xyr[:2] if prior_xyr else (None, None)))
         keep = max(self.config.register.max_template_px, ctx.grid.cell_px)
-        hyps = hypotheses(rgb, grid_telemetry(telemetry, convergence), ctx.grid.gsd_m, self.settings.default_hfov_deg,
-                          ctx.altitude_range_m, cfg=self.config.frame, keep_px=keep)
         hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
-        fix, best = localize_once(ctx, ctx.realtime, rgb, hyps, self.config, prior_xyr, hfov)
+        att_cfg = self.config.attitude
+        sent = telemetry.attitude
+        view = frame_view(rgb, hfov, sent, "telemetry" if sent else "assumed",
+                          att_cfg.telemetry_sigma_deg if sent else att_cfg.assumed_sigma_deg, att_cfg)
+        hyps = hypotheses(view.rgb, grid_telemetry(telemetry, convergence), ctx.grid.gsd_m,
+                          self.settings.default_hfov_deg, ctx.altitude_range_m, cfg=self.config.frame, keep_px=keep)
+        fix, best, precise = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.config, prior_xyr, hfov, view.mask)
         if best is not None and fix.x is not None:
             gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
-            fix.altitude_m = telemetry.altitude_m or _altitude(gsd_frame, rgb.shape[1], hfov)
+            pose = estimated_pose(precise, view, att_cfg)
+            at_nadir(ctx, fix, view, best.hypothesis.heading_deg, gsd_frame, pose)
+            fix.altitude_m = telemetry.altitude_m or (pose.height_m if pose is not None
+                                                      else _altitude(gsd_frame, rgb.shape[1], hfov))
         at = (fix.x, fix.y) if fix.x is not None and fix.y is not None else (None, None)
         complete(fix, telemetry, convergence_deg=ctx.convergence_deg(*at), yaw_offset_deg=camera_yaw_offset_deg,
                  ground_elevation_m=ctx.region.ground_elevation_m)

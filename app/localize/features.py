@@ -40,25 +40,34 @@ def root_sift(descriptors: np.ndarray) -> np.ndarray:
     return np.sqrt(d)
 
 
-def detect(gray: np.ndarray, max_features: int, cfg: FeatureConfig) -> tuple[np.ndarray, np.ndarray]:
-    """SIFT keypoints (n x 2 float32, pixel-centre coordinates) and raw descriptors (n x 128 uint8)."""
+def detect(gray: np.ndarray, max_features: int, cfg: FeatureConfig,
+           mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT keypoints (n x 2 float32, pixel-centre coordinates) and raw descriptors (n x 128 uint8), only
+    where `mask` (uint8, nonzero = valid) allows when given."""
     sift = cv2.SIFT.create(nfeatures=max_features, contrastThreshold=cfg.contrast_threshold,
                            enable_precise_upscale=True)  # keypoints without the half-pixel shift of the doubled octave
-    keypoints, descriptors = sift.detectAndCompute(gray, None)
+    keypoints, descriptors = sift.detectAndCompute(gray, mask)
     if descriptors is None or not keypoints:
         return np.zeros((0, 2), np.float32), np.zeros((0, 128), np.uint8)
     points = np.array([k.pt for k in keypoints], np.float32)
     return points, np.clip(np.rint(descriptors), 0, 255).astype(np.uint8)
 
 
-def frame_features(rgb: np.ndarray, cfg: FeatureConfig = DEFAULT.features) -> FrameFeatures:
-    """Features of a frame; frames larger than `cfg.frame_max_side_px` are described at that size."""
+def frame_features(rgb: np.ndarray, cfg: FeatureConfig = DEFAULT.features,
+                   mask: np.ndarray | None = None) -> FrameFeatures:
+    """Features of a frame; frames larger than `cfg.frame_max_side_px` are described at that size. `mask`
+    (uint8, the frame's size, nonzero = valid): keypoints only there, away from its edges."""
     h, w = rgb.shape[:2]
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     factor = min(1.0, cfg.frame_max_side_px / max(h, w))
+    size = (max(1, round(w * factor)), max(1, round(h * factor)))
     if factor < 1.0:
-        gray = cv2.resize(gray, (max(1, round(w * factor)), max(1, round(h * factor))), interpolation=cv2.INTER_AREA)
-    points, raw = detect(gray, cfg.frame_features, cfg)
+        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    inner = None
+    if mask is not None:  # no corners on the edge of the valid area
+        small = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST) if factor < 1.0 else mask
+        inner = cv2.erode(small, np.ones((9, 9), np.uint8))
+    points, raw = detect(gray, cfg.frame_features, cfg, inner)
     if factor < 1.0:  # back to full-resolution pixel coordinates (pixel centres scale about -0.5)
         points = ((points + 0.5) / factor - 0.5).astype(np.float32)
     return FrameFeatures(points, root_sift(raw), w, h)

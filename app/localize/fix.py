@@ -55,7 +55,7 @@ class Fix:
     altitude_msl_m: float | None = None  # above mean sea level
     yaw_deg: float | None = None  # vehicle yaw: heading_deg minus the session's camera yaw offset
     image_center: dict[str, float] | None = None  # {"lat", "lon", "x", "y"}
-    attitude: dict[str, float] | None = None  # {"roll_deg", "pitch_deg", "yaw_deg"}
+    attitude: dict[str, float | None] | None = None  # {"roll_deg", "pitch_deg", "yaw_deg"}
     attitude_source: str | None = None  # "telemetry", "estimated" or "assumed"
     candidates: list[Candidate] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)

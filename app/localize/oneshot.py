@@ -14,7 +14,7 @@ from app.localize.context import RegionContext
 from app.localize.features import frame_features
 from app.localize.fix import Candidate, Fix, FixStatus
 from app.localize.frame import Hypothesis, clamp_scale, north_up, scale_limits
-from app.localize.precise import precise_hypothesis, precise_pose, with_precise
+from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
@@ -71,9 +71,11 @@ def localize_once(
     config: EngineConfig,
     prior: tuple[float, float, float] | None = None,
     hfov_deg: float = 60.0,
-) -> tuple[Fix, Placement | None]:
+    mask: np.ndarray | None = None,
+) -> tuple[Fix, Placement | None, PrecisePose | None]:
     """Localize one frame given its hypotheses; `prior` is (x, y, radius_m) in the working CRS, `hfov_deg` the
-    frame's field of view (it bounds the scales keypoints may propose)."""
+    frame's field of view (it bounds the scales keypoints may propose), `mask` its valid pixels (a rectified
+    frame's). Returns the fix (at the frame centre's ground point), the placement and the metric pose if any."""
     t0 = time.perf_counter()
     conf = config.oneshot
     grid = ctx.grid
@@ -119,15 +121,16 @@ def localize_once(
         "refine": (t_refine - t_verify) * 1e3,
     }
     fix = fix_from(ctx, best, placements, candidates, timing, config)
+    pose = None
     if best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
-        pose = precise_pose(ctx, frame_features(rgb, config.features), best.hypothesis.heading_deg,
+        pose = precise_pose(ctx, frame_features(rgb, config.features, mask), best.hypothesis.heading_deg,
                             best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)
         if pose is not None:
             fix = with_precise(ctx, fix, pose)
             best = replace(best, cx=pose.cx, cy=pose.cy,
                            hypothesis=precise_hypothesis(best.hypothesis, pose, config.metric))
     fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
-    return fix, best
+    return fix, best, pose
 
 
 def keypoint_placement(

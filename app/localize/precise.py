@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from affine import Affine
 
 from app.localize.config import EngineConfig, MetricConfig
 from app.localize.context import RegionContext
@@ -34,6 +35,7 @@ class PrecisePose:
     uncertainty_m: float  # 95 % radius
     fit: MetricFit
     ms: float
+    to_crs: Affine  # the fit's registration px -> working CRS
 
 
 def precise_pose(
@@ -61,7 +63,8 @@ def precise_pose(
     floor = cfg.uncertainty_floor_px * level.gsd_m * result.scale  # a fraction of a frame pixel
     radius = max(math.sqrt(CHI2_95_2D * float(np.linalg.eigvalsh(cov).max())), floor)
     return PrecisePose(float(x), float(y), float(wx), float(wy), result.heading_deg,
-                       result.scale * level.gsd_m / gsd, cov, radius, result, (time.perf_counter() - t0) * 1e3)
+                       result.scale * level.gsd_m / gsd, cov, radius, result, (time.perf_counter() - t0) * 1e3,
+                       level.transform)
 
 
 def with_precise(ctx: RegionContext, fix: Fix, pose: PrecisePose) -> Fix:

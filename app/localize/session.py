@@ -10,19 +10,22 @@ from typing import Literal
 
 import numpy as np
 
+from app.geo.attitude import Attitude
 from app.geo.camera import footprint_m
 from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
-from app.localize.enrich import altitude_from_scale, complete, grid_telemetry
+from app.localize.enrich import SIGMA_95, altitude_from_scale, complete, grid_telemetry
 from app.localize.features import frame_features
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.odometry import relative_shift
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
+from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
 from app.localize.register import place, refine, template_of
 from app.localize.tracker import ConstantVelocityFilter
+from app.localize.view import FrameView, at_nadir, estimated_pose, frame_view
 from app.localize.window import SlidingWindow, WindowEntry
 from app.runtime.pca import l2_normalise, project
 from app.store.regions import SqliteRegionStore
@@ -81,6 +84,10 @@ class StreamSession:
         self._previous: Hypothesis | None = None
         self._previous_t: float | None = None
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
+        self._tilt: tuple[Attitude, float, float] | None = None  # last estimated attitude, its sigma (deg), time
+        self._offset = np.zeros(2)  # image centre -> nadir of the previous frame, grid metres
+        self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
+                                      self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted since the last lock
         self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
         self.last_active = time.monotonic()
@@ -94,17 +101,18 @@ class StreamSession:
         if ctx.generation != self.generation:  # new vectors (re-ingest, adaptation): old ones do not compare
             self.window.clear()
             self.generation = ctx.generation
-        telemetry = telemetry.validate()
+        telemetry = telemetry.validate(self.default_hfov)
         tracked = self.filter.state is not None and self.state == "tracking"
         where = (float(self.filter.state[0]), float(self.filter.state[1])) if tracked else (None, None)  # type: ignore[index]
         self.convergence_deg = ctx.convergence_deg(*where)
         self._frame_width = rgb.shape[1]
         self._hfov = telemetry.hfov_deg or self.default_hfov
-        hyps = self._hypotheses(ctx, rgb, grid_telemetry(telemetry, self.convergence_deg), t)
+        view = self._frame_view = self._view(rgb, telemetry, t)
+        hyps = self._hypotheses(ctx, view.rgb, grid_telemetry(telemetry, self.convergence_deg), t)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         t_norm = time.perf_counter()
         checkpoint()
-        self._odometry_step(ctx, main, t)
+        self._odometry_step(ctx, main, t, view)
         t_odo = time.perf_counter()
         if self.state != "tracking" or self.frames % self.config.window_every_tracking == 0:
             vectors = ctx.realtime.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
@@ -114,9 +122,9 @@ class StreamSession:
                                          main.scale))
         t_enc = time.perf_counter()
         if self.state == "tracking":
-            result = self._track(ctx, rgb, hyps, t)
+            result = self._track(ctx, view, hyps, t)
         else:
-            result = self._relocalize(ctx, rgb, hyps, t)
+            result = self._relocalize(ctx, view, hyps, t)
         self._complete(ctx, result, telemetry)
         t_end = time.perf_counter()
         result.fix.timing_ms.update({
@@ -165,41 +173,54 @@ class StreamSession:
         scales = tuple(scale * f for f in self.config.track_scale_steps)
         return hypotheses(*args, headings=headings, scales=scales, cfg=frame, keep_px=keep)
 
-    def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
-        """Integrate frame-to-frame motion; while tracking it also feeds the filter a velocity."""
+    def _view(self, rgb: np.ndarray, telemetry: Telemetry, t: float) -> FrameView:
+        """The frame rectified with the station's attitude, else with the track's recent estimate, else as taken."""
+        cfg = self.engine_config.attitude
+        if telemetry.attitude is not None:
+            return frame_view(rgb, self._hfov, telemetry.attitude, "telemetry", cfg.telemetry_sigma_deg, cfg)
+        if self._tilt is not None and cfg.estimate and 0.0 <= t - self._tilt[2] <= cfg.remember_s:
+            attitude, sigma, when = self._tilt
+            return frame_view(rgb, self._hfov, attitude, "estimated", sigma + cfg.drift_deg_per_s * (t - when), cfg)
+        return frame_view(rgb, self._hfov, None, "assumed", cfg.assumed_sigma_deg, cfg)
+
+    def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, t: float, view: FrameView) -> None:
+        """Integrate frame-to-frame motion (of the nadir); while tracking it also feeds the filter a velocity."""
         prev, prev_t = self._previous, self._previous_t
         self._previous, self._previous_t = hyp, t
+        gsd = ctx.grid.gsd_m
+        offset, self._offset = self._offset, view.nadir_offset_m(hyp.heading_deg, hyp.scale * gsd)
         if prev is None or prev_t is None:
             return
         odo = self.engine_config.odometry
         shift = relative_shift(prev.image, hyp.image, odo)
         if shift is None or shift[2] <= odo.min_response:
             return
-        gsd = ctx.grid.gsd_m
-        step = np.array([shift[0] * gsd, -shift[1] * gsd])
+        step = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         self.odometry += step
         if self.config.use_filter and self.state == "tracking" and self.filter.initialised and t > prev_t:
             self.filter.predict(t)
             self.filter.update_velocity(step / (t - prev_t), odo.sigma_px * gsd / (t - prev_t))
 
-    def _track(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
+    def _track(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg, engine = self.config, self.engine_config
         gsd = ctx.grid.gsd_m
+        rgb = view.rgb
         if cfg.use_filter:
             pred, cov = self.filter.predict(t)
             sigma = math.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0))
         else:
             pred, sigma = self.filter.state[:2].copy(), cfg.min_radius_m  # type: ignore[index]
+        main = hyps[len(hyps) // 2]  # the predicted pose (or the telemetry's)
+        pred = pred - view.nadir_offset_m(main.heading_deg, main.scale * gsd)  # the filter's nadir -> image centre
         radius_m = max(cfg.min_radius_m, cfg.search_sigmas * sigma) if cfg.sparse else 1e9
         radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
-        frame = frame_features(rgb, engine.features) if self._metric_due(ctx) else None
-        main = hyps[len(hyps) // 2]  # the predicted pose (or the telemetry's)
+        frame = frame_features(rgb, engine.features, view.mask) if self._metric_due(ctx) else None
         pose = None
         if frame is not None:  # keypoints around the prediction first: when they fit, no dense search is needed
             pose = precise_pose(ctx, frame, main.heading_deg, main.scale, float(px), float(py), sigma, engine)
         if pose is not None:
-            return self._accept_precise(ctx, Fix("no_match", ctx.region.id, ctx.crs.to_string()), pose, main, t)
+            return self._accept_precise(ctx, Fix("no_match", ctx.region.id, ctx.crs.to_string()), pose, main, t, view)
         placement = None
         oneshot = engine.oneshot
         if oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
@@ -219,34 +240,52 @@ class StreamSession:
             pose = precise_pose(ctx, frame, hyp.heading_deg, hyp.scale, placement.cx, placement.cy,
                                 fix.uncertainty_m / 2.45, engine)
             if pose is not None:
-                return self._accept_precise(ctx, fix, pose, hyp, t)
+                return self._accept_precise(ctx, fix, pose, hyp, t, view)
         if frame is not None:
             self._metric_failures += 1
         accepted = False
-        if fix.status != "no_match" and fix.x is not None and fix.y is not None:
-            z = np.array([fix.x, fix.y])
+        if fix.status != "no_match" and fix.x is not None and fix.y is not None and placement is not None:
+            hyp = placement.hypothesis
             # weak peaks get a wide measurement noise: they nudge the track, they cannot drag it
             sigma_m = max(float(fix.uncertainty_m or gsd) / cfg.measurement_uncertainty_divisor,
                           gsd * cfg.measurement_sigma_min_px) / max(fix.confidence, cfg.measurement_confidence_floor)
+            at_nadir(ctx, fix, view, hyp.heading_deg, hyp.scale * gsd)
+            sigma_m = math.hypot(sigma_m, self._attitude_sigma_m(view, hyp.scale * gsd))
+            z = np.array([fix.x, fix.y])
             accepted = self.filter.update(z, sigma_m) if cfg.use_filter else True
             if accepted and not cfg.use_filter:
                 self.filter.reset(fix.x, fix.y, t, sigma_m)
         return self._conclude(ctx, fix, accepted, placement.hypothesis if placement else None, t)
 
-    def _accept_precise(self, ctx: RegionContext, fix: Fix, pose: PrecisePose, hyp: Hypothesis, t: float) -> StreamFix:
-        """Fuse a metric fit: its covariance is the measurement's."""
+    def _accept_precise(self, ctx: RegionContext, fix: Fix, pose: PrecisePose, hyp: Hypothesis, t: float,
+                        view: FrameView) -> StreamFix:
+        """Fuse a metric fit: its covariance (and the attitude's) is the measurement's."""
         self._metric_failures = 0
         fix = with_precise(ctx, fix, pose)
+        metres_per_px = pose.scale * ctx.grid.gsd_m
+        camera = estimated_pose(pose, view, self.engine_config.attitude)
+        if camera is not None:
+            self._tilt = (camera.attitude, camera.tilt_sigma_deg, t)
+        sigma = math.hypot(pose.uncertainty_m / 2.45, self._attitude_sigma_m(view, metres_per_px, camera))
+        at_nadir(ctx, fix, view, pose.heading_deg, metres_per_px, camera)
         accepted = True
         if self.config.use_filter:
-            z, sigma = np.array([pose.x, pose.y]), pose.uncertainty_m / 2.45
+            z = np.array([fix.x, fix.y])
             accepted = self.filter.update(z, sigma)
             if not accepted and pose.fit.inliers >= self.engine_config.metric.trusted_inliers:
                 self.filter.reanchor(z, sigma)  # matched inside the prediction's own gate: the filter was too sure
                 accepted = True
         else:
-            self.filter.reset(pose.x, pose.y, t, pose.uncertainty_m / 2.45)
+            self.filter.reset(float(fix.x), float(fix.y), t, sigma)  # type: ignore[arg-type]  # located by with_precise
         return self._conclude(ctx, fix, accepted, precise_hypothesis(hyp, pose, self.engine_config.metric), t)
+
+    def _attitude_sigma_m(self, view: FrameView, metres_per_px: float, camera: CameraPose | None = None) -> float:
+        """The attitude's share of a measurement's 1-sigma, metres. An assumed (nadir) attitude adds none: the
+        measurement noise of untilted-looking frames was tuned with their usual tilt in it; the reported
+        uncertainty still carries it."""
+        if camera is not None:
+            return camera.height_m * math.tan(math.radians(camera.tilt_sigma_deg))
+        return 0.0 if view.source == "assumed" else view.attitude_sigma_m(metres_per_px)
 
     def _conclude(self, ctx: RegionContext, fix: Fix, accepted: bool, hyp: Hypothesis | None, t: float) -> StreamFix:
         """Book-keeping after a tracked frame: misses, the remembered pose, losing the track."""
@@ -286,10 +325,16 @@ class StreamSession:
         px, py = ctx.grid.crs_to_px(x, y)
         _, _, lat, lon = ctx.px_to_world(float(px), float(py))
         conf = fix.confidence if accepted else fix.confidence * cfg.miss_confidence_decay ** self.misses
-        return replace(fix, x=x, y=y, lat=lat, lon=lon, confidence=float(conf),
-                       uncertainty_m=max(self.filter.position_sigma * cfg.reported_sigmas,
-                                         cfg.reported_min_px * ctx.grid.gsd_m,
-                                         float(fix.uncertainty_m or 0.0) if accepted else 0.0),
+        tracked = max(self.filter.position_sigma * cfg.reported_sigmas, cfg.reported_min_px * ctx.grid.gsd_m)
+        if fix.attitude_source == "assumed" and self.scale_est is not None:  # the filter does not carry that part
+            tracked = math.hypot(tracked, SIGMA_95 * self._frame_view.attitude_sigma_m(self.scale_est * ctx.grid.gsd_m))
+        centre = None
+        if fix.image_center is not None and fix.x is not None and fix.y is not None:  # the same offset from the nadir
+            cx, cy = fix.image_center["x"] + x - fix.x, fix.image_center["y"] + y - fix.y
+            clon, clat = ctx.wgs84(cx, cy)
+            centre = {"lat": clat, "lon": clon, "x": cx, "y": cy}
+        return replace(fix, x=x, y=y, lat=lat, lon=lon, confidence=float(conf), image_center=centre,
+                       uncertainty_m=max(tracked, float(fix.uncertainty_m or 0.0) if accepted else 0.0),
                        status=fix.status if accepted else "no_match")
 
     def _reachable(self, position: np.ndarray, uncertainty_m: float, t: float) -> bool:
@@ -335,18 +380,25 @@ class StreamSession:
         per_metre = footprint_m(1.0, self._hfov) / width / ctx.grid.gsd_m
         return lo_alt * lo_margin * per_metre, hi_alt * hi_margin * per_metre
 
-    def _relocalize(self, ctx: RegionContext, rgb: np.ndarray, hyps: list[Hypothesis], t: float) -> StreamFix:
+    def _relocalize(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg, engine = self.config, self.engine_config
         grid = ctx.grid
+        rgb = view.rgb
         vote = self.window.vote(ctx.cell_xy, ctx.cell_vectors, ctx.cell_norms, grid.stride_px * grid.gsd_m,
                                 ctx.cell_lengths)
         prior = None
         if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:
             prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
-        fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior, self._hfov)
+        fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior, self._hfov, view.mask)
         if prior is not None and fix.status == "no_match":
-            fix, placement = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov)
+            fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov, view.mask)
         if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
+            return StreamFix(self.state, fix, False)
+        camera = estimated_pose(precise, view, engine.attitude)
+        if camera is not None:
+            self._tilt = (camera.attitude, camera.tilt_sigma_deg, t)
+        at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m, camera)
+        if fix.x is None or fix.y is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
         if not self._reachable(position, float(fix.uncertainty_m or 0.0), t):

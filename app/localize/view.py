@@ -1,0 +1,110 @@
+"""A frame as the engine matches it: rectified to a nadir view when its tilt is known, and what follows
+from that for the fix (where the nadir is, the attitude's share of the uncertainty).
+
+The rectified frame keeps the frame's size, focal length and heading and shows the same ground, as a
+nadir camera at the same place would (app/geo/attitude.py, `Rectification`). Registration places the
+rectified frame's centre (the image centre's ground point); the nadir is the rectified pixel
+`nadir_px`, a fixed offset from it, which becomes metres with the placement's heading and scale.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from app.geo.attitude import Attitude, Rectification, focal_px, offset_on_ground, rectification
+from app.localize.config import AttitudeConfig
+from app.localize.context import RegionContext
+from app.localize.enrich import SIGMA_95
+from app.localize.fix import Fix
+from app.localize.pose import CameraPose, camera_pose
+from app.localize.precise import PrecisePose
+
+AttitudeSource = Literal["telemetry", "estimated", "assumed"]
+
+
+@dataclass(frozen=True)
+class FrameView:
+    """The frame the engine matches, and the attitude it was rectified with."""
+
+    rgb: np.ndarray
+    mask: np.ndarray | None  # valid pixels of a rectified frame (None: all)
+    rect: Rectification | None  # None: the frame as taken (no tilt, or none known)
+    attitude: Attitude  # what the tilt is taken to be
+    source: AttitudeSource
+    sigma_deg: float  # 1-sigma error of that attitude, per axis
+    hfov_deg: float
+
+    def nadir_offset_m(self, heading_deg: float, metres_per_px: float) -> np.ndarray:
+        """(east, north) metres from the image centre's ground point to the nadir, for a placement with
+        this (grid) heading and scale."""
+        if self.rect is None:
+            return np.zeros(2)
+        return offset_on_ground(self.rect.nadir_offset_px(), heading_deg, metres_per_px)
+
+    def height_m(self, metres_per_px: float) -> float:
+        """The camera's height above ground implied by a scale (metres per frame px at the nadir)."""
+        return metres_per_px * focal_px(self.rgb.shape[1], self.hfov_deg)
+
+    def attitude_sigma_m(self, metres_per_px: float) -> float:
+        """1-sigma of the nadir's position from the attitude's error alone (per axis), metres."""
+        tilt = math.radians(min(self.attitude.tilt_deg, 60.0))
+        return self.height_m(metres_per_px) * math.tan(math.radians(self.sigma_deg)) / math.cos(tilt) ** 2
+
+
+def frame_view(rgb: np.ndarray, hfov_deg: float, attitude: Attitude | None, source: AttitudeSource,
+               sigma_deg: float, cfg: AttitudeConfig) -> FrameView:
+    """The frame rectified with `attitude` (as taken when it is None, nadir, or rectification is off)."""
+    if attitude is None or attitude.is_nadir or not cfg.rectify:
+        return FrameView(rgb, None, None, attitude or Attitude(), source, sigma_deg, hfov_deg)
+    h, w = rgb.shape[:2]
+    rect = rectification(w, h, hfov_deg, attitude)
+    out = cv2.warpPerspective(rgb, rect.matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    valid = cv2.warpPerspective(np.full((h, w), 255, np.uint8), rect.matrix, (w, h), flags=cv2.INTER_NEAREST,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return FrameView(out, valid, rect, attitude, source, sigma_deg, hfov_deg)
+
+
+def at_nadir(ctx: RegionContext, fix: Fix, view: FrameView, heading_deg: float, metres_per_px: float,
+             pose: CameraPose | None = None, widen: bool = True) -> Fix:
+    """The fix, placed at the image centre's ground point, moved to the nadir (in place; returned).
+
+    `heading_deg` (grid) and `metres_per_px` are the placement's; `pose`, when the frame's own
+    perspective gave one, places the nadir and the attitude itself. The attitude's error widens the
+    uncertainty (h tan(sigma) per axis) unless `widen` is off (a caller that adds it otherwise).
+    """
+    if fix.x is None or fix.y is None:
+        return fix
+    centre = np.array([fix.x, fix.y])
+    if pose is not None:
+        nadir = np.array([pose.x, pose.y])
+        attitude, source = pose.attitude, "estimated"
+        sigma_m = pose.height_m * math.tan(math.radians(pose.tilt_sigma_deg))
+    else:
+        nadir = centre + view.nadir_offset_m(heading_deg, metres_per_px)
+        attitude, source = view.attitude, view.source
+        sigma_m = view.attitude_sigma_m(metres_per_px)
+    clat, clon = fix.lat, fix.lon
+    lon, lat = ctx.wgs84(float(nadir[0]), float(nadir[1]))
+    fix.x, fix.y, fix.lat, fix.lon = float(nadir[0]), float(nadir[1]), lat, lon
+    fix.image_center = {"lat": float(clat) if clat is not None else lat, "lon": float(clon) if clon is not None else lon,
+                        "x": float(centre[0]), "y": float(centre[1])}
+    fix.attitude = {"roll_deg": round(attitude.roll_deg, 3), "pitch_deg": round(attitude.pitch_deg, 3),
+                    "yaw_deg": round(float(fix.heading_deg), 3) if fix.heading_deg is not None else None}
+    fix.attitude_source = source
+    if widen and fix.uncertainty_m is not None:
+        fix.uncertainty_m = float(math.hypot(fix.uncertainty_m, SIGMA_95 * sigma_m))
+    return fix
+
+
+def estimated_pose(precise: PrecisePose | None, view: FrameView, cfg: AttitudeConfig) -> CameraPose | None:
+    """The camera pose from a metric fit's perspective, when the station sent no attitude and the fit
+    determines one (None otherwise)."""
+    if precise is None or view.source == "telemetry" or not cfg.estimate:
+        return None
+    h, w = view.rgb.shape[:2]
+    return camera_pose(precise.fit, precise.to_crs, view.rect, w, h, view.hfov_deg, cfg)

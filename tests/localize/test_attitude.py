@@ -1,0 +1,142 @@
+"""The tilted camera: its geometry, rectification, and the pose recovered from the metric fit alone."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+
+from app.config import REPO_DIR
+from app.geo.attitude import (
+    Attitude,
+    angles_of,
+    attitude_problem,
+    camera_matrix,
+    camera_rotation,
+    ground_point,
+    ground_to_image,
+    image_centre_offset_m,
+    rectification,
+)
+from app.localize.config import DEFAULT
+from app.localize.features import MapFeatures, extract_map_features, frame_features
+from app.localize.metric import fit, similarity_matrix
+from app.localize.pose import camera_pose
+from app.localize.view import frame_view
+
+GSD = 0.2  # the NAIP crop's pixels, labelled as a 0.2 m/px map (the geometry only sees pixels)
+ORIGIN = (500000.0, 5000000.0)
+W, H, HFOV = 512, 384, 60.0
+
+
+@pytest.fixture(scope="module")
+def hires(tmp_path_factory: pytest.TempPathFactory) -> tuple[np.ndarray, Affine, MapFeatures]:
+    """A real NAIP image (934 x 723 px) georeferenced at 0.2 m/px, and its map features."""
+    with rasterio.open(REPO_DIR / "data" / "naip" / "m_4709963_se_14_1_20120731.tif") as ds:
+        rgb = np.ascontiguousarray(ds.read([1, 2, 3]).transpose(1, 2, 0))
+    transform = Affine(GSD, 0.0, ORIGIN[0], 0.0, -GSD, ORIGIN[1])
+    path = Path(tmp_path_factory.mktemp("hires")) / "map.tif"
+    with rasterio.open(path, "w", driver="GTiff", width=rgb.shape[1], height=rgb.shape[0], count=3, dtype="uint8",
+                       crs="EPSG:32633", transform=transform) as out:
+        out.write(rgb.transpose(2, 0, 1))
+    return rgb, transform, extract_map_features(path)
+
+
+def _render(rgb: np.ndarray, transform: Affine, centre: np.ndarray, heading: float, attitude: Attitude) -> np.ndarray:
+    """The frame a pinhole camera at world point `centre` with this attitude sees of the map."""
+    k = camera_matrix(W, H, HFOV)
+    to_image = ground_to_image(k, camera_rotation(heading, attitude.pitch_deg, attitude.roll_deg), centre)
+    # map pixel centres (x + 0.5, y + 0.5 corner convention) -> world -> frame
+    px_to_world = np.array([[transform.a, 0.0, transform.c + 0.5 * transform.a],
+                            [0.0, transform.e, transform.f + 0.5 * transform.e], [0.0, 0.0, 1.0]])
+    warp = to_image @ px_to_world
+    return cv2.warpPerspective(rgb, warp, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def test_the_rotation_and_its_angles_invert_each_other() -> None:
+    for heading, pitch, roll in ((0.0, 0.0, 0.0), (37.0, 12.0, -7.0), (300.0, -20.0, 25.0)):
+        h, p, r = angles_of(camera_rotation(heading, pitch, roll))
+        assert (h - heading + 180) % 360 - 180 == pytest.approx(0.0, abs=1e-9)
+        assert (p, r) == pytest.approx((pitch, roll), abs=1e-9)
+
+
+def test_pitch_looks_ahead_and_roll_looks_left() -> None:
+    east, north = image_centre_offset_m(100.0, 0.0, Attitude(0.0, 10.0))
+    assert (east, north) == pytest.approx((0.0, 100.0 * math.tan(math.radians(10.0))))
+    east, north = image_centre_offset_m(100.0, 90.0, Attitude(10.0, 0.0))  # facing east, right side down
+    assert (east, north) == pytest.approx((0.0, 100.0 * math.tan(math.radians(10.0))))  # looks north: left
+
+
+def test_rectification_makes_a_nadir_view_of_uniform_scale() -> None:
+    attitude = Attitude(-6.0, 14.0)
+    k = camera_matrix(W, H, HFOV)
+    centre = np.array([0.0, 0.0, 120.0])
+    to_image = ground_to_image(k, camera_rotation(30.0, attitude.pitch_deg, attitude.roll_deg), centre)
+    rect = rectification(W, H, HFOV, attitude)
+    ground = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [-25.0, 18.0]])
+    img = np.column_stack([ground, np.ones(4)]) @ to_image.T
+    out = (img / img[:, 2:3]) @ rect.matrix.T
+    out = out[:, :2] / out[:, 2:3]
+    assert out[0] == pytest.approx(rect.nadir_px, abs=1e-6)  # the ground below the camera: nadir_px
+    per_m = k[0, 0] / 120.0
+    for g, o in zip(ground[1:], out[1:], strict=True):
+        assert np.hypot(*(o - out[0])) == pytest.approx(np.hypot(*g) * per_m, rel=1e-9)
+    centre_ground = ground_point(k, camera_rotation(30.0, 14.0, -6.0), centre, ((W - 1) / 2, (H - 1) / 2))
+    img_c = to_image @ np.array([*centre_ground, 1.0])
+    rc = rect.matrix @ (img_c / img_c[2])
+    assert rc[:2] / rc[2] == pytest.approx(rect.centre_px, abs=1e-6)  # the image centre stays the centre
+
+
+@pytest.mark.parametrize(("heading", "roll", "pitch"), [(20.0, 4.0, -9.0), (250.0, -11.0, 6.0), (120.0, 2.0, 3.0)])
+def test_tilt_and_nadir_are_recovered_from_the_homography_alone(
+        hires: tuple[np.ndarray, Affine, MapFeatures], heading: float, roll: float, pitch: float) -> None:
+    rgb, transform, features = hires
+    attitude = Attitude(roll, pitch)
+    nadir = np.array([transform.c + 467 * GSD, transform.f - 362 * GSD, 100.0])
+    frame = _render(rgb, transform, nadir, heading, attitude)
+    east, north = image_centre_offset_m(100.0, heading, attitude)
+    cx, cy = ~transform @ (nadir[0] + east, nadir[1] + north)
+    scale = (100.0 / camera_matrix(W, H, HFOV)[0, 0]) / GSD  # map px per frame px (at the nadir)
+    # a coarse placement 2 m and 3 degrees off, as a tracked frame's prediction would be
+    coarse = similarity_matrix(((W - 1) / 2, (H - 1) / 2), heading + 3.0, scale * 1.03, (cx + 8.0, cy - 5.0))
+    result = fit(frame_features(frame, DEFAULT.features), features, coarse, 10.0, DEFAULT.metric)
+    assert result is not None and result.model == "homography"
+    pose = camera_pose(result, transform, None, W, H, HFOV, DEFAULT.attitude)
+    assert pose is not None
+    assert abs(pose.attitude.roll_deg - roll) < 0.3 and abs(pose.attitude.pitch_deg - pitch) < 0.3
+    assert math.hypot(pose.x - nadir[0], pose.y - nadir[1]) < 0.6
+    assert pose.height_m == pytest.approx(100.0, rel=0.01)
+    assert (pose.heading_deg - heading + 180) % 360 - 180 == pytest.approx(0.0, abs=0.3)
+
+
+def test_a_frame_rectified_with_its_attitude_is_placed_at_its_nadir(
+        hires: tuple[np.ndarray, Affine, MapFeatures]) -> None:
+    rgb, transform, features = hires
+    attitude, heading = Attitude(7.0, 12.0), 60.0
+    nadir = np.array([transform.c + 467 * GSD, transform.f - 362 * GSD, 100.0])
+    view = frame_view(_render(rgb, transform, nadir, heading, attitude), HFOV, attitude, "telemetry", 0.5,
+                      DEFAULT.attitude)
+    metres_per_px = 100.0 / camera_matrix(W, H, HFOV)[0, 0]
+    east, north = image_centre_offset_m(100.0, heading, attitude)
+    cx, cy = ~transform @ (nadir[0] + east, nadir[1] + north)
+    coarse = similarity_matrix(((W - 1) / 2, (H - 1) / 2), heading, metres_per_px / GSD, (cx, cy))
+    result = fit(frame_features(view.rgb, DEFAULT.features, view.mask), features, coarse, 10.0, DEFAULT.metric)
+    assert result is not None
+    placed = np.array(transform @ (result.cx, result.cy))
+    assert np.hypot(*(placed - (nadir[0] + east, nadir[1] + north))) < 0.3  # the frame centre's ground point
+    found = placed + view.nadir_offset_m(result.heading_deg, result.scale * GSD)
+    assert np.hypot(*(found - nadir[:2])) < 0.4
+
+
+def test_attitudes_out_of_range_are_refused() -> None:
+    assert attitude_problem(5.0, -8.0, 60.0) is None
+    assert "finite" in (attitude_problem(float("nan"), 0.0, 60.0) or "")
+    assert "finite" in (attitude_problem(0.0, float("inf"), 60.0) or "")
+    assert "between" in (attitude_problem(46.0, 0.0, 60.0) or "")
+    assert "horizon" in (attitude_problem(35.0, 35.0, 60.0) or "")  # 48 degrees of tilt + 30 of half-HFOV
+    assert attitude_problem(None, None, 120.0) is None
