@@ -46,7 +46,10 @@ def test_sections_are_frozen() -> None:
 
 
 def test_presets_switch_one_part_of_the_stream_off() -> None:
-    assert list(PRESETS) == ["ours", "ours -sparse", "ours -window", "ours -refine", "ours -filter", "ours -metric"]
+    assert list(PRESETS) == ["ours", "ours -sparse", "ours -window", "ours -refine", "ours -filter", "ours -metric",
+                             "ours -attitude"]
+    assert PRESETS["ours -attitude"] == dataclasses.replace(
+        DEFAULT, attitude=dataclasses.replace(DEFAULT.attitude, rectify=False, estimate=False))
     assert PRESETS["ours -metric"] == dataclasses.replace(DEFAULT, metric=dataclasses.replace(DEFAULT.metric,
                                                                                               enabled=False))
     assert PRESETS["ours"] == EngineConfig()
