@@ -67,6 +67,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--region", required=True)
     for flag in ("altitude-m", "heading-deg", "hfov-deg"):
         p.add_argument(f"--{flag}", type=float)
+    p.add_argument("--roll-deg", type=float, help="camera roll away from nadir (README, \"Camera attitude\")")
+    p.add_argument("--pitch-deg", type=float, help="camera pitch away from nadir (README, \"Camera attitude\")")
 
     p = add("regions", "List regions, or remove one.", "vnps regions list | vnps regions rm 1a2b3c4d5e6f",
             cmd_regions)
@@ -205,7 +207,9 @@ def cmd_localize(args: argparse.Namespace, settings: Settings) -> int:
     from app.localize.frame import Telemetry, decode_image
     from app.services import open_services
 
-    telemetry = Telemetry(altitude_m=args.altitude_m, heading_deg=args.heading_deg, hfov_deg=args.hfov_deg)
+    telemetry = Telemetry(altitude_m=args.altitude_m, heading_deg=args.heading_deg, hfov_deg=args.hfov_deg,
+                          roll_deg=args.roll_deg, pitch_deg=args.pitch_deg,
+                          ).validate(default_hfov_deg=settings.default_hfov_deg)  # exit 2 before any work
     with open_services(settings, ort_threads=1) as services:
         fix = services.engine.localize(args.region, decode_image(args.image.read_bytes()), telemetry)
     print(json.dumps(fix.to_dict(), indent=2))

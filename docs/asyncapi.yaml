@@ -97,7 +97,32 @@ components:
           t: {type: number, description: "capture time, seconds (any epoch, increasing)"}
           altitude_m: {type: [number, "null"], description: "camera height above ground, 0.5..20000 m"}
           heading_deg: {type: [number, "null"], description: bearing the image top faces, clockwise from north}
-          hfov_deg: {type: [number, "null"], description: "horizontal field of view, 1..170 deg"}
+          hfov_deg: {type: [number, "null"],
+                     description: "horizontal field of view, 1..170 deg (default: VNPS_DEFAULT_HFOV_DEG)"}
+          time_usec: {type: [integer, "null"], minimum: 0, maximum: 4102444800000000,
+                      description: "capture time, microseconds since the Unix epoch (UTC), before 2100"}
+          altitude_msl_m: {type: [number, "null"], description: "altitude above mean sea level, passed through to the fix"}
+          roll_deg:
+            type: [number, "null"]
+            minimum: -45
+            maximum: 45
+            description: |
+              Camera roll away from nadir, degrees: right side down positive, the optical axis tilts towards
+              the image's left edge. Angles are applied yaw (`heading_deg`), then pitch, then roll; a gimbal's
+              roll as it reports it; a camera fixed to the airframe looking down with its image top at the
+              nose: the vehicle's roll. Absent with `pitch_deg` too: not known (the fix says how it was
+              handled, `attitude_source`); one of the two absent counts as 0. A non-finite value, more than
+              45 degrees, or a tilt (the angle of the optical axis from the vertical) plus half the HFOV
+              (`hfov_deg`, else the server's default) of 75 degrees or more gets an `invalid_input` error for
+              that frame; the session is not touched and the stream goes on.
+          pitch_deg:
+            type: [number, "null"]
+            minimum: -45
+            maximum: 45
+            description: |
+              Camera pitch away from nadir, degrees: nose up positive, the optical axis tilts towards the
+              image top. A gimbal: its pitch + 90 (-90, looking straight down, is 0); a camera fixed to the
+              airframe: the vehicle's pitch. Checked as `roll_deg`.
     frameImage:
       contentType: application/octet-stream
       payload:
@@ -121,16 +146,17 @@ components:
           skipped: {type: integer, description: frames superseded by a newer one before this one}
           session_id: {type: string}
           latency_ms: {type: number, description: from the frame's arrival to this answer}
-          lat: {type: [number, "null"]}
-          lon: {type: [number, "null"]}
-          x: {type: [number, "null"], description: "easting, working CRS, metres"}
-          y: {type: [number, "null"], description: "northing, working CRS, metres"}
+          lat: {type: [number, "null"], description: "the camera's nadir: the ground point vertically below it"}
+          lon: {type: [number, "null"], description: "the camera's nadir"}
+          x: {type: [number, "null"], description: "the camera's nadir: easting, working CRS, metres"}
+          y: {type: [number, "null"], description: "the camera's nadir: northing, working CRS, metres"}
           crs: {type: string}
           confidence: {type: number, minimum: 0, maximum: 1}
           uncertainty_m: {type: [number, "null"]}
           heading_deg: {type: [number, "null"]}
           altitude_m: {type: [number, "null"]}
           region_id: {type: string}
+          method: {type: [string, "null"], description: "the registration that placed the frame: orientation or keypoints"}
           candidates:
             type: array
             items:
@@ -138,6 +164,47 @@ components:
               required: [lat, lon, score]
               properties: {lat: {type: number}, lon: {type: number}, score: {type: number}}
           timing_ms: {type: object, additionalProperties: {type: number}}
+          velocity_mps:
+            oneOf:
+              - type: "null"
+              - type: object
+                required: [east, north]
+                properties: {east: {type: number}, north: {type: number}}
+            description: the track filter's velocity, m/s, true north
+          speed_accuracy_mps: {type: [number, "null"]}
+          covariance_m2:
+            oneOf:
+              - type: "null"
+              - type: object
+                required: [ee, en, nn]
+                properties: {ee: {type: number}, en: {type: number}, nn: {type: number}}
+            description: 1-sigma position covariance, east/north, m^2
+          time_usec: {type: [integer, "null"], description: "capture time, microseconds since the Unix epoch (UTC)"}
+          altitude_msl_m: {type: [number, "null"]}
+          yaw_deg: {type: [number, "null"], description: "vehicle yaw: heading_deg minus camera_yaw_offset_deg"}
+          image_center:
+            oneOf:
+              - type: "null"
+              - type: object
+                required: [lat, lon, x, y]
+                properties: {lat: {type: number}, lon: {type: number}, x: {type: number}, y: {type: number}}
+            description: |
+              The ground point under the image centre (the principal point); the nadir itself for a nadir
+              view; null without a position.
+          attitude:
+            oneOf:
+              - type: "null"
+              - type: object
+                required: [roll_deg, pitch_deg, yaw_deg]
+                properties: {roll_deg: {type: number}, pitch_deg: {type: number}, yaw_deg: {type: number}}
+            description: |
+              The camera attitude the fix used (conventions of the frame header's `roll_deg` / `pitch_deg`;
+              `yaw_deg` is the camera's heading, the bearing of the image top); null when not known.
+          attitude_source:
+            enum: [telemetry, estimated, assumed, null]
+            description: |
+              `telemetry`: the station's `roll_deg` / `pitch_deg`; `estimated`: from the frame against the map;
+              `assumed`: neither, treated as a nadir view with the uncertainty widened for the tilt it may have.
     error:
       payload:
         type: object
@@ -150,7 +217,9 @@ components:
                    not_ready, unauthorized, forbidden, busy, idle, internal]
             description: |
               `internal`: the frame could not be processed (logged on the server with `trace_id`); the
-              session goes on. `unauthorized` after the handshake: the key was revoked (then 1008).
+              session goes on. `invalid_input`: the header's telemetry is out of range (an altitude, an HFOV,
+              a roll or pitch that is not finite, beyond 45 degrees or too tilted for the HFOV); only that
+              frame is refused. `unauthorized` after the handshake: the key was revoked (then 1008).
           message: {type: string}
           trace_id: {type: string, description: "with `internal`: the id of the server's log line"}
     hello:

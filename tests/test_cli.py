@@ -103,6 +103,19 @@ def test_localize_prints_a_fix(cli_env: dict[str, str], cli_region: dict[str, ob
     assert fix["altitude_m"] == pytest.approx(altitude, abs=1e-3)
 
 
+@pytest.mark.parametrize(("flags", "words"), [
+    (["--roll-deg", "60"], "roll_deg must be between -45 and 45 degrees"),
+    (["--pitch-deg", "nan"], "pitch_deg must be a finite number"),
+    (["--roll-deg", "45"], "tilt + hfov / 2 must stay below 75"),  # with the default HFOV, 60 degrees
+])
+def test_localize_refuses_a_bad_attitude_before_any_work(flags: list[str], words: str, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from app.cli import main
+
+    assert main(["localize", str(tmp_path / "absent.jpg"), "--region", "r1", *flags]) == 2
+    assert words in capsys.readouterr().err
+
+
 def test_keys_revoke_unknown_is_an_error(cli_env: dict[str, str]) -> None:
     run = vnps(cli_env, "keys", "revoke", "nope")
     assert run.returncode == 2 and "error: key 'nope' does not exist" in run.stderr

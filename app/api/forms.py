@@ -6,7 +6,9 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
+from app.api.schemas import PITCH_DOC, ROLL_DOC
 from app.errors import InvalidInput
+from app.geo.attitude import MAX_ANGLE_DEG
 from app.localize.frame import MAX_TIME_USEC
 
 M = TypeVar("M", bound=BaseModel)
@@ -66,6 +68,10 @@ class LocalizeForm(BaseModel):
                                                                                 "passed through")
     camera_yaw_offset_deg: float = Field(0.0, ge=-360, le=360, allow_inf_nan=False, description=(
         "camera yaw from the vehicle's nose, clockwise: yaw_deg = heading_deg - this"))
+    roll_deg: float | None = Field(None, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG, allow_inf_nan=False,
+                                   description=ROLL_DOC)
+    pitch_deg: float | None = Field(None, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG, allow_inf_nan=False,
+                                    description=PITCH_DOC)
 
 
 def parse_fields(model: type[M], fields: dict[str, str]) -> M:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 from pydantic import BaseModel, Field, model_validator
 
@@ -134,18 +134,46 @@ class VelocityPublic(BaseModel):
     north: float = Field(description="m/s towards true north")
 
 
+ROLL_DOC = ("camera roll away from nadir, degrees, right side down positive: the optical axis tilts towards the "
+            "image's left edge (yaw, then pitch, then roll; a gimbal's roll as it reports it); |roll_deg| <= 45 and "
+            "tilt + hfov_deg / 2 < 75 (README, \"Camera attitude\")")
+PITCH_DOC = ("camera pitch away from nadir, degrees, nose up positive: the optical axis tilts towards the image top "
+             "(yaw, then pitch, then roll; a gimbal: its pitch + 90, so -90 looking down is 0); |pitch_deg| <= 45 and "
+             "tilt + hfov_deg / 2 < 75 (README, \"Camera attitude\")")
+
+
 class CovariancePublic(BaseModel):
     ee: float = Field(description="east variance, m^2")
     en: float = Field(description="east-north covariance, m^2")
     nn: float = Field(description="north variance, m^2")
 
 
+AttitudeSource = Literal["telemetry", "estimated", "assumed"]
+
+
+class ImageCenterPublic(BaseModel):
+    """The ground point under the image's principal point (its centre)."""
+
+    lat: float
+    lon: float
+    x: float = Field(description="easting in the region's working CRS, metres")
+    y: float = Field(description="northing in the region's working CRS, metres")
+
+
+class AttitudePublic(BaseModel):
+    """The camera attitude the fix used (README, "Camera attitude")."""
+
+    roll_deg: float = Field(description="right side down positive: the optical axis towards the image's left edge")
+    pitch_deg: float = Field(description="nose up positive: the optical axis towards the image top")
+    yaw_deg: float = Field(description="bearing the image top faces, clockwise from true north (= heading_deg)")
+
+
 class FixPublic(BaseModel):
     status: Literal["ok", "ambiguous", "no_match"]
-    lat: float | None
-    lon: float | None
-    x: float | None = Field(description="easting in the region's working CRS, metres")
-    y: float | None = Field(description="northing in the region's working CRS, metres")
+    lat: float | None = Field(description="latitude of the camera's nadir: the ground point vertically below it")
+    lon: float | None = Field(description="longitude of the camera's nadir")
+    x: float | None = Field(description="easting of the camera's nadir in the region's working CRS, metres")
+    y: float | None = Field(description="northing of the camera's nadir in the region's working CRS, metres")
     crs: str
     confidence: float = Field(ge=0.0, le=1.0)
     uncertainty_m: float | None
@@ -167,6 +195,15 @@ class FixPublic(BaseModel):
                                                            "altitude_m plus the region's ground_elevation_m")
     yaw_deg: float | None = Field(None, description="vehicle yaw, clockwise from true north: heading_deg minus "
                                                     "the session's camera_yaw_offset_deg")
+    image_center: ImageCenterPublic | None = Field(
+        None, description="the ground point under the image centre (equal to the nadir for a nadir view); null "
+                          "without a position")
+    attitude: AttitudePublic | None = Field(
+        None, description="the camera's roll, pitch and yaw the fix used; null when not known")
+    attitude_source: AttitudeSource | None = Field(
+        None, description="where `attitude` came from: `telemetry` (the station's roll_deg / pitch_deg), "
+                          "`estimated` (from the frame against the map) or `assumed` (neither: a nadir view "
+                          "assumed, the uncertainty widened for the tilt it may have)")
 
     @classmethod
     def of(cls, f: Fix) -> FixPublic:
@@ -180,6 +217,9 @@ class FixPublic(BaseModel):
             speed_accuracy_mps=f.speed_accuracy_mps,
             covariance_m2=CovariancePublic(**f.covariance_m2) if f.covariance_m2 is not None else None,
             time_usec=f.time_usec, altitude_msl_m=f.altitude_msl_m, yaw_deg=f.yaw_deg,
+            image_center=ImageCenterPublic(**f.image_center) if f.image_center is not None else None,
+            attitude=AttitudePublic(**f.attitude) if f.attitude is not None else None,
+            attitude_source=cast(AttitudeSource | None, f.attitude_source),  # checked here: one of the three
         )
 
 
@@ -189,12 +229,15 @@ class FrameHeader(BaseModel):
     type: Literal["frame"]
     seq: int
     t: float = Field(description="capture time, seconds (any epoch, increasing)")
-    altitude_m: float | None = None
-    heading_deg: float | None = None
-    hfov_deg: float | None = None
+    altitude_m: float | None = Field(None, description="camera height above ground, 0.5..20000 m")
+    heading_deg: float | None = Field(None, description="bearing the image top faces, clockwise from true north")
+    hfov_deg: float | None = Field(None, description="horizontal field of view across the width, 1..170 degrees "
+                                                     "(default: VNPS_DEFAULT_HFOV_DEG)")
     time_usec: int | None = Field(None, ge=0, le=MAX_TIME_USEC,
                                   description="capture time, microseconds since the Unix epoch (UTC)")
     altitude_msl_m: float | None = Field(None, description="altitude above mean sea level, passed through to the fix")
+    roll_deg: float | None = Field(None, description=ROLL_DOC)  # checked with the telemetry: invalid_input
+    pitch_deg: float | None = Field(None, description=PITCH_DOC)
 
 
 class Ready(BaseModel):

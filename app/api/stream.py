@@ -170,7 +170,9 @@ async def _process(
                 raise TooLarge(f"frame larger than {services.settings.max_image_mb:g} MiB")
             telemetry = Telemetry(altitude_m=h.altitude_m, heading_deg=h.heading_deg, hfov_deg=h.hfov_deg,
                                   altitude_msl_m=h.altitude_msl_m,
-                                  time_usec=h.time_usec if h.time_usec is not None else item.received_usec)
+                                  time_usec=h.time_usec if h.time_usec is not None else item.received_usec,
+                                  roll_deg=h.roll_deg, pitch_deg=h.pitch_deg,
+                                  ).validate(default_hfov_deg=services.settings.default_hfov_deg)  # session untouched
             work = partial(_localize_frame, services, session, item.data, telemetry, h.t)
             result = await run_frame_work(gate, work, cancel)
         except asyncio.CancelledError:

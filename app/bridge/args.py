@@ -6,6 +6,7 @@
                 [--sysid N] [--compid N] [--gps-id N] [--camera-yaw-offset-deg DEG] [--stale-timeout-s S]
                 [--nmea-out DEST]
                 [--max-uncertainty-m M] [--gnss-frames N] [--gnss-radius-m M] [--telemetry-age-s S]
+                [--send-attitude]
 
 Bad arguments are a `BadArguments` (exit status 2, as argparse's own errors).
 """
@@ -62,6 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="95 %% radius assumed for a GNSS position that reports no accuracy (default 10)")
     add("--telemetry-age-s", metavar="S", type=float, default=1.0,
         help="autopilot telemetry older than this at a frame's time is not used (default 1)")
+    add("--send-attitude", action="store_true",
+        help="the camera is fixed to the airframe looking down: send the vehicle's roll and pitch (ATTITUDE, turned "
+             "by --camera-yaw-offset-deg) as the frame's roll_deg / pitch_deg (needs --mavlink or --mavlink-in)")
 
 
 @dataclass(frozen=True)
@@ -95,6 +99,7 @@ class BridgeConfig:
     gnss_frames: int
     gnss_radius_m: float
     telemetry_age_s: float
+    send_attitude: bool = False  # the frame's roll_deg / pitch_deg from ATTITUDE (a camera fixed to the airframe)
 
     @property
     def bidirectional(self) -> bool:
@@ -132,6 +137,8 @@ def check(args: argparse.Namespace) -> BridgeConfig:
         if conn is not None and not valid_connection(conn):
             raise BadArguments(f"{flag} {conn!r}: expected udpin:/udpout:/udp:/tcp:/tcpin:HOST:PORT or a serial "
                                "device such as /dev/ttyACM0,57600")
+    if args.send_attitude and not (args.mavlink or args.mavlink_in):
+        raise BadArguments("--send-attitude needs the autopilot's telemetry: give --mavlink or --mavlink-in")
     _finite("--hfov-deg", args.hfov_deg, 1.0, 170.0)
     _finite("--rate", args.rate, 0.01, 100.0)
     _finite("--camera-yaw-offset-deg", args.camera_yaw_offset_deg, -360.0, 360.0)
@@ -149,5 +156,5 @@ def check(args: argparse.Namespace) -> BridgeConfig:
         sysid=args.sysid, compid=args.compid, gps_id=args.gps_id, camera_yaw_offset_deg=args.camera_yaw_offset_deg,
         stale_timeout_s=args.stale_timeout_s, nmea=parse_nmea(args.nmea_out) if args.nmea_out else None,
         max_uncertainty_m=args.max_uncertainty_m, gnss_frames=args.gnss_frames, gnss_radius_m=args.gnss_radius_m,
-        telemetry_age_s=args.telemetry_age_s,
+        telemetry_age_s=args.telemetry_age_s, send_attitude=args.send_attitude,
     )

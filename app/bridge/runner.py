@@ -3,7 +3,8 @@
 Three asyncio tasks and the links' reader threads:
 - `_produce` reads the source in a thread, paces it and leaves the newest frame in a one-frame slot (a frame
   the stream could not take in time is dropped, never queued);
-- `_stream` takes the slot's frame, adds the autopilot's heading and height at its capture time, sends it
+- `_stream` takes the slot's frame, adds the autopilot's heading and height (and with --send-attitude the
+  camera's roll and pitch) at its capture time, sends it
   through a `ReconnectingStream` and hands the answer to the outputs and the GNSS monitor;
 - `_tick` sends our HEARTBEAT and the "no position" keepalive once a second and watches the telemetry.
 A service outage only costs frames: the MAVLink and NMEA outputs go on, and nothing waits on the service.
@@ -23,7 +24,7 @@ from app.bridge.gnss import GnssChange, GnssMonitor
 from app.bridge.mavlink import Link
 from app.bridge.outputs import Outputs
 from app.bridge.sources import FrameSource, Pacing, SourceFrame
-from app.bridge.telemetry import AutopilotState
+from app.bridge.telemetry import AutopilotState, camera_attitude
 from app.client import AsyncClient, Backoff, ReconnectingStream, StreamRefused
 from app.client.errors import APIError
 
@@ -117,8 +118,13 @@ class Bridge:
             header["hfov_deg"] = hfov
         if self.state is not None:  # the autopilot's telemetry replaces the source's
             now = self.state.at(frame.captured_usec)
+            turn = self.config.camera_yaw_offset_deg
+            if self.config.send_attitude and now.roll_deg is not None and now.pitch_deg is not None:
+                # the camera's own yaw-pitch-roll angles; the service refuses a frame tilted past its limits
+                turn, pitch, roll = camera_attitude(now.roll_deg, now.pitch_deg, self.config.camera_yaw_offset_deg)
+                header["roll_deg"], header["pitch_deg"] = round(roll, 3), round(pitch, 3)
             if now.heading_deg is not None:
-                header["heading_deg"] = round((now.heading_deg + self.config.camera_yaw_offset_deg) % 360.0, 3)
+                header["heading_deg"] = round((now.heading_deg + turn) % 360.0, 3)
             if now.altitude_m is not None:
                 header["altitude_m"] = round(now.altitude_m, 3)
         else:

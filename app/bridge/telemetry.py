@@ -1,4 +1,5 @@
-"""What the autopilot says, kept by time and matched to frames: heading, height above ground, its GNSS.
+"""What the autopilot says, kept by time and matched to frames: heading, roll and pitch, height above
+ground, its GNSS.
 
 Every message field is checked before use (finite, in range, the documented "unknown" values refused).
 Times: the autopilot stamps ATTITUDE, GLOBAL_POSITION_INT and DISTANCE_SENSOR with its boot clock
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from app.bridge.gnss import GnssSample
+from app.geo.attitude import angles_of, camera_rotation
 
 SIGMA_95 = 2.4477
 CLOCK_TOLERANCE_US = 2_000_000
@@ -32,6 +34,8 @@ class FrameTelemetry:
 
     heading_deg: float | None  # vehicle yaw, clockwise from true north
     altitude_m: float | None  # height above ground: the rangefinder, else GLOBAL_POSITION_INT.relative_alt
+    roll_deg: float | None = None  # vehicle roll, right side down positive (ATTITUDE.roll)
+    pitch_deg: float | None = None  # vehicle pitch, nose up positive (ATTITUDE.pitch)
 
 
 def _num(m: dict[str, Any], key: str) -> float | None:
@@ -45,6 +49,26 @@ def _angle_between(a: float, b: float, w: float) -> float:
     return (a + w * ((b - a + 180.0) % 360.0 - 180.0)) % 360.0
 
 
+def _signed(angle_deg: float) -> float:
+    """An angle in [-180, 180)."""
+    return (angle_deg + 180.0) % 360.0 - 180.0
+
+
+def camera_attitude(roll_deg: float, pitch_deg: float, yaw_offset_deg: float) -> tuple[float, float, float]:
+    """The attitude of a camera fixed to the airframe looking down, its image top `yaw_offset_deg` clockwise
+    from the nose, on a vehicle with this roll and pitch (MAVLink's: right side down, nose up positive).
+
+    Returns (heading_offset_deg, pitch_deg, roll_deg) in the conventions of `app.geo.attitude`, from the
+    camera's rotation (the vehicle's, then the mount's turn about the vertical): the camera's heading is the
+    vehicle's yaw plus `heading_offset_deg`, which is the yaw offset itself when level, or with no offset, and
+    otherwise differs from it by a second-order amount. With no offset the camera's roll and pitch are the
+    vehicle's; at 90 degrees (image top to the right wing) the camera's pitch is minus the vehicle's roll and
+    its roll the vehicle's pitch."""
+    mount = camera_rotation(0.0).T @ camera_rotation(yaw_offset_deg)  # camera -> a nose-aligned camera
+    heading, pitch, roll = angles_of(camera_rotation(0.0, pitch_deg, roll_deg) @ mount)
+    return _signed(heading), pitch, roll
+
+
 class AutopilotState:
     """Thread-safe store of recent autopilot messages; `handle` from the link's reader, the lookups from the loop."""
 
@@ -52,6 +76,8 @@ class AutopilotState:
         self.max_age_us = int(max_age_s * 1e6)
         self._lock = threading.Lock()
         self._yaw: deque[tuple[int, float]] = deque(maxlen=HISTORY)  # (boot ms, degrees)
+        self._roll: deque[tuple[int, float]] = deque(maxlen=HISTORY)  # (boot ms, degrees in [0, 360))
+        self._pitch: deque[tuple[int, float]] = deque(maxlen=HISTORY)  # (boot ms, degrees in [0, 360))
         self._rel_alt: deque[tuple[int, float]] = deque(maxlen=HISTORY)  # (boot ms, m)
         self._range: deque[tuple[int, float]] = deque(maxlen=HISTORY)  # (boot ms, m)
         self._gnss: dict[str, deque[GnssSample]] = {}
@@ -88,6 +114,8 @@ class AutopilotState:
 
     def _reset_clock(self) -> None:
         self._yaw.clear()
+        self._roll.clear()
+        self._pitch.clear()
         self._rel_alt.clear()
         self._range.clear()
         self._arrival.clear()
@@ -106,6 +134,12 @@ class AutopilotState:
         if boot_ms is None or yaw is None or abs(yaw) > 4 * math.pi:
             return False
         self._yaw.append((boot_ms, math.degrees(yaw) % 360.0))
+        roll, pitch = _num(m, "roll"), _num(m, "pitch")
+        if roll is not None and pitch is not None and abs(roll) <= math.pi and abs(pitch) <= math.pi / 2:
+            self._roll.append((boot_ms, math.degrees(roll) % 360.0))  # kept as headings: interpolated across +-180
+            self._pitch.append((boot_ms, math.degrees(pitch) % 360.0))
+        elif "roll" in m or "pitch" in m:
+            self.rejected += 1  # the yaw is used, the tilt is not
         return True
 
     def _on_distance_sensor(self, m: dict[str, Any], received_usec: int) -> bool:
@@ -189,15 +223,20 @@ class AutopilotState:
         return near[1]
 
     def at(self, time_usec: int) -> FrameTelemetry:
-        """Heading and height above ground at a frame's capture time (None where nothing is recent enough)."""
+        """Heading, roll, pitch and height above ground at a frame's capture time (None where nothing is recent
+        enough)."""
         with self._lock:
             heading = self._value_at(self._yaw, time_usec, angle=True)
+            roll = self._value_at(self._roll, time_usec, angle=True)
+            pitch = self._value_at(self._pitch, time_usec, angle=True)
             altitude = self._value_at(self._range, time_usec, angle=False)
             if altitude is None:
                 altitude = self._value_at(self._rel_alt, time_usec, angle=False)
         if altitude is not None and not 0.5 <= altitude <= 20000:  # on the ground, or nonsense: say nothing
             altitude = None
-        return FrameTelemetry(heading, altitude)
+        if roll is None or pitch is None:
+            return FrameTelemetry(heading, altitude)
+        return FrameTelemetry(heading, altitude, _signed(roll), _signed(pitch))
 
     def gnss_at(self, time_usec: int, sources: tuple[str, ...]) -> GnssSample | None:
         """The sample nearest `time_usec` from the first of `sources` that has one within max age."""

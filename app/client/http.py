@@ -68,11 +68,14 @@ def _upload_form(name: str, fields: GridFields) -> dict[str, str]:
 
 
 class OneShotFields(TypedDict, total=False):
-    """The optional one-shot fields beyond the telemetry (README, "API")."""
+    """The optional one-shot fields beyond the telemetry (README, "API"); `roll_deg` and `pitch_deg` are the
+    camera's attitude away from nadir (README, "Camera attitude")."""
 
     time_usec: int
     altitude_msl_m: float
     camera_yaw_offset_deg: float
+    roll_deg: float
+    pitch_deg: float
 
 
 TRACK_FORMATS = {"geojson": "track", "gpx": "track.gpx", "kml": "track.kml"}

@@ -36,6 +36,17 @@ def stream_url(base_url: str, region_id: str, camera_yaw_offset_deg: float | Non
     return urlunsplit((scheme, parts.netloc, parts.path.rstrip("/") + "/v1/stream", query, ""))
 
 
+def frame_header(seq: int, t: float, *, altitude_m: float | None = None, heading_deg: float | None = None,
+                 hfov_deg: float | None = None, time_usec: int | None = None, altitude_msl_m: float | None = None,
+                 roll_deg: float | None = None, pitch_deg: float | None = None) -> JSON:
+    """A frame header for `send` with the telemetry that is known (None: left out; README, "The stream protocol").
+
+    `roll_deg`, `pitch_deg`: the camera's attitude away from nadir (README, "Camera attitude")."""
+    known = {"altitude_m": altitude_m, "heading_deg": heading_deg, "hfov_deg": hfov_deg, "time_usec": time_usec,
+             "altitude_msl_m": altitude_msl_m, "roll_deg": roll_deg, "pitch_deg": pitch_deg}
+    return {"seq": seq, "t": t} | {k: v for k, v in known.items() if v is not None}
+
+
 def _message(data: str | bytes) -> JSON:
     message = json.loads(data)
     if not isinstance(message, dict):
@@ -105,7 +116,8 @@ class Stream(_Session):
         return self
 
     def send(self, header: Mapping[str, Any], image: bytes) -> JSON:
-        """Send one frame (header fields as in the README, `type` added) and its image; returns the answer."""
+        """Send one frame (header fields as in the README or `frame_header`, `type` added) and its image; returns
+        the answer."""
         if self._ws is None:
             raise RuntimeError("the stream is not open")
         self._ws.send(_frame_text(header))
@@ -158,7 +170,8 @@ class AsyncStream(_Session):
         return self
 
     async def send(self, header: Mapping[str, Any], image: bytes) -> JSON:
-        """Send one frame (header fields as in the README, `type` added) and its image; returns the answer."""
+        """Send one frame (header fields as in the README or `frame_header`, `type` added) and its image; returns
+        the answer."""
         if self._ws is None:
             raise RuntimeError("the stream is not open")
         await self._ws.send(_frame_text(header))

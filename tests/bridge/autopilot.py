@@ -32,13 +32,16 @@ class Received:
 class Autopilot:
     """Listens on `conn` (udpin:127.0.0.1:PORT) and, once the bridge has spoken, streams telemetry back at `rate_hz`.
 
-    `yaw_deg`, `relative_alt_m`: what ATTITUDE and GLOBAL_POSITION_INT say; `gnss`: GPS_RAW_INT positions over
+    `yaw_deg`, `roll_deg`, `pitch_deg`, `relative_alt_m`: what ATTITUDE and GLOBAL_POSITION_INT say (roll right
+    side down, pitch nose up positive); `gnss`: GPS_RAW_INT positions over
     time (None: no GPS_RAW_INT). `silence()` stops every message (the link goes quiet), `speak()` resumes.
     """
 
     conn: str
     yaw_deg: float = 0.0
     relative_alt_m: float = 100.0
+    roll_deg: float = 0.0
+    pitch_deg: float = 0.0
     gnss: Position | None = None
     gnss_h_acc_mm: int = 2000
     rate_hz: float = 20.0
@@ -98,7 +101,7 @@ class Autopilot:
                                    0, 0, 4)
                 mav.system_time_send(time.time_ns() // 1000, boot_ms)
             yaw = math.radians((self.yaw_deg + 180.0) % 360.0 - 180.0)
-            mav.attitude_send(boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+            mav.attitude_send(boot_ms, math.radians(self.roll_deg), math.radians(self.pitch_deg), yaw, 0.0, 0.0, 0.0)
             mav.global_position_int_send(boot_ms, 470_000_000, -991_000_000, 900_000,
                                          int(self.relative_alt_m * 1000), 0, 0, 0, int(self.yaw_deg * 100) % 36000)
             where = self.gnss(elapsed) if self.gnss is not None else None

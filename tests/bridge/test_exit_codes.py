@@ -28,6 +28,7 @@ REQUIRED = ("--server", "http://127.0.0.1:9", "--region", "r1")
      "give either --mavlink"),
     ([*REQUIRED, "--source", "FLIGHT", "--nmea-out", "ftp:host:1"], "--nmea-out 'ftp:host:1': expected"),
     ([*REQUIRED, "--source", "FLIGHT", "--sysid", "0"], "--sysid must be between 1 and 255"),
+    ([*REQUIRED, "--source", "FLIGHT", "--send-attitude"], "--send-attitude needs the autopilot's telemetry"),
     (["--server", "localhost:8000", "--region", "r1", "--source", "FLIGHT"], "--server 'localhost:8000'"),
     ([*REQUIRED, "--source", "EMPTY"], "holds no images"),
 ])
