@@ -4,6 +4,11 @@ Each scenario is a map GeoTIFF (ingested through POST /v1/regions) plus flights 
 Streaming scenarios send every frame over /v1/stream and wait for its fix; one-shot scenarios post each
 frame to /v1/localize. "ours" counts a frame as fixed when the stream reports status "tracking" (what a
 ground station would use); one-shot counts a fix when match is "ok" or "ambiguous".
+
+Errors are against the truth's x/y, the camera's nadir. Beside them each record has the image-centre
+error: the fix's `image_center` (its position when it has none: a fix that treats the frame as nadir)
+against the truth's `image_center` (the truth x/y in older flight files, whose truth is the image centre).
+Baselines give one point per frame, which is both.
 """
 
 from __future__ import annotations
@@ -24,9 +29,11 @@ from tqdm import tqdm
 from app.baselines import get_baseline
 from app.eval.metrics import compute_metrics, errors_m
 from app.eval.service import Service
+from app.geo.attitude import tilt_deg
 from app.localize.config import PRESETS
 from app.localize.frame import decode_image
 from app.sim.recording import Flight, from_lonlat, read_flight
+from app.sim.replay import fix_center_lonlat, frame_telemetry
 
 
 @dataclass
@@ -41,6 +48,8 @@ class Scenario:
     telemetry: tuple[bool, ...] = (True, False)
     methods: tuple[str, ...] = ("ours", "ncc", "sift", "vo")
     notes: str = ""
+    attitude: bool = True  # telemetry runs send the flights' roll / pitch too (False: altitude + heading only)
+    region: str = ""  # the region's name (scenarios over one map can share it); "" = eval-<name>
 
 
 @dataclass
@@ -53,6 +62,7 @@ class MethodRun:
     memory_mb: float
     model_mb: float
     extra: dict[str, Any] = field(default_factory=dict)
+    center_xy: np.ndarray | None = None  # per-frame image centres in the flight CRS (None: the same as xy)
 
 
 def map_for_baselines(tif: Path, gsd_m: float) -> tuple[np.ndarray, Affine]:
@@ -73,25 +83,25 @@ def _model_mb(model_dir: Path) -> float:
     return sum(f.stat().st_size for f in files) / 2**20
 
 
-def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method: str, mode: str) -> MethodRun:
+def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method: str, mode: str,
+             attitude: bool = True) -> MethodRun:
     """The service (as shipped, or the ablation its server runs) on one flight."""
+    nan = (math.nan, math.nan)
     if mode == "oneshot":
-        lonlat, ms = [], []
+        lonlat, center, ms = [], [], []
         for f in flight:
-            tel = {"hfov_deg": f.telemetry.get("hfov_deg")}
-            if telemetry:
-                tel |= {k: f.telemetry.get(k) for k in ("altitude_m", "heading_deg")}
-            fix, t = svc.localize(region["id"], flight.jpeg(f), tel)
+            fix, t = svc.localize(region["id"], flight.jpeg(f), dict(frame_telemetry(f, telemetry, attitude)))
             ok = fix["status"] in ("ok", "ambiguous") and fix["lat"] is not None
-            lonlat.append((fix["lon"], fix["lat"]) if ok else (math.nan, math.nan))
+            lonlat.append((fix["lon"], fix["lat"]) if ok else nan)
+            center.append((fix_center_lonlat(fix) or nan) if ok else nan)
             ms.append(t)
         extra: dict[str, Any] = {}
     else:
-        res, _ = svc.stream(region["id"], flight, telemetry)
-        lonlat, ms = res.xy, res.ms
+        res, _ = svc.stream(region["id"], flight, telemetry, attitude)
+        lonlat, center, ms = res.xy, res.center, res.ms
         extra = {"states": res.states, "uncertainty_m": res.uncertainty_m, "speed_accuracy_mps": res.speed_accuracy_mps}
     xy = _to_crs(flight.crs, lonlat)
-    return MethodRun(method, xy, ms, math.nan, _model_mb(svc.settings.model_dir), extra)
+    return MethodRun(method, xy, ms, math.nan, _model_mb(svc.settings.model_dir), extra, _to_crs(flight.crs, center))
 
 
 def _to_crs(crs: str, lonlat: list[tuple[float, float]]) -> np.ndarray:
@@ -105,7 +115,7 @@ def _to_crs(crs: str, lonlat: list[tuple[float, float]]) -> np.ndarray:
 
 
 def run_baseline(name: str, map_rgb: np.ndarray, transform: Affine, flight: Flight, telemetry: bool,
-                 mode: str, conf: dict[str, Any]) -> MethodRun:
+                 mode: str, conf: dict[str, Any], attitude: bool = True) -> MethodRun:
     """One baseline on one flight; memory is its tracemalloc peak (numpy buffers included)."""
     cls = get_baseline(name)
     trains = getattr(cls, "trains", False)
@@ -121,9 +131,7 @@ def run_baseline(name: str, map_rgb: np.ndarray, transform: Affine, flight: Flig
             method = cls(map_rgb, transform, conf)
         if f is first or mode == "oneshot":
             method.start(f.truth.get("x"), f.truth.get("y"), f.truth.get("heading_deg"))
-        tel = {"hfov_deg": f.telemetry.get("hfov_deg")}
-        if telemetry:
-            tel |= {k: f.telemetry.get(k) for k in ("altitude_m", "heading_deg")}
+        tel = frame_telemetry(f, telemetry, attitude)
         t0 = time.perf_counter()
         est = method.step(decode_image(flight.jpeg(f)), tel, f.t)
         ms.append((time.perf_counter() - t0) * 1e3)
@@ -157,7 +165,7 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
         for m in [None, *ours]:  # None: a server that only ingests (its peak RSS is the worker's, not ours)
             with Service(data_dir, model_dir, m or "ours", code_dir=code_dir) as svc:
                 t0 = time.perf_counter()
-                region = svc.ingest(sc.map_tif, f"eval-{sc.name}", sc.altitude_m)
+                region = svc.ingest(sc.map_tif, sc.region or f"eval-{sc.name}", sc.altitude_m)
                 if m is None:
                     ingest_s = time.perf_counter() - t0
                     continue
@@ -165,7 +173,7 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
                 for fd in sc.flights:
                     for tel in sc.telemetry:
                         bar.set_postfix_str(f"{flights[fd].name} {'tel' if tel else 'no-tel'} {m}")
-                        runs[(fd, tel, m)] = run_ours(svc, region, flights[fd], tel, m, sc.mode)
+                        runs[(fd, tel, m)] = run_ours(svc, region, flights[fd], tel, m, sc.mode, sc.attitude)
                         done.append(runs[(fd, tel, m)])
                         bar.update()
                 peak = svc.memory_mb()[1]
@@ -180,7 +188,8 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
             for fd in sc.flights:
                 for tel in sc.telemetry:
                     bar.set_postfix_str(f"{flights[fd].name} {'tel' if tel else 'no-tel'} {m}")
-                    runs[(fd, tel, m)] = run_baseline(m, map_rgb, transform, flights[fd], tel, sc.mode, conf)
+                    runs[(fd, tel, m)] = run_baseline(m, map_rgb, transform, flights[fd], tel, sc.mode, conf,
+                                                      sc.attitude)
                     bar.update()
         bar.close()
         for fd, tel, m in [(fd, tel, m) for fd in sc.flights for tel in sc.telemetry for m in sc.methods]:
@@ -189,17 +198,36 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
     return records
 
 
+def _rounded_xy(xy: np.ndarray) -> list[list[float | None]]:
+    return [[None, None] if not np.isfinite(p).all() else [round(float(p[0]), 2), round(float(p[1]), 2)] for p in xy]
+
+
+def _rounded(errors: np.ndarray) -> list[float | None]:
+    return [None if not math.isfinite(e) else round(float(e), 2) for e in errors]
+
+
+def flight_tilt(flight: Flight) -> dict[str, float] | None:
+    """Median and largest camera tilt (degrees) of the flight's truth; None when it has no attitude."""
+    tilts = [tilt_deg(float(f.truth.get("roll_deg") or 0.0), float(f.truth.get("pitch_deg") or 0.0))
+             for f in flight.frames if f.truth.get("roll_deg") is not None or f.truth.get("pitch_deg") is not None]
+    if not tilts:
+        return None
+    return {"median": round(float(np.median(tilts)), 2), "max": round(float(max(tilts)), 2)}
+
+
 def _record(sc: Scenario, flight: Flight, fd: Path, tel: bool, run: MethodRun, region: dict, ingest_s: float) -> dict:
     err = errors_m(flight.truth_xy(), run.xy)
     met = compute_metrics(err, run.ms)
+    center_xy = run.xy if run.center_xy is None else run.center_xy
+    center_err = errors_m(flight.image_center_xy(), center_xy)
     return {
         "scenario": sc.name, "map": str(sc.map_tif), "altitude_m": list(sc.altitude_m), "flight": flight.name,
-        "flight_dir": str(fd), "telemetry": tel,
+        "flight_dir": str(fd), "telemetry": tel, "attitude": bool(tel and sc.attitude),
         "method": run.method, "mode": sc.mode, "metrics": met.to_dict(),
+        "center_metrics": compute_metrics(center_err).to_dict(), "tilt_deg": flight_tilt(flight),
         "memory_mb": round(run.memory_mb, 1), "model_mb": round(run.model_mb, 2),
-        "errors_m": [None if not math.isfinite(e) else round(float(e), 2) for e in err],
-        "xy": [[None, None] if not np.isfinite(p).all() else [round(float(p[0]), 2), round(float(p[1]), 2)]
-               for p in run.xy],
+        "errors_m": _rounded(err), "center_errors_m": _rounded(center_err),
+        "xy": _rounded_xy(run.xy), "center_xy": _rounded_xy(center_xy),
         "region": {"id": region["id"], "gsd_m": region["gsd_m"], "cell_size_m": region["cell_size_m"],
                    "cells": region["cells"], "ingest_s": round(ingest_s, 1)},
         "notes": sc.notes, **{k: v for k, v in run.extra.items()

@@ -18,6 +18,7 @@ from app.eval.evaluate import Scenario
 from app.eval.odm import convert_odm
 from app.eval.scenarios import NAIP_FRAMES, NAIP_MAP, synthetic_geotiff
 from app.localize.config import PRESETS
+from app.sim.attitude import AttitudeModel
 from app.sim.recording import FlightWriter
 from app.sim.simulate import SimConfig, simulate
 
@@ -51,9 +52,10 @@ def naip(data: Path, cache: Path) -> list[Scenario]:
 
 
 def _cam(fps: float = 1.0, hfov: float = 60.0):  # noqa: ANN202
+    from app.sim.attitude import GIMBAL
     from app.sim.flight import Camera
 
-    return Camera(width_px=256, height_px=192, hfov_deg=hfov, fps=fps)
+    return Camera(width_px=256, height_px=192, hfov_deg=hfov, fps=fps, attitude=GIMBAL)
 
 
 def turku_mosaic(data: Path, cache: Path) -> Path:
@@ -117,6 +119,46 @@ def turku(data: Path, cache: Path) -> list[Scenario]:
               "(tilt, distortion, blur, exposure/white balance, noise, JPEG, cars and cloud shadows) as the only "
               "change. R1 (0.8 km) and R3 (at half length, 3.4 km, 0.5 frame/s, to fit the CPU budget) "
               "are folded: they loop inside the small map.")]
+
+
+TILT_SEEDS = (21, 22, 23)
+TILT_ALTITUDE_M = (60.0, 150.0)
+
+
+def tilt(data: Path, cache: Path) -> list[Scenario]:
+    """The Turku mosaic flown with a level, then a tilted camera: the same route, seeds and noise, so the
+    scenarios differ only in the camera's roll / pitch (and whether the station sends them)."""
+    from dataclasses import replace
+
+    from app.sim.attitude import LEVEL, TILTED
+
+    m = turku_mosaic(data, cache)
+
+    def flights(kind: str, attitude: AttitudeModel) -> list[Path]:
+        return [_flight(m, m, cache / "tilt" / f"flight_{kind}_s{seed}",
+                        SimConfig(route="R1", seed=seed, camera=replace(_cam(), attitude=attitude), length_factor=0.5,
+                                  altitude_m=TILT_ALTITUDE_M, name=f"R1-{kind}-s{seed}"))
+                for seed in TILT_SEEDS]
+
+    level, tilted = flights("level", LEVEL), flights("tilt", TILTED)
+    notes = ("WildNav Turku mosaic (0.135 m/px, frames from the map itself, as turku-hires). Route R1 at half "
+             "length (0.4 km, 40 frames at 10 m/s), altitudes 60-150 m, 256 x 192 px at 60 deg HFOV, seeds "
+             f"{', '.join(map(str, TILT_SEEDS))}: the same route and noise in every scenario. Errors against "
+             "the nadir; `center RMSE` against the image centre. The mosaic is small (~600 x 340 m): about one "
+             "tilted frame in eight sees past its edge, where the raster is mirrored.")
+    region = "eval-tilt-turku"  # one ingestion for the three
+    return [
+        Scenario("turku-level", m, TILT_ALTITUDE_M, level, telemetry=(True,), methods=("ours",), region=region,
+                 notes=notes + " Level camera (no roll, pitch or jitter): nadir and image centre coincide. "
+                       "Telemetry: altitude, heading and roll / pitch (0 with the IMU's 0.5 deg noise)."),
+        Scenario("turku-tilt", m, TILT_ALTITUDE_M, tilted, telemetry=(True,), methods=("ours",), region=region,
+                 notes=notes + " Tilted camera (app/sim/attitude.py TILTED: 0-20 deg, a body-fixed camera "
+                       "banking in turns). Telemetry: altitude, heading and roll / pitch (0.5 deg noise)."),
+        Scenario("turku-tilt-noatt", m, TILT_ALTITUDE_M, tilted, telemetry=(True,), methods=("ours",),
+                 region=region, attitude=False,
+                 notes=notes + " The turku-tilt flights with telemetry of altitude and heading only: the "
+                       "service does not know the roll / pitch."),
+    ]
 
 
 def aero_vloc(data: Path, cache: Path) -> list[Scenario]:
@@ -205,11 +247,11 @@ def bitemporal(data: Path, cache: Path) -> list[Scenario]:
     return out
 
 
-BUILDERS = {"naip": naip, "turku": turku, "aero": aero_vloc, "odm": odm, "bitemporal": bitemporal}
+BUILDERS = {"naip": naip, "turku": turku, "aero": aero_vloc, "odm": odm, "bitemporal": bitemporal, "tilt": tilt}
 
 
 def full_scenarios(data: Path, cache: Path, wanted: list[str] | None = None) -> list[Scenario]:
-    """Every scenario (or the named builders: naip, turku, aero, odm, bitemporal)."""
+    """Every scenario (or the named builders: naip, turku, aero, odm, bitemporal, tilt)."""
     names = wanted or list(BUILDERS)
     unknown = set(names) - set(BUILDERS)
     if unknown:

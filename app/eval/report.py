@@ -21,7 +21,7 @@ from app.sim.simulate import describe_scaling
 
 PAPER_TABLE1 = {"R1": (6.23, 9.58, 2.15), "R2": (7.14, 10.23, 2.94), "R3": (7.76, 12.67, 3.65)}
 COLUMNS = ("RMSE m", "max m", "std m", "median m", "<=5 m", "<=10 m", "<=25 m", "fixed", "p50 ms", "p95 ms", "mem MB",
-           "model MB")
+           "model MB", "center RMSE m")
 
 
 def machine() -> str:
@@ -52,7 +52,31 @@ def row(rec: dict) -> list[str]:
     m = rec["metrics"]
     return [_f(m["rmse_m"]), _f(m["max_m"]), _f(m["std_m"]), _f(m["median_m"]), _pct(m["within_5m"]), _pct(m["within_10m"]),
             _pct(m["within_25m"]), f"{m['fixes']}/{m['frames']}", _f(m["p50_ms"], 1), _f(m["p95_ms"], 1),
-            _f(rec["memory_mb"], 0), _f(rec["model_mb"], 2)]
+            _f(rec["memory_mb"], 0), _f(rec["model_mb"], 2), _f((rec.get("center_metrics") or {}).get("rmse_m"))]
+
+
+def telemetry_label(rec: dict) -> str:
+    """"yes", "no", or "yes, no attitude" for a telemetry run that withheld the roll / pitch."""
+    if not rec["telemetry"]:
+        return "no"
+    return "yes" if rec.get("attitude", True) else "yes, no attitude"
+
+
+def tilt_table(records: list[dict]) -> list[str]:
+    """Nadir against image-centre RMSE of our method on the flights whose truth has the camera's attitude."""
+    recs = [r for r in records if r["method"] == "ours" and r.get("tilt_deg")]
+    if not recs:
+        return []
+    out = ["## Nadir and image centre (ours)", "",
+           "Errors of the fix's position against the truth's nadir (the point below the camera) and of the "
+           "fix's image centre against the truth's image centre; a tilted camera puts the two apart.", "",
+           "| scenario | flight | telemetry | tilt median / max deg | nadir RMSE m | center RMSE m | fixed |",
+           "|---|---|---|---|---|---|---|"]
+    for r in recs:
+        m, c, t = r["metrics"], r.get("center_metrics") or {}, r["tilt_deg"]
+        out.append(f"| {r['scenario']} | {r['flight']} | {telemetry_label(r)} | {_f(t['median'], 1)} / {_f(t['max'], 1)} "
+                   f"| {_f(m['rmse_m'])} | {_f(c.get('rmse_m'))} | {_pct(m['fix_rate'])} |")
+    return [*out, ""]
 
 
 def summary(records: list[dict]) -> list[str]:
@@ -69,6 +93,7 @@ def summary(records: list[dict]) -> list[str]:
             vals.append("" if r is None else f"{_f(r['metrics']['rmse_m'], 1)} ({_pct(r['metrics']['fix_rate'])})")
         out.append(f"| {sc} | {fl} | {'yes' if tel else 'no'} | " + " | ".join(vals) + " |")
     out.append("")
+    out += tilt_table(records)
     paper = [r for r in records if r["method"] == "ours" and r["flight"] in PAPER_TABLE1]
     if paper:
         out += ["## Against the paper's Table 1 (Mamba-VNPS: RMSE / max / std, m)", "",
@@ -114,7 +139,9 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
              f"- command: `{header['command']}`", f"- date: {header['date']}", f"- machine: {header['machine']}",
              f"- models: {header['models']}", f"- code: {header.get('code', '?')}",
              f"- runtime: {header.get('runtime_s', 0):.0f} s", "",
-             "Errors are horizontal distances to the ground truth over the frames with a fix; the <=X m shares "
+             "Errors are horizontal distances to the ground truth (the camera's nadir) over the frames with a "
+             "fix; `center RMSE m` is that of the fix's image centre against the truth's (older flights: the "
+             "truth point); the <=X m shares "
              "are over ALL frames (a frame without a fix counts as a miss). `fixed`: frames with a fix. Times "
              "are per frame (ours: server-side latency from frame received to fix sent; baselines: decode + "
              "step). Memory: ours = peak RSS (VmHWM) of the server process (its own process; "
@@ -140,7 +167,7 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
             lines += ["| method | telemetry | " + " | ".join(COLUMNS) + " |", "|---|---|" + "---|" * len(COLUMNS)]
             frecs = [r for r in recs if r["flight_dir"] == fd]
             for r in frecs:
-                lines.append(f"| {r['method']} | {'yes' if r['telemetry'] else 'no'} | " + " | ".join(row(r)) + " |")
+                lines.append(f"| {r['method']} | {telemetry_label(r)} | " + " | ".join(row(r)) + " |")
             lines.append("")
             trained = {r["method"]: r["train_steps"] for r in frecs if "train_steps" in r}
             if trained:

@@ -12,13 +12,15 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import httpx
 
 from app.client import JSON, Client
+from app.client.http import OneShotFields
 from app.config import Settings
 from app.sim.recording import Flight
-from app.sim.replay import stream_flight
+from app.sim.replay import ATTITUDE, fix_center_lonlat, stream_flight
 
 
 def free_port() -> int:
@@ -56,6 +58,7 @@ class StreamResult:
     confidence: list[float] = field(default_factory=list)
     uncertainty_m: list[float | None] = field(default_factory=list)  # the fix's 95 % radius (None: no position)
     speed_accuracy_mps: list[float | None] = field(default_factory=list)  # 1-sigma of its velocity (None: unknown)
+    center: list[tuple[float, float]] = field(default_factory=list)  # (lon, lat) of the fix's image centre
 
 
 class Service:
@@ -121,16 +124,21 @@ class Service:
         return self.client.add_region(tif, name, timeout_s=timeout_s, altitude_m_min=altitude_m[0],
                                       altitude_m_max=altitude_m[1])
 
-    def stream(self, region_id: str, flight: Flight, telemetry: bool) -> tuple[StreamResult, list[dict]]:
-        """Stream every frame over /v1/stream, one at a time (wait for each fix); raw fixes too."""
-        return asyncio.run(self._stream(region_id, flight, telemetry))
+    def stream(self, region_id: str, flight: Flight, telemetry: bool, attitude: bool = True
+               ) -> tuple[StreamResult, list[dict]]:
+        """Stream every frame over /v1/stream, one at a time (wait for each fix); raw fixes too. `attitude`
+        False withholds the flight's roll / pitch telemetry (altitude and heading still go with `telemetry`)."""
+        return asyncio.run(self._stream(region_id, flight, telemetry, attitude))
 
-    async def _stream(self, region_id: str, flight: Flight, telemetry: bool) -> tuple[StreamResult, list[dict]]:
-        raw = await stream_flight(self.base, region_id, flight, telemetry)
+    async def _stream(self, region_id: str, flight: Flight, telemetry: bool, attitude: bool
+                      ) -> tuple[StreamResult, list[dict]]:
+        raw = await stream_flight(self.base, region_id, flight, telemetry, attitude=attitude)
         out = StreamResult()
+        nan = (float("nan"), float("nan"))
         for fix in raw:
             ok = fix.get("type") == "fix" and fix.get("status") == "tracking" and fix.get("lat") is not None
-            out.xy.append((fix["lon"], fix["lat"]) if ok else (float("nan"), float("nan")))
+            out.xy.append((fix["lon"], fix["lat"]) if ok else nan)
+            out.center.append((fix_center_lonlat(fix) or nan) if ok else nan)
             out.ms.append(float(fix.get("latency_ms", float("nan"))))
             out.states.append(str(fix.get("status", fix.get("type", "?"))))
             out.confidence.append(float(fix.get("confidence") or 0.0))
@@ -139,8 +147,10 @@ class Service:
         return out, [{k: v for k, v in f.items() if k != "candidates"} for f in raw]
 
     def localize(self, region_id: str, jpeg: bytes, telemetry: dict[str, float | None]) -> tuple[dict, float]:
-        """One-shot POST /v1/localize; returns the fix and the round-trip milliseconds."""
+        """One-shot POST /v1/localize; returns the fix and the round-trip milliseconds. Roll and pitch in
+        `telemetry` go along as the form's `roll_deg` / `pitch_deg`."""
+        extra = cast(OneShotFields, {k: v for k in ATTITUDE if (v := telemetry.get(k)) is not None})
         t0 = time.perf_counter()
         fix = self.client.localize(region_id, jpeg, telemetry.get("altitude_m"), telemetry.get("heading_deg"),
-                                   telemetry.get("hfov_deg"))
+                                   telemetry.get("hfov_deg"), **extra)
         return fix, (time.perf_counter() - t0) * 1e3

@@ -18,17 +18,28 @@ A flight is a directory::
       "route": {...},                     # informative: length, scaling applied, seed
       "frames": [
         {"seq": 0, "t": 0.0, "file": "frames/000000.jpg",
-         "truth": {"x": ..., "y": ..., "lat": ..., "lon": ..., "altitude_m": ..., "heading_deg": ...},
-         "telemetry": {"altitude_m": 101.2 | null, "heading_deg": 33.0 | null, "hfov_deg": 60.0 | null}}
+         "truth": {"x": ..., "y": ..., "lat": ..., "lon": ..., "altitude_m": ..., "heading_deg": ...,
+                   "roll_deg": 3.1, "pitch_deg": -1.2,          # optional
+                   "image_center": {"x": ..., "y": ...}},      # optional
+         "telemetry": {"altitude_m": 101.2 | null, "heading_deg": 33.0 | null, "hfov_deg": 60.0 | null,
+                       "roll_deg": 3.4 | null, "pitch_deg": -0.9 | null}}   # roll/pitch optional
       ]
     }
 
-Conventions: ``t`` in seconds from the first frame; ``truth.x/y`` the camera's ground point (nadir) in ``crs``
-metres, ``lat/lon`` WGS84 (written for convenience; x/y win when both are given); ``heading_deg`` is the
-bearing, clockwise from true north, that the TOP of the image faces (``vnps simulate`` renders in the map's
-grid and adds the grid convergence); ``altitude_m`` is height above ground.
+Conventions: ``t`` in seconds from the first frame; ``truth.x/y`` the camera's nadir (the ground point
+vertically below the camera) in ``crs`` metres, ``lat/lon`` WGS84 (written for convenience; x/y win when
+both are given); ``heading_deg`` is the bearing, clockwise from true north, that the TOP of the image
+faces (``vnps simulate`` renders in the map's grid and adds the grid convergence); ``altitude_m`` is
+height above ground; ``roll_deg`` / ``pitch_deg`` the camera's attitude away from nadir with the
+conventions of app/geo/attitude.py (roll right side down positive, pitch nose up positive);
+``truth.image_center`` the ground point under the image's principal point, ``{x, y}`` in ``crs`` (or
+``{lat, lon}``), which a tilted camera puts away from the nadir.
+Older files have none of the attitude fields: their truth is the image centre (their frames were
+rendered with the image centre on the truth point), so a reader takes ``image_center`` = ``x/y`` when it
+is absent (``Flight.image_center_xy``).
 A recorded flight (real drone) puts its GNSS/RTK position in ``truth`` and what the autopilot would send
-(barometric height, compass heading) in ``telemetry``; any truth field but x/y (or lat/lon) may be null.
+(barometric height, compass heading, the gimbal's roll and pitch) in ``telemetry``; any truth field but
+x/y (or lat/lon) may be null or absent.
 """
 
 from __future__ import annotations
@@ -53,8 +64,18 @@ class FlightFrame:
     seq: int
     t: float
     file: str
-    truth: dict[str, float | None]
+    truth: dict[str, Any]  # numbers (or null), and the optional {"x", "y"} of "image_center"
     telemetry: dict[str, float | None]
+
+    @property
+    def image_center(self) -> tuple[float, float] | None:
+        """The truth's image centre (x, y in the flight CRS): its `image_center` when given, else x/y."""
+        c = self.truth.get("image_center")
+        if isinstance(c, dict) and c.get("x") is not None and c.get("y") is not None:
+            return float(c["x"]), float(c["y"])
+        if self.truth.get("x") is None or self.truth.get("y") is None:
+            return None
+        return float(self.truth["x"]), float(self.truth["y"])
 
 
 @dataclass
@@ -74,6 +95,10 @@ class Flight:
     def truth_xy(self) -> np.ndarray:
         """N x 2 truth positions in `crs`."""
         return np.array([[f.truth["x"], f.truth["y"]] for f in self.frames], float)
+
+    def image_center_xy(self) -> np.ndarray:
+        """N x 2 truth image centres in `crs` (the truth x/y where a frame has none: older files)."""
+        return np.array([f.image_center or (np.nan, np.nan) for f in self.frames], float).reshape(-1, 2)
 
     def __iter__(self) -> Iterator[FlightFrame]:
         return iter(self.frames)
@@ -100,7 +125,7 @@ class FlightWriter:
         self.name, self.crs, self.camera, self.meta = name, crs, camera, meta
         self.frames: list[FlightFrame] = []
 
-    def add(self, jpeg: bytes, t: float, truth: dict[str, float | None], telemetry: dict[str, float | None]) -> None:
+    def add(self, jpeg: bytes, t: float, truth: dict[str, Any], telemetry: dict[str, float | None]) -> None:
         seq = len(self.frames)
         rel = f"frames/{seq:06d}.jpg"
         (self.root / rel).write_bytes(jpeg)
@@ -110,7 +135,7 @@ class FlightWriter:
         xs = [f.truth["x"] for f in self.frames]
         ys = [f.truth["y"] for f in self.frames]
         if self.frames and all(v is not None for v in xs + ys):
-            lons, lats = to_lonlat(self.crs, xs, ys)  # type: ignore[arg-type]
+            lons, lats = to_lonlat(self.crs, xs, ys)
             for f, lon, lat in zip(self.frames, lons, lats, strict=True):
                 f.truth.setdefault("lat", lat)
                 f.truth.setdefault("lon", lon)
@@ -121,7 +146,7 @@ class FlightWriter:
 
 
 def read_flight(root: Path) -> Flight:
-    """Read `root/flight.json`; fills truth x/y from lat/lon where only those are given."""
+    """Read `root/flight.json`; fills truth x/y (and image_center x/y) from lat/lon where only those are given."""
     doc = json.loads((root / "flight.json").read_text())
     if doc.get("format") != FORMAT:
         raise ValueError(f"{root}/flight.json is not a {FORMAT} file")
@@ -129,8 +154,14 @@ def read_flight(root: Path) -> Flight:
               for f in doc["frames"]]
     missing = [f for f in frames if f.truth.get("x") is None and f.truth.get("lat") is not None]
     if missing:
-        xs, ys = from_lonlat(doc["crs"], [f.truth["lon"] for f in missing], [f.truth["lat"] for f in missing])  # type: ignore[misc]
+        xs, ys = from_lonlat(doc["crs"], [f.truth["lon"] for f in missing], [f.truth["lat"] for f in missing])
         for f, x, y in zip(missing, xs, ys, strict=True):
             f.truth["x"], f.truth["y"] = x, y
+    centres = [c for c in (f.truth.get("image_center") for f in frames)
+               if isinstance(c, dict) and c.get("x") is None and c.get("lat") is not None]
+    if centres:
+        xs, ys = from_lonlat(doc["crs"], [c["lon"] for c in centres], [c["lat"] for c in centres])
+        for c, x, y in zip(centres, xs, ys, strict=True):
+            c["x"], c["y"] = x, y
     meta = {k: v for k, v in doc.items() if k not in ("format", "name", "crs", "camera", "frames")}
     return Flight(root, doc["name"], doc["crs"], doc.get("camera", {}), frames, meta)

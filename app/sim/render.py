@@ -1,6 +1,16 @@
 """Render simulated drone frames from a north-up raster (numpy/OpenCV only, no torch).
 
-Conventions (shared by training and the flight simulator):
+Two ways to place a view on the raster:
+
+- ``view_matrix`` / ``render_view``: the training data generator's view (app/nn/data.py). Its
+  conventions are below and stay as they are, so what the networks train on does not change.
+- ``camera_to_source`` / ``render_camera``: the flight simulator's physically correct pinhole camera
+  (app/sim/flight.py): a camera at a world point with a rotation and the intrinsics of
+  app/geo/attitude.py; each output pixel is traced to the ground plane (the inverse of
+  ``ground_to_image``) and the ground to the raster through its transform. A tilted camera sees the
+  ground ahead of or beside its nadir; nothing keeps the frame centre on the camera's position.
+
+Conventions of ``view_matrix`` / ``render_view`` (shared with training):
 - images are H x W x C arrays, pixel (x, y) = (column, row), north up, x to the east, y to the south;
 - ``center_px`` is the (x, y) source pixel under the optical centre of the frame;
 - ``heading_deg`` is the bearing, clockwise from north, that the TOP of the output image faces
@@ -9,7 +19,8 @@ Conventions (shared by training and the flight simulator):
   2 x 2 source pixels, so the frame footprint is ``out_size * gsd_ratio`` source pixels wide);
 - ``tilt_deg`` = (pitch, roll) of the camera away from nadir, rendered as a homography with a focal
   length of ``out_size`` pixels (about a 53 degree field of view); the frame centre stays on
-  ``center_px`` (the perspective changes, the labelled position does not).
+  ``center_px`` (the perspective changes, the labelled position does not). This is an augmentation,
+  not a camera: the flight simulator uses ``render_camera``.
 """
 
 from __future__ import annotations
@@ -19,6 +30,9 @@ from typing import cast
 
 import cv2
 import numpy as np
+from affine import Affine
+
+from app.geo.attitude import ground_to_image
 
 
 def view_matrix(
@@ -82,6 +96,48 @@ def render_view(
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_REFLECT,
     )
+
+
+def world_to_source(transform: Affine) -> np.ndarray:
+    """3 x 3 homography from world (x, y, 1) to source pixels in OpenCV's convention (pixel i's centre at
+    i; a raster transform's pixel coordinates put it at i + 0.5)."""
+    inv = ~transform
+    return np.array([[inv.a, inv.b, inv.c - 0.5], [inv.d, inv.e, inv.f - 0.5], [0.0, 0.0, 1.0]])
+
+
+def camera_to_source(k: np.ndarray, rotation: np.ndarray, centre: np.ndarray, transform: Affine) -> np.ndarray:
+    """3 x 3 homography from output pixels (OpenCV convention) to source pixels of the raster with
+    `transform`, for a pinhole camera with intrinsics `k` at world point `centre` (x, y, height above
+    the ground plane) rotated by `rotation` (camera -> world, app/geo/attitude.py)."""
+    return world_to_source(transform) @ np.linalg.inv(ground_to_image(k, rotation, centre))
+
+
+def source_scale(to_source: np.ndarray, pixel: tuple[float, float]) -> float:
+    """Source pixels per output pixel (square root of the local area ratio) at output `pixel`."""
+    u, v = pixel
+
+    def at(du: float, dv: float) -> np.ndarray:
+        q = to_source @ np.array([u + du, v + dv, 1.0])
+        return q[:2] / q[2]
+
+    o = at(0.0, 0.0)
+    jac = np.column_stack([at(1.0, 0.0) - o, at(0.0, 1.0) - o])
+    return math.sqrt(abs(float(np.linalg.det(jac))))
+
+
+def render_camera(image: np.ndarray, to_source: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The (width, height) = `size` view of `image` through `to_source` (output px -> source px, e.g.
+    ``camera_to_source``). Source pixels outside the raster are filled by reflection; when the view is
+    coarser than the source at its centre (more than 1.5 source px per output px) the source is
+    pre-blurred for that scale to avoid aliasing."""
+    w, h = size
+    src = image
+    ratio = source_scale(to_source, ((w - 1) / 2.0, (h - 1) / 2.0))
+    if ratio > 1.5:
+        sigma = 0.5 * math.sqrt(ratio**2 - 1.0)
+        src = cv2.GaussianBlur(image, (0, 0), sigmaX=sigma, borderType=cv2.BORDER_REFLECT)
+    return cv2.warpPerspective(src, to_source, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_REFLECT)
 
 
 def perturb_photometric(img: np.ndarray, rng: np.random.Generator, strength: float = 1.0) -> np.ndarray:

@@ -97,12 +97,16 @@ class RouteScaling:
 
 
 def scale_paper_route(name: str, map_gsd_m: float, box_w_m: float, box_h_m: float,
-                      hfov_deg: float = 60.0, length_factor: float = 1.0) -> RouteScaling:
-    """Paper route `name` fitted to a map: altitudes raised so the footprint spans enough map pixels."""
+                      hfov_deg: float = 60.0, length_factor: float = 1.0,
+                      altitude_m: tuple[float, float] | None = None) -> RouteScaling:
+    """Paper route `name` fitted to a map: altitudes raised so the footprint spans enough map pixels.
+
+    `altitude_m` replaces the paper's 60-120 m before that (the factor is 1 when the map is fine enough).
+    """
     from app.geo.camera import footprint_m
 
     base = PAPER_ROUTES[name]
-    lo, hi = PAPER_ALTITUDE_M
+    lo, hi = altitude_m or PAPER_ALTITUDE_M
     factor = max(1.0, MIN_FOOTPRINT_PX * map_gsd_m / footprint_m(lo, hfov_deg))
     length = base["length_m"] * length_factor
     return RouteScaling(name, length, (lo * factor, hi * factor), factor,
@@ -111,12 +115,14 @@ def scale_paper_route(name: str, map_gsd_m: float, box_w_m: float, box_h_m: floa
 
 def paper_route(name: str, x_range: tuple[float, float], y_range: tuple[float, float], map_gsd_m: float,
                 speed_mps: float = 10.0, fps: float = 1.0, hfov_deg: float = 60.0,
-                length_factor: float = 1.0) -> tuple[list[Pose], RouteScaling]:
-    """Poses of paper route R1/R2/R3 inside the box, with the scaling that was applied."""
+                length_factor: float = 1.0, altitude_m: tuple[float, float] | None = None,
+                ) -> tuple[list[Pose], RouteScaling]:
+    """Poses of paper route R1/R2/R3 inside the box, with the scaling that was applied (`altitude_m`:
+    the altitude range to scale instead of the paper's 60-120 m)."""
     if name not in PAPER_ROUTES:
         raise ValueError(f"unknown route {name!r}; expected one of {sorted(PAPER_ROUTES)}")
     scaling = scale_paper_route(name, map_gsd_m, x_range[1] - x_range[0], y_range[1] - y_range[0], hfov_deg,
-                                length_factor)
+                                length_factor, altitude_m)
     base = PAPER_ROUTES[name]
     spec = RouteSpec(x_range, y_range, scaling.length_m, speed_mps=speed_mps, fps=fps,
                      altitude_m=scaling.altitude_m, turn_deg=base["turn_deg"], seed=int(base["seed"]))
