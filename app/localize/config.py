@@ -273,7 +273,7 @@ class AttitudeConfig:
     estimate_max_rms_px: float = knob(1.5, "... nor one whose reprojection RMS exceeds this (frame px)")
     pose_covariance_inflation: float = knob(3.0, "the pose's least-squares sigmas times this are its real errors")
     remember_s: float = knob(5.0, "a stream rectifies with its last estimated tilt for this long")
-    drift_deg_per_s: float = knob(1.0, "how fast the remembered tilt's sigma grows, degrees per second")
+    drift_deg_per_s: float = knob(3.0, "how fast the remembered tilt's sigma grows, degrees per second")
     max_tilt_deg: float = knob(45.0, "an estimated tilt beyond this is refused as implausible")
 
 

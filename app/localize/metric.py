@@ -41,6 +41,8 @@ class MetricFit:
     cov_px: np.ndarray  # 2 x 2 covariance of (cx, cy), registration px^2
     src: np.ndarray  # the inliers: frame px (n x 2) ...
     dst: np.ndarray  # ... and registration px (n x 2)
+    all_src: np.ndarray  # every gated match (the camera pose picks its own inliers from them) ...
+    all_dst: np.ndarray
 
 
 def similarity_matrix(centre: tuple[float, float], heading_deg: float, scale: float,
@@ -169,7 +171,7 @@ def fit(
         return None
     cov = _centre_covariance(src[inlier], residual, centre_f)
     return MetricFit(model, matrix, float(cx), float(cy), heading, scale, n, len(src), spread, rms, cov,
-                     src[inlier], dst[inlier])
+                     src[inlier], dst[inlier], src, dst)
 
 
 def _beyond_chance(inliers: int, matches: int, threshold: float, gate: float, cfg: MetricConfig) -> bool:

@@ -66,18 +66,39 @@ def _jacobian(params: np.ndarray, ground: np.ndarray, k: np.ndarray) -> np.ndarr
     return np.column_stack(cols)
 
 
+def _planar_inliers(src: np.ndarray, ground: np.ndarray, metres_per_px: float, cfg: AttitudeConfig
+                    ) -> np.ndarray | None:
+    """Mask of the matches one frame-to-ground homography explains within `cfg.estimate_max_rms_px` x 2
+    frame px (robust fit, MAGSAC++), or None."""
+    if len(src) < max(8, cfg.estimate_min_inliers):
+        return None
+    origin = ground.mean(axis=0)
+    local = (ground - origin) / max(metres_per_px, 1e-9)  # ground in about frame px: one threshold for both
+    hom, mask = cv2.findHomography(src, local, cv2.USAC_MAGSAC, 2.0 * cfg.estimate_max_rms_px, maxIters=2000,
+                                   confidence=0.999)
+    if hom is None or mask is None:
+        return None
+    return np.asarray(mask.ravel().astype(bool))
+
+
 def camera_pose(fit: MetricFit, to_crs: Affine, rect: Rectification | None, width: int, height: int,
                 hfov_deg: float, cfg: AttitudeConfig) -> CameraPose | None:
     """The camera pose explaining the fit's inliers (`to_crs`: registration px -> working CRS), or None
     when the inliers do not determine it (too few, too clustered, or a pose that reprojects badly)."""
-    if fit.inliers < cfg.estimate_min_inliers or fit.spread < cfg.estimate_min_spread:
-        return None
-    src = fit.src.astype(np.float64)
+    src = fit.all_src.astype(np.float64)
     if rect is not None:  # rectified px -> the frame's own px
         ph = np.column_stack([src, np.ones(len(src))]) @ np.linalg.inv(rect.matrix).T
         src = ph[:, :2] / ph[:, 2:3]
-    dst = fit.dst.astype(np.float64)
+    dst = fit.all_dst.astype(np.float64)
     ground = dst @ np.array([[to_crs.a, to_crs.d], [to_crs.b, to_crs.e]]) + (to_crs.c, to_crs.f)
+    # the matches a plane seen in perspective explains (a similarity's inliers miss a tilted frame's edges)
+    keep = _planar_inliers(src, ground, fit.scale * abs(to_crs.a), cfg)
+    if keep is None or keep.sum() < cfg.estimate_min_inliers:
+        return None
+    src, ground = src[keep], ground[keep]
+    hull = cv2.convexHull(src.astype(np.float32))
+    if float(cv2.contourArea(hull)) / float(width * height) < cfg.estimate_min_spread:
+        return None
     origin = ground.mean(axis=0)
     local = ground - origin
     k = camera_matrix(width, height, hfov_deg)

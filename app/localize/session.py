@@ -212,6 +212,7 @@ class StreamSession:
             pred, sigma = self.filter.state[:2].copy(), cfg.min_radius_m  # type: ignore[index]
         main = hyps[len(hyps) // 2]  # the predicted pose (or the telemetry's)
         pred = pred - view.nadir_offset_m(main.heading_deg, main.scale * gsd)  # the filter's nadir -> image centre
+        sigma = math.hypot(sigma, view.attitude_sigma_m(main.scale * gsd))  # where the image centre is, not the nadir
         radius_m = max(cfg.min_radius_m, cfg.search_sigmas * sigma) if cfg.sparse else 1e9
         radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 from affine import Affine
 
+from app.geo.attitude import Attitude
 from app.sim.flight import Camera, render_frame
 from app.sim.route import Pose
 
@@ -35,6 +36,16 @@ class Raster:
         return Pose(0.0, float(rng.uniform(t.c + margin_m, t.c + w - margin_m)),
                     float(rng.uniform(t.f - h + margin_m, t.f - margin_m)),
                     float(rng.uniform(*FRAME_ALTITUDES)), float(rng.uniform(0.0, 360.0)))
+
+    def tilted_frame(self, pose: Pose, rng: np.random.Generator, tilt_rng: np.random.Generator
+                     ) -> tuple[np.ndarray, Attitude]:
+        """A frame of the physical camera at `pose` (its nadir) with about 1.5 degrees of roll and pitch drawn
+        from `tilt_rng`, and the attitude a gimbal IMU reports for it (the truth plus 0.5 degrees of noise)."""
+        truth = Attitude(float(tilt_rng.normal(0.0, 1.5)), float(tilt_rng.normal(0.0, 1.5)))
+        rgb = render_frame(self.rgb, self.transform, pose, Camera(width_px=256, hfov_deg=HFOV_DEG), rng,
+                           attitude=truth)
+        noise = tilt_rng.normal(0.0, 0.5, 2)
+        return rgb, Attitude(truth.roll_deg + float(noise[0]), truth.pitch_deg + float(noise[1]))
 
     def frame(self, pose: Pose, rng: np.random.Generator) -> np.ndarray:
         """A simulated 256 px, 60 degree camera frame (tilt, lens, photometric noise) at `pose`."""

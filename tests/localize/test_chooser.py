@@ -11,21 +11,24 @@ import pytest
 
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image
+from app.sim.attitude import GIMBAL
 from app.sim.flight import Camera, render_flight
 from app.sim.route import RouteSpec, make_route
 
 from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster
 
 
-def _flight(raster: Raster, seed: int, frames: int = 10) -> list[tuple[np.ndarray, float, float, float, float]]:
-    """(rgb, x, y, altitude, heading) of a short simulated flight rendered from `raster`."""
+def _flight(raster: Raster, seed: int, frames: int = 10) -> list[tuple]:
+    """(rgb, nadir x, nadir y, altitude, heading, roll, pitch) of a short simulated flight rendered from `raster`
+    by a gimbal camera (about 1.5 degrees of tilt; its IMU's roll and pitch are sent with each frame)."""
     t = raster.transform
     w, h = raster.rgb.shape[1] * t.a, raster.rgb.shape[0] * -t.e
     spec = RouteSpec((t.c + 700, t.c + w - 700), (t.f - h + 700, t.f - 700), length_m=frames * 15.0,
                      speed_mps=30.0, fps=2.0, altitude_m=FRAME_ALTITUDES, seed=seed)
     out = []
-    for f in render_flight(raster.rgb, t, make_route(spec)[:frames], Camera(width_px=256, hfov_deg=HFOV_DEG), seed=seed):
-        out.append((decode_image(f.jpeg), f.pose.x, f.pose.y, f.altitude_m, f.heading_deg))
+    camera = Camera(width_px=256, hfov_deg=HFOV_DEG, attitude=GIMBAL)
+    for f in render_flight(raster.rgb, t, make_route(spec)[:frames], camera, seed=seed):
+        out.append((decode_image(f.jpeg), f.pose.x, f.pose.y, f.altitude_m, f.heading_deg, f.roll_deg, f.pitch_deg))
     return out
 
 
@@ -34,10 +37,11 @@ def _stream(engine: Engine, region_id: str, shots: list, heading_error: float = 
     session_id, session = engine.open_session(region_id)
     results = []
     try:
-        for i, (rgb, _, _, alt, heading) in enumerate(shots):
+        for i, (rgb, _, _, alt, heading, roll, pitch) in enumerate(shots):
             if blur_from is not None and i >= blur_from:
                 rgb = cv2.GaussianBlur(rgb, (0, 0), 6.0)  # no keypoint survives; the dense field still does
-            telemetry = Telemetry(alt, heading + (heading_error if i > 0 else 0.0), HFOV_DEG)
+            telemetry = Telemetry(alt, heading + (heading_error if i > 0 else 0.0), HFOV_DEG, roll_deg=roll,
+                                  pitch_deg=pitch)
             results.append(session.process(rgb, telemetry, i * 0.5))
     finally:
         engine.close_session(session_id)

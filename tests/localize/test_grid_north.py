@@ -78,13 +78,14 @@ def test_one_shot_headings_come_back_from_true_north(edge_engine: tuple[Engine, 
     monkeypatch.setattr(engine_module, "hypotheses", spy)
     gamma = GAMMA
     assert engine.cache.get(region_id).convergence_deg() == pytest.approx(GAMMA, abs=1e-3)
-    rng = np.random.default_rng(5)
+    rng, tilt_rng = np.random.default_rng(5), np.random.default_rng(6)
     raster = edge_map[1]
     measured, told = [], []
     for pose in poses(raster):
-        rgb = raster.frame(pose, rng)  # rendered in the map's grid: its top faces grid bearing pose.heading_deg
-        free = engine.localize(region_id, rgb, Telemetry(altitude_m=430.0, hfov_deg=HFOV_DEG))
-        given = engine.localize(region_id, rgb, Telemetry(altitude_m=430.0, hfov_deg=HFOV_DEG,
+        rgb, imu = raster.tilted_frame(pose, rng, tilt_rng)  # in the map's grid: its top faces grid bearing pose.heading_deg
+        tilt = {"roll_deg": imu.roll_deg, "pitch_deg": imu.pitch_deg}
+        free = engine.localize(region_id, rgb, Telemetry(altitude_m=430.0, hfov_deg=HFOV_DEG, **tilt))
+        given = engine.localize(region_id, rgb, Telemetry(altitude_m=430.0, hfov_deg=HFOV_DEG, **tilt,
                                                           heading_deg=(pose.heading_deg + gamma) % 360.0))
         for fix in (free, given):
             assert fix.status == "ok" and fix.x is not None and fix.y is not None
