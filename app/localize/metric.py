@@ -146,9 +146,8 @@ def fit(
             h_in = hom_mask.ravel().astype(bool)
             if h_in.sum() >= cfg.homography_gain * inlier.sum():
                 model, matrix, inlier = "homography", hom / hom[2, 2], h_in
-    if inlier.sum() < cfg.min_inlier_ratio * len(src) and not _beyond_chance(int(inlier.sum()), len(src), threshold,
-                                                                              gate, cfg):
-        return None  # most matches disagree with the best fit, and too few agree to rule out chance
+    if inlier.sum() < cfg.min_inlier_ratio * len(src):
+        return None  # most matches disagree with the best fit: not one consistent place
     matrix, inlier = _polish(model, matrix, src, dst, max(cfg.polish_px, cfg.polish_frame_px * coarse_scale))
     n = int(inlier.sum())
     if n < cfg.min_inliers:
@@ -172,15 +171,6 @@ def fit(
     cov = _centre_covariance(src[inlier], residual, centre_f)
     return MetricFit(model, matrix, float(cx), float(cy), heading, scale, n, len(src), spread, rms, cov,
                      src[inlier], dst[inlier], src, dst)
-
-
-def _beyond_chance(inliers: int, matches: int, threshold: float, gate: float, cfg: MetricConfig) -> bool:
-    """Whether this many inliers could not be chance: a wrong placement's matches land anywhere in their
-    gate, so about (threshold / gate)^2 of them agree with any one fit; many times that, and many in
-    absolute terms, is a consistent place even when most matches are wrong (a map at another scale or
-    season describes its keypoints differently from the frame)."""
-    chance = matches * min(1.0, (threshold / gate) ** 2)
-    return inliers >= cfg.strong_min_inliers and inliers >= cfg.chance_factor * max(chance, 1.0)
 
 
 def _polish(model: Model, matrix: np.ndarray, src: np.ndarray, dst: np.ndarray,
