@@ -74,7 +74,7 @@ def _planar_inliers(src: np.ndarray, ground: np.ndarray, metres_per_px: float, c
         return None
     origin = ground.mean(axis=0)
     local = (ground - origin) / max(metres_per_px, 1e-9)  # ground in about frame px: one threshold for both
-    hom, mask = cv2.findHomography(src, local, cv2.USAC_MAGSAC, 2.0 * cfg.estimate_max_rms_px, maxIters=2000,
+    hom, mask = cv2.findHomography(src, local, cv2.RANSAC, 2.0 * cfg.estimate_max_rms_px, maxIters=2000,
                                    confidence=0.999)
     if hom is None or mask is None:
         return None
