@@ -6,10 +6,10 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
-from app.api.schemas import PITCH_DOC, ROLL_DOC
+from app.api.schemas import PITCH_DOC, ROLL_DOC, TILT_SIGMA_DOC
 from app.errors import InvalidInput
 from app.geo.attitude import MAX_ANGLE_DEG
-from app.localize.frame import MAX_TIME_USEC
+from app.localize.frame import MAX_TILT_SIGMA_DEG, MAX_TIME_USEC
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -72,6 +72,8 @@ class LocalizeForm(BaseModel):
                                    description=ROLL_DOC)
     pitch_deg: float | None = Field(None, ge=-MAX_ANGLE_DEG, le=MAX_ANGLE_DEG, allow_inf_nan=False,
                                     description=PITCH_DOC)
+    tilt_sigma_deg: float | None = Field(None, gt=0, le=MAX_TILT_SIGMA_DEG, allow_inf_nan=False,
+                                         description=TILT_SIGMA_DOC)
 
 
 def parse_fields(model: type[M], fields: dict[str, str]) -> M:

@@ -41,7 +41,7 @@ async def localize(request: Request, services: ServicesDep) -> FixPublic:
         telemetry = Telemetry(altitude_m=fields.altitude_m, heading_deg=fields.heading_deg,
                               hfov_deg=fields.hfov_deg, altitude_msl_m=fields.altitude_msl_m,
                               time_usec=fields.time_usec if fields.time_usec is not None else received_usec,
-                              roll_deg=fields.roll_deg, pitch_deg=fields.pitch_deg,
+                              roll_deg=fields.roll_deg, pitch_deg=fields.pitch_deg, tilt_sigma_deg=fields.tilt_sigma_deg,
                               ).validate(default_hfov_deg=services.settings.default_hfov_deg)
         yaw_offset = fields.camera_yaw_offset_deg
         data, region_id = form.data or b"", fields.region_id

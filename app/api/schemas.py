@@ -141,6 +141,11 @@ PITCH_DOC = ("camera pitch away from nadir, degrees, nose up positive: the optic
              "(yaw, then pitch, then roll; a gimbal: its pitch + 90, so -90 looking down is 0); |pitch_deg| <= 45 and "
              "tilt + hfov_deg / 2 < 75 (README, \"Camera attitude\")")
 
+TILT_SIGMA_DOC = ("1-sigma of the camera's tilt, degrees, above 0 and at most 30: of the sent roll_deg / pitch_deg "
+                  "when they are sent (default 0.7, a gimbal's IMU), else of the tilt nobody measured (default 2, a "
+                  "stabilised camera; 5-10 for one fixed to a multirotor); it widens uncertainty_m by about "
+                  "height x tan(sigma) (README, \"Camera attitude\")")
+
 
 class CovariancePublic(BaseModel):
     ee: float = Field(description="east variance, m^2")
@@ -148,7 +153,7 @@ class CovariancePublic(BaseModel):
     nn: float = Field(description="north variance, m^2")
 
 
-AttitudeSource = Literal["telemetry", "estimated", "assumed"]
+AttitudeSource = Literal["telemetry", "estimated", "fused", "assumed"]
 
 
 class ImageCenterPublic(BaseModel):
@@ -202,7 +207,8 @@ class FixPublic(BaseModel):
         None, description="the camera's roll, pitch and yaw the fix used; null when not known")
     attitude_source: AttitudeSource | None = Field(
         None, description="where `attitude` came from: `telemetry` (the station's roll_deg / pitch_deg), "
-                          "`estimated` (from the frame against the map) or `assumed` (neither: a nadir view "
+                          "`estimated` (from the frame against the map), `fused` (both, weighted by their "
+                          "variances) or `assumed` (neither: a nadir view "
                           "assumed, the uncertainty widened for the tilt it may have)")
 
     @classmethod
@@ -238,6 +244,7 @@ class FrameHeader(BaseModel):
     altitude_msl_m: float | None = Field(None, description="altitude above mean sea level, passed through to the fix")
     roll_deg: float | None = Field(None, description=ROLL_DOC)  # checked with the telemetry: invalid_input
     pitch_deg: float | None = Field(None, description=PITCH_DOC)
+    tilt_sigma_deg: float | None = Field(None, description=TILT_SIGMA_DOC)
 
 
 class Ready(BaseModel):

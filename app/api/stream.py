@@ -171,7 +171,7 @@ async def _process(
             telemetry = Telemetry(altitude_m=h.altitude_m, heading_deg=h.heading_deg, hfov_deg=h.hfov_deg,
                                   altitude_msl_m=h.altitude_msl_m,
                                   time_usec=h.time_usec if h.time_usec is not None else item.received_usec,
-                                  roll_deg=h.roll_deg, pitch_deg=h.pitch_deg,
+                                  roll_deg=h.roll_deg, pitch_deg=h.pitch_deg, tilt_sigma_deg=h.tilt_sigma_deg,
                                   ).validate(default_hfov_deg=services.settings.default_hfov_deg)  # session untouched
             work = partial(_localize_frame, services, session, item.data, telemetry, h.t)
             result = await run_frame_work(gate, work, cancel)

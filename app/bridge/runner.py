@@ -128,7 +128,8 @@ class Bridge:
             if now.altitude_m is not None:
                 header["altitude_m"] = round(now.altitude_m, 3)
         else:
-            header |= {k: frame.telemetry[k] for k in ("altitude_m", "heading_deg") if k in frame.telemetry}
+            header |= {k: frame.telemetry[k] for k in ("altitude_m", "heading_deg", "roll_deg", "pitch_deg")
+                       if k in frame.telemetry}
         return header
 
     async def _stream(self, client: AsyncClient) -> None:

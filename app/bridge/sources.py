@@ -96,7 +96,8 @@ class FlightSource:
 
     def frames(self) -> Iterator[SourceFrame]:
         for f in self.flight:
-            tel = {k: float(v) for k, v in f.telemetry.items() if k in ("altitude_m", "heading_deg", "hfov_deg")
+            tel = {k: float(v) for k, v in f.telemetry.items()
+                   if k in ("altitude_m", "heading_deg", "hfov_deg", "roll_deg", "pitch_deg")
                    and isinstance(v, int | float)}
             try:
                 image = self.flight.jpeg(f)

@@ -76,6 +76,7 @@ class OneShotFields(TypedDict, total=False):
     camera_yaw_offset_deg: float
     roll_deg: float
     pitch_deg: float
+    tilt_sigma_deg: float
 
 
 TRACK_FORMATS = {"geojson": "track", "gpx": "track.gpx", "kml": "track.kml"}

@@ -50,6 +50,7 @@ class Scenario:
     notes: str = ""
     attitude: bool = True  # telemetry runs send the flights' roll / pitch too (False: altitude + heading only)
     region: str = ""  # the region's name (scenarios over one map can share it); "" = eval-<name>
+    tilt_sigma_deg: float | None = None  # what the station declares of its camera's tilt (None: the service default)
 
 
 @dataclass
@@ -84,20 +85,23 @@ def _model_mb(model_dir: Path) -> float:
 
 
 def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method: str, mode: str,
-             attitude: bool = True) -> MethodRun:
-    """The service (as shipped, or the ablation its server runs) on one flight."""
+             attitude: bool = True, tilt_sigma_deg: float | None = None) -> MethodRun:
+    """The service (as shipped, or the ablation its server runs) on one flight; `tilt_sigma_deg` goes with
+    every frame when given."""
     nan = (math.nan, math.nan)
+    declared: dict[str, float] = {"tilt_sigma_deg": tilt_sigma_deg} if tilt_sigma_deg is not None else {}
     if mode == "oneshot":
         lonlat, center, ms = [], [], []
         for f in flight:
-            fix, t = svc.localize(region["id"], flight.jpeg(f), dict(frame_telemetry(f, telemetry, attitude)))
+            sent: dict[str, float | None] = {**frame_telemetry(f, telemetry, attitude), **declared}
+            fix, t = svc.localize(region["id"], flight.jpeg(f), sent)
             ok = fix["status"] in ("ok", "ambiguous") and fix["lat"] is not None
             lonlat.append((fix["lon"], fix["lat"]) if ok else nan)
             center.append((fix_center_lonlat(fix) or nan) if ok else nan)
             ms.append(t)
         extra: dict[str, Any] = {}
     else:
-        res, _ = svc.stream(region["id"], flight, telemetry, attitude)
+        res, _ = svc.stream(region["id"], flight, telemetry, attitude, declared)
         lonlat, center, ms = res.xy, res.center, res.ms
         extra = {"states": res.states, "uncertainty_m": res.uncertainty_m, "speed_accuracy_mps": res.speed_accuracy_mps}
     xy = _to_crs(flight.crs, lonlat)
@@ -173,7 +177,8 @@ def evaluate(scenarios: list[Scenario], data_dir: Path, model_dir: Path, progres
                 for fd in sc.flights:
                     for tel in sc.telemetry:
                         bar.set_postfix_str(f"{flights[fd].name} {'tel' if tel else 'no-tel'} {m}")
-                        runs[(fd, tel, m)] = run_ours(svc, region, flights[fd], tel, m, sc.mode, sc.attitude)
+                        runs[(fd, tel, m)] = run_ours(svc, region, flights[fd], tel, m, sc.mode, sc.attitude,
+                                                              sc.tilt_sigma_deg)
                         done.append(runs[(fd, tel, m)])
                         bar.update()
                 peak = svc.memory_mb()[1]

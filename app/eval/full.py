@@ -123,6 +123,7 @@ def turku(data: Path, cache: Path) -> list[Scenario]:
 
 TILT_SEEDS = (21, 22, 23)
 TILT_ALTITUDE_M = (60.0, 150.0)
+TILT_DECLARED_SIGMA_DEG = 8.0  # what a station flying a camera fixed to the airframe declares
 
 
 def tilt(data: Path, cache: Path) -> list[Scenario]:
@@ -151,13 +152,18 @@ def tilt(data: Path, cache: Path) -> list[Scenario]:
         Scenario("turku-level", m, TILT_ALTITUDE_M, level, telemetry=(True,), methods=("ours",), region=region,
                  notes=notes + " Level camera (no roll, pitch or jitter): nadir and image centre coincide. "
                        "Telemetry: altitude, heading and roll / pitch (0 with the IMU's 0.5 deg noise)."),
+        Scenario("turku-level-noatt", m, TILT_ALTITUDE_M, level, telemetry=(True,), methods=("ours",), region=region,
+                 attitude=False,
+                 notes=notes + " The turku-level flights with telemetry of altitude and heading only (the service "
+                       "assumes a stabilised camera and estimates the tilt from the frames)."),
         Scenario("turku-tilt", m, TILT_ALTITUDE_M, tilted, telemetry=(True,), methods=("ours",), region=region,
                  notes=notes + " Tilted camera (app/sim/attitude.py TILTED: 0-20 deg, a body-fixed camera "
                        "banking in turns). Telemetry: altitude, heading and roll / pitch (0.5 deg noise)."),
         Scenario("turku-tilt-noatt", m, TILT_ALTITUDE_M, tilted, telemetry=(True,), methods=("ours",),
-                 region=region, attitude=False,
+                 region=region, attitude=False, tilt_sigma_deg=TILT_DECLARED_SIGMA_DEG,
                  notes=notes + " The turku-tilt flights with telemetry of altitude and heading only: the "
-                       "service does not know the roll / pitch."),
+                       "service does not know the roll / pitch and estimates it from the frames; the station "
+                       f"declares an unstabilised camera (tilt_sigma_deg {TILT_DECLARED_SIGMA_DEG:g})."),
     ]
 
 

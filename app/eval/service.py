@@ -124,15 +124,15 @@ class Service:
         return self.client.add_region(tif, name, timeout_s=timeout_s, altitude_m_min=altitude_m[0],
                                       altitude_m_max=altitude_m[1])
 
-    def stream(self, region_id: str, flight: Flight, telemetry: bool, attitude: bool = True
-               ) -> tuple[StreamResult, list[dict]]:
+    def stream(self, region_id: str, flight: Flight, telemetry: bool, attitude: bool = True,
+               declared: dict[str, float] | None = None) -> tuple[StreamResult, list[dict]]:
         """Stream every frame over /v1/stream, one at a time (wait for each fix); raw fixes too. `attitude`
         False withholds the flight's roll / pitch telemetry (altitude and heading still go with `telemetry`)."""
-        return asyncio.run(self._stream(region_id, flight, telemetry, attitude))
+        return asyncio.run(self._stream(region_id, flight, telemetry, attitude, declared))
 
-    async def _stream(self, region_id: str, flight: Flight, telemetry: bool, attitude: bool
-                      ) -> tuple[StreamResult, list[dict]]:
-        raw = await stream_flight(self.base, region_id, flight, telemetry, attitude=attitude)
+    async def _stream(self, region_id: str, flight: Flight, telemetry: bool, attitude: bool,
+                      declared: dict[str, float] | None) -> tuple[StreamResult, list[dict]]:
+        raw = await stream_flight(self.base, region_id, flight, telemetry, attitude=attitude, declared=declared)
         out = StreamResult()
         nan = (float("nan"), float("nan"))
         for fix in raw:
@@ -149,7 +149,7 @@ class Service:
     def localize(self, region_id: str, jpeg: bytes, telemetry: dict[str, float | None]) -> tuple[dict, float]:
         """One-shot POST /v1/localize; returns the fix and the round-trip milliseconds. Roll and pitch in
         `telemetry` go along as the form's `roll_deg` / `pitch_deg`."""
-        extra = cast(OneShotFields, {k: v for k in ATTITUDE if (v := telemetry.get(k)) is not None})
+        extra = cast(OneShotFields, {k: v for k in (*ATTITUDE, "tilt_sigma_deg") if (v := telemetry.get(k)) is not None})
         t0 = time.perf_counter()
         fix = self.client.localize(region_id, jpeg, telemetry.get("altitude_m"), telemetry.get("heading_deg"),
                                    telemetry.get("hfov_deg"), **extra)

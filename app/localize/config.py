@@ -262,17 +262,24 @@ class AttitudeConfig:
     """The camera's tilt: rectification, estimation from the metric fit, and its share of the uncertainty."""
 
     rectify: bool = knob(True, "undo a known or estimated tilt before matching (off: frames are taken as nadir)")
-    estimate: bool = knob(True, "estimate the tilt from the metric fit when the station sends no attitude")
+    estimate: bool = knob(True, "estimate the tilt from the metric fit (the camera pose)")
+    fuse_telemetry: bool = knob(True, "... also when the station sends its attitude: both are weighted by their "
+                                      "variances")
     telemetry_sigma_deg: float = knob(0.7, "1-sigma error of a station's roll and pitch (a gimbal's IMU)")
-    assumed_sigma_deg: float = knob(5.0, "1-sigma tilt of a frame whose attitude is neither sent nor estimated")
+    assumed_sigma_deg: float = knob(2.0, "1-sigma tilt of a frame whose attitude is neither sent nor estimated (a "
+                                          "stabilised camera; raise it for one fixed to the airframe)")
     estimate_min_inliers: int = knob(15, "fewer fit inliers: the tilt is not estimated from the frame")
     estimate_min_spread: float = knob(0.1, "... nor from inliers covering less of the frame than this")
-    estimate_max_sigma_deg: float = knob(1.5, "an estimated tilt less certain than this (1-sigma) is not used")
+    estimate_max_sigma_deg: float = knob(3.0, "an estimated tilt less certain than this (1-sigma) is not used")
     estimate_max_rms_px: float = knob(1.5, "... nor one whose reprojection RMS exceeds this (frame px)")
     pose_covariance_inflation: float = knob(3.0, "the pose's least-squares sigmas times this are its real errors")
-    remember_s: float = knob(5.0, "a stream rectifies with its last estimated tilt for this long")
-    drift_deg_per_s: float = knob(3.0, "how fast the remembered tilt's sigma grows, degrees per second")
+    tilt_tau_s: float = knob(4.0, "a stream's estimated tilt relaxes towards level (and its sigma towards the assumed "
+                                  "one) with this time constant, seconds")
     max_tilt_deg: float = knob(45.0, "an estimated tilt beyond this is refused as implausible")
+    lens_prior_sigma: float = knob(0.05, "1-sigma of the lens's radial distortion k1 before a stream has measured it")
+    lens_max_abs: float = knob(0.3, "an estimated |k1| beyond this is refused as implausible")
+    lens_min_sigma: float = knob(0.002, "a stream's k1 estimate never gets surer than this (a zoom may change it)")
+    refine_iterations: int = knob(8, "Gauss-Newton iterations of the pose (with the lens)")
 
 
 @dataclass(frozen=True)

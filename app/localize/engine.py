@@ -22,7 +22,7 @@ from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
 from app.localize.oneshot import localize_once
 from app.localize.session import StreamSession
-from app.localize.view import at_nadir, estimated_pose, frame_view
+from app.localize.view import at_nadir, estimated_pose, frame_view, pose_estimate
 from app.runtime.encoder import Encoders
 from app.store.regions import SqliteRegionStore
 
@@ -70,15 +70,15 @@ class Engine:
         hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
         att_cfg = self.config.attitude
         sent = telemetry.attitude
-        view = frame_view(rgb, hfov, sent, "telemetry" if sent else "assumed",
-                          att_cfg.telemetry_sigma_deg if sent else att_cfg.assumed_sigma_deg, att_cfg)
+        sigma = telemetry.tilt_sigma_deg or (att_cfg.telemetry_sigma_deg if sent else att_cfg.assumed_sigma_deg)
+        view = frame_view(rgb, hfov, sent, "telemetry" if sent else "assumed", sigma, att_cfg)
         hyps = hypotheses(view.rgb, grid_telemetry(telemetry, convergence), ctx.grid.gsd_m,
                           self.settings.default_hfov_deg, ctx.altitude_range_m, cfg=self.config.frame, keep_px=keep)
         fix, best, precise = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.config, prior_xyr, hfov, view.mask)
         if best is not None and fix.x is not None:
             gsd_frame = best.hypothesis.scale * ctx.grid.gsd_m  # metres per frame pixel
             pose = estimated_pose(precise, view, att_cfg)
-            at_nadir(ctx, fix, view, best.hypothesis.heading_deg, gsd_frame, pose)
+            at_nadir(ctx, fix, view, best.hypothesis.heading_deg, gsd_frame, pose_estimate(pose, view))
             fix.altitude_m = telemetry.altitude_m or (pose.height_m if pose is not None
                                                       else _altitude(gsd_frame, rgb.shape[1], hfov))
         at = (fix.x, fix.y) if fix.x is not None and fix.y is not None else (None, None)

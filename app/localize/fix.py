@@ -26,7 +26,8 @@ class Fix:
     `lat`, `lon`, `x`, `y` are the camera's nadir: the ground point vertically below the camera centre.
     `image_center` is the ground point under the image's principal point ({lat, lon, x, y}); `attitude`
     the camera's roll, pitch and yaw ({roll_deg, pitch_deg, yaw_deg}, yaw = heading_deg) as used or
-    estimated, with `attitude_source` saying which: "telemetry" (sent by the station), "estimated" (from
+    estimated, with `attitude_source` saying which: "telemetry" (sent by the station), "fused" (the station's
+    weighted with the frame's own estimate), "estimated" (from
     the frame's perspective against the map) or "assumed" (neither: treated as nadir, the uncertainty
     widened for the tilt it may have).
 
@@ -56,7 +57,7 @@ class Fix:
     yaw_deg: float | None = None  # vehicle yaw: heading_deg minus the session's camera yaw offset
     image_center: dict[str, float] | None = None  # {"lat", "lon", "x", "y"}
     attitude: dict[str, float | None] | None = None  # {"roll_deg", "pitch_deg", "yaw_deg"}
-    attitude_source: str | None = None  # "telemetry", "estimated" or "assumed"
+    attitude_source: str | None = None  # "telemetry", "fused", "estimated" or "assumed"
     candidates: list[Candidate] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 

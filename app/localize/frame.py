@@ -18,6 +18,7 @@ from app.localize.imageinfo import check_budget, image_info
 MAX_DECODE_PX = 25_000_000  # the server-wide defaults (VNPS_MAX_IMAGE_PIXELS, VNPS_REQUEST_MEMORY_MB)
 MAX_DECODE_BYTES = 512 * 2**20
 
+MAX_TILT_SIGMA_DEG = 30.0
 MAX_TIME_USEC = 4_102_444_800_000_000  # 2100-01-01 UTC: a later capture time is a unit mistake
 
 
@@ -29,7 +30,9 @@ class Telemetry:
     width; heading_deg: bearing (clockwise from true north) that the top edge of the image faces;
     altitude_msl_m: altitude above mean sea level (passed through to the fix); time_usec: capture time,
     microseconds since the Unix epoch (UTC); roll_deg, pitch_deg: the camera's attitude away from nadir
-    (conventions in app/geo/attitude.py; both absent: not known, estimated from the frame).
+    (conventions in app/geo/attitude.py; both absent: not known, estimated from the frame); tilt_sigma_deg:
+    1-sigma of the camera's tilt: of the sent roll and pitch when they are sent, else of the unknown tilt
+    (a stabilised camera about 1-2 degrees, one fixed to a multirotor 5-10); absent: the engine's defaults.
     """
 
     altitude_m: float | None = None
@@ -39,6 +42,7 @@ class Telemetry:
     time_usec: int | None = None
     roll_deg: float | None = None
     pitch_deg: float | None = None
+    tilt_sigma_deg: float | None = None
 
     @property
     def attitude(self) -> Attitude | None:
@@ -59,6 +63,9 @@ class Telemetry:
             raise InvalidInput(f"altitude_msl_m must be between -1000 and 20000 m, got {self.altitude_msl_m}")
         if self.time_usec is not None and not (0 <= self.time_usec <= MAX_TIME_USEC):
             raise InvalidInput(f"time_usec must be microseconds since 1970 (before 2100), got {self.time_usec}")
+        if self.tilt_sigma_deg is not None and not (0.0 < self.tilt_sigma_deg <= MAX_TILT_SIGMA_DEG):
+            raise InvalidInput(f"tilt_sigma_deg must be above 0 and at most {MAX_TILT_SIGMA_DEG:g} degrees, "
+                               f"got {self.tilt_sigma_deg}")
         if self.attitude is not None:
             problem = attitude_problem(self.roll_deg, self.pitch_deg, self.hfov_deg or default_hfov_deg)
             if problem is not None:

@@ -1,11 +1,18 @@
-"""The camera's full pose from a metric fit: where it is (its nadir), how high, how tilted.
+"""The camera's full pose from a metric fit: where it is (its nadir), how high, how tilted, and its lens.
 
-The fit's inliers pair frame pixels with map points on the (planar) ground. With the camera's
-intrinsics from its HFOV, that is a planar perspective-n-point problem: OpenCV's IPPE solves it in
-closed form (both of its mirror solutions are scored), a Levenberg-Marquardt polish refines it, and the
-covariance of (roll, pitch, heading, east, north, height) comes from the reprojection Jacobian and
-residuals. Frames rectified with an assumed attitude are mapped back to their own pixels first, so
-the pose is the camera's whatever the rectification was.
+The fit's matches pair frame pixels with map points on the (planar) ground. With the camera's
+intrinsics from its HFOV, that is a planar perspective-n-point problem: a robust homography picks the
+matches a plane in perspective explains, OpenCV's IPPE solves it in closed form (both of its mirror
+solutions are scored), and a Gauss-Newton refinement adds the lens's radial distortion as a seventh
+unknown, held by a prior (the stream's estimate so far, or a broad one). Lens distortion bends the
+frame's edges the way a tilt does, so without it a few percent of barrel distortion reads as degrees of
+tilt. The covariance of (roll, pitch, heading, east, north, height, k1) comes from the Jacobian and the
+residuals. Frames rectified with an assumed attitude are mapped back to their own pixels first, so the
+pose is the camera's whatever the rectification was.
+
+Lens model (one radial term, in the frame's own pixels): a pixel p seen at radius r from the image
+centre (in units of half the longer side) is where the undistorted pinhole image has the point
+c + (p - c) (1 + k1 r^2); k1 < 0 is barrel distortion.
 """
 
 from __future__ import annotations
@@ -21,6 +28,8 @@ from app.geo.attitude import Attitude, Rectification, angles_of, camera_matrix, 
 from app.localize.config import AttitudeConfig
 from app.localize.metric import MetricFit
 
+N_PARAMS = 7  # roll, pitch, heading (deg), east, north, height (m), k1
+
 
 @dataclass(frozen=True)
 class CameraPose:
@@ -31,7 +40,8 @@ class CameraPose:
     height_m: float  # above the ground plane
     heading_deg: float  # grid north
     attitude: Attitude
-    cov: np.ndarray  # 6 x 6: roll, pitch, heading (deg^2), east, north, height (m^2), 1-sigma (inflated)
+    k1: float  # radial distortion (see the module docstring)
+    cov: np.ndarray  # 7 x 7: roll, pitch, heading (deg^2), east, north, height (m^2), k1; 1-sigma (inflated)
     rms_px: float  # reprojection RMS, frame px
     inliers: int
 
@@ -45,31 +55,51 @@ class CameraPose:
         """2 x 2 east/north covariance of the nadir, m^2 (1-sigma)."""
         return self.cov[3:5, 3:5]
 
+    @property
+    def k1_var(self) -> float:
+        return float(self.cov[6, 6])
+
+
+def undistort(points: np.ndarray, k1: float, width: int, height: int) -> np.ndarray:
+    """Frame pixels -> where the pinhole (undistorted) image has them (the module docstring's model)."""
+    centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+    d = points - centre
+    r2 = np.sum(d * d, axis=1, keepdims=True) / (max(width, height) / 2.0) ** 2
+    return centre + d * (1.0 + k1 * r2)
+
 
 def _project(params: np.ndarray, ground: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """Pixels of ground points (n x 2, z = 0) for params (roll, pitch, heading, east, north, height)."""
-    roll, pitch, heading, east, north, height = params
+    """Pinhole pixels of ground points (n x 2, z = 0) for params (roll, pitch, heading, east, north, height, ...)."""
+    roll, pitch, heading, east, north, height = params[:6]
     rot = camera_rotation(heading, pitch, roll).T  # world -> camera
     p = (np.column_stack([ground, np.zeros(len(ground))]) - (east, north, height)) @ rot.T
     uv = p @ k.T
     return uv[:, :2] / uv[:, 2:3]
 
 
-def _jacobian(params: np.ndarray, ground: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """(2n x 6) derivative of the pixels by the params, by central differences."""
-    steps = np.array([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])
+def _residuals(params: np.ndarray, src: np.ndarray, ground: np.ndarray, k: np.ndarray, size: tuple[int, int]
+               ) -> np.ndarray:
+    """(2n) residuals, pixels: the undistorted observations minus the projections."""
+    return (undistort(src, float(params[6]), *size) - _project(params, ground, k)).ravel()
+
+
+def _jacobian(params: np.ndarray, src: np.ndarray, ground: np.ndarray, k: np.ndarray, size: tuple[int, int]
+              ) -> np.ndarray:
+    """(2n x 7) derivative of the residuals by the params, by central differences."""
+    steps = np.array([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-5])
     cols = []
     for i, h in enumerate(steps):
-        d = np.zeros(6)
+        d = np.zeros(N_PARAMS)
         d[i] = h
-        cols.append(((_project(params + d, ground, k) - _project(params - d, ground, k)) / (2 * h)).ravel())
+        cols.append((_residuals(params + d, src, ground, k, size) - _residuals(params - d, src, ground, k, size))
+                    / (2 * h))
     return np.column_stack(cols)
 
 
 def _planar_inliers(src: np.ndarray, ground: np.ndarray, metres_per_px: float, cfg: AttitudeConfig
                     ) -> np.ndarray | None:
     """Mask of the matches one frame-to-ground homography explains within `cfg.estimate_max_rms_px` x 2
-    frame px (robust fit, MAGSAC++), or None."""
+    frame px (RANSAC), or None."""
     if len(src) < max(8, cfg.estimate_min_inliers):
         return None
     origin = ground.mean(axis=0)
@@ -81,18 +111,45 @@ def _planar_inliers(src: np.ndarray, ground: np.ndarray, metres_per_px: float, c
     return np.asarray(mask.ravel().astype(bool))
 
 
+def _initial(src: np.ndarray, local: np.ndarray, k: np.ndarray, k1: float, size: tuple[int, int]
+             ) -> np.ndarray | None:
+    """Closed-form starting pose (IPPE on the undistorted points, the better of its two solutions)."""
+    pts = undistort(src, k1, *size)
+    obj = np.column_stack([local, np.zeros(len(local))]).astype(np.float64)
+    try:
+        count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, pts, k, None, flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        return None
+    best: tuple[float, np.ndarray] | None = None
+    for i in range(count):
+        rvec, tvec = cv2.solvePnPRefineLM(obj, pts, k, None, rvecs[i].copy(), tvecs[i].copy())
+        r, _ = cv2.Rodrigues(rvec)
+        centre = -r.T @ tvec.ravel()
+        if centre[2] <= 0:
+            continue  # below the ground
+        heading, pitch, roll = angles_of(r.T)
+        params = np.array([roll, pitch, heading, centre[0], centre[1], centre[2], k1])
+        cost = float(np.sum(_residuals(params, src, local, k, size) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, params)
+    return None if best is None else best[1]
+
+
 def camera_pose(fit: MetricFit, to_crs: Affine, rect: Rectification | None, width: int, height: int,
-                hfov_deg: float, cfg: AttitudeConfig) -> CameraPose | None:
-    """The camera pose explaining the fit's inliers (`to_crs`: registration px -> working CRS), or None
-    when the inliers do not determine it (too few, too clustered, or a pose that reprojects badly)."""
+                hfov_deg: float, cfg: AttitudeConfig, lens: tuple[float, float] | None = None) -> CameraPose | None:
+    """The camera pose explaining the fit's matches (`to_crs`: registration px -> working CRS), or None
+    when they do not determine it (too few, too clustered, or a pose that reprojects badly). `lens`:
+    the prior (mean, variance) of k1 (default `cfg.lens_prior_sigma` around 0)."""
     src = fit.all_src.astype(np.float64)
     if rect is not None:  # rectified px -> the frame's own px
         ph = np.column_stack([src, np.ones(len(src))]) @ np.linalg.inv(rect.matrix).T
         src = ph[:, :2] / ph[:, 2:3]
     dst = fit.all_dst.astype(np.float64)
     ground = dst @ np.array([[to_crs.a, to_crs.d], [to_crs.b, to_crs.e]]) + (to_crs.c, to_crs.f)
+    k1_mean, k1_var = lens if lens is not None else (0.0, cfg.lens_prior_sigma**2)
+    size = (width, height)
     # the matches a plane seen in perspective explains (a similarity's inliers miss a tilted frame's edges)
-    keep = _planar_inliers(src, ground, fit.scale * abs(to_crs.a), cfg)
+    keep = _planar_inliers(undistort(src, k1_mean, *size), ground, fit.scale * abs(to_crs.a), cfg)
     if keep is None or keep.sum() < cfg.estimate_min_inliers:
         return None
     src, ground = src[keep], ground[keep]
@@ -102,37 +159,42 @@ def camera_pose(fit: MetricFit, to_crs: Affine, rect: Rectification | None, widt
     origin = ground.mean(axis=0)
     local = ground - origin
     k = camera_matrix(width, height, hfov_deg)
-    obj = np.column_stack([local, np.zeros(len(local))]).astype(np.float64)
-    try:
-        count, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, src, k, None, flags=cv2.SOLVEPNP_IPPE)
-    except cv2.error:
+    params = _initial(src, local, k, k1_mean, size)
+    if params is None:
         return None
-    best: tuple[float, np.ndarray] | None = None
-    for i in range(count):
-        rvec, tvec = cv2.solvePnPRefineLM(obj, src, k, None, rvecs[i].copy(), tvecs[i].copy())
-        r, _ = cv2.Rodrigues(rvec)
-        centre = -r.T @ tvec.ravel()
-        if centre[2] <= 0:
-            continue  # below the ground
-        heading, pitch, roll = angles_of(r.T)
-        params = np.array([roll, pitch, heading, centre[0], centre[1], centre[2]])
-        rms = float(np.sqrt(np.mean(np.sum((_project(params, local, k) - src) ** 2, axis=1))))
-        if best is None or rms < best[0]:
-            best = (rms, params)
-    if best is None:
-        return None
-    rms, params = best
-    if rms > cfg.estimate_max_rms_px or math.hypot(params[0], params[1]) > cfg.max_tilt_deg * math.sqrt(2):
-        return None
-    jac = _jacobian(params, local, k)
     n = len(src)
-    sigma2 = rms**2 * n / max(1, 2 * n - 6)  # per coordinate: 2n residuals, 6 parameters
+    prior_w = np.zeros((N_PARAMS, N_PARAMS))
+    for _ in range(cfg.refine_iterations):  # Gauss-Newton, the prior on k1 weighted against the pixel noise
+        res = _residuals(params, src, local, k, size)
+        sigma2 = max(float(res @ res) / max(1, 2 * n - N_PARAMS), 1e-4)
+        prior_w[6, 6] = sigma2 / max(k1_var, 1e-12)
+        jac = _jacobian(params, src, local, k, size)
+        grad = jac.T @ res + prior_w @ (params - [0, 0, 0, 0, 0, 0, k1_mean])
+        try:
+            step = np.linalg.solve(jac.T @ jac + prior_w, -grad)
+        except np.linalg.LinAlgError:
+            return None
+        params = params + step
+        if np.max(np.abs(step[:6])) < 1e-5:
+            break
+    res = _residuals(params, src, local, k, size)
+    rms = float(np.sqrt(2.0 * np.mean(res**2)))  # per point (both coordinates)
+    if (rms > cfg.estimate_max_rms_px or params[5] <= 0 or abs(params[6]) > cfg.lens_max_abs
+            or math.hypot(params[0], params[1]) > cfg.max_tilt_deg * math.sqrt(2)):
+        return None
+    jac = _jacobian(params, src, local, k, size)
+    sigma2 = float(res @ res) / max(1, 2 * n - N_PARAMS)  # per coordinate
+    prior_w[6, 6] = sigma2 / max(k1_var, 1e-12)
     try:
-        cov = sigma2 * np.linalg.inv(jac.T @ jac) * cfg.pose_covariance_inflation**2
+        cov = sigma2 * np.linalg.inv(jac.T @ jac + prior_w)
     except np.linalg.LinAlgError:
         return None
+    inflation = np.full(N_PARAMS, cfg.pose_covariance_inflation)
+    inflation[6] = 1.0  # the lens's variance is what the next frame's prior takes: not inflated twice
+    cov = cov * np.outer(inflation, inflation)
     pose = CameraPose(float(params[3] + origin[0]), float(params[4] + origin[1]), float(params[5]),
-                      float(params[2] % 360.0), Attitude(float(params[0]), float(params[1])), cov, rms, n)
+                      float(params[2] % 360.0), Attitude(float(params[0]), float(params[1])), float(params[6]),
+                      cov, rms, n)
     if not np.all(np.isfinite(cov)) or pose.tilt_sigma_deg > cfg.estimate_max_sigma_deg:
         return None
     return pose

@@ -10,7 +10,6 @@ from typing import Literal
 
 import numpy as np
 
-from app.geo.attitude import Attitude
 from app.geo.camera import footprint_m
 from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
@@ -24,8 +23,9 @@ from app.localize.oneshot import fix_from, keypoint_placement, localize_once, re
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
 from app.localize.register import place, refine, template_of
+from app.localize.tilt import TiltEstimate, TiltTrack
 from app.localize.tracker import ConstantVelocityFilter
-from app.localize.view import FrameView, at_nadir, estimated_pose, frame_view
+from app.localize.view import FrameView, at_nadir, estimated_pose, frame_view, fused_with_telemetry, nadir_sigma_m
 from app.localize.window import SlidingWindow, WindowEntry
 from app.runtime.pca import l2_normalise, project
 from app.store.regions import SqliteRegionStore
@@ -84,7 +84,9 @@ class StreamSession:
         self._previous: Hypothesis | None = None
         self._previous_t: float | None = None
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
-        self._tilt: tuple[Attitude, float, float] | None = None  # last estimated attitude, its sigma (deg), time
+        attitude_cfg = self.engine_config.attitude
+        self._tilts = TiltTrack(attitude_cfg.tilt_tau_s, attitude_cfg.assumed_sigma_deg)  # estimated roll and pitch
+        self._lens = (0.0, attitude_cfg.lens_prior_sigma**2)  # the camera's k1 as measured so far: mean, variance
         self._offset = np.zeros(2)  # image centre -> nadir of the previous frame, grid metres
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
@@ -177,11 +179,25 @@ class StreamSession:
         """The frame rectified with the station's attitude, else with the track's recent estimate, else as taken."""
         cfg = self.engine_config.attitude
         if telemetry.attitude is not None:
-            return frame_view(rgb, self._hfov, telemetry.attitude, "telemetry", cfg.telemetry_sigma_deg, cfg)
-        if self._tilt is not None and cfg.estimate and 0.0 <= t - self._tilt[2] <= cfg.remember_s:
-            attitude, sigma, when = self._tilt
-            return frame_view(rgb, self._hfov, attitude, "estimated", sigma + cfg.drift_deg_per_s * (t - when), cfg)
-        return frame_view(rgb, self._hfov, None, "assumed", cfg.assumed_sigma_deg, cfg)
+            sigma = telemetry.tilt_sigma_deg or cfg.telemetry_sigma_deg
+            return frame_view(rgb, self._hfov, telemetry.attitude, "telemetry", sigma, cfg)
+        assumed = telemetry.tilt_sigma_deg or cfg.assumed_sigma_deg
+        self._tilts.sigma_deg = assumed  # the spread the estimate relaxes to between measurements
+        predicted = self._tilts.predict(t) if cfg.estimate else None
+        if predicted is not None:
+            return frame_view(rgb, self._hfov, predicted[0], "estimated", predicted[1], cfg)
+        return frame_view(rgb, self._hfov, None, "assumed", assumed, cfg)
+
+    def _fused(self, camera: CameraPose | None, t: float, view: FrameView) -> TiltEstimate | None:
+        """A frame's own tilt estimate fused with the station's when it sent one, else with the stream's recent
+        estimates (None without one)."""
+        if camera is None:
+            return None
+        self._lens = (camera.k1, max(camera.k1_var, self.engine_config.attitude.lens_min_sigma**2))
+        if view.source == "telemetry":
+            return fused_with_telemetry(view, camera)
+        attitude, sigma = self._tilts.update(camera.attitude, camera.cov[:2, :2], t)
+        return TiltEstimate(attitude, sigma, camera.height_m, "estimated")
 
     def _odometry_step(self, ctx: RegionContext, hyp: Hypothesis, t: float, view: FrameView) -> None:
         """Integrate frame-to-frame motion (of the nadir); while tracking it also feeds the filter a velocity."""
@@ -264,11 +280,12 @@ class StreamSession:
         self._metric_failures = 0
         fix = with_precise(ctx, fix, pose)
         metres_per_px = pose.scale * ctx.grid.gsd_m
-        camera = estimated_pose(pose, view, self.engine_config.attitude)
-        if camera is not None:
-            self._tilt = (camera.attitude, camera.tilt_sigma_deg, t)
-        sigma = math.hypot(pose.uncertainty_m / 2.45, self._attitude_sigma_m(view, metres_per_px, camera))
-        at_nadir(ctx, fix, view, pose.heading_deg, metres_per_px, camera)
+        estimate = self._fused(estimated_pose(pose, view, self.engine_config.attitude, self._lens), t, view)
+        # a fused attitude moves the nadir closer to the truth; the filter still weighs the measurement as the
+        # station's attitude alone would (a tighter track gates out the frames whose heading telemetry is off)
+        weighed = None if estimate is not None and estimate.source == "fused" else estimate
+        sigma = math.hypot(pose.uncertainty_m / 2.45, self._attitude_sigma_m(view, metres_per_px, weighed))
+        at_nadir(ctx, fix, view, pose.heading_deg, metres_per_px, estimate)
         accepted = True
         if self.config.use_filter:
             z = np.array([fix.x, fix.y])
@@ -280,13 +297,13 @@ class StreamSession:
             self.filter.reset(float(fix.x), float(fix.y), t, sigma)  # type: ignore[arg-type]  # located by with_precise
         return self._conclude(ctx, fix, accepted, precise_hypothesis(hyp, pose, self.engine_config.metric), t)
 
-    def _attitude_sigma_m(self, view: FrameView, metres_per_px: float, camera: CameraPose | None = None) -> float:
+    def _attitude_sigma_m(self, view: FrameView, metres_per_px: float, estimate: TiltEstimate | None = None) -> float:
         """The attitude's share of a measurement's 1-sigma, metres. An assumed (nadir) attitude adds none: the
         measurement noise of untilted-looking frames was tuned with their usual tilt in it; the reported
         uncertainty still carries it."""
-        if camera is not None:
-            return camera.height_m * math.tan(math.radians(camera.tilt_sigma_deg))
-        return 0.0 if view.source == "assumed" else view.attitude_sigma_m(metres_per_px)
+        if estimate is None and view.source == "assumed":
+            return 0.0
+        return nadir_sigma_m(view, metres_per_px, estimate)
 
     def _conclude(self, ctx: RegionContext, fix: Fix, accepted: bool, hyp: Hypothesis | None, t: float) -> StreamFix:
         """Book-keeping after a tracked frame: misses, the remembered pose, losing the track."""
@@ -329,12 +346,20 @@ class StreamSession:
         tracked = max(self.filter.position_sigma * cfg.reported_sigmas, cfg.reported_min_px * ctx.grid.gsd_m)
         if fix.attitude_source == "assumed" and self.scale_est is not None:  # the filter does not carry that part
             tracked = math.hypot(tracked, SIGMA_95 * self._frame_view.attitude_sigma_m(self.scale_est * ctx.grid.gsd_m))
-        centre = None
+        attitude, source = fix.attitude, fix.attitude_source
         if fix.image_center is not None and fix.x is not None and fix.y is not None:  # the same offset from the nadir
             cx, cy = fix.image_center["x"] + x - fix.x, fix.image_center["y"] + y - fix.y
-            clon, clat = ctx.wgs84(cx, cy)
-            centre = {"lat": clat, "lon": clon, "x": cx, "y": cy}
+        else:  # no measurement: the frame's view and the track's heading and scale place the image centre
+            view = self._frame_view
+            heading, scale = self.heading_est or 0.0, self.scale_est or 0.0
+            cx, cy = np.array([x, y]) - view.nadir_offset_m(heading, scale * ctx.grid.gsd_m)
+            attitude = {"roll_deg": round(view.attitude.roll_deg, 3), "pitch_deg": round(view.attitude.pitch_deg, 3),
+                        "yaw_deg": self.heading_deg}
+            source = view.source
+        clon, clat = ctx.wgs84(float(cx), float(cy))
+        centre = {"lat": clat, "lon": clon, "x": float(cx), "y": float(cy)}
         return replace(fix, x=x, y=y, lat=lat, lon=lon, confidence=float(conf), image_center=centre,
+                       attitude=attitude, attitude_source=source,
                        uncertainty_m=max(tracked, float(fix.uncertainty_m or 0.0) if accepted else 0.0),
                        status=fix.status if accepted else "no_match")
 
@@ -395,10 +420,8 @@ class StreamSession:
             fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov, view.mask)
         if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
-        camera = estimated_pose(precise, view, engine.attitude)
-        if camera is not None:
-            self._tilt = (camera.attitude, camera.tilt_sigma_deg, t)
-        at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m, camera)
+        estimate = self._fused(estimated_pose(precise, view, engine.attitude, self._lens), t, view)
+        at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m, estimate)
         if fix.x is None or fix.y is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])

@@ -16,15 +16,23 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from app.geo.attitude import Attitude, Rectification, focal_px, offset_on_ground, rectification
+from app.geo.attitude import (
+    Attitude,
+    Rectification,
+    focal_px,
+    image_centre_offset_m,
+    offset_on_ground,
+    rectification,
+)
 from app.localize.config import AttitudeConfig
 from app.localize.context import RegionContext
 from app.localize.enrich import SIGMA_95
 from app.localize.fix import Fix
 from app.localize.pose import CameraPose, camera_pose
 from app.localize.precise import PrecisePose
+from app.localize.tilt import TiltEstimate
 
-AttitudeSource = Literal["telemetry", "estimated", "assumed"]
+AttitudeSource = Literal["telemetry", "estimated", "fused", "assumed"]
 
 
 @dataclass(frozen=True)
@@ -70,20 +78,24 @@ def frame_view(rgb: np.ndarray, hfov_deg: float, attitude: Attitude | None, sour
 
 
 def at_nadir(ctx: RegionContext, fix: Fix, view: FrameView, heading_deg: float, metres_per_px: float,
-             pose: CameraPose | None = None, widen: bool = True) -> Fix:
+             estimate: TiltEstimate | None = None, widen: bool = True) -> Fix:
     """The fix, placed at the image centre's ground point, moved to the nadir (in place; returned).
 
-    `heading_deg` (grid) and `metres_per_px` are the placement's; `pose`, when the frame's own
-    perspective gave one, places the nadir and the attitude itself. The attitude's error widens the
-    uncertainty (h tan(sigma) per axis) unless `widen` is off (a caller that adds it otherwise).
+    `heading_deg` (grid) and `metres_per_px` are the placement's. The nadir lies h tan(tilt) from the
+    image centre, for the attitude the view was rectified with, or `estimate` when the frame's own
+    perspective (or its fusion with the stream's recent ones) gave a better one. The attitude's error
+    widens the uncertainty (h tan(sigma) per axis) unless `widen` is off.
     """
     if fix.x is None or fix.y is None:
         return fix
     centre = np.array([fix.x, fix.y])
-    if pose is not None:
-        nadir = np.array([pose.x, pose.y])
-        attitude, source = pose.attitude, "estimated"
-        sigma_m = pose.height_m * math.tan(math.radians(pose.tilt_sigma_deg))
+    if estimate is not None:
+        height = estimate.height_m or view.height_m(metres_per_px)
+        attitude, source = estimate.attitude, estimate.source
+        offset = np.array(image_centre_offset_m(height, heading_deg, attitude))
+        nadir = centre - offset
+        tilt = math.radians(min(attitude.tilt_deg, 60.0))
+        sigma_m = height * math.tan(math.radians(estimate.sigma_deg)) / math.cos(tilt) ** 2
     else:
         nadir = centre + view.nadir_offset_m(heading_deg, metres_per_px)
         attitude, source = view.attitude, view.source
@@ -101,10 +113,43 @@ def at_nadir(ctx: RegionContext, fix: Fix, view: FrameView, heading_deg: float, 
     return fix
 
 
-def estimated_pose(precise: PrecisePose | None, view: FrameView, cfg: AttitudeConfig) -> CameraPose | None:
+def nadir_sigma_m(view: FrameView, metres_per_px: float, estimate: TiltEstimate | None) -> float:
+    """1-sigma (per axis, metres) of the nadir's position from the attitude's error alone."""
+    if estimate is None:
+        return view.attitude_sigma_m(metres_per_px)
+    height = estimate.height_m or view.height_m(metres_per_px)
+    tilt = math.radians(min(estimate.attitude.tilt_deg, 60.0))
+    return height * math.tan(math.radians(estimate.sigma_deg)) / math.cos(tilt) ** 2
+
+
+def pose_estimate(pose: CameraPose | None, view: FrameView) -> TiltEstimate | None:
+    """A camera pose's attitude as an estimate, fused with the station's when it sent one (None for no pose)."""
+    if pose is None:
+        return None
+    if view.source != "telemetry":
+        return TiltEstimate(pose.attitude, pose.tilt_sigma_deg, pose.height_m, "estimated")
+    return fused_with_telemetry(view, pose)
+
+
+def fused_with_telemetry(view: FrameView, pose: CameraPose, gate_sigmas: float = 3.0) -> TiltEstimate | None:
+    """The station's roll and pitch and the frame's own estimate, weighted by their variances per axis; None
+    when they disagree beyond `gate_sigmas` of their combined spread (the station's alone then holds)."""
+    sent = np.array([view.attitude.roll_deg, view.attitude.pitch_deg])
+    own = np.array([pose.attitude.roll_deg, pose.attitude.pitch_deg])
+    v_sent = np.full(2, max(view.sigma_deg, 1e-3) ** 2)
+    v_own = np.maximum(np.diag(pose.cov[:2, :2]), 1e-6)
+    if np.any(np.abs(own - sent) > gate_sigmas * np.sqrt(v_sent + v_own)):
+        return None
+    mean = (sent / v_sent + own / v_own) / (1.0 / v_sent + 1.0 / v_own)
+    sigma = math.sqrt(float((1.0 / (1.0 / v_sent + 1.0 / v_own)).max()))
+    return TiltEstimate(Attitude(float(mean[0]), float(mean[1])), sigma, pose.height_m, "fused")
+
+
+def estimated_pose(precise: PrecisePose | None, view: FrameView, cfg: AttitudeConfig,
+                   lens: tuple[float, float] | None = None) -> CameraPose | None:
     """The camera pose from a metric fit's perspective, when the station sent no attitude and the fit
-    determines one (None otherwise)."""
-    if precise is None or view.source == "telemetry" or not cfg.estimate:
+    determines one (None otherwise); `lens`: the prior (mean, variance) of the lens's k1."""
+    if precise is None or not cfg.estimate or (view.source == "telemetry" and not cfg.fuse_telemetry):
         return None
     h, w = view.rgb.shape[:2]
-    return camera_pose(precise.fit, precise.to_crs, view.rect, w, h, view.hfov_deg, cfg)
+    return camera_pose(precise.fit, precise.to_crs, view.rect, w, h, view.hfov_deg, cfg, lens)

@@ -32,15 +32,17 @@ def frame_header(f: FlightFrame, telemetry: bool, attitude: bool = True) -> dict
 
 async def stream_flight(base_url: str, region_id: str, flight: Flight, telemetry: bool, api_key: str | None = None,
                         on_fix: Callable[[FlightFrame, JSON], None] | None = None,
-                        timeout: float = 600.0, attitude: bool = True) -> list[JSON]:
+                        timeout: float = 600.0, attitude: bool = True,
+                        declared: dict[str, float] | None = None) -> list[JSON]:
     """Send each frame (header + JPEG), wait for its answer; returns the answers in frame order.
 
     `base_url` is the server's (http(s):// or ws(s)://); a refused stream raises `app.client.StreamRefused`.
-    `attitude` False withholds the roll / pitch telemetry while sending the rest."""
+    `attitude` False withholds the roll / pitch telemetry while sending the rest; `declared` goes with every
+    frame (what the station knows of its camera, e.g. `tilt_sigma_deg`)."""
     answers: list[JSON] = []
     async with AsyncClient(base_url, api_key, timeout) as client, client.stream(region_id) as stream:
         for f in flight:
-            answer = await stream.send(frame_header(f, telemetry, attitude), flight.jpeg(f))
+            answer = await stream.send(frame_header(f, telemetry, attitude) | (declared or {}), flight.jpeg(f))
             answers.append(answer)
             if on_fix is not None:
                 on_fix(f, answer)

@@ -90,7 +90,7 @@ def test_one_shot_roll_and_pitch_reach_the_engine(naip_region: tuple[Settings, R
             assert set(answer["image_center"]) == {"lat", "lon", "x", "y"}
         if answer["attitude"] is not None:
             assert set(answer["attitude"]) == {"roll_deg", "pitch_deg", "yaw_deg"}
-        assert answer["attitude_source"] in (None, "telemetry", "estimated", "assumed")
+        assert answer["attitude_source"] in (None, "telemetry", "estimated", "fused", "assumed")
 
 
 @pytest.mark.parametrize(("roll", "pitch", "hfov", "words"), REFUSED)
@@ -174,3 +174,38 @@ def test_stream_checks_the_tilt_against_the_server_default_hfov(naip_region: tup
         wide, narrow = asyncio.run(fly(running))
     assert wide["code"] == "invalid_input" and wide["seq"] == 1 and "with hfov_deg 80" in wide["message"]
     assert narrow["code"] == "bad_image" and narrow["seq"] == 2
+
+
+@pytest.mark.parametrize(("sigma", "status"), [(3.0, 409), (0.0, 422), (-1.0, 422), (31.0, 422), (math.nan, 422)])
+def test_one_shot_tilt_sigma_is_checked(sigma: float, status: int, settings: Settings, pending_region: str) -> None:
+    with api_client(settings) as client:
+        r = post(client, pending_region, tilt_sigma_deg=sigma)
+    assert r.status_code == status, r.text  # a good one goes on to the region (not ready yet: 409)
+    if status == 422:
+        assert r.json()["code"] == "invalid_input" and "tilt_sigma_deg" in r.json()["detail"]
+
+
+def test_tilt_sigma_widens_the_uncertainty_of_a_frame_whose_tilt_nobody_measured(
+        naip_region: tuple[Settings, Region]) -> None:
+    settings, region = naip_region
+    jpeg = frame_jpeg(488000.0, 5207500.0, 30.0, 420.0)
+    with api_client(settings) as http:
+        vnps = Client(str(http.base_url), http=http)
+        steady = vnps.localize(region.id, jpeg, altitude_m=420, heading_deg=30, hfov_deg=60, tilt_sigma_deg=1.0)
+        loose = vnps.localize(region.id, jpeg, altitude_m=420, heading_deg=30, hfov_deg=60, tilt_sigma_deg=8.0)
+    assert steady["status"] == loose["status"] == "ok"
+    # cross-year frames: no keypoint fit, so no tilt estimate; the tilt nobody measured widens the radius
+    assert steady["attitude_source"] == loose["attitude_source"] == "assumed"
+    # by 2.45 x 420 m x tan(sigma): 18 m for 1 degree, 145 m for 8 degrees (in quadrature with the fit's)
+    assert 18.0 <= steady["uncertainty_m"] < 145.0 <= loose["uncertainty_m"]
+
+
+def test_stream_tilt_sigma_is_checked(server: ServerThread, naip_region: tuple[Settings, Region]) -> None:
+    _, region = naip_region
+    (first, jpeg), = flight_frames(1)
+    header = {k: v for k, v in first.items() if k != "type"}
+    with Client(f"http://127.0.0.1:{server.port}", timeout=60) as vnps, vnps.stream(region.id) as stream:
+        bad = stream.send(header | {"seq": 5, "tilt_sigma_deg": -2.0}, jpeg)
+        good = stream.send(header | {"seq": 6, "tilt_sigma_deg": 2.0}, jpeg)
+    assert (bad["type"], bad["code"], bad["seq"]) == ("error", "invalid_input", 5) and "tilt_sigma_deg" in bad["message"]
+    assert good["type"] == "fix" and good["seq"] == 6

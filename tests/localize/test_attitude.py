@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -26,8 +27,9 @@ from app.geo.attitude import (
 from app.localize.config import DEFAULT
 from app.localize.features import MapFeatures, extract_map_features, frame_features
 from app.localize.metric import fit, similarity_matrix
-from app.localize.pose import camera_pose
-from app.localize.view import frame_view
+from app.localize.pose import CameraPose, camera_pose, undistort
+from app.localize.tilt import TiltTrack
+from app.localize.view import frame_view, fused_with_telemetry
 
 GSD = 0.2  # the NAIP crop's pixels, labelled as a 0.2 m/px map (the geometry only sees pixels)
 ORIGIN = (500000.0, 5000000.0)
@@ -140,3 +142,64 @@ def test_attitudes_out_of_range_are_refused() -> None:
     assert "between" in (attitude_problem(46.0, 0.0, 60.0) or "")
     assert "horizon" in (attitude_problem(35.0, 35.0, 60.0) or "")  # 48 degrees of tilt + 30 of half-HFOV
     assert attitude_problem(None, None, 120.0) is None
+
+
+def _distorted(frame: np.ndarray, k1: float) -> np.ndarray:
+    """The frame through a lens with radial distortion k1 (app/localize/pose.py's model)."""
+    h, w = frame.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    src = undistort(np.column_stack([xx.ravel(), yy.ravel()]), k1, w, h)
+    maps = src.reshape(h, w, 2).astype(np.float32)
+    return cv2.remap(frame, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def test_lens_distortion_is_estimated_with_the_tilt(hires: tuple[np.ndarray, Affine, MapFeatures]) -> None:
+    """Barrel distortion bends the edges as a tilt does: the pose recovers both, not a wrong tilt."""
+    rgb, transform, features = hires
+    heading, attitude = 75.0, Attitude(-8.0, 5.0)
+    nadir = np.array([transform.c + 467 * GSD, transform.f - 362 * GSD, 100.0])
+    frame = _distorted(_render(rgb, transform, nadir, heading, attitude), -0.05)
+    east, north = image_centre_offset_m(100.0, heading, attitude)
+    cx, cy = ~transform @ (nadir[0] + east, nadir[1] + north)
+    scale = (100.0 / camera_matrix(W, H, HFOV)[0, 0]) / GSD
+    coarse = similarity_matrix(((W - 1) / 2, (H - 1) / 2), heading, scale, (cx, cy))
+    result = fit(frame_features(frame, DEFAULT.features), features, coarse, 10.0, DEFAULT.metric)
+    assert result is not None
+    pose = camera_pose(result, transform, None, W, H, HFOV, DEFAULT.attitude)
+    assert pose is not None
+    assert pose.k1 == pytest.approx(-0.05, abs=0.01)
+    assert abs(pose.attitude.roll_deg - attitude.roll_deg) < 0.3 and abs(pose.attitude.pitch_deg - attitude.pitch_deg) < 0.3
+    assert math.hypot(pose.x - nadir[0], pose.y - nadir[1]) < 0.6
+    blind = replace(DEFAULT.attitude, lens_prior_sigma=1e-6)  # a pinhole assumed: the distortion reads as tilt
+    wrong = camera_pose(result, transform, None, W, H, HFOV, blind)
+    assert wrong is None or math.hypot(wrong.attitude.roll_deg - attitude.roll_deg,
+                                       wrong.attitude.pitch_deg - attitude.pitch_deg) > 0.3
+
+
+def test_a_stream_tilt_relaxes_towards_level_between_estimates() -> None:
+    track = TiltTrack(tau_s=4.0, sigma_deg=5.0)
+    assert track.predict(0.0) is None
+    attitude, sigma = track.update(Attitude(10.0, -6.0), np.diag([0.04, 0.04]), 0.0)
+    assert (attitude.roll_deg, attitude.pitch_deg) == pytest.approx((10.0, -6.0), abs=0.02)  # a broad prior
+    assert sigma == pytest.approx(0.2, abs=0.01)
+    soon, later = track.predict(1.0), track.predict(40.0)
+    assert soon is not None and later is not None
+    assert soon[0].roll_deg == pytest.approx(attitude.roll_deg * math.exp(-0.25)) and 0.2 < soon[1] < 5.0
+    assert abs(later[0].roll_deg) < 0.01 and later[1] == pytest.approx(5.0, abs=1e-3)
+    fused, sigma = track.update(Attitude(4.0, 0.0), np.diag([soon[1] ** 2, soon[1] ** 2]), 1.0)
+    assert fused.roll_deg == pytest.approx((soon[0].roll_deg + 4.0) / 2, abs=1e-6)  # equal weights
+    assert sigma == pytest.approx(soon[1] / math.sqrt(2), rel=1e-6)
+
+
+def test_the_station_attitude_and_the_frame_estimate_are_weighed(
+        hires: tuple[np.ndarray, Affine, MapFeatures]) -> None:
+    rgb = hires[0][:H, :W]
+    view = frame_view(np.ascontiguousarray(rgb), HFOV, Attitude(2.0, 1.0), "telemetry", 0.6, DEFAULT.attitude)
+    cov = np.diag([0.09, 0.09, 0.01, 0.1, 0.1, 0.1, 1e-6]) * 4.0  # roll, pitch sigma 0.6
+    agree = CameraPose(0.0, 0.0, 100.0, 0.0, Attitude(3.0, 0.0), 0.0, cov, 0.5, 80)
+    fused = fused_with_telemetry(view, agree)
+    assert fused is not None and fused.source == "fused"
+    assert (fused.attitude.roll_deg, fused.attitude.pitch_deg) == pytest.approx((2.5, 0.5))
+    assert fused.sigma_deg == pytest.approx(0.6 / math.sqrt(2))
+    odd = CameraPose(0.0, 0.0, 100.0, 0.0, Attitude(6.0, 1.0), 0.0, cov, 0.5, 80)  # 4 degrees off: 4.7 sigmas
+    assert fused_with_telemetry(view, odd) is None
