@@ -140,16 +140,26 @@ def camera_pose(fit: MetricFit, to_crs: Affine, rect: Rectification | None, widt
     """The camera pose explaining the fit's matches (`to_crs`: registration px -> working CRS), or None
     when they do not determine it (too few, too clustered, or a pose that reprojects badly). `lens`:
     the prior (mean, variance) of k1 (default `cfg.lens_prior_sigma` around 0)."""
-    src = fit.all_src.astype(np.float64)
+    dst = fit.all_dst.astype(np.float64)
+    ground = dst @ np.array([[to_crs.a, to_crs.d], [to_crs.b, to_crs.e]]) + (to_crs.c, to_crs.f)
+    return pose_from_matches(fit.all_src, ground, fit.scale * abs(to_crs.a), rect, width, height, hfov_deg, cfg,
+                             lens)
+
+
+def pose_from_matches(points: np.ndarray, ground: np.ndarray, metres_per_px: float, rect: Rectification | None,
+                      width: int, height: int, hfov_deg: float, cfg: AttitudeConfig,
+                      lens: tuple[float, float] | None = None) -> CameraPose | None:
+    """The camera pose from frame pixels (of the matched, possibly rectified frame) paired with ground points
+    (working CRS, metres); `metres_per_px` about the frame's scale on the ground (for the robust threshold).
+    None when the pairs do not determine it (see `camera_pose`)."""
+    src = points.astype(np.float64)
     if rect is not None:  # rectified px -> the frame's own px
         ph = np.column_stack([src, np.ones(len(src))]) @ np.linalg.inv(rect.matrix).T
         src = ph[:, :2] / ph[:, 2:3]
-    dst = fit.all_dst.astype(np.float64)
-    ground = dst @ np.array([[to_crs.a, to_crs.d], [to_crs.b, to_crs.e]]) + (to_crs.c, to_crs.f)
     k1_mean, k1_var = lens if lens is not None else (0.0, cfg.lens_prior_sigma**2)
     size = (width, height)
     # the matches a plane seen in perspective explains (a similarity's inliers miss a tilted frame's edges)
-    keep = _planar_inliers(undistort(src, k1_mean, *size), ground, fit.scale * abs(to_crs.a), cfg)
+    keep = _planar_inliers(undistort(src, k1_mean, *size), ground, metres_per_px, cfg)
     if keep is None or keep.sum() < cfg.estimate_min_inliers:
         return None
     src, ground = src[keep], ground[keep]
