@@ -3,7 +3,8 @@
 Each scenario is a map GeoTIFF (ingested through POST /v1/regions) plus flights (flight.json dirs).
 Streaming scenarios send every frame over /v1/stream and wait for its fix; one-shot scenarios post each
 frame to /v1/localize. "ours" counts a frame as fixed when the stream reports status "tracking" (what a
-ground station would use); one-shot counts a fix when match is "ok" or "ambiguous".
+ground station would use); one-shot counts a fix when its status is "ok" (an "ambiguous" one is a position the
+service does not vouch for).
 
 Errors are against the truth's x/y, the camera's nadir. Beside them each record has the image-centre
 error: the fix's `image_center` (its position when it has none: a fix that treats the frame as nadir)
@@ -95,7 +96,7 @@ def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method
         for f in flight:
             sent: dict[str, float | None] = {**frame_telemetry(f, telemetry, attitude), **declared}
             fix, t = svc.localize(region["id"], flight.jpeg(f), sent)
-            ok = fix["status"] in ("ok", "ambiguous") and fix["lat"] is not None
+            ok = fix["status"] == "ok" and fix["lat"] is not None  # what the service vouches for
             lonlat.append((fix["lon"], fix["lat"]) if ok else nan)
             center.append((fix_center_lonlat(fix) or nan) if ok else nan)
             ms.append(t)

@@ -38,6 +38,9 @@ class OneShotConfig:
     global_max_hypotheses: int = knob(4, "hypotheses correlated over the whole map in that fallback")
     global_hits_per_hypothesis: int = knob(3, "retrieved hits per fallback hypothesis that pick the hypotheses")
     ambiguous_ratio: float = knob(0.94, "a distinct second place this close to the best (score ratio) is ambiguous")
+    claim_min_confidence: float = knob(0.65, "a one-shot fix less confident than this is `ambiguous`: its position is "
+                                             "given, not vouched for (under 5 % wrong locks above it on NAIP "
+                                             "one-shots: scripts/calibrate_claim.py)")
     refine: bool = knob(True, "polish heading and scale of the best placement")
     keypoints: bool = knob(True, "without heading or altitude, let map keypoints propose them")
     keypoint_radius_px: float = knob(6.0, "search radius around a keypoint guess, working px")
@@ -268,9 +271,9 @@ class AttitudeConfig:
     telemetry_sigma_deg: float = knob(0.7, "1-sigma error of a station's roll and pitch (a gimbal's IMU)")
     assumed_sigma_deg: float = knob(2.0, "1-sigma tilt of a frame whose attitude is neither sent nor estimated (a "
                                           "stabilised camera; raise it for one fixed to the airframe)")
-    estimate_min_inliers: int = knob(15, "fewer fit inliers: the tilt is not estimated from the frame")
-    estimate_min_spread: float = knob(0.1, "... nor from inliers covering less of the frame than this")
-    estimate_max_sigma_deg: float = knob(3.0, "an estimated tilt less certain than this (1-sigma) is not used")
+    estimate_min_inliers: int = knob(25, "fewer fit inliers: the tilt is not estimated from the frame")
+    estimate_min_spread: float = knob(0.3, "... nor from inliers covering less of the frame than this")
+    estimate_max_sigma_deg: float = knob(1.5, "an estimated tilt less certain than this (1-sigma) is not used")
     estimate_max_rms_px: float = knob(1.5, "... nor one whose reprojection RMS exceeds this (frame px)")
     pose_covariance_inflation: float = knob(3.0, "the pose's least-squares sigmas times this are its real errors")
     tilt_tau_s: float = knob(4.0, "a stream's estimated tilt relaxes towards level (and its sigma towards the assumed "

@@ -81,6 +81,8 @@ class Engine:
             at_nadir(ctx, fix, view, best.hypothesis.heading_deg, gsd_frame, pose_estimate(pose, view))
             fix.altitude_m = telemetry.altitude_m or (pose.height_m if pose is not None
                                                       else _altitude(gsd_frame, rgb.shape[1], hfov))
+        if fix.status == "ok" and fix.confidence < self.config.oneshot.claim_min_confidence:
+            fix.status = "ambiguous"  # a position, but not one to fly on
         at = (fix.x, fix.y) if fix.x is not None and fix.y is not None else (None, None)
         complete(fix, telemetry, convergence_deg=ctx.convergence_deg(*at), yaw_offset_deg=camera_yaw_offset_deg,
                  ground_elevation_m=ctx.region.ground_elevation_m)

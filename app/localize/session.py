@@ -88,6 +88,7 @@ class StreamSession:
         self._tilts = TiltTrack(attitude_cfg.tilt_tau_s, attitude_cfg.assumed_sigma_deg)  # estimated roll and pitch
         self._lens = (0.0, attitude_cfg.lens_prior_sigma**2)  # the camera's k1 as measured so far: mean, variance
         self._offset = np.zeros(2)  # image centre -> nadir of the previous frame, grid metres
+        self._frame_pose = (0.0, 0.0)  # (grid heading, scale) the frame being processed is normalised with
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted since the last lock
@@ -112,6 +113,7 @@ class StreamSession:
         view = self._frame_view = self._view(rgb, telemetry, t)
         hyps = self._hypotheses(ctx, view.rgb, grid_telemetry(telemetry, self.convergence_deg), t)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
+        self._frame_pose = (main.heading_deg, main.scale)  # the station's heading, else the track's prediction
         t_norm = time.perf_counter()
         checkpoint()
         self._odometry_step(ctx, main, t, view)
@@ -349,12 +351,12 @@ class StreamSession:
         attitude, source = fix.attitude, fix.attitude_source
         if fix.image_center is not None and fix.x is not None and fix.y is not None:  # the same offset from the nadir
             cx, cy = fix.image_center["x"] + x - fix.x, fix.image_center["y"] + y - fix.y
-        else:  # no measurement: the frame's view and the track's heading and scale place the image centre
+        else:  # no measurement: the frame's view, heading and scale place the image centre
             view = self._frame_view
-            heading, scale = self.heading_est or 0.0, self.scale_est or 0.0
+            heading, scale = self._frame_pose
             cx, cy = np.array([x, y]) - view.nadir_offset_m(heading, scale * ctx.grid.gsd_m)
             attitude = {"roll_deg": round(view.attitude.roll_deg, 3), "pitch_deg": round(view.attitude.pitch_deg, 3),
-                        "yaw_deg": self.heading_deg}
+                        "yaw_deg": round((heading + self.convergence_deg) % 360.0, 3)}
             source = view.source
         clon, clat = ctx.wgs84(float(cx), float(cy))
         centre = {"lat": clat, "lon": clon, "x": float(cx), "y": float(cy)}
