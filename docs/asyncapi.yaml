@@ -123,6 +123,15 @@ components:
               Camera pitch away from nadir, degrees: nose up positive, the optical axis tilts towards the
               image top. A gimbal: its pitch + 90 (-90, looking straight down, is 0); a camera fixed to the
               airframe: the vehicle's pitch. Checked as `roll_deg`.
+          tilt_sigma_deg:
+            type: [number, "null"]
+            exclusiveMinimum: 0
+            maximum: 30
+            description: |
+              1-sigma of the camera's tilt, degrees: of the sent `roll_deg` / `pitch_deg` when they are sent
+              (default 0.7, a gimbal's IMU), else of the tilt nobody measured (default 2, a stabilised camera;
+              5-10 for a camera fixed to a multirotor). It widens `uncertainty_m` by about height x tan(sigma).
+              Out of range: an `invalid_input` error for that frame.
     frameImage:
       contentType: application/octet-stream
       payload:
@@ -201,9 +210,10 @@ components:
               The camera attitude the fix used (conventions of the frame header's `roll_deg` / `pitch_deg`;
               `yaw_deg` is the camera's heading, the bearing of the image top); null when not known.
           attitude_source:
-            enum: [telemetry, estimated, assumed, null]
+            enum: [telemetry, estimated, fused, assumed, null]
             description: |
               `telemetry`: the station's `roll_deg` / `pitch_deg`; `estimated`: from the frame against the map;
+              `fused`: both, weighted by their variances (when they agree within 3 sigma);
               `assumed`: neither, treated as a nadir view with the uncertainty widened for the tilt it may have.
     error:
       payload:
