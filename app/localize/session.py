@@ -10,6 +10,7 @@ from typing import Literal
 
 import numpy as np
 
+from app.errors import InvalidInput
 from app.geo.camera import footprint_m
 from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
@@ -33,6 +34,7 @@ from app.store.regions import SqliteRegionStore
 __all__ = ["StreamConfig", "StreamFix", "StreamSession", "TrackState"]
 
 TrackState = Literal["initializing", "tracking", "lost"]
+MAX_STREAM_T = 1e11  # seconds: any epoch up to some 3000 years; beyond it a unit mistake (microseconds, say)
 
 
 @dataclass
@@ -94,17 +96,21 @@ class StreamSession:
         self._track_fixes = 0  # fixes accepted since the last lock
         self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
         self.last_active = time.monotonic()
+        self._last_t: float | None = None  # the capture time of the last frame taken
 
     def process(self, rgb: np.ndarray, telemetry: Telemetry, t: float) -> StreamFix:
-        """Localize the next frame of the stream."""
+        """Localize the next frame of the stream; InvalidInput (the session untouched) for a capture time `t`
+        that is not a finite number of seconds after the previous frame's, or for bad telemetry."""
         t0 = time.perf_counter()
+        self._check_time(t)
+        telemetry = telemetry.validate(self.default_hfov)
         self.last_active = time.monotonic()
         self.frames += 1
+        self._last_t = t
         ctx = self.cache.get(self.region_id)  # the frame's one read of the region: everything below uses ctx
         if ctx.generation != self.generation:  # new vectors (re-ingest, adaptation): old ones do not compare
             self.window.clear()
             self.generation = ctx.generation
-        telemetry = telemetry.validate(self.default_hfov)
         tracked = self.filter.state is not None and self.state == "tracking"
         where = (float(self.filter.state[0]), float(self.filter.state[1])) if tracked else (None, None)  # type: ignore[index]
         self.convergence_deg = ctx.convergence_deg(*where)
@@ -140,6 +146,13 @@ class StreamSession:
                            "confidence": fix.confidence, "time_usec": fix.time_usec,
                            "uncertainty_m": fix.uncertainty_m, "altitude_msl_m": fix.altitude_msl_m})
         return result
+
+    def _check_time(self, t: float) -> None:
+        """Refuse a capture time the filter cannot use: not finite, absurdly large, or not after the last frame's."""
+        if not (isinstance(t, int | float) and math.isfinite(t)) or abs(t) > MAX_STREAM_T:
+            raise InvalidInput(f"t must be a finite number of seconds (at most {MAX_STREAM_T:g} in size), got {t!r}")
+        if self._last_t is not None and t <= self._last_t:
+            raise InvalidInput(f"t must increase from frame to frame: {t!r} comes after {self._last_t!r}")
 
     @property
     def heading_deg(self) -> float | None:

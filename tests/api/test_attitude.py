@@ -209,3 +209,4 @@ def test_stream_tilt_sigma_is_checked(server: ServerThread, naip_region: tuple[S
         good = stream.send(header | {"seq": 6, "tilt_sigma_deg": 2.0}, jpeg)
     assert (bad["type"], bad["code"], bad["seq"]) == ("error", "invalid_input", 5) and "tilt_sigma_deg" in bad["message"]
     assert good["type"] == "fix" and good["seq"] == 6
+
