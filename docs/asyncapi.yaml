@@ -94,7 +94,7 @@ components:
         properties:
           type: {const: frame}
           seq: {type: integer, description: the station's frame number, echoed in the answer}
-          t: {type: number, description: "capture time, seconds (any epoch, increasing)"}
+          t: {type: number, description: "capture time, seconds (any epoch, at most 1e11 in size), greater than the previous frame's; otherwise an invalid_input error, the session untouched"}
           altitude_m: {type: [number, "null"], description: "camera height above ground, 0.5..20000 m"}
           heading_deg: {type: [number, "null"], description: bearing the image top faces, clockwise from north}
           hfov_deg: {type: [number, "null"],
