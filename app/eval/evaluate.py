@@ -93,14 +93,16 @@ def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method
     declared: dict[str, float] = {"tilt_sigma_deg": tilt_sigma_deg} if tilt_sigma_deg is not None else {}
     if mode == "oneshot":
         lonlat, center, ms = [], [], []
+        uncertainty: list[float | None] = []
         for f in flight:
             sent: dict[str, float | None] = {**frame_telemetry(f, telemetry, attitude), **declared}
             fix, t = svc.localize(region["id"], flight.jpeg(f), sent)
             ok = fix["status"] == "ok" and fix["lat"] is not None  # what the service vouches for
             lonlat.append((fix["lon"], fix["lat"]) if ok else nan)
             center.append((fix_center_lonlat(fix) or nan) if ok else nan)
+            uncertainty.append(fix.get("uncertainty_m") if ok else None)
             ms.append(t)
-        extra: dict[str, Any] = {}
+        extra: dict[str, Any] = {"uncertainty_m": uncertainty}
     else:
         res, _ = svc.stream(region["id"], flight, telemetry, attitude, declared)
         lonlat, center, ms = res.xy, res.center, res.ms
@@ -223,7 +225,7 @@ def flight_tilt(flight: Flight) -> dict[str, float] | None:
 
 def _record(sc: Scenario, flight: Flight, fd: Path, tel: bool, run: MethodRun, region: dict, ingest_s: float) -> dict:
     err = errors_m(flight.truth_xy(), run.xy)
-    met = compute_metrics(err, run.ms)
+    met = compute_metrics(err, run.ms, run.extra.get("uncertainty_m"))
     center_xy = run.xy if run.center_xy is None else run.center_xy
     center_err = errors_m(flight.image_center_xy(), center_xy)
     return {

@@ -21,7 +21,7 @@ from app.sim.simulate import describe_scaling
 
 PAPER_TABLE1 = {"R1": (6.23, 9.58, 2.15), "R2": (7.14, 10.23, 2.94), "R3": (7.76, 12.67, 3.65)}
 COLUMNS = ("RMSE m", "max m", "std m", "median m", "<=5 m", "<=10 m", "<=25 m", "fixed", "p50 ms", "p95 ms", "mem MB",
-           "model MB", "center RMSE m")
+           "model MB", "center RMSE m", "misleading", "exceed 3u", "coverage")
 
 
 def machine() -> str:
@@ -52,7 +52,12 @@ def row(rec: dict) -> list[str]:
     m = rec["metrics"]
     return [_f(m["rmse_m"]), _f(m["max_m"]), _f(m["std_m"]), _f(m["median_m"]), _pct(m["within_5m"]), _pct(m["within_10m"]),
             _pct(m["within_25m"]), f"{m['fixes']}/{m['frames']}", _f(m["p50_ms"], 1), _f(m["p95_ms"], 1),
-            _f(rec["memory_mb"], 0), _f(rec["model_mb"], 2), _f((rec.get("center_metrics") or {}).get("rmse_m"))]
+            _f(rec["memory_mb"], 0), _f(rec["model_mb"], 2), _f((rec.get("center_metrics") or {}).get("rmse_m")),
+            _pct1(m.get("misleading")), _pct1(m.get("exceed_3u")), _pct1(m.get("coverage"))]
+
+
+def _pct1(v: Any) -> str:
+    return "-" if v is None else f"{100 * v:.1f}%"
 
 
 def telemetry_label(rec: dict) -> str:
@@ -148,7 +153,10 @@ def write_report(out: Path, records: list[dict], scenarios: list[Scenario], head
              "region loaded, flights streamed; ingestion ran in another server); baselines = tracemalloc peak of "
              "the run (Python/numpy allocations; OpenCV-internal and torch buffers are not seen). Model: ours = "
              "real-time ONNX encoder file; baselines = what they keep (map descriptors / templates / weights + "
-             "cell latents).", ""]
+             "cell latents). Integrity (ours, which states each fix's `uncertainty_m`, its 95 % radius): "
+             "`misleading` = share of all frames with a fix more than max(50 m, 3 x uncertainty_m) off; "
+             "`exceed 3u` = share of the fixes more than 3 x uncertainty_m off; `coverage` = share of the fixes "
+             "within uncertainty_m (0.95 when calibrated); `-` for the baselines, which state none.", ""]
     lines += summary(records)
     by_sc = {sc.name: sc for sc in scenarios}
     for sc_name in dict.fromkeys(r["scenario"] for r in records):
