@@ -165,7 +165,7 @@ def test_sync_stream_returns_a_fix_per_frame(naip_server: ServerThread, naip_reg
         first = stream.send(*frames[0])
         rest = list(stream.send_all(frames[1:]))
         broken = stream.send({"seq": 99, "t": 99.0}, b"\x00 not an image")
-        after = stream.send(*frames[0])
+        after = stream.send(frames[0][0] | {"t": 100.0}, frames[0][1])  # a later capture of the same view
     check_answers([first, *rest], stream.session_id, region.id, frames)
     assert broken["type"] == "error" and broken["seq"] == 99 and broken["code"] == "bad_image"
     assert after["type"] == "fix" and after["seq"] == 0  # the stream stayed open
