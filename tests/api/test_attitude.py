@@ -23,7 +23,6 @@ from app.config import Settings
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry
 from app.localize.session import StreamSession
-from app.store import open_stores
 from app.store.models import Region
 
 from .test_localize import frame_jpeg, png_bytes
@@ -58,15 +57,6 @@ def seen(monkeypatch: pytest.MonkeyPatch) -> list[Telemetry]:
     monkeypatch.setattr(Engine, "localize", one_shot)
     monkeypatch.setattr(StreamSession, "process", stream_frame)
     return got
-
-
-@pytest.fixture
-def pending_region(settings: Settings) -> str:
-    """A region that exists but has not been ingested (the telemetry is checked before the region)."""
-    stores = open_stores(settings)
-    region_id = stores.regions.create_region("pending", {}).id
-    stores.close()
-    return region_id
 
 
 def post(client: TestClient, region_id: str, **fields: object) -> httpx.Response:

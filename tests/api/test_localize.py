@@ -14,7 +14,6 @@ from app.config import Settings
 from app.geo.camera import footprint_m
 from app.sim.flight import load_rgb
 from app.sim.render import render_view
-from app.store import open_stores
 from app.store.models import Region
 
 
@@ -53,15 +52,6 @@ def test_fix_for_a_frame_of_a_ready_region(naip_region: tuple[Settings, Region])
         assert 485900 <= fix["x"] <= 490570 and 5205630 <= fix["y"] <= 5209245
         assert fix["altitude_m"] == 420 and 47.0 < fix["lat"] < 47.04 and -99.19 < fix["lon"] < -99.12
     assert all(-1.0 <= c["score"] <= 1.0 for c in fix["candidates"])
-
-
-@pytest.fixture
-def pending_region(settings: Settings) -> str:
-    """A region that exists but has not been ingested."""
-    stores = open_stores(settings)
-    region_id = stores.regions.create_region("pending", {}).id
-    stores.close()
-    return region_id
 
 
 def test_unknown_region_is_404(settings: Settings) -> None:
