@@ -23,7 +23,7 @@ class TiltEstimate:
     attitude: Attitude
     sigma_deg: float
     height_m: float | None
-    source: str  # "telemetry", "estimated" or "assumed"
+    source: str  # "fused" (the station's with the frame's) or "estimated"
 
 
 class TiltTrack:
