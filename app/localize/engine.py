@@ -22,7 +22,7 @@ from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
 from app.localize.oneshot import localize_once
 from app.localize.session import StreamSession
-from app.localize.view import at_nadir, estimated_pose, frame_view, pose_estimate
+from app.localize.view import at_nadir, estimated_pose, pose_estimate, station_view
 from app.runtime.encoder import Encoders
 from app.store.regions import SqliteRegionStore
 
@@ -69,9 +69,7 @@ class Engine:
         keep = max(self.config.register.max_template_px, ctx.grid.cell_px)
         hfov = telemetry.hfov_deg or self.settings.default_hfov_deg
         att_cfg = self.config.attitude
-        sent = telemetry.attitude
-        sigma = telemetry.tilt_sigma_deg or (att_cfg.telemetry_sigma_deg if sent else att_cfg.assumed_sigma_deg)
-        view = frame_view(rgb, hfov, sent, "telemetry" if sent else "assumed", sigma, att_cfg)
+        view = station_view(rgb, hfov, telemetry, att_cfg)
         hyps = hypotheses(view.rgb, grid_telemetry(telemetry, convergence), ctx.grid.gsd_m,
                           self.settings.default_hfov_deg, ctx.altitude_range_m, cfg=self.config.frame, keep_px=keep)
         fix, best, precise = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.config, prior_xyr, hfov, view.mask)

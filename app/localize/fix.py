@@ -27,9 +27,8 @@ class Fix:
     `image_center` is the ground point under the image's principal point ({lat, lon, x, y}); `attitude`
     the camera's roll, pitch and yaw ({roll_deg, pitch_deg, yaw_deg}, yaw = heading_deg) as used or
     estimated, with `attitude_source` saying which: "telemetry" (sent by the station), "fused" (the station's
-    weighted with the frame's own estimate), "estimated" (from
-    the frame's perspective against the map) or "assumed" (neither: treated as nadir, the uncertainty
-    widened for the tilt it may have).
+    weighted with the frame's own estimate), "estimated" (from the frame's perspective against the map) or
+    "assumed" (neither: treated as nadir, the uncertainty widened for the tilt it may have).
 
     Headings and velocities are relative to true north (the working CRS's grid convergence is applied);
     `covariance_m2` is the 1-sigma position covariance (east/north, m^2) scaled so that its major axis

@@ -39,10 +39,8 @@ class MetricFit:
     spread: float  # share of the frame covered by the inliers' convex hull
     residual_px: float  # inlier RMS residual, registration px
     cov_px: np.ndarray  # 2 x 2 covariance of (cx, cy), registration px^2
-    src: np.ndarray  # the inliers: frame px (n x 2) ...
-    dst: np.ndarray  # ... and registration px (n x 2)
-    all_src: np.ndarray  # every gated match (the camera pose picks its own inliers from them) ...
-    all_dst: np.ndarray
+    all_src: np.ndarray  # every gated match, frame px (n x 2; the camera pose picks its own inliers) ...
+    all_dst: np.ndarray  # ... and registration px (n x 2)
 
 
 def similarity_matrix(centre: tuple[float, float], heading_deg: float, scale: float,
@@ -169,8 +167,7 @@ def fit(
             or turn > cfg.max_heading_change_deg:
         return None
     cov = _centre_covariance(src[inlier], residual, centre_f)
-    return MetricFit(model, matrix, float(cx), float(cy), heading, scale, n, len(src), spread, rms, cov,
-                     src[inlier], dst[inlier], src, dst)
+    return MetricFit(model, matrix, float(cx), float(cy), heading, scale, n, len(src), spread, rms, cov, src, dst)
 
 
 def _polish(model: Model, matrix: np.ndarray, src: np.ndarray, dst: np.ndarray,

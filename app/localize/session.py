@@ -26,7 +26,15 @@ from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, 
 from app.localize.register import place, refine, template_of
 from app.localize.tilt import TiltEstimate, TiltTrack
 from app.localize.tracker import ConstantVelocityFilter
-from app.localize.view import FrameView, at_nadir, estimated_pose, frame_view, fused_with_telemetry, nadir_sigma_m
+from app.localize.view import (
+    FrameView,
+    at_nadir,
+    estimated_pose,
+    frame_view,
+    fused_with_telemetry,
+    nadir_sigma_m,
+    station_view,
+)
 from app.localize.window import SlidingWindow, WindowEntry
 from app.runtime.pca import l2_normalise, project
 from app.store.regions import SqliteRegionStore
@@ -193,15 +201,14 @@ class StreamSession:
     def _view(self, rgb: np.ndarray, telemetry: Telemetry, t: float) -> FrameView:
         """The frame rectified with the station's attitude, else with the track's recent estimate, else as taken."""
         cfg = self.engine_config.attitude
-        if telemetry.attitude is not None:
-            sigma = telemetry.tilt_sigma_deg or cfg.telemetry_sigma_deg
-            return frame_view(rgb, self._hfov, telemetry.attitude, "telemetry", sigma, cfg)
-        assumed = telemetry.tilt_sigma_deg or cfg.assumed_sigma_deg
-        self._tilts.sigma_deg = assumed  # the spread the estimate relaxes to between measurements
+        sent = station_view(rgb, self._hfov, telemetry, cfg)
+        if sent.source == "telemetry":
+            return sent
+        self._tilts.sigma_deg = sent.sigma_deg  # the spread the estimate relaxes to between measurements
         predicted = self._tilts.predict(t) if cfg.estimate else None
         if predicted is not None:
             return frame_view(rgb, self._hfov, predicted[0], "estimated", predicted[1], cfg)
-        return frame_view(rgb, self._hfov, None, "assumed", assumed, cfg)
+        return sent
 
     def _fused(self, camera: CameraPose | None, t: float, view: FrameView) -> TiltEstimate | None:
         """A frame's own tilt estimate fused with the station's when it sent one, else with the stream's recent
@@ -437,8 +444,6 @@ class StreamSession:
             return StreamFix(self.state, fix, False)
         estimate = self._fused(estimated_pose(precise, view, engine.attitude, self._lens), t, view)
         at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m, estimate)
-        if fix.x is None or fix.y is None:
-            return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
         if not self._reachable(position, float(fix.uncertainty_m or 0.0), t):
             return StreamFix(self.state, fix, False)  # farther than the aircraft can have flown since it was lost

@@ -28,6 +28,7 @@ from app.localize.config import AttitudeConfig
 from app.localize.context import RegionContext
 from app.localize.enrich import SIGMA_95
 from app.localize.fix import Fix
+from app.localize.frame import Telemetry
 from app.localize.pose import CameraPose, camera_pose
 from app.localize.precise import PrecisePose
 from app.localize.tilt import TiltEstimate
@@ -60,8 +61,24 @@ class FrameView:
 
     def attitude_sigma_m(self, metres_per_px: float) -> float:
         """1-sigma of the nadir's position from the attitude's error alone (per axis), metres."""
-        tilt = math.radians(min(self.attitude.tilt_deg, 60.0))
-        return self.height_m(metres_per_px) * math.tan(math.radians(self.sigma_deg)) / math.cos(tilt) ** 2
+        return _nadir_sigma_m(self.height_m(metres_per_px), self.sigma_deg, self.attitude)
+
+
+def _nadir_sigma_m(height_m: float, sigma_deg: float, attitude: Attitude) -> float:
+    """How far (1-sigma, metres) an attitude error of `sigma_deg` moves the nadir of a camera `height_m` up
+    with this tilt: d(h tan(tilt)) = h dtilt / cos^2(tilt)."""
+    tilt = math.radians(min(attitude.tilt_deg, 60.0))
+    return height_m * math.tan(math.radians(sigma_deg)) / math.cos(tilt) ** 2
+
+
+def station_view(rgb: np.ndarray, hfov_deg: float, telemetry: Telemetry, cfg: AttitudeConfig) -> FrameView:
+    """The frame as the station's telemetry describes it: rectified with its roll and pitch when it sent them
+    (their sigma `tilt_sigma_deg`, else `cfg.telemetry_sigma_deg`), else as taken, its tilt unknown (sigma
+    `tilt_sigma_deg`, else `cfg.assumed_sigma_deg`)."""
+    if telemetry.attitude is not None:
+        sigma = telemetry.tilt_sigma_deg or cfg.telemetry_sigma_deg
+        return frame_view(rgb, hfov_deg, telemetry.attitude, "telemetry", sigma, cfg)
+    return frame_view(rgb, hfov_deg, None, "assumed", telemetry.tilt_sigma_deg or cfg.assumed_sigma_deg, cfg)
 
 
 def frame_view(rgb: np.ndarray, hfov_deg: float, attitude: Attitude | None, source: AttitudeSource,
@@ -78,13 +95,13 @@ def frame_view(rgb: np.ndarray, hfov_deg: float, attitude: Attitude | None, sour
 
 
 def at_nadir(ctx: RegionContext, fix: Fix, view: FrameView, heading_deg: float, metres_per_px: float,
-             estimate: TiltEstimate | None = None, widen: bool = True) -> Fix:
+             estimate: TiltEstimate | None = None) -> Fix:
     """The fix, placed at the image centre's ground point, moved to the nadir (in place; returned).
 
     `heading_deg` (grid) and `metres_per_px` are the placement's. The nadir lies h tan(tilt) from the
     image centre, for the attitude the view was rectified with, or `estimate` when the frame's own
-    perspective (or its fusion with the stream's recent ones) gave a better one. The attitude's error
-    widens the uncertainty (h tan(sigma) per axis) unless `widen` is off.
+    perspective (or its fusion with the station's or the stream's recent ones) gave a better one. The
+    attitude's error widens the uncertainty (h tan(sigma) per axis).
     """
     if fix.x is None or fix.y is None:
         return fix
@@ -92,14 +109,11 @@ def at_nadir(ctx: RegionContext, fix: Fix, view: FrameView, heading_deg: float, 
     if estimate is not None:
         height = estimate.height_m or view.height_m(metres_per_px)
         attitude, source = estimate.attitude, estimate.source
-        offset = np.array(image_centre_offset_m(height, heading_deg, attitude))
-        nadir = centre - offset
-        tilt = math.radians(min(attitude.tilt_deg, 60.0))
-        sigma_m = height * math.tan(math.radians(estimate.sigma_deg)) / math.cos(tilt) ** 2
+        nadir = centre - np.array(image_centre_offset_m(height, heading_deg, attitude))
     else:
         nadir = centre + view.nadir_offset_m(heading_deg, metres_per_px)
         attitude, source = view.attitude, view.source
-        sigma_m = view.attitude_sigma_m(metres_per_px)
+    sigma_m = nadir_sigma_m(view, metres_per_px, estimate)
     clat, clon = fix.lat, fix.lon
     lon, lat = ctx.wgs84(float(nadir[0]), float(nadir[1]))
     fix.x, fix.y, fix.lat, fix.lon = float(nadir[0]), float(nadir[1]), lat, lon
@@ -108,7 +122,7 @@ def at_nadir(ctx: RegionContext, fix: Fix, view: FrameView, heading_deg: float, 
     fix.attitude = {"roll_deg": round(attitude.roll_deg, 3), "pitch_deg": round(attitude.pitch_deg, 3),
                     "yaw_deg": round(float(fix.heading_deg), 3) if fix.heading_deg is not None else None}
     fix.attitude_source = source
-    if widen and fix.uncertainty_m is not None:
+    if fix.uncertainty_m is not None:
         fix.uncertainty_m = float(math.hypot(fix.uncertainty_m, SIGMA_95 * sigma_m))
     return fix
 
@@ -117,9 +131,7 @@ def nadir_sigma_m(view: FrameView, metres_per_px: float, estimate: TiltEstimate 
     """1-sigma (per axis, metres) of the nadir's position from the attitude's error alone."""
     if estimate is None:
         return view.attitude_sigma_m(metres_per_px)
-    height = estimate.height_m or view.height_m(metres_per_px)
-    tilt = math.radians(min(estimate.attitude.tilt_deg, 60.0))
-    return height * math.tan(math.radians(estimate.sigma_deg)) / math.cos(tilt) ** 2
+    return _nadir_sigma_m(estimate.height_m or view.height_m(metres_per_px), estimate.sigma_deg, estimate.attitude)
 
 
 def pose_estimate(pose: CameraPose | None, view: FrameView) -> TiltEstimate | None:
@@ -147,8 +159,9 @@ def fused_with_telemetry(view: FrameView, pose: CameraPose, gate_sigmas: float =
 
 def estimated_pose(precise: PrecisePose | None, view: FrameView, cfg: AttitudeConfig,
                    lens: tuple[float, float] | None = None) -> CameraPose | None:
-    """The camera pose from a metric fit's perspective, when the station sent no attitude and the fit
-    determines one (None otherwise); `lens`: the prior (mean, variance) of the lens's k1."""
+    """The camera pose from a metric fit's perspective, when the fit determines one and the configuration
+    estimates it (for a frame with the station's attitude too, to fuse with it); None otherwise. `lens`: the
+    prior (mean, variance) of the lens's k1."""
     if precise is None or not cfg.estimate or (view.source == "telemetry" and not cfg.fuse_telemetry):
         return None
     h, w = view.rgb.shape[:2]
