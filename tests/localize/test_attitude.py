@@ -172,8 +172,8 @@ def test_lens_distortion_is_estimated_with_the_tilt(hires: tuple[np.ndarray, Aff
     assert math.hypot(pose.x - nadir[0], pose.y - nadir[1]) < 0.6
     blind = replace(DEFAULT.attitude, lens_prior_sigma=1e-6)  # a pinhole assumed: the distortion reads as tilt
     wrong = camera_pose(result, transform, None, W, H, HFOV, blind)
-    assert wrong is None or math.hypot(wrong.attitude.roll_deg - attitude.roll_deg,
-                                       wrong.attitude.pitch_deg - attitude.pitch_deg) > 0.3
+    assert wrong is not None and math.hypot(wrong.attitude.roll_deg - attitude.roll_deg,
+                                            wrong.attitude.pitch_deg - attitude.pitch_deg) > 1.0  # about 2 degrees off
 
 
 def test_a_stream_tilt_relaxes_towards_level_between_estimates() -> None:
