@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     for flag in ("gsd-m", "cell-size-m", "stride-m", "altitude-m-min", "altitude-m-max"):
         p.add_argument(f"--{flag}", type=float)
     p.add_argument("--ground-elevation-m", type=float, help="ground above mean sea level (fixes get altitude_msl_m)")
+    p.add_argument("--map-accuracy-m", type=float,
+                   help="the map's georeferencing error, 95 %% radius in metres (part of every fix's uncertainty)")
 
     p = add("adapt", "Fine-tune the encoders on a region's own map and switch the region to them if they do better.",
             "vnps adapt 1a2b3c4d5e6f --steps 300 --date older_map.tif", cmd_adapt)
@@ -150,7 +152,7 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
     from app.services import open_services
 
     params = {k: getattr(args, k) for k in ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max",
-                                            "ground_elevation_m")}
+                                            "ground_elevation_m", "map_accuracy_m")}
     params = {k: v for k, v in params.items() if v is not None}
     with open_services(settings) as services:
         bar, show = _job_bar(f"ingest {args.name}")

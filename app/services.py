@@ -21,6 +21,7 @@ from app.geo.layout import choose_layout
 from app.geo.raster import inspect_source, working_size
 from app.localize.config import EngineConfig
 from app.localize.engine import Engine
+from app.localize.enrich import MAX_MAP_ACCURACY_M
 from app.runtime.encoder import Encoders
 from app.store import Stores, open_stores
 from app.store.models import Job, Region
@@ -30,6 +31,7 @@ from workers.runner import Worker
 GridParams = dict[str, Any]  # gsd_m, cell_size_m, stride_m, altitude_m_min, altitude_m_max (None: the layout rule)
 # and ground_elevation_m (the ground above mean sea level: a property of the place, kept apart from the grid)
 ELEVATION = "ground_elevation_m"
+MAP_ACCURACY = "map_accuracy_m"  # the map's georeferencing error (95 % radius, m): kept with the grid, as it is the map's
 OnProgress = Callable[[Job, float, str], None]
 MAX_SOURCE_CHARS = 1024
 
@@ -143,6 +145,9 @@ class Services:
     def _check_raster(self, source: Path, params: GridParams) -> GridParams:
         """Refuse a raster the worker could not ingest (same layout rule and limits); the given fields."""
         settings = self.settings
+        accuracy = params.get(MAP_ACCURACY)
+        if accuracy is not None and not (isinstance(accuracy, int | float) and 0 <= accuracy <= MAX_MAP_ACCURACY_M):
+            raise InvalidInput(f"{MAP_ACCURACY} must be a number of metres from 0 to {MAX_MAP_ACCURACY_M:g}")
         info = inspect_source(source)
         layout = choose_layout(
             info.native_gsd_m, **{k: params.get(k) for k in ("gsd_m", "cell_size_m", "stride_m")},

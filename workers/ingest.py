@@ -25,7 +25,8 @@ from workers.generation import (
     within,
 )
 
-GRID_PARAMS = ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max")  # kept on the region
+GRID_PARAMS = ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max",
+               "map_accuracy_m")  # kept on the region (the map's error with it)
 
 
 def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders, progress: Progress) -> None:

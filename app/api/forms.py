@@ -9,6 +9,7 @@ from pydantic import BaseModel, Field, ValidationError, field_validator
 from app.api.schemas import PITCH_DOC, ROLL_DOC, TILT_SIGMA_DOC
 from app.errors import InvalidInput
 from app.geo.attitude import MAX_ANGLE_DEG
+from app.localize.enrich import MAX_MAP_ACCURACY_M
 from app.localize.frame import MAX_TILT_SIGMA_DEG, MAX_TIME_USEC
 
 M = TypeVar("M", bound=BaseModel)
@@ -28,6 +29,8 @@ class GridForm(BaseModel):
                                      description="highest expected flight altitude, metres")
     ground_elevation_m: float | None = Field(None, ge=-500, le=9000, allow_inf_nan=False, description=(
         "elevation of the ground above mean sea level, m: fixes then carry altitude_msl_m"))
+    map_accuracy_m: float | None = Field(None, ge=0, le=MAX_MAP_ACCURACY_M, allow_inf_nan=False, description=(
+        "the map's own georeferencing error, m (95 % radius, CE95): added to every fix's uncertainty (default 0)"))
     source: str | None = Field(None, min_length=1, max_length=1024,
                                description="server-side path inside VNPS_IMPORT_DIR (instead of `file`)")
 

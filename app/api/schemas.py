@@ -6,6 +6,7 @@ from typing import Any, Literal, cast
 
 from pydantic import BaseModel, Field, model_validator
 
+from app.localize.enrich import map_accuracy_m
 from app.localize.fix import Fix
 from app.localize.frame import MAX_TIME_USEC
 from app.store.models import Job, Region
@@ -47,6 +48,8 @@ class RegionPublic(BaseModel):
     adapted: bool = Field(False, description="its cells and frames use an encoder pair adapted to this region")
     model_version: str | None = Field(None, description="version of the encoder pair the region uses")
     ground_elevation_m: float | None = Field(None, description="ground above mean sea level, m (None: unknown)")
+    map_accuracy_m: float = Field(0.0, description="the map's own georeferencing error, m (95 % radius), part of "
+                                                   "every fix's uncertainty_m")
 
     @classmethod
     def of(cls, r: Region, model_version: str | None = None) -> RegionPublic:
@@ -57,6 +60,7 @@ class RegionPublic(BaseModel):
             updated_at=r.updated_at, altitude_m_min=r.params.get("altitude_m_min"),
             altitude_m_max=r.params.get("altitude_m_max"), adapted=r.model_dir is not None,
             model_version=model_version or r.model_version, ground_elevation_m=r.ground_elevation_m,
+            map_accuracy_m=map_accuracy_m(r),
         )
 
 

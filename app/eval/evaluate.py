@@ -94,6 +94,7 @@ def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method
     if mode == "oneshot":
         lonlat, center, ms = [], [], []
         uncertainty: list[float | None] = []
+        sources: list[str | None] = []
         for f in flight:
             sent: dict[str, float | None] = {**frame_telemetry(f, telemetry, attitude), **declared}
             fix, t = svc.localize(region["id"], flight.jpeg(f), sent)
@@ -101,12 +102,14 @@ def run_ours(svc: Service, region: dict, flight: Flight, telemetry: bool, method
             lonlat.append((fix["lon"], fix["lat"]) if ok else nan)
             center.append((fix_center_lonlat(fix) or nan) if ok else nan)
             uncertainty.append(fix.get("uncertainty_m") if ok else None)
+            sources.append(str(fix.get("method") or "orientation") if ok else None)
             ms.append(t)
-        extra: dict[str, Any] = {"uncertainty_m": uncertainty}
+        extra: dict[str, Any] = {"uncertainty_m": uncertainty, "sources": sources}
     else:
         res, _ = svc.stream(region["id"], flight, telemetry, attitude, declared)
         lonlat, center, ms = res.xy, res.center, res.ms
-        extra = {"states": res.states, "uncertainty_m": res.uncertainty_m, "speed_accuracy_mps": res.speed_accuracy_mps}
+        extra = {"states": res.states, "uncertainty_m": res.uncertainty_m, "speed_accuracy_mps": res.speed_accuracy_mps,
+                 "sources": res.sources}
     xy = _to_crs(flight.crs, lonlat)
     return MethodRun(method, xy, ms, math.nan, _model_mb(svc.settings.model_dir), extra, _to_crs(flight.crs, center))
 
@@ -239,5 +242,5 @@ def _record(sc: Scenario, flight: Flight, fd: Path, tel: bool, run: MethodRun, r
         "region": {"id": region["id"], "gsd_m": region["gsd_m"], "cell_size_m": region["cell_size_m"],
                    "cells": region["cells"], "ingest_s": round(ingest_s, 1)},
         "notes": sc.notes, **{k: v for k, v in run.extra.items()
-                              if k in ("states", "train_steps", "uncertainty_m", "speed_accuracy_mps")},
+                              if k in ("states", "train_steps", "uncertainty_m", "speed_accuracy_mps", "sources")},
     }

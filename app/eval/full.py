@@ -33,21 +33,37 @@ def _flight(map_tif: Path, frames_tif: Path, out: Path, cfg: SimConfig) -> Path:
     return out
 
 
+NAIP_SEEDS = (7, 8, 9)  # 7 first: its flights keep the paper table's names (R1, R2, R3)
+
+
 def naip(data: Path, cache: Path) -> list[Scenario]:
-    """Cross-year NAIP, the paper's routes at full length; the ablation rows run here (R1-R3, telemetry on)."""
+    """Cross-year NAIP, the paper's routes at full length over three seeds; the ablation rows run on the first."""
     src = data / "naip_multitemporal_nd"
     m, f = src / NAIP_MAP, src / NAIP_FRAMES
-    flights = {r: _flight(m, f, cache / "naip" / f"flight_{r}",
-                          SimConfig(route=r, seed=7, camera=_cam(fps=0.5 if r == "R3" else 1.0)))
-               for r in ("R1", "R2", "R3")}
+
+    def flight(route: str, seed: int) -> Path:
+        first = seed == NAIP_SEEDS[0]
+        return _flight(m, f, cache / "naip" / (f"flight_{route}" if first else f"flight_{route}_s{seed}"),
+                       SimConfig(route=route, seed=seed, camera=_cam(fps=0.5 if route == "R3" else 1.0),
+                                 name=None if first else f"{route}-s{seed}"))
+
+    first = [flight(r, NAIP_SEEDS[0]) for r in ("R1", "R2", "R3")]
+    more = [flight(r, s) for s in NAIP_SEEDS[1:] for r in ("R1", "R2", "R3")]
     notes = ("NAIP 5 m/px quarter-quad (4.7 x 3.6 km), map 2012-07-31, frames rendered from 2020-08-31 (eight years "
              "of real change: crops, field borders, contrast inversions). Paper route lengths; altitudes x5.77 "
-             "(346-693 m) so the lowest footprint spans 80 map px; 10 m/s; R1/R2 at 1 frame/s, R3 at 0.5 frame/s.")
+             "(346-693 m) so the lowest footprint spans 80 map px; 10 m/s; R1/R2 at 1 frame/s, R3 at 0.5 frame/s; "
+             f"seeds {', '.join(map(str, NAIP_SEEDS))} (flights R1-s8 etc.; the first seed's keep the route names).")
+    region = "eval-naip-cross-year"  # one ingestion for all of them
     return [
-        Scenario("naip-cross-year", m, (346.0, 693.0), list(flights.values()), telemetry=(True,),
-                 methods=ALL_OURS + BASELINES + LEARNED, notes=notes + " With telemetry (altitude + heading, noisy)."),
-        Scenario("naip-cross-year-notel", m, (346.0, 693.0), list(flights.values()), telemetry=(False,),
-                 methods=("ours",) + BASELINES + LEARNED, notes=notes + " Without telemetry (no altitude, no heading)."),
+        Scenario("naip-cross-year", m, (346.0, 693.0), first + more, telemetry=(True,),
+                 methods=("ours",) + BASELINES + LEARNED, region=region,
+                 notes=notes + " With telemetry (altitude + heading, noisy)."),
+        Scenario("naip-ablations", m, (346.0, 693.0), first, telemetry=(True,),
+                 methods=tuple(p for p in ALL_OURS if p != "ours"), region=region,
+                 notes=notes + " The matcher's switches, each off in turn, on the first seed's flights (telemetry on)."),
+        Scenario("naip-cross-year-notel", m, (346.0, 693.0), first + more, telemetry=(False,),
+                 methods=("ours",) + BASELINES + LEARNED, region=region,
+                 notes=notes + " Without telemetry (no altitude, no heading)."),
     ]
 
 

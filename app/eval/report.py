@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from app.eval.evaluate import Scenario, map_for_baselines
+from app.eval.integrity import integrity_table
 from app.eval.plots import cdf_png, error_along_route_png, trajectory_png
 from app.sim.recording import read_flight
 from app.sim.simulate import describe_scaling
@@ -99,6 +100,7 @@ def summary(records: list[dict]) -> list[str]:
         out.append(f"| {sc} | {fl} | {'yes' if tel else 'no'} | " + " | ".join(vals) + " |")
     out.append("")
     out += tilt_table(records)
+    out += integrity_table(records)
     paper = [r for r in records if r["method"] == "ours" and r["flight"] in PAPER_TABLE1]
     if paper:
         out += ["## Against the paper's Table 1 (Mamba-VNPS: RMSE / max / std, m)", "",

@@ -59,6 +59,15 @@ class StreamResult:
     uncertainty_m: list[float | None] = field(default_factory=list)  # the fix's 95 % radius (None: no position)
     speed_accuracy_mps: list[float | None] = field(default_factory=list)  # 1-sigma of its velocity (None: unknown)
     center: list[tuple[float, float]] = field(default_factory=list)  # (lon, lat) of the fix's image centre
+    sources: list[str | None] = field(default_factory=list)  # what the claimed position rests on (see fix_source)
+
+
+def fix_source(fix: dict) -> str:
+    """What a tracked stream fix rests on: this frame's match ("keypoints" or "orientation", the registration
+    that placed it) when the filter accepted it, else "coasting" (the filter's prediction alone)."""
+    if not fix.get("accepted"):
+        return "coasting"
+    return str(fix.get("method") or "orientation")
 
 
 class Service:
@@ -144,6 +153,7 @@ class Service:
             out.confidence.append(float(fix.get("confidence") or 0.0))
             out.uncertainty_m.append(fix.get("uncertainty_m") if ok else None)
             out.speed_accuracy_mps.append(fix.get("speed_accuracy_mps") if ok else None)
+            out.sources.append(fix_source(fix) if ok else None)
         return out, [{k: v for k, v in f.items() if k != "candidates"} for f in raw]
 
     def localize(self, region_id: str, jpeg: bytes, telemetry: dict[str, float | None]) -> tuple[dict, float]:

@@ -109,6 +109,24 @@ class StreamConfig:
 
 
 @dataclass(frozen=True)
+class LockConfig:
+    """Locking a track: several place hypotheses carried by odometry until one clearly beats the others."""
+
+    enabled: bool = knob(True, "lock through the hypothesis bank (off: a lone confident fix, or two consistent, lock)")
+    window_frames: int = knob(8, "frames of evidence a hypothesis is judged on")
+    min_support: int = knob(4, "frames of that window in which a match must land on the hypothesis before it locks")
+    min_ratio: float = knob(2.0, "its evidence must exceed the best distinct rival's by this factor")
+    rival_floor: float = knob(0.16, "a rival's evidence counts as at least this much (one weak match)")
+    gate_m: float = knob(25.0, "a match lands on a hypothesis within this many metres of its odometry prediction...")
+    gate_strides: float = knob(1.5, "... or this many grid strides, whichever is larger")
+    gate_growth: float = knob(0.05, "... widened by this share of the distance flown on odometry since its last match")
+    max_hypotheses: int = knob(16, "hypotheses kept (the least supported are dropped)")
+    challenge_fixes: int = knob(10, "a track with fewer accepted fixes is still challenged by rival hypotheses")
+    young_max_misses: int = knob(0, "such a young track unlocks (back to initializing) after this many consecutive "
+                                    "unmatched frames (0: never; it is lost as any track)")
+
+
+@dataclass(frozen=True)
 class WindowConfig:
     """The sliding-window vote over candidate cells (Algorithm 1)."""
 
@@ -311,6 +329,7 @@ class EngineConfig:
     oneshot: OneShotConfig = section(OneShotConfig, "one-shot search (and a stream's relocalization)")
     fix: FixConfig = section(FixConfig, "confidence and uncertainty of fixes")
     stream: StreamConfig = section(StreamConfig, "streaming sessions")
+    lock: LockConfig = section(LockConfig, "locking a track on one of several hypotheses")
     window: WindowConfig = section(WindowConfig, "the sliding-window vote")
     register: RegisterConfig = section(RegisterConfig, "dense registration")
     correlate: CorrelateConfig = section(CorrelateConfig, "orientation field and peaks")
@@ -339,6 +358,7 @@ PRESETS: dict[str, EngineConfig] = {
     "ours -filter": _stream(use_filter=False),
     "ours -metric": replace(DEFAULT, metric=replace(DEFAULT.metric, enabled=False)),  # dense registration only
     "ours -attitude": replace(DEFAULT, attitude=replace(DEFAULT.attitude, rectify=False, estimate=False)),  # as nadir
+    "ours -lock": replace(DEFAULT, lock=replace(DEFAULT.lock, enabled=False)),  # a lone confident fix may lock
 }
 
 

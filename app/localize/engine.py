@@ -17,7 +17,7 @@ from app.geo.camera import frame_gsd_m
 from app.geo.grid import from_wgs84
 from app.localize.config import EngineConfig
 from app.localize.context import RegionCache, RegionContext
-from app.localize.enrich import complete, grid_telemetry
+from app.localize.enrich import complete, grid_telemetry, map_accuracy_m
 from app.localize.fix import Fix
 from app.localize.frame import Telemetry, hypotheses
 from app.localize.oneshot import localize_once
@@ -83,7 +83,7 @@ class Engine:
             fix.status = "ambiguous"  # a position, but not one to fly on
         at = (fix.x, fix.y) if fix.x is not None and fix.y is not None else (None, None)
         complete(fix, telemetry, convergence_deg=ctx.convergence_deg(*at), yaw_offset_deg=camera_yaw_offset_deg,
-                 ground_elevation_m=ctx.region.ground_elevation_m)
+                 ground_elevation_m=ctx.region.ground_elevation_m, map_accuracy=map_accuracy_m(ctx.region))
         fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
         return fix
 

@@ -17,7 +17,9 @@ import numpy as np
 from app.geo.camera import footprint_m
 from app.localize.fix import Fix
 from app.localize.frame import Telemetry
+from app.store.models import Region
 
+MAX_MAP_ACCURACY_M = 10_000.0  # a stated map error beyond this is a mistake (the map could not be used)
 SIGMA_95 = math.sqrt(-2.0 * math.log(0.05))  # 2.4477: the 95 % radius of a circular 2-D Gaussian, in sigmas
 
 
@@ -55,13 +57,21 @@ def altitude_from_scale(scale: float, gsd_m: float, width_px: int, hfov_deg: flo
     return scale * gsd_m * width_px / footprint_m(1.0, hfov_deg)
 
 
+def map_accuracy_m(region: Region) -> float:
+    """The region's map georeferencing error (95 % radius, metres; 0 when not stated)."""
+    value = region.params.get("map_accuracy_m")
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) and value > 0 else 0.0
+
+
 def complete(fix: Fix, telemetry: Telemetry, *, convergence_deg: float, yaw_offset_deg: float = 0.0,
              ground_elevation_m: float | None = None, altitude_m: float | None = None,
-             velocity: tuple[np.ndarray, float] | None = None, cov_grid: np.ndarray | None = None) -> Fix:
+             velocity: tuple[np.ndarray, float] | None = None, cov_grid: np.ndarray | None = None,
+             map_accuracy: float = 0.0) -> Fix:
     """Fill the fix's capture time, altitudes, vehicle yaw, true-north velocity and covariance (in place).
 
     `velocity` is the filter's grid (east, north) velocity with its 1-sigma; `cov_grid` its 2 x 2 position
-    covariance; `altitude_m` the height above ground to report when the fix has none.
+    covariance; `altitude_m` the height above ground to report when the fix has none; `map_accuracy` the map's
+    own error (95 % radius, m), an isotropic term added to the covariance and so to `uncertainty_m`.
     """
     fix.time_usec = telemetry.time_usec
     located = fix.lat is not None and fix.lon is not None
@@ -79,4 +89,9 @@ def complete(fix: Fix, telemetry: Telemetry, *, convergence_deg: float, yaw_offs
         fix.speed_accuracy_mps = round(float(velocity[1]), 3)
     if located:
         fix.covariance_m2 = covariance_m2(cov_grid, convergence_deg, fix.uncertainty_m)
+        if map_accuracy > 0 and fix.covariance_m2 is not None and fix.uncertainty_m is not None:
+            extra = (map_accuracy / SIGMA_95) ** 2  # isotropic: every axis grows by it, the major one too
+            cov = fix.covariance_m2
+            fix.covariance_m2 = {**cov, "ee": round(cov["ee"] + extra, 4), "nn": round(cov["nn"] + extra, 4)}
+            fix.uncertainty_m = float(math.hypot(fix.uncertainty_m, map_accuracy))
     return fix

@@ -72,10 +72,12 @@ def localize_once(
     prior: tuple[float, float, float] | None = None,
     hfov_deg: float = 60.0,
     mask: np.ndarray | None = None,
+    seen_out: list[Placement] | None = None,
 ) -> tuple[Fix, Placement | None, PrecisePose | None]:
     """Localize one frame given its hypotheses; `prior` is (x, y, radius_m) in the working CRS, `hfov_deg` the
     frame's field of view (it bounds the scales keypoints may propose), `mask` its valid pixels (a rectified
-    frame's). Returns the fix (at the frame centre's ground point), the placement and the metric pose if any."""
+    frame's). Returns the fix (at the frame centre's ground point), the placement and the metric pose if any;
+    every verified placement (the rivals of the best) is appended to `seen_out` when given."""
     t0 = time.perf_counter()
     conf = config.oneshot
     grid = ctx.grid
@@ -112,6 +114,8 @@ def localize_once(
                 placements.append(placed)
         best = max(placements, key=lambda p: p.peak.score, default=None)
     t_verify = time.perf_counter()
+    if seen_out is not None:
+        seen_out.extend(placements)
     if best is not None and conf.refine and conf.accepts(best.peak):
         best = refine(ctx, rgb, best, config)
     t_refine = time.perf_counter()

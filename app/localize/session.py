@@ -15,15 +15,16 @@ from app.geo.camera import footprint_m
 from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
-from app.localize.enrich import SIGMA_95, altitude_from_scale, complete, grid_telemetry
+from app.localize.enrich import SIGMA_95, altitude_from_scale, complete, grid_telemetry, map_accuracy_m
 from app.localize.features import frame_features
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
+from app.localize.hypotheses import HypothesisBank, Lock, Sighting
 from app.localize.odometry import relative_shift
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
-from app.localize.register import place, refine, template_of
+from app.localize.register import Placement, place, refine, template_of
 from app.localize.tilt import TiltEstimate, TiltTrack
 from app.localize.tracker import ConstantVelocityFilter
 from app.localize.view import (
@@ -102,6 +103,7 @@ class StreamSession:
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted since the last lock
+        self.bank: HypothesisBank | None = None  # place hypotheses while locking (made with the first frame's grid)
         self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
         self.last_active = time.monotonic()
         self._last_t: float | None = None  # the capture time of the last frame taken
@@ -141,6 +143,8 @@ class StreamSession:
         t_enc = time.perf_counter()
         if self.state == "tracking":
             result = self._track(ctx, view, hyps, t)
+            if self._challenged():
+                result = self._challenge(ctx, view, hyps, t, result)
         else:
             result = self._relocalize(ctx, view, hyps, t)
         self._complete(ctx, result, telemetry)
@@ -184,7 +188,7 @@ class StreamSession:
             altitude = altitude_from_scale(self.scale_est, ctx.grid.gsd_m, self._frame_width, self._hfov)
         complete(fix, telemetry, convergence_deg=self.convergence_deg, yaw_offset_deg=self.camera_yaw_offset_deg,
                  ground_elevation_m=ctx.region.ground_elevation_m, altitude_m=altitude, velocity=velocity,
-                 cov_grid=cov)
+                 cov_grid=cov, map_accuracy=map_accuracy_m(ctx.region))
 
     def _hypotheses(self, ctx: RegionContext, rgb: np.ndarray, telemetry: Telemetry, t: float) -> list[Hypothesis]:
         """Hypotheses for this frame: what telemetry leaves open, narrowed by the track's estimates."""
@@ -235,6 +239,8 @@ class StreamSession:
             return
         step = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         self.odometry += step
+        if self.bank is not None:
+            self.bank.advance(step, hyp.heading_deg, hyp.scale)
         if self.config.use_filter and self.state == "tracking" and self.filter.initialised and t > prev_t:
             self.filter.predict(t)
             self.filter.update_velocity(step / (t - prev_t), odo.sigma_px * gsd / (t - prev_t))
@@ -337,7 +343,11 @@ class StreamSession:
             self._last_good = (np.array([fix.x, fix.y]), t)
         else:
             self.misses += 1
-        if self.misses >= cfg.lost_after or self.filter.speed > cfg.max_speed_mps:
+        lock = self.engine_config.lock
+        young = lock.enabled and self._track_fixes < lock.challenge_fixes
+        if young and lock.young_max_misses and self.misses >= lock.young_max_misses:
+            self.state = "initializing"  # a young track that stops matching is not vouched for; its place stays
+        elif self.misses >= cfg.lost_after or self.filter.speed > cfg.max_speed_mps:
             self._lose()  # too many rejected frames, or a filter that no aircraft could follow
         return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
 
@@ -353,6 +363,8 @@ class StreamSession:
         position then does not bound where the relocalization may look."""
         self.state = "lost"
         self._pending = None
+        if self.bank is not None:
+            self.bank.clear()  # its hypotheses were last judged when the track was young: start afresh
         if self._track_fixes < self.config.established_fixes:
             self._last_good = None
 
@@ -437,13 +449,21 @@ class StreamSession:
         prior = None
         if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:
             prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
-        fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior, self._hfov, view.mask)
+        seen: list[Placement] = []
+        fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior, self._hfov, view.mask,
+                                                seen)
         if prior is not None and fix.status == "no_match":
-            fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov, view.mask)
-        if fix.status == "no_match" or fix.x is None or fix.y is None or placement is None:
+            fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov, view.mask,
+                                                    seen)
+        matched = fix.status != "no_match" and fix.x is not None and fix.y is not None and placement is not None
+        if matched and placement is not None:
+            estimate = self._fused(estimated_pose(precise, view, engine.attitude, self._lens), t, view)
+            at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m,
+                     estimate)
+        if engine.lock.enabled:
+            return self._lock_by_bank(ctx, view, fix, placement if matched else None, seen, t)
+        if not matched or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
-        estimate = self._fused(estimated_pose(precise, view, engine.attitude, self._lens), t, view)
-        at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m, estimate)
         position = np.array([fix.x, fix.y])
         if not self._reachable(position, float(fix.uncertainty_m or 0.0), t):
             return StreamFix(self.state, fix, False)  # farther than the aircraft can have flown since it was lost
@@ -471,3 +491,99 @@ class StreamSession:
             self._remember(ctx, placement.hypothesis, t)
             self._last_good = (position, t)
         return StreamFix(self.state, fix, confirmed)
+
+    def _bank(self, ctx: RegionContext) -> HypothesisBank:
+        """The session's hypothesis bank (its gate in the region's grid strides)."""
+        if self.bank is None:
+            self.bank = HypothesisBank(self.engine_config.lock, ctx.grid.stride_px * ctx.grid.gsd_m)
+        return self.bank
+
+    def _sightings(self, ctx: RegionContext, view: FrameView, seen: list[Placement], fix: Fix,
+                   best: Placement | None) -> list[Sighting]:
+        """The places this frame matched: its fix (at the nadir) and every other accepted placement."""
+        grid, accepts = ctx.grid, self.engine_config.oneshot.accepts
+        out = []
+        if best is not None and fix.x is not None and fix.y is not None:
+            out.append(Sighting(fix.x, fix.y, best.peak.score, best.hypothesis.heading_deg, best.hypothesis.scale))
+        for p in seen:
+            if p is best or not accepts(p.peak):
+                continue
+            x, y = grid.px_to_crs(p.cx, p.cy)
+            h = p.hypothesis
+            nadir = np.array([float(x), float(y)]) + view.nadir_offset_m(h.heading_deg, h.scale * grid.gsd_m)
+            out.append(Sighting(float(nadir[0]), float(nadir[1]), p.peak.score, h.heading_deg, h.scale))
+        return out
+
+    def _lock_by_bank(self, ctx: RegionContext, view: FrameView, fix: Fix, best: Placement | None,
+                      seen: list[Placement], t: float) -> StreamFix:
+        """Relocalization through the hypothesis bank: the frame's matches are judged against every hypothesis
+        carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals."""
+        bank = self._bank(ctx)
+        bank.observe(self._sightings(ctx, view, seen, fix, best), t)
+        verdict = bank.verdict()
+        if verdict is None or not verdict.locked:
+            return StreamFix(self.state, fix, False)
+        if not self._reachable(np.array([verdict.x, verdict.y]), self._lock_sigma_m(ctx, fix, verdict), t):
+            return StreamFix(self.state, fix, False)  # farther than the aircraft can have flown since it was lost
+        return StreamFix("tracking", self._start_track(ctx, fix, verdict, t), True)
+
+    def _lock_sigma_m(self, ctx: RegionContext, fix: Fix, verdict: Lock) -> float:
+        """The 1-sigma-ish radius a lock starts the filter with: the fix's own when it is the leader's match."""
+        at_lead = fix.x is not None and fix.y is not None and math.hypot(fix.x - verdict.x, fix.y - verdict.y) < 1.0
+        radius = float(fix.uncertainty_m or 0.0) if at_lead else self._bank(ctx).gate_m(verdict.hypothesis)
+        return max(radius, ctx.grid.gsd_m)
+
+    def _start_track(self, ctx: RegionContext, fix: Fix, verdict: Lock, t: float) -> Fix:
+        """Start (or move) the track onto the bank's leading hypothesis; returns the fix reported there."""
+        sigma = self._lock_sigma_m(ctx, fix, verdict)
+        self.state = "tracking"
+        self.misses = 0
+        self._track_fixes = 0
+        self._pending = None
+        self.filter.reset(verdict.x, verdict.y, t, sigma)
+        if verdict.velocity is not None and float(np.hypot(*verdict.velocity)) <= self.config.max_speed_mps:
+            self.filter.set_velocity(verdict.velocity)
+        last = verdict.hypothesis.last
+        if last is not None:
+            frame = self._previous  # this frame's main hypothesis: what the station's telemetry fixes
+            hyp = Hypothesis(np.zeros((1, 1, 3), np.uint8), last.heading_deg, last.scale,
+                             frame.heading_known if frame else False, frame.scale_known if frame else False)
+            self.scale_est, self.heading_est, self._est_t = last.scale, last.heading_deg, t
+            self._heading_rate = self._log_scale_rate = 0.0
+            self._scale_bounds = self._scale_range(ctx, hyp)
+        self._last_good = (np.array([verdict.x, verdict.y]), t)
+        if math.hypot((fix.x or 0.0) - verdict.x, (fix.y or 0.0) - verdict.y) < 1.0 and fix.x is not None:
+            return replace(fix, status="ok")
+        px, py = ctx.grid.crs_to_px(verdict.x, verdict.y)
+        x, y, lat, lon = ctx.px_to_world(float(px), float(py))
+        return replace(fix, status="ok", x=x, y=y, lat=lat, lon=lon, uncertainty_m=SIGMA_95 * sigma)
+
+    def _challenged(self) -> bool:
+        """Whether a young track still has to fend off rival hypotheses."""
+        lock = self.engine_config.lock
+        if self.bank is not None and self._track_fixes >= lock.challenge_fixes:
+            self.bank.clear()  # established: no rival is judged any more
+        return lock.enabled and self.bank is not None and self._track_fixes < lock.challenge_fixes
+
+    def _challenge(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float,
+                   result: StreamFix) -> StreamFix:
+        """A young track against its rivals: the frame is also searched over the whole region; when another
+        hypothesis clearly beats the tracked one, the track moves there."""
+        bank = self._bank(ctx)
+        seen: list[Placement] = []
+        fix, best, _ = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.engine_config, None, self._hfov,
+                                     view.mask, seen)
+        if best is not None and fix.x is not None and fix.status != "no_match":
+            at_nadir(ctx, fix, view, best.hypothesis.heading_deg, best.hypothesis.scale * ctx.grid.gsd_m)
+        sightings = self._sightings(ctx, view, seen, fix, best if fix.status != "no_match" else None)
+        state = self.filter.state
+        if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
+            sightings.append(Sighting(float(state[0]), float(state[1]), max(result.fix.score, 1e-3),
+                                      self.heading_est or 0.0, self.scale_est or 1.0))
+        bank.observe(sightings, t)
+        verdict = bank.verdict()
+        if state is None or verdict is None or not verdict.locked:
+            return result
+        if math.hypot(verdict.x - float(state[0]), verdict.y - float(state[1])) <= bank.gate_m(verdict.hypothesis):
+            return result  # the tracked place leads
+        return StreamFix("tracking", self._start_track(ctx, fix, verdict, t), True)

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from app.localize.config import LockConfig
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image
 from app.sim.attitude import GIMBAL
@@ -16,6 +17,8 @@ from app.sim.flight import Camera, render_flight
 from app.sim.route import RouteSpec, make_route
 
 from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster
+
+LOCKED = LockConfig().min_support  # frames before a track can lock (then at most one more)
 
 
 def _flight(raster: Raster, seed: int, frames: int = 10) -> list[tuple]:
@@ -40,7 +43,7 @@ def _stream(engine: Engine, region_id: str, shots: list, heading_error: float = 
         for i, (rgb, _, _, alt, heading, roll, pitch) in enumerate(shots):
             if blur_from is not None and i >= blur_from:
                 rgb = cv2.GaussianBlur(rgb, (0, 0), 6.0)  # no keypoint survives; the dense field still does
-            telemetry = Telemetry(alt, heading + (heading_error if i > 0 else 0.0), HFOV_DEG, roll_deg=roll,
+            telemetry = Telemetry(alt, heading + (heading_error if i > LOCKED else 0.0), HFOV_DEG, roll_deg=roll,
                                   pitch_deg=pitch)
             results.append(session.process(rgb, telemetry, i * 0.5))
     finally:
@@ -67,12 +70,12 @@ def same_date(map_2012: Raster) -> list:
 def test_same_date_frames_are_placed_by_keypoints(engine: Engine, region_id: str, same_date: list,
                                                   dense_only: Engine) -> None:
     results = _stream(engine, region_id, same_date)
-    tracked = results[1:]
+    tracked = results[LOCKED:]
     assert all(r.state == "tracking" for r in tracked)
     assert sum(r.fix.method == "keypoints" for r in tracked) >= len(tracked) - 1
-    errors = np.array([_error(r, s) for r, s in zip(tracked, same_date[1:], strict=True)])
+    errors = np.array([_error(r, s) for r, s in zip(tracked, same_date[LOCKED:], strict=True)])
     assert errors.max() < 7.5  # 1.5 map pixels of 5 m
-    dense = np.array([_error(r, s) for r, s in zip(_stream(dense_only, region_id, same_date)[1:], same_date[1:],
+    dense = np.array([_error(r, s) for r, s in zip(_stream(dense_only, region_id, same_date)[LOCKED:], same_date[LOCKED:],
                                                    strict=True)])
     assert np.sqrt(np.mean(errors**2)) < np.sqrt(np.mean(dense[np.isfinite(dense)] ** 2))
 
@@ -80,7 +83,7 @@ def test_same_date_frames_are_placed_by_keypoints(engine: Engine, region_id: str
 def test_cross_year_frames_stay_with_dense_registration(engine: Engine, region_id: str, map_2020: Raster) -> None:
     """Eight years of change: keypoints find no consistent fit, the dense placement carries the track."""
     results = _stream(engine, region_id, _flight(map_2020, seed=5))
-    methods = {r.fix.method for r in results[1:] if r.accepted}
+    methods = {r.fix.method for r in results[LOCKED:] if r.accepted}
     assert methods == {"orientation"}
 
 
@@ -88,12 +91,12 @@ def test_keypoints_correct_a_wrong_heading_that_misleads_dense_registration(
     engine: Engine, region_id: str, same_date: list
 ) -> None:
     results = _stream(engine, region_id, same_date, heading_error=15.0)
-    later = results[4:]  # the frames just after the lock may miss while the track's gate is still tight
+    later = results[LOCKED + 4:]  # the heading goes wrong once the track has locked; a frame to adapt
     assert all(r.fix.method == "keypoints" for r in later)
     turns = [abs((r.fix.heading_deg - shot[4] + 180.0) % 360.0 - 180.0)
-             for r, shot in zip(later, same_date[4:], strict=True)]
+             for r, shot in zip(later, same_date[LOCKED + 4:], strict=True)]
     assert np.median(turns) < 2.0 and max(turns) < 7.5  # near the true heading, far from the 15 degrees sent
-    assert max(_error(r, shot) for r, shot in zip(later, same_date[4:], strict=True)) < 7.5
+    assert max(_error(r, shot) for r, shot in zip(later, same_date[LOCKED + 4:], strict=True)) < 7.5
 
 
 def test_without_keypoints_dense_registration_takes_over(engine: Engine, region_id: str, same_date: list) -> None:

@@ -47,7 +47,7 @@ def test_sections_are_frozen() -> None:
 
 def test_presets_switch_one_part_of_the_stream_off() -> None:
     assert list(PRESETS) == ["ours", "ours -sparse", "ours -window", "ours -refine", "ours -filter", "ours -metric",
-                             "ours -attitude"]
+                             "ours -attitude", "ours -lock"]
     assert PRESETS["ours -attitude"] == dataclasses.replace(
         DEFAULT, attitude=dataclasses.replace(DEFAULT.attitude, rectify=False, estimate=False))
     assert PRESETS["ours -metric"] == dataclasses.replace(DEFAULT, metric=dataclasses.replace(DEFAULT.metric,

@@ -73,9 +73,9 @@ def test_tracked_and_relocalizing_frames_read_the_region_once(counted: tuple[Cou
     region = naip_region[1]
     t = map_2020.transform
     w, h = map_2020.rgb.shape[1] * t.a, map_2020.rgb.shape[0] * -t.e
-    spec = RouteSpec((t.c + 400, t.c + w - 400), (t.f - h + 400, t.f - 400), length_m=90.0, speed_mps=30.0,
+    spec = RouteSpec((t.c + 400, t.c + w - 400), (t.f - h + 400, t.f - 400), length_m=150.0, speed_mps=30.0,
                      fps=2.0, altitude_m=DEMO_ALTITUDES, seed=3)
-    frames = list(render_flight(map_2020.rgb, t, make_route(spec)[:6], Camera(width_px=256, hfov_deg=HFOV_DEG), seed=3))
+    frames = list(render_flight(map_2020.rgb, t, make_route(spec)[:10], Camera(width_px=256, hfov_deg=HFOV_DEG), seed=3))
     session_id, session = engine.open_session(region.id)  # loads the context: later frames find it cached
     try:
         seen: dict[str, list[tuple[int, list[int]]]] = {}

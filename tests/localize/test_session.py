@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from app.localize.config import LockConfig
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image, north_up
 from app.localize.odometry import relative_shift
@@ -21,6 +22,7 @@ from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster, noise_image
 SEED = 3  # the demo's flight
 FRAMES = 28
 NOISE = range(12, 20)  # frames replaced by pure noise in the relocalization test
+LOCK = LockConfig()
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,7 @@ def tracked(engine: Engine, region_id: str, flight: list[Shot]) -> Tracked:
     return Tracked(results, session.odometry.copy(), np.array([last.x - first.x, last.y - first.y]))
 
 
-def test_a_stream_locks_within_three_frames_and_tracks(tracked: Tracked, flight: list[Shot]) -> None:
+def test_a_stream_locks_once_its_place_is_confirmed_and_tracks(tracked: Tracked, flight: list[Shot]) -> None:
     results = tracked.results
     states = [r.state for r in results]
     locked = states.index("tracking")
@@ -88,7 +90,7 @@ def test_a_stream_locks_within_three_frames_and_tracks(tracked: Tracked, flight:
     accepted = sum(r.accepted for r in results)
     print(f"locked at frame {locked}; tracking RMSE {rmse:.1f} m, max {max(errors):.1f} m over {len(errors)} "
           f"frames; {accepted}/{len(results)} frames accepted")
-    assert locked <= 2
+    assert locked <= LOCK.min_support + 1  # min_support matches on one place, then at most two frames more
     assert states[locked:] == ["tracking"] * (len(states) - locked)  # it never drops the track
     assert rmse < 25.0
     assert all(r.fix.lat is not None and r.fix.uncertainty_m for r in results[locked:])
@@ -118,7 +120,7 @@ def test_a_lost_track_relocalizes(engine: Engine, region_id: str, flight: list[S
     back = next(i for i in range(NOISE.stop, FRAMES) if states[i] == "tracking")
     after = [_error(r, s.pose) for r, s in zip(results[back:], flight[back:], strict=True)]
     print(f"relocalized {back - NOISE.stop + 1} frames after the noise; errors then {np.round(after, 1).tolist()} m")
-    assert back - NOISE.stop < 4
+    assert back - NOISE.stop < LOCK.min_support + 2
     assert states[back:] == ["tracking"] * (FRAMES - back)
     assert max(after) < 25.0
 

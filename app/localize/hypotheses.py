@@ -1,0 +1,171 @@
+"""A bank of place hypotheses for locking a track: where the aircraft may be, each carried forward by the
+frame-to-frame odometry and judged by the matches that land on it.
+
+Every relocalizing frame brings its sightings: the verified placements of its retrieved candidates (and of
+each hypothesis's own neighbourhood). A sighting within the gate of a hypothesis's odometry prediction
+supports it (its score is that frame's evidence for it); a sighting that lands on none starts a new one.
+A hypothesis locks only when it has been supported on several frames of the recent window AND its
+evidence beats the best distinct rival's by a clear factor: one lucky frame on a look-alike place never
+locks, and two places that both keep matching stay contested (no position is vouched for).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.localize.config import LockConfig
+
+__all__ = ["HypothesisBank", "Lock", "PlaceHypothesis", "Sighting"]
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """A place one frame matched: the nadir in the working CRS (metres) and the match's score."""
+
+    x: float
+    y: float
+    score: float
+    heading_deg: float = 0.0  # the grid heading and scale the frame matched with
+    scale: float = 1.0
+
+
+@dataclass
+class PlaceHypothesis:
+    """One place the aircraft may be: where it is now (its last match carried forward by odometry)."""
+
+    x: float
+    y: float
+    evidence: deque[float]  # per frame of the window: the score that landed on it (0 for none)
+    flown_m: float = 0.0  # odometry distance since its last match
+    frames: int = 0  # frames it has been judged on
+    path: list[tuple[float, float]] = field(default_factory=list)  # its matched positions (for the velocity)
+    times: list[float] = field(default_factory=list)
+    last: Sighting | None = None  # its latest match
+
+    def advance(self, step: np.ndarray, heading_deg: float, scale: float) -> None:
+        """Carry it by one frame's odometry `step` (grid metres, measured with the frame turned to `heading_deg`
+        and scaled by `scale`): turned and scaled to its own heading and scale first."""
+        if self.last is not None:
+            turn = math.radians(self.last.heading_deg - heading_deg)  # clockwise, as headings are
+            c, s = math.cos(turn), math.sin(turn)
+            step = np.array([c * step[0] + s * step[1], -s * step[0] + c * step[1]]) * (self.last.scale / scale)
+        self.x += float(step[0])
+        self.y += float(step[1])
+        self.flown_m += float(np.hypot(*step))
+
+    def predicted(self) -> np.ndarray:
+        """Where it is now."""
+        return np.array([self.x, self.y])
+
+    @property
+    def support(self) -> int:
+        """Frames of the window with a match on it."""
+        return sum(1 for e in self.evidence if e > 0)
+
+    @property
+    def weight(self) -> float:
+        """Its evidence over the window."""
+        return float(sum(self.evidence))
+
+
+@dataclass(frozen=True)
+class Lock:
+    """The bank's verdict on its leading hypothesis."""
+
+    x: float
+    y: float
+    hypothesis: PlaceHypothesis
+    support: int
+    ratio: float  # its evidence over the best distinct rival's (inf: no rival)
+    velocity: np.ndarray | None  # from its matched path (None with one match)
+    locked: bool  # whether it beats the rivals clearly enough to lock
+
+
+class HypothesisBank:
+    """Hypotheses of a session that is initializing, relocalizing or still young."""
+
+    def __init__(self, config: LockConfig, stride_m: float) -> None:
+        self.config = config
+        self.stride_m = stride_m
+        self.hypotheses: list[PlaceHypothesis] = []
+
+    def clear(self) -> None:
+        self.hypotheses = []
+
+    def gate_m(self, hyp: PlaceHypothesis) -> float:
+        """How far from its prediction a match may land on it."""
+        cfg = self.config
+        return max(cfg.gate_m, cfg.gate_strides * self.stride_m) + cfg.gate_growth * hyp.flown_m
+
+    def advance(self, step: np.ndarray, heading_deg: float, scale: float) -> None:
+        """Carry every hypothesis by one frame's odometry (see PlaceHypothesis.advance)."""
+        for hyp in self.hypotheses:
+            hyp.advance(step, heading_deg, scale)
+
+    def observe(self, sightings: list[Sighting], t: float) -> None:
+        """Judge every hypothesis (already advanced to this frame) on the frame's sightings; unclaimed sightings
+        start new hypotheses."""
+        cfg = self.config
+        taken: set[int] = set()
+        fresh: list[PlaceHypothesis] = []
+        for hyp in self.hypotheses:
+            hyp.frames += 1
+            here = hyp.predicted()
+            best, score = None, 0.0
+            for i, s in enumerate(sightings):
+                if math.hypot(s.x - here[0], s.y - here[1]) <= self.gate_m(hyp) and s.score > score:
+                    best, score = i, s.score
+            hyp.evidence.append(score)
+            if best is not None:
+                s = sightings[best]
+                taken.add(best)
+                hyp.x, hyp.y, hyp.flown_m, hyp.last = s.x, s.y, 0.0, s
+                hyp.path.append((s.x, s.y))
+                hyp.times.append(t)
+                del hyp.path[:-cfg.window_frames], hyp.times[:-cfg.window_frames]
+        self.hypotheses = [h for h in self.hypotheses if h.support > 0]  # out of the window without a match
+        for i, s in enumerate(sightings):
+            if i in taken or any(math.hypot(s.x - o.x, s.y - o.y) <= self.gate_m(o) for o in fresh):
+                continue  # landed on a hypothesis (or on one born from this frame)
+            evidence: deque[float] = deque([s.score], maxlen=cfg.window_frames)
+            fresh.append(PlaceHypothesis(s.x, s.y, evidence, frames=1, path=[(s.x, s.y)], times=[t], last=s))
+        self.hypotheses += fresh
+        self.hypotheses.sort(key=lambda h: -h.weight)
+        del self.hypotheses[cfg.max_hypotheses:]
+
+    def verdict(self) -> Lock | None:
+        """The leading hypothesis, whether it locks, and by what margin (None with no hypothesis)."""
+        if not self.hypotheses:
+            return None
+        cfg = self.config
+        lead = self.hypotheses[0]
+        here = lead.predicted()
+        rivals = [h.weight for h in self.hypotheses[1:]
+                  if float(np.hypot(*(h.predicted() - here))) > 2.0 * self.gate_m(lead)]
+        rival = max([cfg.rival_floor, *rivals]) if rivals else 0.0
+        ratio = lead.weight / rival if rival > 0 else math.inf
+        locked = lead.support >= cfg.min_support and ratio >= cfg.min_ratio and lead.evidence[-1] > 0
+        return Lock(float(here[0]), float(here[1]), lead, lead.support, ratio, _velocity(lead), locked)
+
+    def nearest(self, x: float, y: float) -> PlaceHypothesis | None:
+        """The hypothesis whose prediction lies within its gate of (x, y), if any."""
+        for hyp in self.hypotheses:
+            here = hyp.predicted()
+            if math.hypot(here[0] - x, here[1] - y) <= self.gate_m(hyp):
+                return hyp
+        return None
+
+
+def _velocity(hyp: PlaceHypothesis) -> np.ndarray | None:
+    """Least-squares velocity of its matched path (None with fewer than two matches)."""
+    if len(hyp.times) < 2 or hyp.times[-1] <= hyp.times[0]:
+        return None
+    t = np.asarray(hyp.times) - hyp.times[0]
+    xy = np.asarray(hyp.path)
+    a = np.stack([t, np.ones_like(t)], 1)
+    coef, *_ = np.linalg.lstsq(a, xy, rcond=None)
+    return coef[0]
