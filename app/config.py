@@ -21,6 +21,9 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="VNPS_", env_file=None, extra="ignore")
 
     data_dir: Path = Field(Path("var"), description="Database, working rasters and uploads live here.")
+    database_url: str = Field("", description="A postgresql:// URL: store regions, vectors, jobs and keys in that "
+                              "PostgreSQL + pgvector server (shared by many processes); empty: the SQLite file "
+                              "under data_dir.")
     host: str = "127.0.0.1"
     port: int = 8000
     auth: bool = Field(True, description="Require API keys. May be false only when bound to loopback.")

@@ -173,7 +173,8 @@ def open_services(
     stores = open_stores(settings)
     try:
         encoders = Encoders(settings.model_dir, threads=ort_threads or settings.ort_threads)
-        engine = Engine(settings, stores.regions, encoders, engine_config)
+        # the engine is annotated with the SQLite store; it calls only RegionStore methods, which either backend has
+        engine = Engine(settings, stores.regions, encoders, engine_config)  # type: ignore[arg-type]
         worker = Worker(settings, stores, encoders) if run_worker else None
         services = Services(settings, stores, encoders, engine, EventBus(), worker)
     except BaseException:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 from affine import Affine
+from postgres_server import TestServer
 from support import (
     DEMO_ALTITUDES,
     NAIP_2012,
@@ -51,6 +52,22 @@ def encoders(model_dir: Path) -> Encoders:
 def settings(tmp_path: Path, model_dir: Path) -> Settings:
     """Settings over a fresh tmp data dir."""
     return make_settings(tmp_path / "data", model_dir)
+
+
+@pytest.fixture(scope="session")
+def pg_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestServer]:
+    """A PostgreSQL + pgvector server for the session, started on first use (a failure to start fails the test)."""
+    server = TestServer(tmp_path_factory.mktemp("pg"))
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def pg_url(pg_server: TestServer) -> Iterator[str]:
+    """The URL of a fresh database of the test server, dropped afterwards."""
+    url = pg_server.create_database()
+    yield url
+    pg_server.drop_database(url)
 
 
 @pytest.fixture

@@ -35,12 +35,8 @@ def readiness(services: Services) -> dict[str, str]:
     """Each readiness check: `ok`, or why not."""
     checks: dict[str, str] = {}
     try:
-        with services.stores.db.read() as c:
-            c.execute("SELECT 1").fetchone()
-            applied = {r[0] for r in c.execute("SELECT version FROM schema_migrations")}
+        missing = services.stores.db.pending_migrations()  # a query: the database answers, or this raises
         checks["database"] = "ok"
-        known = {int(p.name.split("_", 1)[0]) for p in services.settings.migrations_dir.glob("[0-9]*_*.sql")}
-        missing = sorted(known - applied)
         checks["migrations"] = "ok" if not missing else f"not applied: {missing}"
     except Exception as exc:  # noqa: BLE001 - any failure means not ready
         checks["database"] = f"unavailable ({type(exc).__name__})"

@@ -3,7 +3,6 @@ guarded by a lock with explicit transactions."""
 
 from __future__ import annotations
 
-import re
 import sqlite3
 import threading
 from collections.abc import Iterator
@@ -14,9 +13,8 @@ from types import ModuleType
 
 import sqlite_vec
 
-from app.errors import VNPSError
-
-MIGRATION_NAME = re.compile(r"^(\d+)_[\w-]+\.sql$")
+from app.store.interfaces import Backend
+from app.store.migrations import migration_files, pending, split_statements
 
 
 def _sqlite_module() -> ModuleType:
@@ -55,14 +53,8 @@ def migrate(conn: sqlite3.Connection, migrations_dir: Path) -> list[int]:
         " applied_at TEXT NOT NULL)"
     )
     done = {row[0] for row in conn.execute("SELECT version FROM schema_migrations")}
-    files: list[tuple[int, Path]] = []
-    for path in sorted(migrations_dir.glob("*.sql")):
-        match = MIGRATION_NAME.match(path.name)
-        if not match:
-            raise VNPSError(f"migration file {path.name} is not named NNN_name.sql")
-        files.append((int(match.group(1)), path))
     applied = []
-    for version, path in sorted(files):
+    for version, path in migration_files(migrations_dir):
         if version in done:
             continue
         conn.execute("BEGIN IMMEDIATE")
@@ -70,7 +62,7 @@ def migrate(conn: sqlite3.Connection, migrations_dir: Path) -> list[int]:
             if conn.execute("SELECT 1 FROM schema_migrations WHERE version = ?", (version,)).fetchone():
                 conn.execute("ROLLBACK")
                 continue
-            for statement in _statements(path.read_text()):
+            for statement in split_statements(path.read_text()):
                 conn.execute(statement)
             conn.execute(
                 "INSERT INTO schema_migrations VALUES (?, ?, ?)",
@@ -84,12 +76,6 @@ def migrate(conn: sqlite3.Connection, migrations_dir: Path) -> list[int]:
     return applied
 
 
-def _statements(script: str) -> list[str]:
-    """Split a migration into statements (migrations put no `--` or `;` inside string literals)."""
-    lines = [line.split("--", 1)[0] for line in script.splitlines()]
-    return [s.strip() for s in "\n".join(lines).split(";") if s.strip()]
-
-
 def utcnow() -> str:
     """Current time as an ISO-8601 UTC string (seconds precision)."""
     return datetime.now(UTC).isoformat(timespec="seconds")
@@ -98,10 +84,13 @@ def utcnow() -> str:
 class Database:
     """One connection to the database file, migrated on open, usable from several threads."""
 
+    backend: Backend = "sqlite"
+
     def __init__(self, path: Path | str, migrations_dir: Path) -> None:
         if str(path) != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
         self.path = path
+        self.migrations_dir = migrations_dir
         self._conn = connect(path)
         self._lock = threading.RLock()
         with self._lock:
@@ -125,6 +114,13 @@ class Database:
         with self._lock:
             yield self._conn
 
+    def pending_migrations(self) -> list[int]:
+        """Versions of the shipped migrations not applied to the file."""
+        with self.read() as c:
+            applied = {int(r[0]) for r in c.execute("SELECT version FROM schema_migrations")}
+        return pending(self.migrations_dir, applied)
+
     def close(self) -> None:
+        """Close the connection."""
         with self._lock:
             self._conn.close()

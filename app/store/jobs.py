@@ -11,21 +11,11 @@ from typing import Any
 
 from app.errors import Conflict, NotFound
 from app.store.database import Database, utcnow
+from app.store.interfaces import LeaseLost
 from app.store.models import Job
+from app.store.rows import job_from
 
-
-def _job(row: sqlite3.Row) -> Job:
-    return Job(
-        id=row["id"], kind=row["kind"], region_id=row["region_id"], state=row["state"],
-        progress=row["progress"], message=row["message"], error=row["error"], attempts=row["attempts"],
-        worker_id=row["worker_id"], heartbeat_at=row["heartbeat_at"], params=json.loads(row["params"]),
-        created_at=row["created_at"], updated_at=row["updated_at"],
-        result=json.loads(row["result"]) if row["result"] else None,
-    )
-
-
-class LeaseLost(Exception):
-    """The job was reclaimed by another worker; the current holder must stop."""
+__all__ = ["LeaseLost", "SqliteJobQueue"]
 
 
 class SqliteJobQueue:
@@ -82,7 +72,7 @@ class SqliteJobQueue:
             row = c.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         if row is None:
             raise NotFound(f"job {job_id!r} does not exist")
-        return _job(row)
+        return job_from(row)
 
     def list_jobs(self, region_id: str | None = None) -> list[Job]:
         """Jobs, newest first, optionally of one region."""
@@ -91,7 +81,7 @@ class SqliteJobQueue:
             sql, args = sql + " WHERE region_id = ?", [region_id]
         with self.db.read() as c:
             rows = c.execute(sql + " ORDER BY created_at DESC, rowid DESC", args).fetchall()
-        return [_job(r) for r in rows]
+        return [job_from(r) for r in rows]
 
     def counts(self) -> dict[tuple[str, str], int]:
         """Jobs by (kind, state)."""

@@ -12,9 +12,10 @@ import numpy as np
 
 from app.errors import Conflict, NotFound, NotReady
 from app.store.database import Database, utcnow
+from app.store.interfaces import LeaseLost
 from app.store.ivf import probe
-from app.store.jobs import LeaseLost
 from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
+from app.store.rows import region_from
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
 VECTOR_BATCH = 30_000  # cell ids per query: under SQLite's variable limit (32,766 by default since 3.32)
@@ -27,20 +28,6 @@ def _part(region_id: str, generation: int, ivf_list: int | None = None) -> str:
 
 def _cell(row: sqlite3.Row) -> Cell:
     return Cell(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7])
-
-
-def _region(row: sqlite3.Row) -> Region:
-    bounds = None
-    if row["west"] is not None:
-        bounds = Bounds(row["west"], row["south"], row["east"], row["north"])
-    return Region(
-        id=row["id"], name=row["name"], state=row["state"], error=row["error"], crs=row["crs"],
-        bounds=bounds, gsd_m=row["gsd_m"], cell_size_m=row["cell_size_m"], stride_m=row["stride_m"],
-        cells=row["cells"], generation=row["generation"], raster_path=row["raster_path"],
-        params=json.loads(row["params"]), created_at=row["created_at"], updated_at=row["updated_at"],
-        model_dir=row["model_dir"], model_version=row["model_version"],
-        ground_elevation_m=row["ground_elevation_m"],
-    )
 
 
 class SqliteRegionStore:
@@ -76,13 +63,13 @@ class SqliteRegionStore:
             row = c.execute("SELECT * FROM regions WHERE id = ?", (region_id,)).fetchone()
         if row is None:
             raise NotFound(f"region {region_id!r} does not exist")
-        return _region(row)
+        return region_from(row)
 
     def list_regions(self) -> list[Region]:
         """All regions, newest first."""
         with self.db.read() as c:
             rows = c.execute("SELECT * FROM regions ORDER BY created_at DESC, rowid DESC").fetchall()
-        return [_region(r) for r in rows]
+        return [region_from(r) for r in rows]
 
     def counts(self) -> dict[str, int]:
         """Regions by state."""

@@ -2,16 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-from app.store.database import Database
+from app.store import Stores
 from app.store.ivf import assign, list_count, probe, train_centroids
 from app.store.models import VECTOR_DIM, Cell
-from app.store.regions import SqliteRegionStore
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def clustered(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -38,30 +33,33 @@ def test_kmeans_assigns_each_vector_to_its_nearest_centroid() -> None:
     assert probe(vec[0], centroids, 1) == [int(labels[0])]
 
 
-def test_ivf_search_matches_the_exhaustive_search(tmp_path: Path) -> None:
+def test_ivf_search_matches_the_exhaustive_search(stores: Stores) -> None:
+    """A region with centroids is searched through its index (sqlite-vec: probed lists; pgvector: HNSW)."""
     rng = np.random.default_rng(2)
     n = 6000
     vec = clustered(n, rng)
     cells = [Cell(0, i // 100, i % 100, float(i), 0.0, 0.0, 0.0) for i in range(n)]
-    stores = {}
+    regions = {}
     for mode in ("exhaustive", "ivf"):
-        store = SqliteRegionStore(Database(tmp_path / f"{mode}.db", REPO / "migrations"))
-        region = store.create_region(mode, {})
+        region = stores.regions.create_region(mode, {})
         lists = None
         if mode == "ivf":
             centroids = train_centroids(vec, 60)
             lists = assign(vec, centroids)
-            store.save_ivf(region.id, 1, centroids)
-        store.write_cells(region.id, 1, cells, vec, lists)
-        store.publish_generation(region.id, 1, "")
-        stores[mode] = (store, region.id)
+            stores.regions.save_ivf(region.id, 1, centroids)
+        stores.regions.write_cells(region.id, 1, cells, vec, lists)
+        stores.regions.publish_generation(region.id, 1, "")
+        regions[mode] = region.id
     queries = vec[rng.choice(n, 25, replace=False)] + 0.1 * rng.normal(size=(25, VECTOR_DIM)).astype(np.float32)
     recalls = []
+    unit = vec / np.linalg.norm(vec, axis=1, keepdims=True)
     for q in queries:
-        got = {nb.cell.x for nb in stores["ivf"][0].search(stores["ivf"][1], 1, q, 10)}
-        want = {nb.cell.x for nb in stores["exhaustive"][0].search(stores["exhaustive"][1], 1, q, 10)}
+        got = {nb.cell.x for nb in stores.regions.search(regions["ivf"], 1, q, 10)}
+        exhaustive = stores.regions.search(regions["exhaustive"], 1, q, 10)
+        want = {nb.cell.x for nb in exhaustive}
+        assert want == {float(i) for i in np.argsort(-(unit @ (q / np.linalg.norm(q))))[:10]}  # exact
         recalls.append(len(got & want) / 10)
-    print(f"IVF recall@10 against exhaustive: {np.mean(recalls):.3f}")
+    print(f"{stores.db.backend} index recall@10 against exhaustive: {np.mean(recalls):.3f}")
     assert np.mean(recalls) >= 0.9
     # the nearest cell of a stored vector is itself, through the index too
-    assert stores["ivf"][0].search(stores["ivf"][1], 1, vec[123], 1)[0].cell.x == 123.0
+    assert stores.regions.search(regions["ivf"], 1, vec[123], 1)[0].cell.x == 123.0

@@ -9,14 +9,13 @@ import pytest
 
 from app.config import Settings
 from app.store import Stores, open_stores
-from app.store.database import Database
-from app.store.jobs import LeaseLost, SqliteJobQueue
+from app.store.jobs import LeaseLost
+from store.backends import run_sql
 
 
 def age_heartbeat(stores: Stores, job_id: str, seconds: float) -> None:
     """Pretend the job's last heartbeat was `seconds` ago."""
-    with stores.db.tx() as c:
-        c.execute("UPDATE jobs SET heartbeat_at = ? WHERE id = ?", (time.time() - seconds, job_id))
+    run_sql(stores, "UPDATE jobs SET heartbeat_at = ? WHERE id = ?", time.time() - seconds, job_id)
 
 
 def test_claim_takes_oldest_queued_first(stores: Stores) -> None:
@@ -35,14 +34,13 @@ def test_two_workers_never_get_the_same_job(settings: Settings) -> None:
     barrier = threading.Barrier(4)
 
     def work(name: str) -> None:
-        db = Database(settings.files.db, settings.migrations_dir)  # one connection per worker
-        queue = SqliteJobQueue(db, timeout_s=60)
+        own = open_stores(settings)  # its own connection(s), as another process would have
         mine = claims.setdefault(name, [])
         barrier.wait()
-        while (job := queue.claim(name)) is not None:
+        while (job := own.jobs.claim(name)) is not None:
             mine.append(job.id)
-            queue.finish(job.id, name)
-        db.close()
+            own.jobs.finish(job.id, name)
+        own.close()
 
     threads = [threading.Thread(target=work, args=(f"w{i}",)) for i in range(4)]
     for t in threads:

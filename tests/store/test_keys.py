@@ -7,6 +7,7 @@ import pytest
 from app.config import Settings
 from app.errors import NotFound
 from app.store import Stores
+from store.backends import run_sql
 
 
 def test_key_secret_is_not_stored_and_verifies(stores: Stores, settings: Settings) -> None:
@@ -14,11 +15,14 @@ def test_key_secret_is_not_stored_and_verifies(stores: Stores, settings: Setting
     assert secret.startswith("vnps_") and len(secret) > 40
     assert stores.keys.verify_key(secret) == key
     assert stores.keys.verify_key(secret + "x") is None
-    with stores.db.read() as c:
-        c.execute("PRAGMA wal_checkpoint(FULL)")
-        stored = c.execute("SELECT key_hash FROM api_keys WHERE id = ?", (key.id,)).fetchone()[0]
+    [(stored,)] = run_sql(stores, "SELECT key_hash FROM api_keys WHERE id = ?", key.id)
     assert stored != secret and len(stored) == 64
-    raw = settings.files.db.read_bytes() + settings.files.db.with_name("vnps.db-wal").read_bytes()
+    if stores.db.backend == "sqlite":  # not in the file's bytes either
+        with stores.db.read() as c:  # outside a transaction
+            c.execute("PRAGMA wal_checkpoint(FULL)")
+        raw = settings.files.db.read_bytes() + settings.files.db.with_name("vnps.db-wal").read_bytes()
+    else:  # nor in any column of any row
+        raw = repr(run_sql(stores, "SELECT * FROM api_keys")).encode()
     assert secret.encode() not in raw
     assert secret[5:].encode() not in raw
 

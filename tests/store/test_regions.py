@@ -1,4 +1,4 @@
-"""The sqlite-vec region store: KNN per region, atomic generation switch, deletion."""
+"""The region store on both backends: KNN per region, atomic generation switch, deletion."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from app.config import Settings
 from app.errors import NotFound, NotReady
 from app.store import Stores, open_stores
 from app.store.models import VECTOR_DIM, Cell, Pca, Region
+from store.backends import run_sql, stored_vectors
 
 GEN_OFFSET = 100_000.0  # cell x of generation g lies in [g * GEN_OFFSET, (g + 1) * GEN_OFFSET)
 
@@ -122,12 +123,10 @@ def test_publish_switches_generations_atomically(stores: Stores, settings: Setti
         assert len(snap) == expected[generations.pop()]
     for generation, found in searched:  # a search names its generation: it never returns another one's cells
         assert found <= {generation}, f"a search of generation {generation} found cells of {found}"
-    with stores.db.read() as c:
-        assert c.execute("SELECT DISTINCT generation FROM cells WHERE region_id = ?", (region,)).fetchall()[0][0] == 2
-        assert c.execute("SELECT COUNT(*) FROM cells WHERE region_id = ?", (region,)).fetchone()[0] == 120
-        assert c.execute("SELECT COUNT(*) FROM cell_vectors WHERE part = ?", (f"{region}/1",)).fetchone()[0] == 0
-        assert c.execute("SELECT COUNT(*) FROM cell_vectors WHERE part = ?", (f"{region}/2",)).fetchone()[0] == 120
-        assert [r[0] for r in c.execute("SELECT generation FROM region_pca WHERE region_id = ?", (region,))] == [2]
+    assert run_sql(stores, "SELECT DISTINCT generation FROM cells WHERE region_id = ?", region) == [(2,)]
+    assert run_sql(stores, "SELECT COUNT(*) FROM cells WHERE region_id = ?", region) == [(120,)]
+    assert stored_vectors(stores, region, 1) == 0 and stored_vectors(stores, region, 2) == 120
+    assert run_sql(stores, "SELECT generation FROM region_pca WHERE region_id = ?", region) == [(2,)]
 
 
 def test_delete_region_removes_cells_vectors_pca_and_jobs(stores: Stores) -> None:
@@ -140,12 +139,9 @@ def test_delete_region_removes_cells_vectors_pca_and_jobs(stores: Stores) -> Non
     stores.regions.delete_region(gone)
     with pytest.raises(NotFound):
         stores.regions.get_region(gone)
-    with stores.db.read() as c:
-        for table, column in (("cells", "region_id"), ("region_pca", "region_id"), ("jobs", "region_id")):
-            count = c.execute(f"SELECT COUNT(*) FROM {table} WHERE {column} = ?", (gone,)).fetchone()[0]
-            assert count == 0, table
-        assert c.execute("SELECT COUNT(*) FROM cell_vectors WHERE part = ?", (f"{gone}/1",)).fetchone()[0] == 0
-        assert c.execute("SELECT COUNT(*) FROM cell_vectors").fetchone()[0] == 4
+    for table in ("cells", "region_pca", "jobs"):
+        assert run_sql(stores, f"SELECT COUNT(*) FROM {table} WHERE region_id = ?", gone) == [(0,)], table
+    assert stored_vectors(stores, gone) == 0 and stored_vectors(stores) == 4
     assert len(stores.regions.cells(kept)) == 4 and len(stores.jobs.list_jobs(kept)) == 1
     with pytest.raises(NotFound):
         stores.regions.delete_region(gone)
@@ -199,8 +195,7 @@ def test_a_worker_that_lost_its_job_cannot_publish(stores: Stores) -> None:
     claimed = stores.jobs.claim("w1")
     assert claimed is not None
     stores.regions.write_cells(region, 1, grid_cells(2, 2, 1), unit_vectors(4, 1))
-    with stores.db.tx() as c:  # another worker took it over
-        c.execute("UPDATE jobs SET worker_id = 'w2' WHERE id = ?", (job.id,))
+    run_sql(stores, "UPDATE jobs SET worker_id = 'w2' WHERE id = ?", job.id)  # another worker took it over
     with pytest.raises(LeaseLost):
         stores.regions.publish_generation(region, 1, "/r/g1.tif", lease=(job.id, "w1"))
     assert stores.regions.get_region(region).generation == 0

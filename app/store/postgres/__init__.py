@@ -1,0 +1,18 @@
+"""The PostgreSQL + pgvector backend of the stores (`VNPS_DATABASE_URL=postgresql://...`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from app.store import Stores
+from app.store.postgres.database import PgDatabase
+from app.store.postgres.jobs import PgJobQueue
+from app.store.postgres.keys import PgKeyStore
+from app.store.postgres.regions import PgRegionStore
+
+
+def open_postgres(url: str, migrations_dir: Path, job_timeout_s: float, job_max_attempts: int) -> Stores:
+    """Connect to (and migrate) the database at `url`; the stores over it."""
+    db = PgDatabase(url, migrations_dir)
+    return Stores(db=db, regions=PgRegionStore(db), jobs=PgJobQueue(db, job_timeout_s, job_max_attempts),
+                  keys=PgKeyStore(db))
