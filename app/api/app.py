@@ -45,6 +45,8 @@ def create_app(settings: Settings | None = None, engine_config: EngineConfig | N
             app.state.services = services
             app.state.metrics = Metrics(services)
             app.state.work_gate = asyncio.Semaphore(settings.work_concurrency)
+            if services.stores.events is not None:  # a shared database: the live feed spans its API processes
+                services.events.share(services.stores.events, asyncio.get_running_loop())
             if services.worker is not None:
                 services.worker.start_thread()
             tasks = [asyncio.create_task(_reap_idle_sessions(services)),

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from app.config import Settings
 from app.errors import VNPSError
 from app.store.database import Database
-from app.store.interfaces import JobQueue, KeyStore, RegionStore, StoreDatabase
+from app.store.interfaces import JobQueue, KeyStore, RegionStore, SharedEvents, StoreDatabase
 from app.store.jobs import SqliteJobQueue
 from app.store.keys import SqliteKeyStore
 from app.store.regions import SqliteRegionStore
@@ -21,15 +21,18 @@ POSTGRES_SCHEMES = ("postgresql://", "postgres://")
 
 @dataclass
 class Stores:
-    """The three stores over one database."""
+    """The three stores over one database, and its event channel when processes share it (PostgreSQL)."""
 
     db: StoreDatabase
     regions: RegionStore
     jobs: JobQueue
     keys: KeyStore
+    events: SharedEvents | None = None
 
     def close(self) -> None:
-        """Close the database connection(s)."""
+        """Close the database connection(s) and the event channel."""
+        if self.events is not None:
+            self.events.close()
         self.db.close()
 
 

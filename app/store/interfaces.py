@@ -12,6 +12,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
+from app.events import EventChannel
 from app.store.models import ApiKey, Bounds, Cell, Job, Neighbour, Pca, Region, Role
 
 Backend = Literal["sqlite", "postgresql"]
@@ -40,6 +41,14 @@ class StoreDatabase(Protocol):
 
     def close(self) -> None:
         """Close every connection."""
+        ...
+
+
+class SharedEvents(EventChannel, Protocol):
+    """The event channel of a database that several processes share (PostgreSQL's LISTEN/NOTIFY)."""
+
+    def close(self) -> None:
+        """Stop sending and listening."""
         ...
 
 

@@ -1,6 +1,7 @@
 """Two API processes and two `vnps worker` processes on one PostgreSQL: an upload on one API is ingested by
 whichever worker claims it, the other API shows the job in its feed and serves one-shot fixes from the region;
-a worker killed (-9) mid-job is replaced by the other, which finishes with the exact cell count."""
+a worker killed (-9) mid-job is replaced by the other, which finishes with the exact cell count; a stream on
+one API shows in the other's live feed."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
@@ -20,6 +22,8 @@ from api.test_localize import frame_jpeg
 from support import NAIP_2012, REPO, make_settings
 from websockets.sync.client import connect as ws_connect
 
+from app.client import Client
+from app.client.stream import frame_header
 from app.config import Settings
 from app.geo.grid import Grid
 from app.geo.raster import read_working_raster
@@ -88,6 +92,43 @@ def feed_job_events(ws_url: str, job_id: str, timeout_s: float) -> list[dict[str
     return seen
 
 
+class FeedRecorder:
+    """Every message of one process's live feed, read on a thread, from its `hello` until the end of the block."""
+
+    def __init__(self, ws_url: str) -> None:
+        self.url = f"{ws_url}/v1/events"
+        self.messages: list[dict[str, object]] = []
+        self.ready, self.stop = threading.Event(), threading.Event()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+
+    def _read(self) -> None:
+        with ws_connect(self.url, open_timeout=10) as ws:
+            while not self.stop.is_set():
+                try:
+                    message = json.loads(ws.recv(timeout=0.2))
+                except TimeoutError:
+                    continue
+                self.messages.append(message)
+                if message.get("type") == "hello":
+                    self.ready.set()
+
+    def wait_for(self, kind: str, session_id: str, timeout_s: float = 15.0) -> None:
+        """Block until a `kind` event of the session arrives."""
+        deadline = time.monotonic() + timeout_s
+        while not any(m.get("type") == kind and m.get("session_id") == session_id for m in self.messages):
+            assert time.monotonic() < deadline, f"no {kind} of {session_id} in the feed: {self.messages[-5:]}"
+            time.sleep(0.05)
+
+    def __enter__(self) -> FeedRecorder:
+        self.thread.start()
+        assert self.ready.wait(15), "the feed sent no hello"
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(5)
+
+
 @pytest.mark.slow
 def test_two_apis_and_two_workers_share_one_postgresql(tmp_path: Path, pg_url: str, model_dir: Path) -> None:
     settings = make_settings(tmp_path / "data", model_dir, database_url=pg_url)
@@ -141,4 +182,15 @@ def test_two_apis_and_two_workers_share_one_postgresql(tmp_path: Path, pg_url: s
         assert body["candidates"], "no candidates retrieved from the region's vectors"
         if body["status"] == "ok":
             assert abs(body["x"] - 488000.0) < 150 and abs(body["y"] - 5207500.0) < 150, body
+
+        # a stream on one API process shows in the other's live feed (LISTEN/NOTIFY)
+        with FeedRecorder(api_b.ws_url) as feed_b, Client(api_a.url) as client:
+            with client.stream(region_id) as stream:
+                for seq in range(2):
+                    answer = stream.send(frame_header(seq, 0.5 * seq, altitude_m=420, heading_deg=30), jpeg)
+                    assert answer["type"] == "fix", answer
+                session_id = stream.session_id
+            feed_b.wait_for("session_closed", session_id)
+        kinds = [m["type"] for m in feed_b.messages if m.get("session_id") == session_id]
+        assert kinds[0] == "session_open" and kinds.count("fix") == 2 and kinds[-1] == "session_closed", kinds
         assert api_a.alive() and api_b.alive()
