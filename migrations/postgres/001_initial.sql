@@ -1,6 +1,7 @@
 -- The PostgreSQL schema: the SQLite one of migrations/001-004 with pgvector vectors in the cells table.
 -- Numbers are double precision (SQLite's REAL), times ISO-8601 text, JSON fields text, as the SQLite store
--- keeps them, so both backends hand out the same records.
+-- keeps them, so both backends hand out the same records. A later schema change comes as a migration here
+-- and one in migrations/ for SQLite.
 
 CREATE EXTENSION IF NOT EXISTS vector;
 

@@ -139,16 +139,36 @@ class PgRegionStore:
         return {r[0]: int(r[1]) for r in rows}
 
     def delete_region(self, region_id: str) -> None:
-        """Remove the region with its cells partition, PCA and jobs."""
+        """Remove the region with its PCA and jobs, then its cells partition."""
         self.get_region(region_id)
         with self.db.tx() as c:
-            c.execute(sql.SQL("DROP TABLE IF EXISTS {}").format(partition(region_id)))
             c.execute("DELETE FROM region_pca WHERE region_id = %s", (region_id,))
             c.execute("DELETE FROM region_ivf WHERE region_id = %s", (region_id,))
             c.execute("DELETE FROM jobs WHERE region_id = %s", (region_id,))
             c.execute("DELETE FROM regions WHERE id = %s", (region_id,))
         for key in [k for k in self._indexed if k[0] == region_id]:
             self._indexed.pop(key, None)
+        self._drop_orphan_partitions()
+
+    def _drop_orphan_partitions(self) -> None:
+        """Detach and drop every cells partition whose region is gone (this one's, and any a crash left).
+
+        DETACH ... CONCURRENTLY waits for the transactions that may still read the partition without making
+        anyone wait (a plain DROP would lock the whole cells table meanwhile); FINALIZE completes one that
+        was interrupted."""
+        with self.db.read() as c:
+            orphans = c.execute(
+                "SELECT t.relname, t.relispartition, COALESCE(i.inhdetachpending, false) FROM pg_class t"
+                " LEFT JOIN pg_inherits i ON i.inhrelid = t.oid"
+                " WHERE t.relkind = 'r' AND t.relnamespace = current_schema()::regnamespace"
+                " AND t.relname LIKE 'cells\\_%%'"
+                " AND NOT EXISTS (SELECT 1 FROM regions r WHERE 'cells_' || r.id = t.relname)", ()
+            ).fetchall()
+            for name, attached, pending in orphans:
+                if attached:
+                    how = "FINALIZE" if pending else "CONCURRENTLY"
+                    c.execute(sql.SQL("ALTER TABLE cells DETACH PARTITION {} " + how).format(sql.Identifier(name)))
+                c.execute(sql.SQL("DROP TABLE IF EXISTS {}").format(sql.Identifier(name)))
 
     def set_region_state(self, region_id: str, state: str, error: str | None = None) -> None:
         """Move the region to `state` (the published generation, if any, stays readable)."""
@@ -294,12 +314,14 @@ class PgRegionStore:
             ).fetchall()]
         wanted = {index_name(region_id, only)} if only is not None else set(names) - {index_name(region_id, keep or 0)}
         for name in sorted(set(names) & wanted):
-            try:
-                with self.db.tx() as c:
-                    c.execute(sql.SQL("SET LOCAL lock_timeout = {}").format(sql.Literal(DROP_LOCK_TIMEOUT)))
-                    c.execute(sql.SQL("DROP INDEX IF EXISTS {}").format(sql.Identifier(name)))
-            except psycopg.errors.LockNotAvailable:
-                log.warning("index %s is in use; it is dropped at the region's next publish", name)
+            with self.db.read() as c:  # autocommit: CONCURRENTLY waits for readers without blocking anyone
+                try:
+                    c.execute(sql.SQL("SET lock_timeout = {}").format(sql.Literal(DROP_LOCK_TIMEOUT)))
+                    c.execute(sql.SQL("DROP INDEX CONCURRENTLY IF EXISTS {}").format(sql.Identifier(name)))
+                except psycopg.errors.LockNotAvailable:
+                    log.warning("index %s is in use; it is dropped at the region's next publish", name)
+                finally:
+                    c.execute("RESET lock_timeout")
 
     def _published(self, region_id: str) -> Region:
         region = self.get_region(region_id)
@@ -348,12 +370,13 @@ class PgRegionStore:
         """
         if generation <= 0:
             raise NotReady(f"region {region_id!r} has no published generation to search")
-        with self.db.tx() as c:
+        with self.db.read() as c:
             indexed = rows is None and cols is None and self._is_large(c, region_id, generation)
+        statement = knn_query(region_id, generation, query, k, rows, cols, indexed, self.db.has_halfvec)
+        with self.db.tx() if indexed else self.db.read() as c:  # one statement; the index's knob set for it
             if indexed:
                 c.execute("SELECT set_config('hnsw.ef_search', %s, true)", (str(max(HNSW_EF_SEARCH, int(k))),))
-            hits = c.execute(*knn_query(region_id, generation, query, k, rows, cols, indexed, self.db.has_halfvec))
-            found = hits.fetchall()
+            found = c.execute(*statement).fetchall()
         found.sort(key=lambda h: h[8])
         return [Neighbour(_cell(h), float(h[8])) for h in found]
 

@@ -100,3 +100,15 @@ def test_clearing_an_unpublished_generation_leaves_the_published_one(stores: Sto
                    region) == [(1, 800)]
     assert run_sql(stores, "SELECT generation FROM region_ivf WHERE region_id = ?", region) == [(1,)]
     assert len(stores.regions.search(region, 1, vec2[0], 4)) == 4
+
+
+def test_deleting_a_region_also_drops_partitions_a_crash_left_behind(stores: Stores) -> None:
+    kept = stores.regions.create_region("kept", {}).id
+    crashed = stores.regions.create_region("crashed", {}).id
+    gone = stores.regions.create_region("gone", {}).id
+    stores.regions.write_cells(crashed, 1, grid(10), vectors(10, 9))
+    run_sql(stores, "DELETE FROM regions WHERE id = ?", crashed)  # its row went, its partition did not
+    stores.regions.delete_region(gone)
+    tables = {r[0] for r in run_sql(stores, "SELECT relname FROM pg_class WHERE relkind = 'r' AND relname LIKE ?",
+                                     "cells\\_%")}
+    assert tables == {f"cells_{kept}"}
