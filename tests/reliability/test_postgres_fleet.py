@@ -138,6 +138,9 @@ def test_two_apis_and_two_workers_share_one_postgresql(tmp_path: Path, pg_url: s
         api_a = stack.enter_context(ServerProcess(settings, tmp_path / "api-a.log", **env))
         api_b = stack.enter_context(ServerProcess(settings, tmp_path / "api-b.log", **env))
         workers = [stack.enter_context(worker_process(settings, tmp_path / f"worker-{i}.log")) for i in range(2)]
+        for api in (api_a, api_b):  # both migrated (once, under the advisory lock) and answering from PostgreSQL
+            ready = httpx.get(f"{api.url}/readyz", timeout=60).json()
+            assert ready["checks"]["database"] == "ok" and ready["checks"]["migrations"] == "ok", ready
         with NAIP_2012.open("rb") as fh:
             r = httpx.post(f"{api_a.url}/v1/regions", files={"file": ("naip.tif", fh, "image/tiff")},
                            data={"name": "fleet", "cell_size_m": CELL_M, "stride_m": STRIDE_M}, timeout=60)
