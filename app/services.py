@@ -179,7 +179,7 @@ def open_services(
     try:
         encoders = Encoders(settings.model_dir, threads=ort_threads or settings.ort_threads)
         # the engine is annotated with the SQLite store; it calls only RegionStore methods, which either backend has
-        engine = Engine(settings, stores.regions, encoders, engine_config)  # type: ignore[arg-type]
+        engine = Engine(settings, stores.regions, encoders, engine_config)
         worker = Worker(settings, stores, encoders) if run_worker else None
         services = Services(settings, stores, encoders, engine, EventBus(), worker)
     except BaseException:

@@ -19,8 +19,8 @@ from app.localize.correlate import orientation_field
 from app.localize.features import MapFeatures, load_levels
 from app.localize.keypoints import MapKeypoints
 from app.runtime.encoder import Encoders, OnnxEncoder
+from app.store.interfaces import RegionStore
 from app.store.models import Neighbour, Pca, Region
-from app.store.regions import SqliteRegionStore
 
 
 def region_raster(region: Region) -> tuple[Grid, np.ndarray, np.ndarray]:
@@ -53,7 +53,7 @@ class RegionContext:
     cell_lengths: np.ndarray  # n Euclidean lengths of cell_vectors (for cosines)
     wgs84: FastWgs84
     realtime: OnnxEncoder  # the frame encoder matching this generation's cell vectors
-    store: SqliteRegionStore
+    store: RegionStore
     features: list[MapFeatures] = field(default_factory=list)  # map keypoints per registration level, coarse first
     _keypoints: MapKeypoints | None = None
     _keypoints_lock: threading.Lock = field(default_factory=threading.Lock)
@@ -110,7 +110,7 @@ class RegionCache:
     """Contexts of recently used regions, reloaded when a region publishes a new generation."""
 
     def __init__(
-        self, store: SqliteRegionStore, encoders: Encoders, default_altitudes: tuple[float, float],
+        self, store: RegionStore, encoders: Encoders, default_altitudes: tuple[float, float],
         config: EngineConfig | None = None,
     ) -> None:
         self.store = store

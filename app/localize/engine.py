@@ -24,7 +24,7 @@ from app.localize.oneshot import localize_once
 from app.localize.session import StreamSession
 from app.localize.view import at_nadir, estimated_pose, pose_estimate, station_view
 from app.runtime.encoder import Encoders
-from app.store.regions import SqliteRegionStore
+from app.store.interfaces import RegionStore
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class Engine:
     """One-shot localization and the registry of streaming sessions, under one fixed `EngineConfig`."""
 
     def __init__(
-        self, settings: Settings, store: SqliteRegionStore, encoders: Encoders, config: EngineConfig | None = None
+        self, settings: Settings, store: RegionStore, encoders: Encoders, config: EngineConfig | None = None
     ) -> None:
         self.settings = settings
         self.store = store

@@ -38,7 +38,7 @@ from app.localize.view import (
 )
 from app.localize.window import SlidingWindow, WindowEntry
 from app.runtime.pca import l2_normalise, project
-from app.store.regions import SqliteRegionStore
+from app.store.interfaces import RegionStore
 
 __all__ = ["StreamConfig", "StreamFix", "StreamSession", "TrackState"]
 
@@ -59,7 +59,7 @@ class StreamSession:
     """State of one ground station's stream over one region."""
 
     def __init__(
-        self, region_id: str, cache: RegionCache, store: SqliteRegionStore,
+        self, region_id: str, cache: RegionCache, store: RegionStore,
         default_hfov_deg: float, config: EngineConfig | None = None, camera_yaw_offset_deg: float = 0.0,
     ) -> None:
         """`store` is kept for callers' sake: every read goes through the cache's context of the frame.
