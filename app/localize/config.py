@@ -96,7 +96,8 @@ class StreamConfig:
     measurement_sigma_min_px: float = knob(0.3, "smallest measurement sigma, working px")
     measurement_confidence_floor: float = knob(0.1, "confidence below this widens the measurement sigma no further")
     miss_confidence_decay: float = knob(0.5, "reported confidence factor per consecutive rejected frame")
-    reported_sigmas: float = knob(2.0, "reported uncertainty in filter position sigmas")
+    reported_sigmas: float = knob(2.4477, "reported uncertainty in filter position sigmas (2.4477: the 95 % radius "
+                                          "of a 2-D Gaussian)")
     reported_min_px: float = knob(0.5, "smallest reported uncertainty, working px")
     reported_velocity_sigma_mps: float = knob(10.0, "fixes report the filter velocity once its 1-sigma is below this, m/s")
     reach_sigmas: float = knob(3.0, "relocalization reach: fix uncertainties added to the flying distance")
@@ -113,16 +114,16 @@ class LockConfig:
     """Locking a track: several place hypotheses carried by odometry until one clearly beats the others."""
 
     enabled: bool = knob(True, "lock through the hypothesis bank (off: a lone confident fix, or two consistent, lock)")
-    window_frames: int = knob(8, "frames of evidence a hypothesis is judged on")
-    min_support: int = knob(4, "frames of that window in which a match must land on the hypothesis before it locks")
-    min_ratio: float = knob(2.0, "its evidence must exceed the best distinct rival's by this factor")
+    window_frames: int = knob(10, "frames of evidence a hypothesis is judged on")
+    min_support: int = knob(6, "frames of that window in which a match must land on the hypothesis before it locks")
+    min_ratio: float = knob(3.0, "its evidence must exceed the best distinct rival's by this factor")
     rival_floor: float = knob(0.16, "a rival's evidence counts as at least this much (one weak match)")
     gate_m: float = knob(25.0, "a match lands on a hypothesis within this many metres of its odometry prediction...")
     gate_strides: float = knob(1.5, "... or this many grid strides, whichever is larger")
     gate_growth: float = knob(0.05, "... widened by this share of the distance flown on odometry since its last match")
     max_hypotheses: int = knob(16, "hypotheses kept (the least supported are dropped)")
     challenge_fixes: int = knob(10, "a track with fewer accepted fixes is still challenged by rival hypotheses")
-    young_max_misses: int = knob(0, "such a young track unlocks (back to initializing) after this many consecutive "
+    young_max_misses: int = knob(1, "such a young track unlocks (back to initializing) after this many consecutive "
                                     "unmatched frames (0: never; it is lost as any track)")
 
 

@@ -43,7 +43,8 @@ def _stream(engine: Engine, region_id: str, shots: list, heading_error: float = 
         for i, (rgb, _, _, alt, heading, roll, pitch) in enumerate(shots):
             if blur_from is not None and i >= blur_from:
                 rgb = cv2.GaussianBlur(rgb, (0, 0), 6.0)  # no keypoint survives; the dense field still does
-            telemetry = Telemetry(alt, heading + (heading_error if i > LOCKED else 0.0), HFOV_DEG, roll_deg=roll,
+            locked = any(r.state == "tracking" for r in results)  # the heading goes wrong once it tracks
+            telemetry = Telemetry(alt, heading + (heading_error if locked else 0.0), HFOV_DEG, roll_deg=roll,
                                   pitch_deg=pitch)
             results.append(session.process(rgb, telemetry, i * 0.5))
     finally:
@@ -64,7 +65,7 @@ def dense_only(engine: Engine) -> Engine:
 
 @pytest.fixture(scope="module")
 def same_date(map_2012: Raster) -> list:
-    return _flight(map_2012, seed=5)
+    return _flight(map_2012, seed=5, frames=16)
 
 
 def test_same_date_frames_are_placed_by_keypoints(engine: Engine, region_id: str, same_date: list,
@@ -91,12 +92,13 @@ def test_keypoints_correct_a_wrong_heading_that_misleads_dense_registration(
     engine: Engine, region_id: str, same_date: list
 ) -> None:
     results = _stream(engine, region_id, same_date, heading_error=15.0)
-    later = results[LOCKED + 4:]  # the heading goes wrong once the track has locked; a frame to adapt
+    start = next(i for i, r in enumerate(results) if r.state == "tracking")
+    later = results[start + 4:]  # the heading goes wrong once the track has locked; frames to adapt
     assert all(r.fix.method == "keypoints" for r in later)
     turns = [abs((r.fix.heading_deg - shot[4] + 180.0) % 360.0 - 180.0)
-             for r, shot in zip(later, same_date[LOCKED + 4:], strict=True)]
+             for r, shot in zip(later, same_date[start + 4:], strict=True)]
     assert np.median(turns) < 2.0 and max(turns) < 7.5  # near the true heading, far from the 15 degrees sent
-    assert max(_error(r, shot) for r, shot in zip(later, same_date[LOCKED + 4:], strict=True)) < 7.5
+    assert max(_error(r, shot) for r, shot in zip(later, same_date[start + 4:], strict=True)) < 7.5
 
 
 def test_without_keypoints_dense_registration_takes_over(engine: Engine, region_id: str, same_date: list) -> None:

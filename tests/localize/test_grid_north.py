@@ -121,7 +121,7 @@ def test_a_stream_reports_true_north_heading_and_velocity(edge_engine: tuple[Eng
 
     session._hypotheses = spy  # type: ignore[method-assign]
     results = []
-    for i in range(14):
+    for i in range(18):
         pose = Pose(i / fps, x0 + i * step * math.sin(math.radians(grid_heading)),
                     y0 + i * step * math.cos(math.radians(grid_heading)), 430.0, grid_heading)
         telemetry = Telemetry(altitude_m=430.0, hfov_deg=HFOV_DEG, heading_deg=grid_heading + gamma,

@@ -20,8 +20,8 @@ from app.sim.route import Pose, RouteSpec, make_route
 from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster, noise_image
 
 SEED = 3  # the demo's flight
-FRAMES = 28
-NOISE = range(12, 20)  # frames replaced by pure noise in the relocalization test
+FRAMES = 44
+NOISE = range(24, 32)  # frames replaced by pure noise in the relocalization test
 LOCK = LockConfig()
 
 
@@ -62,7 +62,7 @@ def _open(engine: Engine, region_id: str) -> tuple[str, StreamSession]:
 
 @dataclass(frozen=True)
 class Tracked:
-    """The first 12 frames of the flight streamed through one session."""
+    """The frames before the noise streamed through one session."""
 
     results: list[StreamFix]
     odometry: np.ndarray
@@ -71,7 +71,7 @@ class Tracked:
 
 @pytest.fixture(scope="module")
 def tracked(engine: Engine, region_id: str, flight: list[Shot]) -> Tracked:
-    """Stream frames 0-11 with telemetry through a fresh session."""
+    """Stream the frames before the noise with telemetry through a fresh session."""
     session_id, session = _open(engine, region_id)
     try:
         results = [session.process(s.rgb, s.telemetry, s.pose.t) for s in flight[: NOISE.start]]
@@ -90,7 +90,9 @@ def test_a_stream_locks_once_its_place_is_confirmed_and_tracks(tracked: Tracked,
     accepted = sum(r.accepted for r in results)
     print(f"locked at frame {locked}; tracking RMSE {rmse:.1f} m, max {max(errors):.1f} m over {len(errors)} "
           f"frames; {accepted}/{len(results)} frames accepted")
-    assert locked <= LOCK.min_support + 1  # min_support matches on one place, then at most two frames more
+    # cross-year frames over the 2012 map: the place must match on min_support frames and beat every rival by
+    # min_ratio; on this route that takes 16 frames (a lone confident fix, which used to lock at once, is not enough)
+    assert locked <= 20
     assert states[locked:] == ["tracking"] * (len(states) - locked)  # it never drops the track
     assert rmse < 25.0
     assert all(r.fix.lat is not None and r.fix.uncertainty_m for r in results[locked:])
@@ -115,12 +117,14 @@ def test_a_lost_track_relocalizes(engine: Engine, region_id: str, flight: list[S
     states = [r.state for r in results]
     print("states:", " ".join(f"{i}:{st[0]}" for i, st in enumerate(states)))
     assert states[NOISE.start - 1] == "tracking"
-    assert states[NOISE.stop - 1] == "lost"  # eight frames of noise lose the track
+    # eight frames of noise lose the track (a young one, not yet established, unlocks: initializing again)
+    assert states[NOISE.stop - 1] in ("lost", "initializing")
+    assert "tracking" not in states[NOISE.start + 1 : NOISE.stop]
     assert not any(r.accepted for r in results[NOISE.start : NOISE.stop])
     back = next(i for i in range(NOISE.stop, FRAMES) if states[i] == "tracking")
     after = [_error(r, s.pose) for r, s in zip(results[back:], flight[back:], strict=True)]
     print(f"relocalized {back - NOISE.stop + 1} frames after the noise; errors then {np.round(after, 1).tolist()} m")
-    assert back - NOISE.stop < LOCK.min_support + 2
+    assert back - NOISE.stop < LOCK.window_frames
     assert states[back:] == ["tracking"] * (FRAMES - back)
     assert max(after) < 25.0
 

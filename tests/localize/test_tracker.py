@@ -7,6 +7,7 @@ import copy
 import numpy as np
 import pytest
 
+from app.localize.config import StreamConfig
 from app.localize.tracker import ConstantVelocityFilter, KalmanConfig
 
 DT = 0.5  # 2 frames per second, as the demo streams
@@ -105,3 +106,38 @@ def test_seeded_velocity_carries_the_prediction() -> None:
     pos, cov = kf.predict(12.0)
     np.testing.assert_allclose(pos, [120.0, 192.0])
     assert cov[0, 0] > 25.0  # position, velocity and process noise all add up
+
+
+def test_the_reported_radius_holds_95_percent_of_a_stream_with_known_noise() -> None:
+    """A flight whose acceleration is the filter's own process noise, fixes with known noise on 70 % of the
+    frames and coasting on the rest: the radius the stream reports (StreamConfig.reported_sigmas times the
+    filter's position sigma) holds the truth on 95 +/- 3 % of the frames, fixed and coasting alike."""
+    cfg = KalmanConfig()
+    reported = StreamConfig().reported_sigmas
+    inside, frames, coasting_inside, coasting = 0, 0, 0, 0
+    for seed in range(5):
+        rng = np.random.default_rng(100 + seed)
+        truth, velocity = np.zeros(2), np.array([12.0, -5.0])
+        kf = ConstantVelocityFilter(cfg)
+        kf.reset(*(truth + rng.normal(0, SIGMA_M, 2)), 0.0, SIGMA_M)
+        kf.set_velocity(velocity + rng.normal(0, cfg.seeded_velocity_sigma_mps, 2))
+        for k in range(1, 400):
+            accel = rng.normal(0, cfg.accel_sigma, 2)
+            truth = truth + velocity * DT + accel * DT**2 / 2
+            velocity = velocity + accel * DT
+            kf.predict(k * DT)
+            measured = rng.random() < 0.7
+            if measured:
+                kf.update(truth + rng.normal(0, SIGMA_M, 2), SIGMA_M)
+            assert kf.state is not None
+            held = float(np.hypot(*(kf.state[:2] - truth))) <= reported * kf.position_sigma
+            if k > 20:  # past the start-up transient of the velocity
+                inside += held
+                frames += 1
+                if not measured:
+                    coasting_inside += held
+                    coasting += 1
+    coverage, coasting_coverage = inside / frames, coasting_inside / coasting
+    print(f"coverage {coverage:.3f} over {frames} frames; coasting {coasting_coverage:.3f} over {coasting}")
+    assert 0.92 <= coverage <= 0.98
+    assert 0.92 <= coasting_coverage <= 0.98
