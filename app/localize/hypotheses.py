@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,8 +42,6 @@ class PlaceHypothesis:
     evidence: deque[float]  # per frame of the window: the score that landed on it (0 for none)
     flown_m: float = 0.0  # odometry distance since its last match
     frames: int = 0  # frames it has been judged on
-    path: list[tuple[float, float]] = field(default_factory=list)  # its matched positions (for the velocity)
-    times: list[float] = field(default_factory=list)
     last: Sighting | None = None  # its latest match
 
     def advance(self, step: np.ndarray, heading_deg: float, scale: float) -> None:
@@ -81,7 +79,6 @@ class Lock:
     hypothesis: PlaceHypothesis
     support: int
     ratio: float  # its evidence over the best distinct rival's (inf: no rival)
-    velocity: np.ndarray | None  # from its matched path (None with one match)
     locked: bool  # whether it beats the rivals clearly enough to lock
 
 
@@ -106,7 +103,7 @@ class HypothesisBank:
         for hyp in self.hypotheses:
             hyp.advance(step, heading_deg, scale)
 
-    def observe(self, sightings: list[Sighting], t: float) -> None:
+    def observe(self, sightings: list[Sighting]) -> None:
         """Judge every hypothesis (already advanced to this frame) on the frame's sightings; unclaimed sightings
         start new hypotheses."""
         cfg = self.config
@@ -124,15 +121,12 @@ class HypothesisBank:
                 s = sightings[best]
                 taken.add(best)
                 hyp.x, hyp.y, hyp.flown_m, hyp.last = s.x, s.y, 0.0, s
-                hyp.path.append((s.x, s.y))
-                hyp.times.append(t)
-                del hyp.path[:-cfg.window_frames], hyp.times[:-cfg.window_frames]
         self.hypotheses = [h for h in self.hypotheses if h.support > 0]  # out of the window without a match
         for i, s in enumerate(sightings):
             if i in taken or any(math.hypot(s.x - o.x, s.y - o.y) <= self.gate_m(o) for o in fresh):
                 continue  # landed on a hypothesis (or on one born from this frame)
             evidence: deque[float] = deque([s.score], maxlen=cfg.window_frames)
-            fresh.append(PlaceHypothesis(s.x, s.y, evidence, frames=1, path=[(s.x, s.y)], times=[t], last=s))
+            fresh.append(PlaceHypothesis(s.x, s.y, evidence, frames=1, last=s))
         self.hypotheses += fresh
         self.hypotheses.sort(key=lambda h: -h.weight)
         del self.hypotheses[cfg.max_hypotheses:]
@@ -149,7 +143,7 @@ class HypothesisBank:
         rival = max([cfg.rival_floor, *rivals]) if rivals else 0.0
         ratio = lead.weight / rival if rival > 0 else math.inf
         locked = lead.support >= cfg.min_support and ratio >= cfg.min_ratio and lead.evidence[-1] > 0
-        return Lock(float(here[0]), float(here[1]), lead, lead.support, ratio, _velocity(lead), locked)
+        return Lock(float(here[0]), float(here[1]), lead, lead.support, ratio, locked)
 
     def nearest(self, x: float, y: float) -> PlaceHypothesis | None:
         """The hypothesis whose prediction lies within its gate of (x, y), if any."""
@@ -158,14 +152,3 @@ class HypothesisBank:
             if math.hypot(here[0] - x, here[1] - y) <= self.gate_m(hyp):
                 return hyp
         return None
-
-
-def _velocity(hyp: PlaceHypothesis) -> np.ndarray | None:
-    """Least-squares velocity of its matched path (None with fewer than two matches)."""
-    if len(hyp.times) < 2 or hyp.times[-1] <= hyp.times[0]:
-        return None
-    t = np.asarray(hyp.times) - hyp.times[0]
-    xy = np.asarray(hyp.path)
-    a = np.stack([t, np.ones_like(t)], 1)
-    coef, *_ = np.linalg.lstsq(a, xy, rcond=None)
-    return coef[0]

@@ -519,7 +519,7 @@ class StreamSession:
         """Relocalization through the hypothesis bank: the frame's matches are judged against every hypothesis
         carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals."""
         bank = self._bank(ctx)
-        bank.observe(self._sightings(ctx, view, seen, fix, best), t)
+        bank.observe(self._sightings(ctx, view, seen, fix, best))
         verdict = bank.verdict()
         if verdict is None or not verdict.locked:
             return StreamFix(self.state, fix, False)
@@ -540,9 +540,7 @@ class StreamSession:
         self.misses = 0
         self._track_fixes = 0
         self._pending = None
-        self.filter.reset(verdict.x, verdict.y, t, sigma)
-        if verdict.velocity is not None and float(np.hypot(*verdict.velocity)) <= self.config.max_speed_mps:
-            self.filter.set_velocity(verdict.velocity)
+        self.filter.reset(verdict.x, verdict.y, t, sigma)  # its velocity comes from the odometry that follows
         last = verdict.hypothesis.last
         if last is not None:
             frame = self._previous  # this frame's main hypothesis: what the station's telemetry fixes
@@ -580,7 +578,7 @@ class StreamSession:
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
             sightings.append(Sighting(float(state[0]), float(state[1]), max(result.fix.score, 1e-3),
                                       self.heading_est or 0.0, self.scale_est or 1.0))
-        bank.observe(sightings, t)
+        bank.observe(sightings)
         verdict = bank.verdict()
         if state is None or verdict is None or not verdict.locked:
             return result

@@ -40,7 +40,7 @@ def major_sigma(cov: dict[str, float]) -> float:
 def test_stream_fixes_carry_time_yaw_velocity_covariance_and_msl_altitude(
         server: ServerThread, naip_region: tuple[Settings, Region]) -> None:
     _, region = naip_region
-    frames = flight_frames(14)
+    frames = flight_frames(22)  # the lock needs six matches on one place: eight frames or more
     answers: list[tuple[dict[str, Any], dict[str, Any], int, int]] = []
     with Client(f"http://127.0.0.1:{server.port}", timeout=60) as vnps, \
             vnps.stream(region.id, camera_yaw_offset_deg=20.0) as stream:

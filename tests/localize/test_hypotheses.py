@@ -20,7 +20,7 @@ def _frame(bank: HypothesisBank, k: int, places: list[tuple[float, float, float]
     rng = np.random.default_rng(seed * 1000 + k)
     sightings = [Sighting(x, y + float(STEP[1]) * k, s) for x, y, s in places]
     sightings += [Sighting(*map(float, rng.uniform(-3000, 3000, 2)), 0.18) for _ in range(clutter)]
-    bank.observe(sightings, t=float(k))
+    bank.observe(sightings)
 
 
 def test_a_place_that_keeps_matching_locks_after_the_support_it_needs() -> None:
@@ -35,7 +35,6 @@ def test_a_place_that_keeps_matching_locks_after_the_support_it_needs() -> None:
     v = verdicts[-1]
     assert v is not None
     assert math.hypot(v.x - 100.0, v.y - (200.0 + 70.0)) < 1e-6
-    assert v.velocity is not None and np.allclose(v.velocity, [0.0, 10.0], atol=1e-6)
 
 
 def test_two_identical_places_never_lock() -> None:
@@ -63,9 +62,9 @@ def test_the_true_place_wins_once_the_lookalike_stops_matching() -> None:
 
 def test_a_sighting_off_the_odometry_prediction_does_not_support() -> None:
     bank = HypothesisBank(LockConfig(), STRIDE_M)
-    for k in range(10):  # the match stays put while odometry says the aircraft flies 40 m north a frame
+    for _ in range(10):  # the match stays put while odometry says the aircraft flies 40 m north a frame
         bank.advance(4 * STEP, 0.0, 1.0)
-        bank.observe([Sighting(0.0, 0.0, 0.3)], t=float(k))
+        bank.observe([Sighting(0.0, 0.0, 0.3)])
         v = bank.verdict()
         assert v is None or not v.locked
 
@@ -74,7 +73,7 @@ def test_odometry_is_turned_to_each_hypothesis_heading() -> None:
     """A step measured with the frame turned to heading 0 moves a hypothesis that matched at heading 90
     (the image top facing east) eastwards: what the frame saw as 'up' is east there."""
     bank = HypothesisBank(LockConfig(), STRIDE_M)
-    bank.observe([Sighting(0.0, 0.0, 0.3, heading_deg=90.0, scale=1.0)], t=0.0)
+    bank.observe([Sighting(0.0, 0.0, 0.3, heading_deg=90.0, scale=1.0)])
     bank.advance(np.array([0.0, 10.0]), 0.0, 1.0)
     hyp = bank.hypotheses[0]
     assert np.allclose(hyp.predicted(), [10.0, 0.0], atol=1e-9)
