@@ -122,6 +122,8 @@ class LockConfig:
     gate_strides: float = knob(1.5, "... or this many grid strides, whichever is larger")
     gate_growth: float = knob(0.05, "... widened by this share of the distance flown on odometry since its last match")
     max_hypotheses: int = knob(16, "hypotheses kept (the least supported are dropped)")
+    probe_top: int = knob(4, "the best this many hypotheses are also searched for where odometry puts them, when "
+                             "the frame's retrieval did not land on them")
     challenge_fixes: int = knob(10, "a track with fewer accepted fixes is still challenged by rival hypotheses")
     young_max_misses: int = knob(1, "such a young track unlocks (back to initializing) after this many consecutive "
                                     "unmatched frames (0: never; it is lost as any track)")

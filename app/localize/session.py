@@ -461,7 +461,7 @@ class StreamSession:
             at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m,
                      estimate)
         if engine.lock.enabled:
-            return self._lock_by_bank(ctx, view, fix, placement if matched else None, seen, t)
+            return self._lock_by_bank(ctx, view, hyps, fix, placement if matched else None, seen, t)
         if not matched or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
@@ -514,12 +514,38 @@ class StreamSession:
             out.append(Sighting(float(nadir[0]), float(nadir[1]), p.peak.score, h.heading_deg, h.scale))
         return out
 
-    def _lock_by_bank(self, ctx: RegionContext, view: FrameView, fix: Fix, best: Placement | None,
-                      seen: list[Placement], t: float) -> StreamFix:
+    def _probes(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis],
+                sightings: list[Sighting]) -> list[Sighting]:
+        """The leading hypotheses searched where odometry puts them (the frame's retrieval may have missed the
+        place this time): each is placed densely within its gate, with the frame hypothesis nearest its own
+        heading and scale."""
+        bank, engine, grid = self._bank(ctx), self.engine_config, ctx.grid
+        out = []
+        for h in bank.hypotheses[: engine.lock.probe_top]:
+            here, gate = h.predicted(), bank.gate_m(h)
+            if h.last is None or any(math.hypot(s.x - here[0], s.y - here[1]) <= gate for s in sightings):
+                continue
+            last = h.last
+            frame = min(hyps, key=lambda f: abs((f.heading_deg - last.heading_deg + 180.0) % 360.0 - 180.0)
+                        + 50.0 * abs(math.log(f.scale / last.scale)))
+            metres_per_px = frame.scale * grid.gsd_m
+            centre = here - view.nadir_offset_m(frame.heading_deg, metres_per_px)
+            px, py = grid.crs_to_px(float(centre[0]), float(centre[1]))
+            placed = place(ctx, frame, template_of(frame, engine), float(px), float(py), gate / grid.gsd_m, engine)
+            if placed is None or not engine.oneshot.accepts(placed.peak):
+                continue
+            x, y = grid.px_to_crs(placed.cx, placed.cy)
+            nadir = np.array([float(x), float(y)]) + view.nadir_offset_m(frame.heading_deg, metres_per_px)
+            out.append(Sighting(float(nadir[0]), float(nadir[1]), placed.peak.score, frame.heading_deg, frame.scale))
+        return out
+
+    def _lock_by_bank(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], fix: Fix,
+                      best: Placement | None, seen: list[Placement], t: float) -> StreamFix:
         """Relocalization through the hypothesis bank: the frame's matches are judged against every hypothesis
         carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals."""
         bank = self._bank(ctx)
-        bank.observe(self._sightings(ctx, view, seen, fix, best))
+        sightings = self._sightings(ctx, view, seen, fix, best)
+        bank.observe(sightings + self._probes(ctx, view, hyps, sightings))
         verdict = bank.verdict()
         if verdict is None or not verdict.locked:
             return StreamFix(self.state, fix, False)
@@ -578,7 +604,7 @@ class StreamSession:
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
             sightings.append(Sighting(float(state[0]), float(state[1]), max(result.fix.score, 1e-3),
                                       self.heading_est or 0.0, self.scale_est or 1.0))
-        bank.observe(sightings)
+        bank.observe(sightings + self._probes(ctx, view, hyps, sightings))
         verdict = bank.verdict()
         if state is None or verdict is None or not verdict.locked:
             return result

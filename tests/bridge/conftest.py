@@ -14,8 +14,10 @@ from app.store.models import Region
 
 from .recorded import Straight, write_flight
 
-# 30 frames: tracked, then 8 frames of noise (the track coasts, then is lost), then tracked again
-LOST_AND_FOUND = Straight(30, noise=range(12, 20))
+# 56 frames: locked (six matches on one place and three times a rival's evidence: about 14 frames over this
+# cross-year map), tracked until established (ten accepted fixes), then 8 frames of noise (the track coasts,
+# then is lost), then locked and tracked again
+LOST_AND_FOUND = Straight(56, noise=range(30, 38))
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from support import ServerThread, free_port
 
 from app.sim.recording import Flight
 
-from .conftest import url
+from .conftest import LOST_AND_FOUND, url
 from .recorded import bridge
 
 REQUIRED = ("--server", "http://127.0.0.1:9", "--region", "r1")
@@ -74,4 +74,4 @@ def test_a_finite_source_exits_0_after_its_last_fix(server: ServerThread, naip_r
     run = bridge("--server", url(server), "--region", naip_region[1].id, "--source", str(told_flight.root),
                  "--rate", "10", timeout_s=120)
     assert run.returncode == 0, run.stderr
-    assert "done: 30 frames" in run.stderr
+    assert f"done: {LOST_AND_FOUND.frames} frames" in run.stderr

@@ -22,7 +22,7 @@ from .feed import FeedRecorder
 from .recorded import ALTITUDE_M, FPS, HEADING_DEG, SPEED_MPS, START, Straight, bridge, write_flight
 
 RATE = 4.0  # frames a second the bridge sends
-FLIGHT = Straight(16)
+FLIGHT = Straight(28)
 
 
 @pytest.fixture(scope="module")

@@ -43,7 +43,7 @@ def test_gps_input_carries_the_service_fixes(server: ServerThread, naip_region: 
         fixes = feed.wait_fixes(1)
     fixes = [f for f in fixes if f["session_id"] == session_id]
     gps = by_time(autopilot.messages("GPS_INPUT"))
-    assert len(fixes) >= 26  # a frame may be dropped while a slow one is matched; none is queued
+    assert len(fixes) >= 52  # a frame may be dropped while a slow one is matched; none is queued
     states = {"initializing": 0, "tracking": 0, "lost": 0, "coasting": 0}
     for fix in fixes:
         g = gps.pop(fix["time_usec"])  # one GPS_INPUT per fix, at the frame's capture time

@@ -109,7 +109,7 @@ def test_nmea_over_udp_holds_the_fixes(server: ServerThread, naip_region: Any, t
         assert float(gst.std_dev_major) * SIGMA_95 == pytest.approx(fix["uncertainty_m"], abs=0.02)
         assert float(gst.std_dev_latitude) == pytest.approx(math.sqrt(cov["nn"]), abs=0.006)
         assert float(gst.std_dev_longitude) == pytest.approx(math.sqrt(cov["ee"]), abs=0.006)
-    assert valid >= 12 and len(fixes) >= 26
+    assert valid >= 12 and len(fixes) >= 52
 
 
 def test_nmea_over_tcp_reaches_a_connected_client(server: ServerThread, naip_region: Any, told_flight: Flight) -> None:

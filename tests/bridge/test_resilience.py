@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import pytest
 from support import ServerThread, free_port
 
 from app.config import Settings
@@ -100,4 +99,6 @@ def test_an_autopilot_link_that_goes_silent(naip_region: tuple[Settings, Region]
     assert max(f["seq"] for f in fixes) == 39
     late = [m for m in autopilot.messages("GPS_INPUT") if m.at > quiet + 1.5]
     assert len(late) >= 10 and any(m.fields["fix_type"] == 3 for m in late)
-    assert pytest.approx(len(fixes), abs=4) == 40
+    # at 4 frames/s some frames are superseded while an initializing one is searched (the whole region, and the
+    # place hypotheses): none is queued, most are answered
+    assert 30 <= len(fixes) <= 40

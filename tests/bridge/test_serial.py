@@ -83,7 +83,8 @@ def test_mavlink_over_a_serial_port(server: ServerThread, naip_region: Any, told
     assert run.returncode == 0, run.stderr
     gps = [m for m in autopilot.received if m.get_type() == "GPS_INPUT"]
     by_time = {m.time_usec: m for m in gps}
-    valid = [f for f in fixes if f["status"] == "tracking" and f["match"] != "ambiguous"]
+    valid = [f for f in fixes if f["status"] == "tracking" and f["match"] != "ambiguous"
+             and f["uncertainty_m"] <= 50.0]  # the bridge's --max-uncertainty-m default: beyond it, fix_type 0
     assert len(valid) >= 10
     for f in valid:  # the serial link carried the telemetry in and each fix out
         assert f["altitude_m"] == TOLD_M

@@ -30,7 +30,7 @@ def test_an_image_directory_with_xmp_goes_through_the_bridge(server: ServerThrea
                                                              told_flight: Flight, tmp_path: Path) -> None:
     images = tmp_path / "images"
     images.mkdir()
-    for f in told_flight.frames[:10]:
+    for f in told_flight.frames[:24]:
         (images / f"IMG_{f.seq:04d}.JPG").write_bytes(with_xmp(told_flight.jpeg(f), ALTITUDE_M, HEADING_DEG))
     (images / "notes.txt").write_text("not an image")
     with FeedRecorder(server.ws_url) as feed:
@@ -39,11 +39,11 @@ def test_an_image_directory_with_xmp_goes_through_the_bridge(server: ServerThrea
         assert run.returncode == 0, run.stderr
         (session_id,) = sessions_in(run.stderr)
         fixes = [f for f in feed.wait_fixes(1) if f["session_id"] == session_id]
-    assert "10 images in" in run.stderr
+    assert "24 images in" in run.stderr
     seqs = [f["seq"] for f in fixes]
-    assert seqs == sorted(set(seqs)) and len(seqs) >= 9 and set(seqs) <= set(range(10))  # name order
+    assert seqs == sorted(set(seqs)) and len(seqs) >= 22 and set(seqs) <= set(range(24))  # name order
     located = [f for f in fixes if f["lat"] is not None]
-    assert len(located) >= 8 and all(f["altitude_m"] == pytest.approx(ALTITUDE_M) for f in located)  # from the XMP
+    assert len(located) >= 20 and all(f["altitude_m"] == pytest.approx(ALTITUDE_M) for f in located)  # from the XMP
     assert sum(f["status"] == "tracking" for f in fixes) >= 7
 
 

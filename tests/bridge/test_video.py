@@ -17,7 +17,7 @@ from .conftest import sessions_in, url
 from .feed import FeedRecorder
 from .recorded import ALTITUDE_M, HEADING_DEG, Straight, bridge, write_video
 
-VIDEO = Straight(16)
+VIDEO = Straight(28)
 VIDEO_FPS = 4.0
 
 
