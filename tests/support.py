@@ -188,3 +188,18 @@ def wait_job(client: TestClient, job_id: str, timeout_s: float = 60.0) -> dict[s
             return job
         time.sleep(0.05)
     raise AssertionError(f"job {job_id} did not end within {timeout_s} s")
+
+
+def centre_frame_jpeg(tif: Path, altitude_m: float = 430.0, heading_deg: float = 30.0, seed: int = 1) -> bytes:
+    """A JPEG frame over the centre of a GeoTIFF (the default camera, one seed of its noise)."""
+    import cv2
+
+    from app.sim.flight import Camera, load_rgb, render_frame
+    from app.sim.route import Pose
+
+    image, transform = load_rgb(tif)
+    cx = transform.c + image.shape[1] * transform.a / 2
+    cy = transform.f + image.shape[0] * transform.e / 2
+    rgb = render_frame(image, transform, Pose(0.0, cx, cy, altitude_m, heading_deg), Camera(),
+                       np.random.default_rng(seed))
+    return bytes(cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes())

@@ -12,14 +12,12 @@ from typing import Any
 import numpy as np
 import pytest
 from pydantic import ValidationError
-from support import NAIP_2012, ServerThread, api_client, make_settings, wait_job
+from support import NAIP_2012, ServerThread, api_client, centre_frame_jpeg, make_settings, wait_job
 from viewer.flight import flight_frames
 
 from app.api.schemas import FrameHeader
 from app.client import Client, StreamRefused
 from app.config import Settings
-from app.sim.flight import Camera, load_rgb, render_frame
-from app.sim.route import Pose
 from app.store.models import Region
 
 SIGMA_95 = 2.4477
@@ -98,13 +96,7 @@ def test_a_bad_camera_yaw_offset_is_refused(server: ServerThread, naip_region: t
 def test_ground_elevation_gives_msl_altitude_and_re_ingest_replaces_it(tmp_path: Path, model_dir: Path,
                                                                         crop_tif: Path) -> None:
     settings = make_settings(tmp_path / "data", model_dir, run_worker=True)
-    image, transform = load_rgb(crop_tif)
-    cx = transform.c + image.shape[1] * transform.a / 2
-    cy = transform.f + image.shape[0] * transform.e / 2
-    rgb = render_frame(image, transform, Pose(0.0, cx, cy, 430.0, 30.0), Camera(), np.random.default_rng(1))
-    import cv2
-
-    jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
+    jpeg = centre_frame_jpeg(crop_tif)
     with api_client(settings) as api:
         with crop_tif.open("rb") as fh:
             created = api.post("/v1/regions", files={"file": ("crop.tif", fh, "image/tiff")},

@@ -5,16 +5,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-from support import api_client, make_settings, wait_job
+from support import api_client, centre_frame_jpeg, make_settings, wait_job
 
 from app.localize.enrich import SIGMA_95, complete
 from app.localize.fix import Fix
 from app.localize.frame import Telemetry
-from app.sim.flight import Camera, load_rgb, render_frame
-from app.sim.route import Pose
 
 MAP_ACCURACY_M = 40.0
 
@@ -40,11 +37,7 @@ def test_the_map_error_adds_to_the_radius_and_the_covariance() -> None:
 def test_a_region_states_its_map_error_and_its_fixes_carry_it(tmp_path: Path, model_dir: Path,
                                                               crop_tif: Path) -> None:
     settings = make_settings(tmp_path / "data", model_dir, run_worker=True)
-    image, transform = load_rgb(crop_tif)
-    cx = transform.c + image.shape[1] * transform.a / 2
-    cy = transform.f + image.shape[0] * transform.e / 2
-    rgb = render_frame(image, transform, Pose(0.0, cx, cy, 430.0, 30.0), Camera(), np.random.default_rng(1))
-    jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
+    jpeg = centre_frame_jpeg(crop_tif)
     grid = {"altitude_m_min": "380", "altitude_m_max": "480"}
     with api_client(settings) as api:
         refused = []
