@@ -13,6 +13,7 @@ from types import ModuleType
 
 import sqlite_vec
 
+from app.store.dialect import SQLITE, Dialect
 from app.store.interfaces import Backend
 from app.store.migrations import migration_files, pending, split_statements
 
@@ -85,6 +86,7 @@ class Database:
     """One connection to the database file, migrated on open, usable from several threads."""
 
     backend: Backend = "sqlite"
+    dialect: Dialect = SQLITE
 
     def __init__(self, path: Path | str, migrations_dir: Path) -> None:
         if str(path) != ":memory:":

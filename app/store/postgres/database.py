@@ -15,8 +15,10 @@ import psycopg
 from psycopg.pq import TransactionStatus
 
 from app.errors import VNPSError
+from app.store.dialect import Dialect
 from app.store.interfaces import Backend
 from app.store.migrations import migration_files, pending, split_statements
+from app.store.postgres.dialect import POSTGRES
 from app.store.postgres.vectors import register_vectors
 
 POOL_SIZE = 8  # connections per process; more callers wait for one
@@ -75,6 +77,7 @@ class PgDatabase:
     shared connection does), so a snapshot read sees one state of the database throughout."""
 
     backend: Backend = "postgresql"
+    dialect: Dialect = POSTGRES
 
     def __init__(self, url: str, migrations_dir: Path, pool_size: int = POOL_SIZE) -> None:
         self.url = url
