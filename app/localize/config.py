@@ -125,6 +125,7 @@ class LockConfig:
     probe_top: int = knob(4, "the best this many hypotheses are also searched for where odometry puts them, when "
                              "the frame's retrieval did not land on them")
     challenge_fixes: int = knob(10, "a track with fewer accepted fixes is still challenged by rival hypotheses")
+    challenge_every: int = knob(2, "... on every n-th frame (each challenge is a whole-region search)")
     young_max_misses: int = knob(1, "such a young track unlocks (back to initializing) after this many consecutive "
                                     "unmatched frames (0: never; it is lost as any track)")
 

@@ -587,7 +587,8 @@ class StreamSession:
         lock = self.engine_config.lock
         if self.bank is not None and self._track_fixes >= lock.challenge_fixes:
             self.bank.clear()  # established: no rival is judged any more
-        return lock.enabled and self.bank is not None and self._track_fixes < lock.challenge_fixes
+        due = self.frames % max(1, lock.challenge_every) == 0
+        return lock.enabled and self.bank is not None and self._track_fixes < lock.challenge_fixes and due
 
     def _challenge(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float,
                    result: StreamFix) -> StreamFix:
