@@ -25,6 +25,7 @@ from app.localize.oneshot import fix_from, keypoint_placement, localize_once, re
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
 from app.localize.register import Placement, place, refine, template_of
+from app.localize.sightings import probes, sightings_of
 from app.localize.tilt import TiltEstimate, TiltTrack
 from app.localize.tracker import ConstantVelocityFilter
 from app.localize.view import (
@@ -498,54 +499,13 @@ class StreamSession:
             self.bank = HypothesisBank(self.engine_config.lock, ctx.grid.stride_px * ctx.grid.gsd_m)
         return self.bank
 
-    def _sightings(self, ctx: RegionContext, view: FrameView, seen: list[Placement], fix: Fix,
-                   best: Placement | None) -> list[Sighting]:
-        """The places this frame matched: its fix (at the nadir) and every other accepted placement."""
-        grid, accepts = ctx.grid, self.engine_config.oneshot.accepts
-        out = []
-        if best is not None and fix.x is not None and fix.y is not None:
-            out.append(Sighting(fix.x, fix.y, best.peak.score, best.hypothesis.heading_deg, best.hypothesis.scale))
-        for p in seen:
-            if p is best or not accepts(p.peak):
-                continue
-            x, y = grid.px_to_crs(p.cx, p.cy)
-            h = p.hypothesis
-            nadir = np.array([float(x), float(y)]) + view.nadir_offset_m(h.heading_deg, h.scale * grid.gsd_m)
-            out.append(Sighting(float(nadir[0]), float(nadir[1]), p.peak.score, h.heading_deg, h.scale))
-        return out
-
-    def _probes(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis],
-                sightings: list[Sighting]) -> list[Sighting]:
-        """The leading hypotheses searched where odometry puts them (the frame's retrieval may have missed the
-        place this time): each is placed densely within its gate, with the frame hypothesis nearest its own
-        heading and scale."""
-        bank, engine, grid = self._bank(ctx), self.engine_config, ctx.grid
-        out = []
-        for h in bank.hypotheses[: engine.lock.probe_top]:
-            here, gate = h.predicted(), bank.gate_m(h)
-            if h.last is None or any(math.hypot(s.x - here[0], s.y - here[1]) <= gate for s in sightings):
-                continue
-            last = h.last
-            frame = min(hyps, key=lambda f: abs((f.heading_deg - last.heading_deg + 180.0) % 360.0 - 180.0)
-                        + 50.0 * abs(math.log(f.scale / last.scale)))
-            metres_per_px = frame.scale * grid.gsd_m
-            centre = here - view.nadir_offset_m(frame.heading_deg, metres_per_px)
-            px, py = grid.crs_to_px(float(centre[0]), float(centre[1]))
-            placed = place(ctx, frame, template_of(frame, engine), float(px), float(py), gate / grid.gsd_m, engine)
-            if placed is None or not engine.oneshot.accepts(placed.peak):
-                continue
-            x, y = grid.px_to_crs(placed.cx, placed.cy)
-            nadir = np.array([float(x), float(y)]) + view.nadir_offset_m(frame.heading_deg, metres_per_px)
-            out.append(Sighting(float(nadir[0]), float(nadir[1]), placed.peak.score, frame.heading_deg, frame.scale))
-        return out
-
     def _lock_by_bank(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], fix: Fix,
                       best: Placement | None, seen: list[Placement], t: float) -> StreamFix:
         """Relocalization through the hypothesis bank: the frame's matches are judged against every hypothesis
         carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals."""
         bank = self._bank(ctx)
-        sightings = self._sightings(ctx, view, seen, fix, best)
-        bank.observe(sightings + self._probes(ctx, view, hyps, sightings))
+        sightings = sightings_of(ctx, view, seen, fix, best, self.engine_config.oneshot)
+        bank.observe(sightings + probes(ctx, view, hyps, self._bank(ctx), sightings, self.engine_config))
         verdict = bank.verdict()
         if verdict is None or not verdict.locked:
             return StreamFix(self.state, fix, False)
@@ -600,12 +560,13 @@ class StreamSession:
                                      view.mask, seen)
         if best is not None and fix.x is not None and fix.status != "no_match":
             at_nadir(ctx, fix, view, best.hypothesis.heading_deg, best.hypothesis.scale * ctx.grid.gsd_m)
-        sightings = self._sightings(ctx, view, seen, fix, best if fix.status != "no_match" else None)
+        sightings = sightings_of(ctx, view, seen, fix, best if fix.status != "no_match" else None,
+                                 self.engine_config.oneshot)
         state = self.filter.state
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
             sightings.append(Sighting(float(state[0]), float(state[1]), max(result.fix.score, 1e-3),
                                       self.heading_est or 0.0, self.scale_est or 1.0))
-        bank.observe(sightings + self._probes(ctx, view, hyps, sightings))
+        bank.observe(sightings + probes(ctx, view, hyps, self._bank(ctx), sightings, self.engine_config))
         verdict = bank.verdict()
         if state is None or verdict is None or not verdict.locked:
             return result
