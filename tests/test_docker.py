@@ -15,6 +15,8 @@ import httpx
 import pytest
 import yaml
 
+from app.config import Settings
+
 REPO = Path(__file__).resolve().parents[1]
 DOCKERFILE = REPO / "docker" / "Dockerfile"
 
@@ -59,6 +61,25 @@ def test_compose_file_runs_api_and_worker_on_one_volume() -> None:
     assert "vnps-data" in compose["volumes"]
     assert worker["build"]["args"] == {"WITH_TRAINING": "true"}  # the worker can run adaptation jobs
     assert 'ARG WITH_TRAINING=false' in DOCKERFILE.read_text()
+
+
+def test_scale_compose_file_runs_two_apis_and_two_workers_on_one_postgresql() -> None:
+    """docker/compose.scale.yaml: the commands the fleet test runs outside Docker
+    (tests/reliability/test_postgres_fleet.py), on one pgvector database and one data volume."""
+    compose = yaml.safe_load((REPO / "docker" / "compose.scale.yaml").read_text())
+    services = compose["services"]
+    db, api, worker = services["db"], services["api"], services["worker"]
+    assert db["image"].startswith("pgvector/pgvector:")
+    assert api["command"] == ["serve", "--no-worker"] and worker["command"] == ["worker"]
+    assert api["deploy"]["replicas"] == worker["deploy"]["replicas"] == 2
+    env = db["environment"]
+    url = f"postgresql://{env['POSTGRES_USER']}:{env['POSTGRES_PASSWORD']}@db/{env['POSTGRES_DB']}"
+    assert api["environment"]["VNPS_DATABASE_URL"] == worker["environment"]["VNPS_DATABASE_URL"] == url
+    assert Settings(database_url=url).database_url == url  # a URL the settings take
+    assert api["volumes"] == worker["volumes"] == ["vnps-data:/data"] and {"vnps-data", "vnps-db"} <= set(compose["volumes"])
+    assert all(s["depends_on"]["db"]["condition"] == "service_healthy" for s in (api, worker))
+    assert all(port.startswith("127.0.0.1:") for port in api["ports"])  # published on the host's loopback only
+    assert worker["build"]["args"] == {"WITH_TRAINING": "true"}
 
 
 def test_image_entry_command_serves_health(tmp_path: Path, model_dir: Path) -> None:
