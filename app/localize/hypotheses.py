@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.localize.config import LockConfig
+from app.localize.enrich import rotation
 
 __all__ = ["HypothesisBank", "Lock", "PlaceHypothesis", "Sighting"]
 
@@ -41,16 +42,13 @@ class PlaceHypothesis:
     y: float
     evidence: deque[float]  # per frame of the window: the score that landed on it (0 for none)
     flown_m: float = 0.0  # odometry distance since its last match
-    frames: int = 0  # frames it has been judged on
     last: Sighting | None = None  # its latest match
 
     def advance(self, step: np.ndarray, heading_deg: float, scale: float) -> None:
         """Carry it by one frame's odometry `step` (grid metres, measured with the frame turned to `heading_deg`
         and scaled by `scale`): turned and scaled to its own heading and scale first."""
-        if self.last is not None:
-            turn = math.radians(self.last.heading_deg - heading_deg)  # clockwise, as headings are
-            c, s = math.cos(turn), math.sin(turn)
-            step = np.array([c * step[0] + s * step[1], -s * step[0] + c * step[1]]) * (self.last.scale / scale)
+        if self.last is not None:  # turned clockwise by the heading difference, as headings are
+            step = rotation(self.last.heading_deg - heading_deg) @ step * (self.last.scale / scale)
         self.x += float(step[0])
         self.y += float(step[1])
         self.flown_m += float(np.hypot(*step))
@@ -77,7 +75,6 @@ class Lock:
     x: float
     y: float
     hypothesis: PlaceHypothesis
-    support: int
     ratio: float  # its evidence over the best distinct rival's (inf: no rival)
     locked: bool  # whether it beats the rivals clearly enough to lock
 
@@ -110,7 +107,6 @@ class HypothesisBank:
         taken: set[int] = set()
         fresh: list[PlaceHypothesis] = []
         for hyp in self.hypotheses:
-            hyp.frames += 1
             here = hyp.predicted()
             best, score = None, 0.0
             for i, s in enumerate(sightings):
@@ -126,7 +122,7 @@ class HypothesisBank:
             if i in taken or any(math.hypot(s.x - o.x, s.y - o.y) <= self.gate_m(o) for o in fresh):
                 continue  # landed on a hypothesis (or on one born from this frame)
             evidence: deque[float] = deque([s.score], maxlen=cfg.window_frames)
-            fresh.append(PlaceHypothesis(s.x, s.y, evidence, frames=1, last=s))
+            fresh.append(PlaceHypothesis(s.x, s.y, evidence, last=s))
         self.hypotheses += fresh
         self.hypotheses.sort(key=lambda h: -h.weight)
         del self.hypotheses[cfg.max_hypotheses:]
@@ -143,12 +139,4 @@ class HypothesisBank:
         rival = max([cfg.rival_floor, *rivals]) if rivals else 0.0
         ratio = lead.weight / rival if rival > 0 else math.inf
         locked = lead.support >= cfg.min_support and ratio >= cfg.min_ratio and lead.evidence[-1] > 0
-        return Lock(float(here[0]), float(here[1]), lead, lead.support, ratio, locked)
-
-    def nearest(self, x: float, y: float) -> PlaceHypothesis | None:
-        """The hypothesis whose prediction lies within its gate of (x, y), if any."""
-        for hyp in self.hypotheses:
-            here = hyp.predicted()
-            if math.hypot(here[0] - x, here[1] - y) <= self.gate_m(hyp):
-                return hyp
-        return None
+        return Lock(float(here[0]), float(here[1]), lead, ratio, locked)

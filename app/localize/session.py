@@ -340,6 +340,8 @@ class StreamSession:
         if accepted and hyp is not None and fix.x is not None and fix.y is not None:
             self.misses = 0
             self._track_fixes += 1
+            if self.bank is not None and self._track_fixes == self.engine_config.lock.challenge_fixes:
+                self.bank.clear()  # established: no rival is judged any more
             self._remember(ctx, hyp, t)
             self._last_good = (np.array([fix.x, fix.y]), t)
         else:
@@ -418,7 +420,7 @@ class StreamSession:
             self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -cfg.max_zoom_rate,
                                                  cfg.max_zoom_rate))
         self.scale_est, self.heading_est, self._est_t = scale, heading, t
-        self._scale_bounds = self._scale_range(ctx, hyp)
+        self._scale_bounds = self._scale_range(ctx, hyp.scale_known)
 
     def _predicted_pose(self, t: float) -> tuple[float, float]:
         """Heading and scale expected at time t from the last match and its rates (scale kept in range)."""
@@ -427,13 +429,13 @@ class StreamSession:
         lo, hi = self._scale_bounds
         return (self.heading_est or 0.0) + self._heading_rate * dt, float(np.clip(scale, lo, hi))
 
-    def _scale_range(self, ctx: RegionContext, hyp: Hypothesis) -> tuple[float, float]:
+    def _scale_range(self, ctx: RegionContext, scale_known: bool) -> tuple[float, float]:
         """Scales (working px per frame px) of the region's altitude range, with a wide margin.
 
         Without altitude telemetry the scale is only known from matching; this keeps it from drifting
         to an altitude the region was never meant for.
         """
-        if hyp.scale_known:
+        if scale_known:
             return (0.0, math.inf)
         width = self._frame_width or 1
         lo_alt, hi_alt = ctx.altitude_range_m
@@ -505,7 +507,7 @@ class StreamSession:
         carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals."""
         bank = self._bank(ctx)
         sightings = sightings_of(ctx, view, seen, fix, best, self.engine_config.oneshot)
-        bank.observe(sightings + probes(ctx, view, hyps, self._bank(ctx), sightings, self.engine_config))
+        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config))
         verdict = bank.verdict()
         if verdict is None or not verdict.locked:
             return StreamFix(self.state, fix, False)
@@ -513,9 +515,14 @@ class StreamSession:
             return StreamFix(self.state, fix, False)  # farther than the aircraft can have flown since it was lost
         return StreamFix("tracking", self._start_track(ctx, fix, verdict, t), True)
 
+    @staticmethod
+    def _at_lead(fix: Fix, verdict: Lock) -> bool:
+        """Whether the frame's own fix is the leading hypothesis's latest match."""
+        return fix.x is not None and fix.y is not None and math.hypot(fix.x - verdict.x, fix.y - verdict.y) < 1.0
+
     def _lock_sigma_m(self, ctx: RegionContext, fix: Fix, verdict: Lock) -> float:
         """The 1-sigma-ish radius a lock starts the filter with: the fix's own when it is the leader's match."""
-        at_lead = fix.x is not None and fix.y is not None and math.hypot(fix.x - verdict.x, fix.y - verdict.y) < 1.0
+        at_lead = self._at_lead(fix, verdict)
         radius = float(fix.uncertainty_m or 0.0) if at_lead else self._bank(ctx).gate_m(verdict.hypothesis)
         return max(radius, ctx.grid.gsd_m)
 
@@ -529,14 +536,12 @@ class StreamSession:
         self.filter.reset(verdict.x, verdict.y, t, sigma)  # its velocity comes from the odometry that follows
         last = verdict.hypothesis.last
         if last is not None:
-            frame = self._previous  # this frame's main hypothesis: what the station's telemetry fixes
-            hyp = Hypothesis(np.zeros((1, 1, 3), np.uint8), last.heading_deg, last.scale,
-                             frame.heading_known if frame else False, frame.scale_known if frame else False)
+            frame = self._previous  # this frame's main hypothesis: whether the station's telemetry fixes the scale
             self.scale_est, self.heading_est, self._est_t = last.scale, last.heading_deg, t
             self._heading_rate = self._log_scale_rate = 0.0
-            self._scale_bounds = self._scale_range(ctx, hyp)
+            self._scale_bounds = self._scale_range(ctx, frame is not None and frame.scale_known)
         self._last_good = (np.array([verdict.x, verdict.y]), t)
-        if math.hypot((fix.x or 0.0) - verdict.x, (fix.y or 0.0) - verdict.y) < 1.0 and fix.x is not None:
+        if self._at_lead(fix, verdict):
             return replace(fix, status="ok")
         px, py = ctx.grid.crs_to_px(verdict.x, verdict.y)
         x, y, lat, lon = ctx.px_to_world(float(px), float(py))
@@ -545,8 +550,6 @@ class StreamSession:
     def _challenged(self) -> bool:
         """Whether a young track still has to fend off rival hypotheses."""
         lock = self.engine_config.lock
-        if self.bank is not None and self._track_fixes >= lock.challenge_fixes:
-            self.bank.clear()  # established: no rival is judged any more
         due = self.frames % max(1, lock.challenge_every) == 0
         return lock.enabled and self.bank is not None and self._track_fixes < lock.challenge_fixes and due
 
@@ -558,15 +561,15 @@ class StreamSession:
         seen: list[Placement] = []
         fix, best, _ = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.engine_config, None, self._hfov,
                                      view.mask, seen)
-        if best is not None and fix.x is not None and fix.status != "no_match":
-            at_nadir(ctx, fix, view, best.hypothesis.heading_deg, best.hypothesis.scale * ctx.grid.gsd_m)
-        sightings = sightings_of(ctx, view, seen, fix, best if fix.status != "no_match" else None,
-                                 self.engine_config.oneshot)
+        matched = best if best is not None and fix.x is not None and fix.status != "no_match" else None
+        if matched is not None:
+            at_nadir(ctx, fix, view, matched.hypothesis.heading_deg, matched.hypothesis.scale * ctx.grid.gsd_m)
+        sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config.oneshot)
         state = self.filter.state
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
             sightings.append(Sighting(float(state[0]), float(state[1]), max(result.fix.score, 1e-3),
                                       self.heading_est or 0.0, self.scale_est or 1.0))
-        bank.observe(sightings + probes(ctx, view, hyps, self._bank(ctx), sightings, self.engine_config))
+        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config))
         verdict = bank.verdict()
         if state is None or verdict is None or not verdict.locked:
             return result
