@@ -12,6 +12,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from app.eval.metrics import integrity
+
 DATA_SETS = {"naip": "NAIP", "turku": "Turku", "odm": "ODM", "levir": "LEVIR/WHU", "whu": "LEVIR/WHU",
              "aero": "aero-vloc"}
 MIN_POOL = 200  # fixes a pool needs before its coverage means much
@@ -25,44 +29,33 @@ def data_set(scenario: str) -> str:
 
 @dataclass
 class Pool:
-    """Fixes of one data set: per fix, its error, claimed radius and source."""
+    """The frames of one data set: per frame its error (NaN: no claimed fix), stated radius and source."""
 
-    frames: int = 0
     errors: list[float] = field(default_factory=list)
-    radii: list[float] = field(default_factory=list)
+    radii: list[float | None] = field(default_factory=list)
     sources: list[str] = field(default_factory=list)
 
     def add(self, record: dict) -> None:
-        """Take one record's claimed fixes (frames with an error and a stated radius)."""
+        """Take one record's frames."""
         errors = record.get("errors_m") or []
         radii = record.get("uncertainty_m") or [None] * len(errors)
         sources = record.get("sources") or [None] * len(errors)
-        self.frames += len(errors)
         for e, u, s in zip(errors, radii, sources, strict=False):
-            if e is None or not math.isfinite(e):
-                continue
-            self.errors.append(float(e))
-            self.radii.append(float(u) if u is not None and math.isfinite(u) else 0.0)
+            self.errors.append(math.nan if e is None else float(e))
+            self.radii.append(u)
             self.sources.append(s or "unknown")
 
     @property
-    def fixes(self) -> int:
+    def frames(self) -> int:
         return len(self.errors)
 
-    def coverage(self, source: str | None = None) -> tuple[float, int]:
-        """Share of fixes (of one source, or all) within their radius, and how many fixes that is."""
-        pairs = [(e, u) for e, u, s in zip(self.errors, self.radii, self.sources, strict=True)
-                 if source is None or s == source]
-        if not pairs:
-            return math.nan, 0
-        return sum(e <= u for e, u in pairs) / len(pairs), len(pairs)
-
-    def exceed_3u(self) -> float:
-        return sum(e > 3 * u for e, u in zip(self.errors, self.radii, strict=True)) / max(self.fixes, 1)
-
-    def misleading(self) -> float:
-        bad = sum(e > max(50.0, 3 * u) for e, u in zip(self.errors, self.radii, strict=True))
-        return bad / max(self.frames, 1)
+    def figures(self, source: str | None = None) -> tuple[dict[str, float | None], int]:
+        """misleading, exceed_3u and coverage (app/eval/metrics.py) of all the frames, or of the claimed fixes of
+        one source; and how many claimed fixes that is."""
+        keep = [i for i, e in enumerate(self.errors)
+                if source is None or (math.isfinite(e) and self.sources[i] == source)]
+        errors = np.array([self.errors[i] for i in keep], float)
+        return integrity(errors, [self.radii[i] for i in keep]), int(np.isfinite(errors).sum())
 
 
 def pools(records: list[dict]) -> dict[tuple[str, str], Pool]:
@@ -80,23 +73,23 @@ def integrity_table(records: list[dict]) -> list[str]:
     table = pools(records)
     if not table:
         return []
-    sources = sorted({s for p in table.values() for s in p.sources})
+    sources = sorted({s for p in table.values() for s, e in zip(p.sources, p.errors, strict=True) if math.isfinite(e)})
     out = ["## Integrity per data set (pooled over routes, seeds and telemetry modes)", "",
            f"coverage: share of claimed fixes within their `uncertainty_m` (target 0.90-0.99, a pool of at least "
            f"{MIN_POOL} fixes); per source: coverage (fixes).", "",
            "| data set | mode | frames | claimed fixes | coverage | exceed 3u | misleading | "
            + " | ".join(sources) + " |", "|---|---|---|---|---|---|---|" + "---|" * len(sources)]
     for (name, mode), p in sorted(table.items()):
-        cov, n = p.coverage()
+        pooled, n = p.figures()
         per = []
         for s in sources:
-            c, k = p.coverage(s)
-            per.append("" if not k else f"{c:.2f} ({k})")
+            figures, k = p.figures(s)
+            per.append("" if not k else f"{_f(figures.get('coverage'))} ({k})")
         small = "" if n >= MIN_POOL else " (small pool)"
-        out.append(f"| {name} | {mode} | {p.frames} | {n} | {_f(cov)}{small} | {_f(p.exceed_3u(), 3)} | "
-                   f"{_f(p.misleading(), 3)} | " + " | ".join(per) + " |")
+        out.append(f"| {name} | {mode} | {p.frames} | {n} | {_f(pooled.get('coverage'))}{small} | "
+                   f"{_f(pooled.get('exceed_3u'), 3)} | {_f(pooled.get('misleading'), 3)} | " + " | ".join(per) + " |")
     return [*out, ""]
 
 
-def _f(v: float, digits: int = 2) -> str:
-    return "-" if not math.isfinite(v) else f"{v:.{digits}f}"
+def _f(v: float | None, digits: int = 2) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"

@@ -79,12 +79,13 @@ def compute_metrics(errors: np.ndarray | list[float], times_ms: np.ndarray | lis
         within_5m=share(5.0), within_10m=share(10.0), within_25m=share(25.0),
         p50_ms=float(np.percentile(t, 50)) if t.size else nan,
         p95_ms=float(np.percentile(t, 95)) if t.size else nan,
-        **_integrity(e, uncertainty_m),
+        **integrity(e, uncertainty_m),
     )
 
 
-def _integrity(e: np.ndarray, uncertainty_m: list[float | None] | None) -> dict[str, float | None]:
-    """misleading, exceed_3u and coverage (see the module docstring); None without uncertainties."""
+def integrity(e: np.ndarray, uncertainty_m: list[float | None] | None) -> dict[str, float | None]:
+    """misleading, exceed_3u and coverage (see the module docstring) of per-frame errors (NaN: no fix) and their
+    stated radii; empty without uncertainties."""
     if uncertainty_m is None or len(uncertainty_m) != e.size:
         return {}
     u = np.array([math.nan if v is None else float(v) for v in uncertainty_m])
