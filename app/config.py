@@ -42,6 +42,9 @@ class Settings(BaseSettings):
     work_concurrency: int = Field(4, ge=1, description="Frames (stream and one-shot) processed at once; more wait.")
     max_sessions: int = Field(32, description="Concurrent WebSocket sessions.")
     session_idle_s: float = Field(60.0, description="A stream silent this long is closed.")
+    max_search_regions: int = Field(4, ge=1, le=64, description="Regions a one-shot or a stream without region_id "
+                                    "searches at once (the ready regions its prior reaches, or every ready one); "
+                                    "more is refused (422: give region_id or a narrower prior).")
 
     grid_cell_px_min: int = Field(64, description="A grid cell spans at least this many working pixels.")
     grid_stride_fraction: float = Field(0.25, description="Stride as a fraction of the cell size.")

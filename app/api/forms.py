@@ -11,6 +11,7 @@ from app.errors import InvalidInput
 from app.geo.attitude import MAX_ANGLE_DEG
 from app.localize.enrich import MAX_MAP_ACCURACY_M
 from app.localize.frame import MAX_TILT_SIGMA_DEG, MAX_TIME_USEC
+from app.localize.regions import Prior
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -56,7 +57,9 @@ class LocalizeForm(BaseModel):
 
     model_config = {"extra": "ignore"}
 
-    region_id: str = Field(min_length=1, max_length=64, description="a ready region")
+    region_id: str | None = Field(None, min_length=1, max_length=64, description=(
+        "a ready region; without it the ready regions the prior reaches (every ready one without a prior, at most "
+        "VNPS_MAX_SEARCH_REGIONS) are searched and the best answer taken"))
     altitude_m: float | None = Field(None, allow_inf_nan=False, description="camera height above ground, metres")
     heading_deg: float | None = Field(None, allow_inf_nan=False,
                                       description="bearing the image top faces, clockwise from north")
@@ -95,3 +98,15 @@ def parse_fields(model: type[M], fields: dict[str, str]) -> M:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "form"
         raise InvalidInput(f"{where}: {first['msg']}") from exc
+
+
+def prior_of(lat: float | None, lon: float | None, radius_m: float | None) -> Prior | None:
+    """The prior of a request's three fields (all or none); InvalidInput for a partial or impossible one."""
+    given = [v is not None for v in (lat, lon, radius_m)]
+    if not any(given):
+        return None
+    if not all(given):
+        raise InvalidInput("a prior needs all of prior_lat, prior_lon and prior_radius_m")
+    prior = Prior(lat, lon, radius_m)  # type: ignore[arg-type]  # all three given
+    prior.check()
+    return prior

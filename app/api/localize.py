@@ -8,13 +8,12 @@ from fastapi import APIRouter, Request
 
 from app.api.deps import ServicesDep, StationDep
 from app.api.errors import status_of
-from app.api.forms import LocalizeForm, parse_fields
+from app.api.forms import LocalizeForm, parse_fields, prior_of
 from app.api.frames import decode_frame, run_frame_work, work_gate
 from app.api.multipart import read_form
 from app.api.openapi import AUTHED, BODY, errors, form_body
 from app.api.schemas import FixPublic
 from app.errors import InvalidInput, VNPSError
-from app.localize.engine import Prior
 from app.localize.frame import Telemetry
 
 router = APIRouter(prefix="/v1", tags=["localize"], dependencies=[StationDep])
@@ -23,7 +22,8 @@ router = APIRouter(prefix="/v1", tags=["localize"], dependencies=[StationDep])
 @router.post("/localize", response_model=FixPublic, responses=errors(*AUTHED, *BODY, 404, 409, 503),
              openapi_extra=form_body(LocalizeForm, "image", True, "the frame: JPEG, PNG or TIFF"))
 async def localize(request: Request, services: ServicesDep) -> FixPublic:
-    """Locate one image in a ready region.
+    """Locate one image in a ready region (without `region_id`: in the ready regions the prior reaches, or every
+    ready one, up to VNPS_MAX_SEARCH_REGIONS; the fix's `region_id` says which).
 
     The image's size is read from its header and refused (413) past VNPS_MAX_IMAGE_PIXELS or the memory
     ceiling before it is decoded; the work stops when the client goes away."""
@@ -34,10 +34,7 @@ async def localize(request: Request, services: ServicesDep) -> FixPublic:
         fields = parse_fields(LocalizeForm, form.fields)
         if form.filename is None:
             raise InvalidInput("image: Field required")
-        given = [v is not None for v in (fields.prior_lat, fields.prior_lon, fields.prior_radius_m)]
-        if any(given) and not all(given):
-            raise InvalidInput("a prior needs all of prior_lat, prior_lon and prior_radius_m")
-        prior = Prior(fields.prior_lat, fields.prior_lon, fields.prior_radius_m) if all(given) else None  # type: ignore[arg-type]
+        prior = prior_of(fields.prior_lat, fields.prior_lon, fields.prior_radius_m)
         telemetry = Telemetry(altitude_m=fields.altitude_m, heading_deg=fields.heading_deg,
                               hfov_deg=fields.hfov_deg, altitude_msl_m=fields.altitude_msl_m,
                               time_usec=fields.time_usec if fields.time_usec is not None else received_usec,

@@ -188,7 +188,7 @@ class FixPublic(BaseModel):
     uncertainty_m: float | None
     heading_deg: float | None = Field(description="bearing the image top faces, clockwise from true north")
     altitude_m: float | None = Field(None, description="given, or estimated from the matched scale")
-    region_id: str
+    region_id: str = Field(description="the region the fix is in (the one chosen when the request named none)")
     method: str | None = Field(None, description="the registration that placed the frame: `orientation` (dense "
                                                  "gradient-orientation correlation) or `keypoints` (local features "
                                                  "at the map's registration resolution); null without a position")
@@ -215,6 +215,9 @@ class FixPublic(BaseModel):
                           "variances) or `assumed` (neither: a nadir view "
                           "assumed, the uncertainty widened for the tilt it may have)")
 
+    reason: str | None = Field(None, description="why a search across regions (no region_id) gave no fix: two "
+                                                 "regions claim different places; null otherwise")
+
     @classmethod
     def of(cls, f: Fix) -> FixPublic:
         return cls(
@@ -230,6 +233,7 @@ class FixPublic(BaseModel):
             image_center=ImageCenterPublic(**f.image_center) if f.image_center is not None else None,
             attitude=AttitudePublic(**f.attitude) if f.attitude is not None else None,
             attitude_source=cast(AttitudeSource | None, f.attitude_source),  # checked here: one of the three
+            reason=f.reason,
         )
 
 

@@ -25,7 +25,7 @@ from app.api.trackfiles import GPX_TYPE, KML_TYPE, gpx, kml
 from app.errors import NotFound
 from app.localize.engine import Engine
 from app.localize.frame import MAX_TIME_USEC
-from app.localize.session import StreamSession
+from app.localize.roaming import LiveSession
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"], dependencies=[StationDep])
 
@@ -61,7 +61,7 @@ class GnssStatus(BaseModel):
 
 @dataclass
 class Seen:
-    session: StreamSession
+    session: LiveSession
     closed_at: float | None = None  # time.monotonic() when its stream closed
     gnss: GnssStatus | None = None
 
@@ -151,7 +151,7 @@ class SessionPublic(BaseModel):
     gnss: GnssStatus | None = Field(None, description="the last GNSS comparison a bridge reported (None: none)")
 
 
-def _uncertainty(session: StreamSession) -> float | None:
+def _uncertainty(session: LiveSession) -> float | None:
     if session.state != "tracking" or not session.filter.initialised:
         return None
     return round(float(session.filter.position_sigma) * 2.0, 2)

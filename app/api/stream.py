@@ -18,13 +18,15 @@ from pydantic import ValidationError
 
 from app.api.deps import Services, authenticate_ws
 from app.api.errors import status_of
+from app.api.forms import prior_of
 from app.api.frames import decode_frame, run_frame_work, work_gate
 from app.api.logs import session_id as session_var
 from app.api.schemas import FixPublic, FrameHeader
 from app.api.sessions import archive_of
 from app.errors import TooLarge, VNPSError
 from app.localize.frame import Telemetry
-from app.localize.session import StreamFix, StreamSession
+from app.localize.roaming import LiveSession, RoamingSession
+from app.localize.session import StreamFix
 
 router = APIRouter(tags=["stream"])
 log = logging.getLogger("vnps.api")
@@ -76,20 +78,30 @@ async def _refuse(ws: WebSocket, exc: VNPSError) -> None:
 
 
 @router.websocket("/v1/stream")
-async def stream(ws: WebSocket, region_id: str, camera_yaw_offset_deg: float = 0.0) -> None:
+async def stream(ws: WebSocket, region_id: str | None = None, camera_yaw_offset_deg: float = 0.0,
+                 handover: bool = False, prior_lat: float | None = None, prior_lon: float | None = None,
+                 prior_radius_m: float | None = None) -> None:
     """One ground station stream; see the README (and docs/asyncapi.yaml) for the message protocol.
 
     `camera_yaw_offset_deg`: the camera's yaw from the vehicle's nose, clockwise; fixes report the
-    vehicle's `yaw_deg` as their heading minus it."""
+    vehicle's `yaw_deg` as their heading minus it. Without `region_id` the session searches the ready
+    regions the prior (`prior_lat`, `prior_lon`, `prior_radius_m`) reaches, every ready one without it,
+    until one locks, and hands its track over between regions; `handover=true` lets a stream opened on a
+    region do the same."""
     services: Services = ws.app.state.services
     archive = archive_of(ws.app)
     try:
         key = authenticate_ws(ws, "station")
-        services.stores.regions.get_region(region_id)
-        session_id, session = services.engine.open_session(region_id, camera_yaw_offset_deg, attached=True)
+        prior = prior_of(prior_lat, prior_lon, prior_radius_m)
+        if region_id is not None:
+            services.stores.regions.get_region(region_id)
+        session_id, session = services.engine.open_session(region_id, camera_yaw_offset_deg, attached=True,
+                                                           prior=prior, handover=handover)
     except VNPSError as exc:
         await _refuse(ws, exc)
         return
+    region_id = session.region_id
+    regions = session.regions if isinstance(session, RoamingSession) else [region_id]
     archive.sync(services.engine)  # kept once closed, whether or not a viewer saw it live
     sid_token = session_var.set(session_id)
     await ws.accept()
@@ -99,7 +111,8 @@ async def stream(ws: WebSocket, region_id: str, camera_yaw_offset_deg: float = 0
     worker: asyncio.Task[None] | None = None
     try:
         with ws.app.state.sockets.opened(key, ws):
-            await ws.send_json({"type": "session", "session_id": session_id, "region_id": region_id})
+            await ws.send_json({"type": "session", "session_id": session_id, "region_id": region_id,
+                                "regions": regions, "handover": isinstance(session, RoamingSession)})
             events.publish({"type": "session_open", "session_id": session_id, "region_id": region_id})
             log.info("session opened on region %s", region_id)
             worker = asyncio.create_task(_process(ws, services, session_id, session, mailbox, cancel))
@@ -114,7 +127,7 @@ async def stream(ws: WebSocket, region_id: str, camera_yaw_offset_deg: float = 0
                 await worker
         services.engine.close_session(session_id)
         archive.sync(services.engine)
-        events.publish({"type": "session_closed", "session_id": session_id, "region_id": region_id})
+        events.publish({"type": "session_closed", "session_id": session_id, "region_id": session.region_id})
         log.info("session closed")
         session_var.reset(sid_token)
 
@@ -154,7 +167,7 @@ async def _receive(ws: WebSocket, services: Services, mailbox: Mailbox) -> None:
 
 
 async def _process(
-    ws: WebSocket, services: Services, session_id: str, session: StreamSession, mailbox: Mailbox,
+    ws: WebSocket, services: Services, session_id: str, session: LiveSession, mailbox: Mailbox,
     cancel: threading.Event,
 ) -> None:
     """Answer the newest frame, one at a time: a fix, or an error message; whatever fails, the session goes on."""
@@ -201,7 +214,7 @@ async def _process(
         services.events.publish({k: v for k, v in message.items() if k != "candidates"} | {"type": "fix"})
 
 
-def _localize_frame(services: Services, session: StreamSession, data: bytes, telemetry: Telemetry, t: float) -> StreamFix:
+def _localize_frame(services: Services, session: LiveSession, data: bytes, telemetry: Telemetry, t: float) -> StreamFix:
     return session.process(decode_frame(services, data), telemetry, t)
 
 

@@ -88,13 +88,14 @@ def _track_path(session_id: str, format: str) -> str:
     return f"/v1/sessions/{quote(session_id, safe='')}/{TRACK_FORMATS[format]}"
 
 
-def _localize_form(region_id: str, altitude_m: float | None, heading_deg: float | None, hfov_deg: float | None,
+def _localize_form(region_id: str | None, altitude_m: float | None, heading_deg: float | None, hfov_deg: float | None,
                    prior: tuple[float, float, float] | None, extra: OneShotFields | None = None) -> dict[str, str]:
     values: dict[str, object] = {"altitude_m": altitude_m, "heading_deg": heading_deg, "hfov_deg": hfov_deg}
     values |= dict(extra or {})
     if prior is not None:
         values |= dict(zip(("prior_lat", "prior_lon", "prior_radius_m"), prior, strict=True))
-    return {"region_id": region_id} | {k: str(v) for k, v in values.items() if v is not None}
+    named = {} if region_id is None else {"region_id": region_id}
+    return named | {k: str(v) for k, v in values.items() if v is not None}
 
 
 def _job_done(job: JSON) -> bool:
@@ -186,7 +187,7 @@ class Client(_Base):
         self.wait_job(created["job"]["id"], timeout_s, on_progress, poll_s)
         return self.region(created["region"]["id"])
 
-    def localize(self, region_id: str, image: bytes, altitude_m: float | None = None, heading_deg: float | None = None,
+    def localize(self, region_id: str | None, image: bytes, altitude_m: float | None = None, heading_deg: float | None = None,
                  hfov_deg: float | None = None, prior: tuple[float, float, float] | None = None,
                  **extra: Unpack[OneShotFields]) -> JSON:
         """One-shot fix of an encoded image (JPEG/PNG/TIFF); `prior` is (lat, lon, radius_m), see `Prior`."""
@@ -194,9 +195,12 @@ class Client(_Base):
         return _object(self.http.post(self._url("/v1/localize"), files={"image": ("frame.jpg", image, "image/jpeg")},
                                       data=form, headers=self.headers))
 
-    def stream(self, region_id: str, timeout: float | None = None, camera_yaw_offset_deg: float | None = None) -> Stream:
-        """A streaming session on a region, opened by `with` (or `open()`); `timeout` bounds each answer."""
-        return Stream(stream_url(self.base_url, region_id, camera_yaw_offset_deg), self.headers,
+    def stream(self, region_id: str | None, timeout: float | None = None, camera_yaw_offset_deg: float | None = None,
+               *, handover: bool = False, prior: tuple[float, float, float] | None = None) -> Stream:
+        """A streaming session on a region (None: the server chooses; see `stream_url`), opened by `with` (or
+        `open()`); `timeout` bounds each answer."""
+        return Stream(stream_url(self.base_url, region_id, camera_yaw_offset_deg, handover=handover, prior=prior),
+                      self.headers,
                       self.timeout if timeout is None else timeout)
 
     def sessions(self) -> list[JSON]:
@@ -288,7 +292,7 @@ class AsyncClient(_Base):
         await self.wait_job(created["job"]["id"], timeout_s, on_progress, poll_s)
         return await self.region(created["region"]["id"])
 
-    async def localize(self, region_id: str, image: bytes, altitude_m: float | None = None,
+    async def localize(self, region_id: str | None, image: bytes, altitude_m: float | None = None,
                        heading_deg: float | None = None, hfov_deg: float | None = None,
                        prior: tuple[float, float, float] | None = None, **extra: Unpack[OneShotFields]) -> JSON:
         """One-shot fix of an encoded image (JPEG/PNG/TIFF); `prior` is (lat, lon, radius_m), see `Prior`."""
@@ -297,10 +301,13 @@ class AsyncClient(_Base):
                                             files={"image": ("frame.jpg", image, "image/jpeg")}, data=form,
                                             headers=self.headers))
 
-    def stream(self, region_id: str, timeout: float | None = None,
-               camera_yaw_offset_deg: float | None = None) -> AsyncStream:
-        """A streaming session on a region, opened by `async with` (or `await open()`); `timeout` bounds each answer."""
-        return AsyncStream(stream_url(self.base_url, region_id, camera_yaw_offset_deg), self.headers,
+    def stream(self, region_id: str | None, timeout: float | None = None,
+               camera_yaw_offset_deg: float | None = None, *, handover: bool = False,
+               prior: tuple[float, float, float] | None = None) -> AsyncStream:
+        """A streaming session on a region (None: the server chooses; see `stream_url`), opened by `async with`
+        (or `await open()`); `timeout` bounds each answer."""
+        return AsyncStream(stream_url(self.base_url, region_id, camera_yaw_offset_deg, handover=handover,
+                                      prior=prior), self.headers,
                            self.timeout if timeout is None else timeout)
 
     async def sessions(self) -> list[JSON]:

@@ -23,15 +23,22 @@ MAX_MESSAGE = 2**24
 CLOSE_WAIT_S = 5.0
 
 
-def stream_url(base_url: str, region_id: str, camera_yaw_offset_deg: float | None = None) -> str:
-    """The `/v1/stream` URL of a region: ws:// for an http:// base, wss:// for https://.
+def stream_url(base_url: str, region_id: str | None, camera_yaw_offset_deg: float | None = None, *,
+               handover: bool = False, prior: tuple[float, float, float] | None = None) -> str:
+    """The `/v1/stream` URL of a region (None: the server chooses among its ready regions, within `prior`
+    (lat, lon, radius_m) when given): ws:// for an http:// base, wss:// for https://.
 
-    `camera_yaw_offset_deg`: the camera's yaw from the vehicle's nose (fixes then report the vehicle's yaw)."""
+    `camera_yaw_offset_deg`: the camera's yaw from the vehicle's nose (fixes then report the vehicle's yaw);
+    `handover`: a stream opened on a region may move to a neighbouring one (always so without region_id)."""
     parts = urlsplit(base_url)
     scheme = {"http": "ws", "https": "wss"}.get(parts.scheme, parts.scheme)
-    params: dict[str, str] = {"region_id": region_id}
+    params: dict[str, str] = {} if region_id is None else {"region_id": region_id}
     if camera_yaw_offset_deg is not None:
         params["camera_yaw_offset_deg"] = repr(float(camera_yaw_offset_deg))
+    if handover:
+        params["handover"] = "true"
+    if prior is not None:
+        params |= {k: repr(float(v)) for k, v in zip(("prior_lat", "prior_lon", "prior_radius_m"), prior, strict=True)}
     query = urlencode(params)
     return urlunsplit((scheme, parts.netloc, parts.path.rstrip("/") + "/v1/stream", query, ""))
 

@@ -41,6 +41,8 @@ class OneShotConfig:
     claim_min_confidence: float = knob(0.65, "a one-shot fix less confident than this is `ambiguous`: its position is "
                                              "given, not vouched for (under 5 % wrong locks above it on NAIP "
                                              "one-shots: scripts/calibrate_claim.py)")
+    regions_agree_m: float = knob(50.0, "two regions' fixes closer than this (or than either's uncertainty_m) are one "
+                                        "place; farther apart and both claimed, the search across regions gives none")
     refine: bool = knob(True, "polish heading and scale of the best placement")
     keypoints: bool = knob(True, "without heading or altitude, let map keypoints propose them")
     keypoint_radius_px: float = knob(6.0, "search radius around a keypoint guess, working px")
@@ -107,6 +109,9 @@ class StreamConfig:
     consistent_strides: int = knob(3, "two relocalizations agree within this many grid strides...")
     consistent_min_m: float = knob(30.0, "... or this many metres, whichever is larger")
     track_max_points: int = knob(20_000, "a session keeps its latest this many track points (older ones drop)")
+    handover_margin_m: float = knob(100.0, "a roaming track looks for another region once its frame's footprint comes "
+                                           "this close to its region's edge; it moves to one with this much more room")
+    handover_check_every: int = knob(5, "frames between two looks for such a region while none has been found")
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from app.localize.enrich import SIGMA_95, altitude_from_scale, complete, grid_te
 from app.localize.features import frame_features
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
+from app.localize.handover import LocalMap
 from app.localize.hypotheses import HypothesisBank, Lock, Sighting
 from app.localize.odometry import relative_shift
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
@@ -108,6 +109,7 @@ class StreamSession:
         self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
         self.last_active = time.monotonic()
         self._last_t: float | None = None  # the capture time of the last frame taken
+        self.context: RegionContext | None = None  # the region context of the last frame
 
     def process(self, rgb: np.ndarray, telemetry: Telemetry, t: float) -> StreamFix:
         """Localize the next frame of the stream; InvalidInput (the session untouched) for a capture time `t`
@@ -119,6 +121,7 @@ class StreamSession:
         self.frames += 1
         self._last_t = t
         ctx = self.cache.get(self.region_id)  # the frame's one read of the region: everything below uses ctx
+        self.context = ctx
         if ctx.generation != self.generation:  # new vectors (re-ingest, adaptation): old ones do not compare
             self.window.clear()
             self.generation = ctx.generation
@@ -159,6 +162,13 @@ class StreamSession:
                            "confidence": fix.confidence, "time_usec": fix.time_usec,
                            "uncertainty_m": fix.uncertainty_m, "altitude_msl_m": fix.altitude_msl_m})
         return result
+
+    @property
+    def footprint_m(self) -> float | None:
+        """How wide the ground the frames see is, metres, from the track's scale (None before a match)."""
+        if self.scale_est is None or self._frame_width is None or self.context is None:
+            return None
+        return self.scale_est * self._frame_width * self.context.grid.gsd_m
 
     def _check_time(self, t: float) -> None:
         """Refuse a capture time the filter cannot use: not finite, absurdly large, or not after the last frame's."""
@@ -576,3 +586,33 @@ class StreamSession:
         if math.hypot(verdict.x - float(state[0]), verdict.y - float(state[1])) <= bank.gate_m(verdict.hypothesis):
             return result  # the tracked place leads
         return StreamFix("tracking", self._start_track(ctx, fix, verdict, t), True)
+
+    def move_to(self, target: RegionContext, mapping: LocalMap) -> None:
+        """Hand the track over to another region (`mapping`: this region's working CRS to the target's, near
+        the track): the filter, the pose estimates and the last fix move into the target's CRS and pixels;
+        what compares images or vectors of this region (the window, the bank, the previous frame) starts afresh."""
+        source_gsd = self.context.grid.gsd_m if self.context is not None else target.grid.gsd_m
+        factor = mapping.scale * source_gsd / target.grid.gsd_m  # target working px per source working px
+        if self.filter.state is not None:
+            self.filter.state = np.concatenate([mapping.point(self.filter.state[:2]),
+                                                mapping.vector(self.filter.state[2:])])
+            self.filter.cov = mapping.covariance(self.filter.cov)
+        if self.heading_est is not None:
+            self.heading_est = (self.heading_est + mapping.rotation_deg) % 360.0
+        if self.scale_est is not None:
+            self.scale_est *= factor
+        self._scale_bounds = (self._scale_bounds[0] * factor, self._scale_bounds[1] * factor)
+        heading, scale = self._frame_pose
+        self._frame_pose = ((heading + mapping.rotation_deg) % 360.0, scale * factor)
+        if self._last_good is not None:
+            self._last_good = (mapping.point(self._last_good[0]), self._last_good[1])
+        self._offset = mapping.vector(self._offset)
+        self.region_id = target.region.id
+        self.generation = target.generation
+        self.context = target
+        self.window.clear()
+        self.bank = None
+        self._pending = None
+        self._previous, self._previous_t = None, None
+        self.convergence_deg = target.convergence_deg(*(float(v) for v in self.filter.state[:2])) \
+            if self.filter.state is not None else target.convergence_deg()
