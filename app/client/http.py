@@ -187,8 +187,8 @@ class Client(_Base):
         self.wait_job(created["job"]["id"], timeout_s, on_progress, poll_s)
         return self.region(created["region"]["id"])
 
-    def localize(self, region_id: str | None, image: bytes, altitude_m: float | None = None, heading_deg: float | None = None,
-                 hfov_deg: float | None = None, prior: tuple[float, float, float] | None = None,
+    def localize(self, region_id: str | None, image: bytes, altitude_m: float | None = None,
+                 heading_deg: float | None = None, hfov_deg: float | None = None, prior: tuple[float, float, float] | None = None,
                  **extra: Unpack[OneShotFields]) -> JSON:
         """One-shot fix of an encoded image (JPEG/PNG/TIFF); `prior` is (lat, lon, radius_m), see `Prior`."""
         form = _localize_form(region_id, altitude_m, heading_deg, hfov_deg, prior, extra)
