@@ -188,7 +188,8 @@ class Client(_Base):
         return self.region(created["region"]["id"])
 
     def localize(self, region_id: str | None, image: bytes, altitude_m: float | None = None,
-                 heading_deg: float | None = None, hfov_deg: float | None = None, prior: tuple[float, float, float] | None = None,
+                 heading_deg: float | None = None, hfov_deg: float | None = None,
+                 prior: tuple[float, float, float] | None = None,
                  **extra: Unpack[OneShotFields]) -> JSON:
         """One-shot fix of an encoded image (JPEG/PNG/TIFF); `prior` is (lat, lon, radius_m), see `Prior`."""
         form = _localize_form(region_id, altitude_m, heading_deg, hfov_deg, prior, extra)
