@@ -122,3 +122,25 @@ def naip_region(tmp_path_factory: pytest.TempPathFactory, model_dir: Path, encod
         opened.close()
     assert job.state == "succeeded", job.error
     return settings, region
+
+
+@pytest.fixture(scope="session")
+def neighbour_regions(tmp_path_factory: pytest.TempPathFactory, model_dir: Path,
+                      encoders: Encoders) -> tuple[Settings, Region, Region]:
+    """Two neighbouring regions of the 2012 NAIP tile (tests/neighbours.py: west in UTM 14N, east in 13N, 1.2 km
+    shared), ingested once per session in a data dir of their own: (settings, west, east)."""
+    from neighbours import east_tif, west_tif
+
+    out = tmp_path_factory.mktemp("neighbours")
+    settings = make_settings(out / "data", model_dir)
+    opened = open_stores(settings)
+    try:
+        regions = []
+        for name, tif in (("west", west_tif(out / "west.tif")), ("east", east_tif(out / "east.tif"))):
+            region, job = ingest(opened, settings, encoders, tif, name,
+                                 altitude_m_min=DEMO_ALTITUDES[0], altitude_m_max=DEMO_ALTITUDES[1])
+            assert job.state == "succeeded", job.error
+            regions.append(region)
+    finally:
+        opened.close()
+    return settings, regions[0], regions[1]

@@ -29,7 +29,7 @@ def west_tif(out: Path) -> Path:
     """The western region's GeoTIFF (tile CRS, 5 m/px)."""
     transform, _, height = tile_transform()
     c0, c1 = WEST_COLS
-    return write_geotiff(out, naip_rgb((c0, 0, c1 - c0, height)), TILE_CRS, transform * Affine.translation(c0, 0))
+    return write_geotiff(out, naip_rgb((c0, 0, c1 - c0, height)), TILE_CRS, transform @ Affine.translation(c0, 0))
 
 
 def east_tif(out: Path) -> Path:
@@ -37,7 +37,7 @@ def east_tif(out: Path) -> Path:
     transform, _, height = tile_transform()
     c0, c1 = EAST_COLS
     data = naip_rgb((c0, 0, c1 - c0, height))
-    src_transform = transform * Affine.translation(c0, 0)
+    src_transform = transform @ Affine.translation(c0, 0)
     left, top = src_transform.c, src_transform.f
     right, bottom = left + (c1 - c0) * src_transform.a, top + height * src_transform.e
     dst_transform, width, rows = calculate_default_transform(TILE_CRS, EAST_CRS, c1 - c0, height, left, bottom, right,
