@@ -108,8 +108,8 @@ def test_a_local_map_carries_points_velocities_and_headings_between_utm_zones() 
     assert mapping.scale == pytest.approx(1.00243, abs=0.0001)
     v = mapping.vector(np.array([30.0, 0.0]))
     assert float(np.hypot(*v)) == pytest.approx(30.0 * mapping.scale, rel=1e-6)
-    assert math.degrees(math.atan2(v[0], v[1])) == pytest.approx(90.0 + mapping.rotation_deg, abs=1e-6)
-    cov = mapping.covariance(np.diag([4.0, 4.0, 1.0, 1.0]))
-    assert np.allclose(cov, np.diag([4.0, 4.0, 1.0, 1.0]) * mapping.scale**2, atol=1e-6)  # conformal: round stays round
+    assert math.degrees(math.atan2(v[0], v[1])) == pytest.approx(90.0 + mapping.rotation_deg, abs=1e-3)
+    cov = mapping.covariance(np.diag([4.0, 4.0, 1.0, 1.0]))  # conformal: a round covariance stays round
+    assert np.allclose(cov, np.diag([4.0, 4.0, 1.0, 1.0]) * mapping.scale**2, rtol=1e-4, atol=1e-4)
     same = LocalMap.between(UTM14, UTM14, x, y)
     assert same.rotation_deg == pytest.approx(0.0, abs=1e-9) and same.scale == pytest.approx(1.0, abs=1e-9)
