@@ -26,7 +26,13 @@ channels:
     address: /v1/stream?region_id={region_id}
     parameters:
       region_id:
-        description: a ready region
+        description: |
+          A ready region; optional. Without it the session searches the ready regions the prior reaches
+          (query `prior_lat`, `prior_lon`, `prior_radius_m`, all three or none), every ready one without a
+          prior, at most VNPS_MAX_SEARCH_REGIONS (more: an `invalid_input` refusal), until one locks, and
+          hands its track over to a neighbouring or overlapping region as the flight nears its region's edge
+          (the fixes' `region_id` and `crs` then change). `handover=true` lets a stream opened on a region do
+          the same; without it such a stream stays on its region. A prior with `region_id` is refused.
     messages:
       session: {$ref: '#/components/messages/session'}
       frameHeader: {$ref: '#/components/messages/frameHeader'}
@@ -86,7 +92,9 @@ components:
         properties:
           type: {const: session}
           session_id: {type: string}
-          region_id: {type: string}
+          region_id: {type: string, description: "the region named, else the first candidate (nearest the prior)"}
+          regions: {type: array, items: {type: string}, description: the regions searched until the track locks}
+          handover: {type: boolean, description: whether the track may move to another region}
     frameHeader:
       payload:
         type: object
@@ -166,6 +174,7 @@ components:
           altitude_m: {type: [number, "null"]}
           region_id: {type: string}
           method: {type: [string, "null"], description: "the registration that placed the frame: orientation or keypoints"}
+          reason: {type: [string, "null"], description: "without region_id: why no fix (two regions lock on different places)"}
           candidates:
             type: array
             items:
