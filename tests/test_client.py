@@ -49,6 +49,10 @@ def naip_server(naip_region: tuple[Settings, Region]) -> Iterator[ServerThread]:
 def test_urls() -> None:
     assert stream_url("http://h:8000", "r 1") == "ws://h:8000/v1/stream?region_id=r+1"
     assert stream_url("https://example.org/vnps/", "abc") == "wss://example.org/vnps/v1/stream?region_id=abc"
+    assert stream_url("http://h", None) == "ws://h/v1/stream"  # the server chooses the region
+    assert stream_url("http://h", "r", handover=True) == "ws://h/v1/stream?region_id=r&handover=true"
+    assert (stream_url("http://h", None, prior=(47.0, -99.5, 300))
+            == "ws://h/v1/stream?prior_lat=47.0&prior_lon=-99.5&prior_radius_m=300.0")
     assert Client("ws://h:8000/").base_url == "http://h:8000"  # `vnps replay --url ws://...`
     assert Client("wss://h", api_key="k").headers == {"Authorization": "Bearer k"}
     assert AsyncClient("https://h/").base_url == "https://h"
@@ -161,7 +165,8 @@ def test_sync_stream_returns_a_fix_per_frame(naip_server: ServerThread, naip_reg
                                              frames: list[tuple[dict[str, Any], bytes]]) -> None:
     _, region = naip_region
     with Client(http_url(naip_server)) as vnps, vnps.stream(region.id) as stream:
-        assert stream.hello == {"type": "session", "session_id": stream.session_id, "region_id": region.id}
+        assert stream.hello == {"type": "session", "session_id": stream.session_id, "region_id": region.id,
+                                "regions": [region.id], "handover": False}
         first = stream.send(*frames[0])
         rest = list(stream.send_all(frames[1:]))
         broken = stream.send({"seq": 99, "t": 99.0}, b"\x00 not an image")
