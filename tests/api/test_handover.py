@@ -92,6 +92,9 @@ def test_a_flight_crossing_into_the_neighbour_region_keeps_tracking(
     assert crossing[-1].pose.x > border + 300.0  # ... and tracked on until its frames (480 m wide) lie past its edge
     assert {f["crs"] for f in fixes[moved:]} == {"EPSG:32613"} and fixes[moved - 1]["crs"] == "EPSG:26914"
     assert max(around) < 30.0 and max(errors[locked:]) < 30.0
+    with Client(f"http://127.0.0.1:{server.port}") as vnps:
+        listed = vnps.session(hello["session_id"])  # closed now, kept for the viewer
+    assert listed["region_id"] == east.id and listed["state"] == "tracking" and listed["frames"] == FRAMES
     lon, lat = to_wgs84(TILE_CRS, [crossing[-1].pose.x], [crossing[-1].pose.y])
     x, y = from_wgs84(fixes[-1]["crs"], lon, lat)  # x / y are in the east region's own CRS
     assert math.hypot(fixes[-1]["x"] - float(x[0]), fixes[-1]["y"] - float(y[0])) < 30.0
