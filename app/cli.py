@@ -63,10 +63,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="switch even when validation does not improve")
     p.add_argument("--queue", action="store_true", help="only queue the job for a running `vnps worker`")
 
-    p = add("localize", "One-shot fix of an image in a region (prints JSON).",
+    p = add("localize", "One-shot fix of an image in a region, or in every ready one (prints JSON).",
             "vnps localize frame.jpg --region 1a2b3c4d5e6f --altitude-m 120 --heading-deg 35", cmd_localize)
     p.add_argument("image", type=Path)
-    p.add_argument("--region", required=True)
+    p.add_argument("--region", help="the region (default: search every ready region, at most "
+                                    "VNPS_MAX_SEARCH_REGIONS; the fix's region_id says which)")
     for flag in ("altitude-m", "heading-deg", "hfov-deg"):
         p.add_argument(f"--{flag}", type=float)
     p.add_argument("--roll-deg", type=float, help="camera roll away from nadir (README, \"Camera attitude\")")

@@ -85,16 +85,18 @@ def test_regions_list_shows_it(cli_env: dict[str, str], cli_region: dict[str, ob
     assert "ready" in line and "49 cells" in line and "1.00 m/px" in line and line.endswith("cli-map")
 
 
+@pytest.mark.parametrize("named", [True, False])  # --region, or the region found among the ready ones
 def test_localize_prints_a_fix(cli_env: dict[str, str], cli_region: dict[str, object], small_geotiff: Path,
-                               tmp_path: Path) -> None:
+                               tmp_path: Path, named: bool) -> None:
     with rasterio.open(small_geotiff) as ds:  # the middle 128 x 128 m of the map, seen north-up at 1 m/px
         crop = ds.read([1, 2, 3], window=rasterio.windows.Window(64, 64, 128, 128)).transpose(1, 2, 0)
         truth = ds.transform @ (128, 128)
     frame = tmp_path / "frame.png"
     cv2.imwrite(str(frame), cv2.cvtColor(np.ascontiguousarray(crop), cv2.COLOR_RGB2BGR))
     altitude = 128 / (2 * math.tan(math.radians(30)))  # a 60 degree camera sees 128 m at this height
-    run = vnps(cli_env, "localize", str(frame), "--region", str(cli_region["region"]), "--altitude-m",
-               f"{altitude:.3f}", "--heading-deg", "0", "--hfov-deg", "60")
+    region = ["--region", str(cli_region["region"])] if named else []
+    run = vnps(cli_env, "localize", str(frame), *region, "--altitude-m", f"{altitude:.3f}", "--heading-deg", "0",
+               "--hfov-deg", "60")
     fix = json.loads(run.stdout)
     assert fix["region_id"] == cli_region["region"] and fix["crs"] == "EPSG:32614"
     assert run.returncode == (0 if fix["status"] == "ok" else 1)
