@@ -24,10 +24,9 @@ from support import DEMO_ALTITUDES, NAIP_2020, SHIPPED_MODELS, ingest, make_sett
 
 from app.localize.engine import Engine  # noqa: E402
 from app.localize.frame import Telemetry, decode_image  # noqa: E402
-from app.runtime.encoder import Encoders  # noqa: E402
+from app.services import open_services  # noqa: E402
 from app.sim.flight import Camera, load_rgb, render_flight  # noqa: E402
 from app.sim.route import Pose  # noqa: E402
-from app.store import open_stores  # noqa: E402
 
 
 def main() -> None:
@@ -39,20 +38,24 @@ def main() -> None:
     args = parser.parse_args()
     data = args.data or Path(tempfile.mkdtemp(prefix="roaming-"))
     settings = make_settings(data / "data", SHIPPED_MODELS)
-    stores = open_stores(settings)
-    encoders = Encoders(SHIPPED_MODELS, threads=1)
-    if not stores.regions.list_regions():
-        for name, tif in (("west", west_tif(data / "west.tif")), ("east", east_tif(data / "east.tif"))):
-            ingest(stores, settings, encoders, tif, name, altitude_m_min=DEMO_ALTITUDES[0],
-                   altitude_m_max=DEMO_ALTITUDES[1])
-    engine = Engine(settings, stores.regions, encoders)
-    west = next(r.id for r in stores.regions.list_regions() if r.name == "west")
+    with open_services(settings, ort_threads=1) as services:
+        stores, engine = services.stores, services.engine
+        if not stores.regions.list_regions():
+            for name, tif in (("west", west_tif(data / "west.tif")), ("east", east_tif(data / "east.tif"))):
+                ingest(stores, settings, services.encoders, tif, name, altitude_m_min=DEMO_ALTITUDES[0],
+                       altitude_m_max=DEMO_ALTITUDES[1])
+        west = next(r.id for r in stores.regions.list_regions() if r.name == "west")
+        run(engine, west, args.frames, args.repeats)
+
+
+def run(engine: Engine, west: str, frames_n: int, repeats: int) -> None:
+    """Fly the frames through a pinned and a roaming session, `repeats` times; print median CPU per state."""
     image, transform = load_rgb(NAIP_2020)
     y = transform.f + image.shape[0] * transform.e / 2
-    poses = [Pose(0.5 * i, tile_x(100) + 15.0 * i, y, 420.0, 90.0) for i in range(args.frames)]
+    poses = [Pose(0.5 * i, tile_x(100) + 15.0 * i, y, 420.0, 90.0) for i in range(frames_n)]
     frames = [(decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, 60.0), f.pose.t)
               for f in render_flight(image, transform, poses, Camera(), seed=3)]
-    for repeat in range(args.repeats):
+    for repeat in range(repeats):
         for name, region_id in (("pinned", west), ("roaming", None)):
             session_id, session = engine.open_session(region_id)
             times: dict[str, list[float]] = {}
@@ -64,7 +67,6 @@ def main() -> None:
             summary = ", ".join(f"{state} {len(v)} frames, median {statistics.median(v):.1f} ms"
                                 for state, v in times.items())
             print(f"run {repeat + 1} {name}: {summary}")
-    stores.close()
 
 
 if __name__ == "__main__":
