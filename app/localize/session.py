@@ -614,5 +614,6 @@ class StreamSession:
         self.bank = None
         self._pending = None
         self._previous, self._previous_t = None, None
-        self.convergence_deg = target.convergence_deg(*(float(v) for v in self.filter.state[:2])) \
-            if self.filter.state is not None else target.convergence_deg()
+        state = self.filter.state
+        where = (float(state[0]), float(state[1])) if state is not None else (None, None)
+        self.convergence_deg = target.convergence_deg(*where)
