@@ -19,9 +19,11 @@ from app.errors import BadRaster, NotReady, VNPSError
 from app.geo.raster import inspect_source, read_onto_grid
 from app.localize.context import region_raster
 from app.runtime.encoder import Encoders
+from app.runtime.pca import fit_pca, project
 from app.store import Stores
 from app.store.models import Job, Region
 from workers.generation import (
+    ArrayCrops,
     Progress,
     after_publish,
     discard_generation,
@@ -30,6 +32,7 @@ from workers.generation import (
     store_generation,
     within,
 )
+from workers.localizability import reference_of, store_localizability
 
 TORCH_MISSING = "adaptation needs torch, which this worker lacks: pip install 'vnps[train]' (torch==2.13.0)"
 ADAPT_FIELDS = ("steps", "batch", "seed", "lr", "val_fraction", "keep")
@@ -118,7 +121,10 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     adapted = encoders.for_model(out_dir)
     plan = plan_cells(grid, region_valid)
     raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, within(progress, 0.8, 0.95))
-    count = store_generation(stores, region.id, generation, grid, plan, raw, within(progress, 0.95, 0.99))
+    count = store_generation(stores, region.id, generation, grid, plan, raw, within(progress, 0.95, 0.97))
+    stored = project(fit_pca(raw), raw)  # the vectors just written (the PCA is deterministic)
+    store_localizability(stores, region.id, generation, plan, stored, ArrayCrops(rgb),
+                         reference_of(region.params, settings), within(progress, 0.97, 0.99))
     progress(0.99, "publishing")  # raises if another worker took the job over meanwhile
     if stores.regions.get_region(region.id).generation >= generation:
         raise VNPSError("superseded: a newer generation was published while this job ran")

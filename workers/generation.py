@@ -161,6 +161,13 @@ def store_generation(
 
     The generation stays invisible to readers until it is published (progress 0..1).
     """
+    return len(write_generation(stores, region_id, generation, grid, plan, raw, progress))
+
+
+def write_generation(
+    stores: Stores, region_id: str, generation: int, grid: Grid, plan: CellPlan, raw: np.ndarray, progress: Progress
+) -> np.ndarray:
+    """`store_generation` that returns the stored (PCA-compressed) vectors, one row per planned cell."""
     progress(0.0, "fitting the PCA")
     pca = fit_pca(raw)
     stored = project(pca, raw)
@@ -180,7 +187,7 @@ def store_generation(
         )
         progress(min(1.0, (start + WRITE_BATCH) / len(cells)), "writing vectors")
     stores.regions.save_pca(region_id, generation, pca)
-    return len(cells)
+    return stored
 
 
 

@@ -21,9 +21,10 @@ from workers.generation import (
     encode_cells,
     map_feature_levels,
     plan_cells,
-    store_generation,
     within,
+    write_generation,
 )
+from workers.localizability import reference_of, store_localizability
 
 GRID_PARAMS = ("gsd_m", "cell_size_m", "stride_m", "altitude_m_min", "altitude_m_max",
                "map_accuracy_m")  # kept on the region (the map's error with it)
@@ -84,8 +85,12 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
         save_levels(map_feature_levels(source, out, info.native_gsd_m, layout.gsd_m, scratch, settings), features)
     model = encoders.for_model(region.model_dir)  # a re-ingest keeps the region's adapted encoders
     with CellWindows(str(out)) as crops:
-        raw = encode_cells(plan, crops, model, scratch, settings.encode_batch, within(progress, 0.1, 0.9))
-    count = store_generation(stores, region_id, generation, grid, plan, raw, within(progress, 0.9, 0.99))
+        raw = encode_cells(plan, crops, model, scratch, settings.encode_batch, within(progress, 0.1, 0.88))
+    stored = write_generation(stores, region_id, generation, grid, plan, raw, within(progress, 0.88, 0.93))
+    with CellWindows(str(out)) as crops:
+        store_localizability(stores, region_id, generation, plan, stored, crops, reference_of(params, settings),
+                             within(progress, 0.93, 0.99))
+    count = len(stored)
     requested = {k: params[k] for k in GRID_PARAMS if params.get(k) is not None}
     progress(0.99, "publishing")
     stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir, model.version,

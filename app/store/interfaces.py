@@ -13,7 +13,19 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from app.events import EventChannel
-from app.store.models import ApiKey, Bounds, Cell, Job, Neighbour, Pca, Region, Role
+from app.store.models import (
+    ApiKey,
+    Bounds,
+    Cell,
+    CellScore,
+    Job,
+    LocalizabilityMap,
+    LocalizabilityReference,
+    Neighbour,
+    Pca,
+    Region,
+    Role,
+)
 
 Backend = Literal["sqlite", "postgresql"]
 
@@ -137,6 +149,19 @@ class RegionStore(Protocol):
 
     def cell_vectors(self, region_id: str, cell_ids: Sequence[int]) -> np.ndarray:
         """Stored vectors of the given cells (in the given order), len(cell_ids) x VECTOR_DIM."""
+        ...
+
+    def save_localizability(
+        self, region_id: str, generation: int, reference: LocalizabilityReference, scores: Sequence[CellScore],
+    ) -> None:
+        """Store (replace) one generation's localizability map; it goes with its generation."""
+        ...
+
+    def localizability(
+        self, region_id: str, bbox: Bounds | None = None, limit: int | None = None,
+    ) -> LocalizabilityMap:
+        """The published generation's localizability, of the cells whose centre lies in `bbox` (WGS84), row-major;
+        at most `limit` + 1 cells (so a caller sees that there are more); NotReady when there is none."""
         ...
 
 

@@ -99,3 +99,40 @@ class ApiKey:
     role: Role
     created_at: str
     revoked_at: str | None = None
+
+
+@dataclass(frozen=True)
+class CellScore:
+    """A cell's localizability: the predicted 95 % error radius of a frame over it and P(unique, correct lock)."""
+
+    row: int
+    col: int
+    predicted_error_m: float
+    p_unique: float
+
+
+@dataclass(frozen=True)
+class LocalizabilityReference:
+    """What a generation's localizability map predicts for: the frame's altitude and HFOV, and the model."""
+
+    altitude_m: float
+    hfov_deg: float
+    model: str
+
+
+@dataclass(frozen=True)
+class ScoredCell:
+    """A cell of the published generation with its localizability."""
+
+    cell: Cell
+    predicted_error_m: float
+    p_unique: float
+
+
+@dataclass(frozen=True)
+class LocalizabilityMap:
+    """The published generation's localizability: its reference and the cells asked for (row-major)."""
+
+    generation: int
+    reference: LocalizabilityReference
+    cells: list[ScoredCell]

@@ -14,10 +14,22 @@ from app.errors import Conflict, NotFound, NotReady
 from app.store.database import Database, utcnow
 from app.store.interfaces import LeaseLost
 from app.store.ivf import probe
-from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
+from app.store.models import (
+    VECTOR_DIM,
+    Bounds,
+    Cell,
+    CellScore,
+    LocalizabilityMap,
+    LocalizabilityReference,
+    Neighbour,
+    Pca,
+    Region,
+    ScoredCell,
+)
 from app.store.rows import region_from
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
+LOCALIZABILITY_TABLES = ("cell_localizability", "region_localizability")
 VECTOR_BATCH = 30_000  # cell ids per query: under SQLite's variable limit (32,766 by default since 3.32)
 
 
@@ -86,6 +98,8 @@ class SqliteRegionStore:
             )
             c.execute("DELETE FROM cells WHERE region_id = ?", (region_id,))
             c.execute("DELETE FROM region_pca WHERE region_id = ?", (region_id,))
+            for table in LOCALIZABILITY_TABLES:
+                c.execute(f"DELETE FROM {table} WHERE region_id = ?", (region_id,))
             c.execute("DELETE FROM jobs WHERE region_id = ?", (region_id,))
             c.execute("DELETE FROM regions WHERE id = ?", (region_id,))
 
@@ -128,6 +142,8 @@ class SqliteRegionStore:
             c.execute("DELETE FROM cells WHERE region_id = ? AND generation = ?", (region_id, generation))
             c.execute("DELETE FROM region_pca WHERE region_id = ? AND generation = ?", (region_id, generation))
             c.execute("DELETE FROM region_ivf WHERE region_id = ? AND generation = ?", (region_id, generation))
+            for table in LOCALIZABILITY_TABLES:
+                c.execute(f"DELETE FROM {table} WHERE region_id = ? AND generation = ?", (region_id, generation))
 
     def save_ivf(self, region_id: str, generation: int, centroids: np.ndarray) -> None:
         """Store the inverted-file centroids of one generation (its cells were written with `lists`)."""
@@ -227,6 +243,8 @@ class SqliteRegionStore:
             c.execute("DELETE FROM cells WHERE region_id = ? AND generation != ?", (region_id, generation))
             c.execute("DELETE FROM region_pca WHERE region_id = ? AND generation != ?", (region_id, generation))
             c.execute("DELETE FROM region_ivf WHERE region_id = ? AND generation != ?", (region_id, generation))
+            for table in LOCALIZABILITY_TABLES:
+                c.execute(f"DELETE FROM {table} WHERE region_id = ? AND generation != ?", (region_id, generation))
         return self.get_region(region_id)
 
     def _published(self, region_id: str) -> Region:
@@ -327,3 +345,44 @@ class SqliteRegionStore:
             missing = [ids[i] for i in np.flatnonzero(~found)[:5]]
             raise NotFound(f"cells {missing} have no vectors")
         return out
+
+    def save_localizability(
+        self, region_id: str, generation: int, reference: LocalizabilityReference, scores: Sequence[CellScore],
+    ) -> None:
+        """Store (replace) one generation's localizability map; it goes with its generation."""
+        with self.db.tx() as c:
+            for table in LOCALIZABILITY_TABLES:
+                c.execute(f"DELETE FROM {table} WHERE region_id = ? AND generation = ?", (region_id, generation))
+            c.execute("INSERT INTO region_localizability VALUES (?, ?, ?, ?, ?)",
+                      (region_id, generation, reference.altitude_m, reference.hfov_deg, reference.model))
+            c.executemany(
+                "INSERT INTO cell_localizability VALUES (?, ?, ?, ?, ?, ?)",
+                [(region_id, generation, s.row, s.col, s.predicted_error_m, s.p_unique) for s in scores],
+            )
+
+    def localizability(
+        self, region_id: str, bbox: Bounds | None = None, limit: int | None = None,
+    ) -> LocalizabilityMap:
+        """The published generation's localizability, of the cells whose centre lies in `bbox` (WGS84), row-major;
+        at most `limit` + 1 cells; NotReady when the generation has none (ingested before the map existed)."""
+        with self.db.tx(immediate=False) as c:  # one snapshot: a publish cannot slip in between
+            region = self._published(region_id)
+            ref = c.execute("SELECT altitude_m, hfov_deg, model FROM region_localizability"
+                            " WHERE region_id = ? AND generation = ?", (region_id, region.generation)).fetchone()
+            if ref is None:
+                raise NotReady(f"region {region_id!r} has no localizability map; re-ingest it to compute one")
+            sql = (f"SELECT {', '.join('c.' + k for k in CELL_COLUMNS.split(', '))}, l.predicted_error_m, l.p_unique"
+                   " FROM cells c JOIN cell_localizability l ON l.region_id = c.region_id"
+                   " AND l.generation = c.generation AND l.cell_row = c.cell_row AND l.cell_col = c.cell_col"
+                   " WHERE c.region_id = ? AND c.generation = ?")
+            args: list[Any] = [region_id, region.generation]
+            if bbox is not None:
+                sql += " AND c.lon >= ? AND c.lon <= ? AND c.lat >= ? AND c.lat <= ?"
+                args += [bbox.west, bbox.east, bbox.south, bbox.north]
+            sql += " ORDER BY c.cell_row, c.cell_col"
+            if limit is not None:
+                sql += " LIMIT ?"
+                args.append(int(limit) + 1)
+            rows = c.execute(sql, args).fetchall()
+        return LocalizabilityMap(region.generation, LocalizabilityReference(float(ref[0]), float(ref[1]), str(ref[2])),
+                                 [ScoredCell(_cell(r), float(r[8]), float(r[9])) for r in rows])

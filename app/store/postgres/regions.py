@@ -25,7 +25,18 @@ from psycopg.rows import dict_row
 from app.errors import Conflict, NotFound, NotReady
 from app.store.database import utcnow
 from app.store.interfaces import LeaseLost
-from app.store.models import VECTOR_DIM, Bounds, Cell, Neighbour, Pca, Region
+from app.store.models import (
+    VECTOR_DIM,
+    Bounds,
+    Cell,
+    CellScore,
+    LocalizabilityMap,
+    LocalizabilityReference,
+    Neighbour,
+    Pca,
+    Region,
+    ScoredCell,
+)
 from app.store.postgres.database import Conn, PgDatabase
 from app.store.postgres.vectors import decode
 from app.store.rows import region_from
@@ -33,6 +44,7 @@ from app.store.rows import region_from
 log = logging.getLogger("vnps.store")
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
+LOCALIZABILITY_TABLES = ("cell_localizability", "region_localizability")
 VECTOR_BATCH = 30_000  # cell ids per query
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 64
@@ -144,6 +156,8 @@ class PgRegionStore:
         with self.db.tx() as c:
             c.execute("DELETE FROM region_pca WHERE region_id = %s", (region_id,))
             c.execute("DELETE FROM region_ivf WHERE region_id = %s", (region_id,))
+            for table in LOCALIZABILITY_TABLES:
+                c.execute(sql.SQL("DELETE FROM {} WHERE region_id = %s").format(sql.Identifier(table)), (region_id,))
             c.execute("DELETE FROM jobs WHERE region_id = %s", (region_id,))
             c.execute("DELETE FROM regions WHERE id = %s", (region_id,))
         for key in [k for k in self._indexed if k[0] == region_id]:
@@ -202,6 +216,9 @@ class PgRegionStore:
             c.execute("DELETE FROM cells WHERE region_id = %s AND generation = %s", (region_id, generation))
             c.execute("DELETE FROM region_pca WHERE region_id = %s AND generation = %s", (region_id, generation))
             c.execute("DELETE FROM region_ivf WHERE region_id = %s AND generation = %s", (region_id, generation))
+            for table in LOCALIZABILITY_TABLES:
+                c.execute(sql.SQL("DELETE FROM {} WHERE region_id = %s AND generation = %s").format(
+                    sql.Identifier(table)), (region_id, generation))
         self._indexed.pop((region_id, generation), None)
         self._drop_indexes(region_id, keep=None, only=generation)
 
@@ -283,7 +300,7 @@ class PgRegionStore:
             )
             if params is not None:
                 c.execute("UPDATE regions SET params = %s WHERE id = %s", (json.dumps(params), region_id))
-            for table in ("cells", "region_pca", "region_ivf"):
+            for table in ("cells", "region_pca", "region_ivf", *LOCALIZABILITY_TABLES):
                 c.execute(sql.SQL("DELETE FROM {} WHERE region_id = %s AND generation != %s").format(
                     sql.Identifier(table)), (region_id, generation))
         self._drop_indexes(region_id, keep=generation)
@@ -412,3 +429,45 @@ class PgRegionStore:
             missing = [ids[i] for i in np.flatnonzero(~found)[:5]]
             raise NotFound(f"cells {missing} have no vectors")
         return out
+
+    def save_localizability(
+        self, region_id: str, generation: int, reference: LocalizabilityReference, scores: Sequence[CellScore],
+    ) -> None:
+        """Store (replace) one generation's localizability map; it goes with its generation."""
+        with self.db.tx() as c:
+            for table in LOCALIZABILITY_TABLES:
+                c.execute(sql.SQL("DELETE FROM {} WHERE region_id = %s AND generation = %s").format(
+                    sql.Identifier(table)), (region_id, generation))
+            c.execute("INSERT INTO region_localizability VALUES (%s, %s, %s, %s, %s)",
+                      (region_id, generation, reference.altitude_m, reference.hfov_deg, reference.model))
+            with c.cursor().copy("COPY cell_localizability (region_id, generation, cell_row, cell_col,"
+                                 " predicted_error_m, p_unique) FROM STDIN") as copy:
+                for s in scores:
+                    copy.write_row((region_id, generation, s.row, s.col, s.predicted_error_m, s.p_unique))
+
+    def localizability(
+        self, region_id: str, bbox: Bounds | None = None, limit: int | None = None,
+    ) -> LocalizabilityMap:
+        """The published generation's localizability, of the cells whose centre lies in `bbox` (WGS84), row-major;
+        at most `limit` + 1 cells; NotReady when the generation has none (ingested before the map existed)."""
+        with self.db.snapshot() as c:  # one snapshot: a publish cannot slip in between
+            region = self._published(region_id)
+            ref = c.execute("SELECT altitude_m, hfov_deg, model FROM region_localizability"
+                            " WHERE region_id = %s AND generation = %s", (region_id, region.generation)).fetchone()
+            if ref is None:
+                raise NotReady(f"region {region_id!r} has no localizability map; re-ingest it to compute one")
+            query = (f"SELECT {', '.join('c.' + k for k in CELL_COLUMNS.split(', '))}, l.predicted_error_m, l.p_unique"
+                     " FROM cells c JOIN cell_localizability l ON l.region_id = c.region_id"
+                     " AND l.generation = c.generation AND l.cell_row = c.cell_row AND l.cell_col = c.cell_col"
+                     " WHERE c.region_id = %s AND c.generation = %s")
+            args: list[Any] = [region_id, region.generation]
+            if bbox is not None:
+                query += " AND c.lon >= %s AND c.lon <= %s AND c.lat >= %s AND c.lat <= %s"
+                args += [bbox.west, bbox.east, bbox.south, bbox.north]
+            query += " ORDER BY c.cell_row, c.cell_col"
+            if limit is not None:
+                query += " LIMIT %s"
+                args.append(int(limit) + 1)
+            rows = c.execute(query, args).fetchall()
+        return LocalizabilityMap(region.generation, LocalizabilityReference(float(ref[0]), float(ref[1]), str(ref[2])),
+                                 [ScoredCell(_cell(r), float(r[8]), float(r[9])) for r in rows])
