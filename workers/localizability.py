@@ -19,10 +19,15 @@ MODEL_NAME = "localizability/1"
 MAX_K = 512  # hits asked of the store per cell: enough to pass the overlapping neighbours
 
 
+def altitude_range(params: dict[str, Any], settings: Settings) -> tuple[float, float]:
+    """The flight altitudes a region was laid out for: its own, else the service's defaults."""
+    return (float(params.get("altitude_m_min") or settings.default_altitude_min_m),
+            float(params.get("altitude_m_max") or settings.default_altitude_max_m))
+
+
 def reference_of(params: dict[str, Any], settings: Settings) -> LocalizabilityReference:
     """The altitude (middle of the region's expected range) and HFOV the map predicts for."""
-    low = float(params.get("altitude_m_min") or settings.default_altitude_min_m)
-    high = float(params.get("altitude_m_max") or settings.default_altitude_max_m)
+    low, high = altitude_range(params, settings)
     return LocalizabilityReference((low + high) / 2, float(settings.default_hfov_deg), MODEL_NAME)
 
 

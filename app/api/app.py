@@ -14,7 +14,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
-from app.api import errors, feed, health, jobs, localize, openapi, regions, sessions, stream, tiles
+from app.api import errors, feed, health, jobs, localizability, localize, openapi, regions, sessions, stream, tiles
 from app.api.guard import Guard
 from app.api.logs import install_redaction
 from app.api.metrics import Metrics, RequestIds
@@ -61,7 +61,7 @@ def create_app(settings: Settings | None = None, engine_config: EngineConfig | N
                   generate_unique_id_function=operation_id)
     app.state.sockets = LiveSockets()
     errors.install(app)
-    for module in (health, regions, tiles, jobs, localize, stream, sessions, feed):
+    for module in (health, regions, tiles, localizability, jobs, localize, stream, sessions, feed):
         app.include_router(module.router)
     openapi.install(app)
     if settings.static_dir.is_dir():

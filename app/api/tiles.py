@@ -52,7 +52,7 @@ def etag_of(region: Region) -> str:
     return f'"{region.id}-g{region.generation}"'
 
 
-def _matches(if_none_match: str | None, etag: str) -> bool:
+def matches_etag(if_none_match: str | None, etag: str) -> bool:
     if not if_none_match:
         return False
     tags = {t.strip().removeprefix("W/") for t in if_none_match.split(",")}
@@ -70,7 +70,7 @@ def get_tile(region_id: str, z: int, x: int, y: int, request: Request, services:
         raise NotFound(f"tile {z}/{x}/{y} is outside region {region_id!r}")
     etag = etag_of(region)
     headers = {"ETag": etag, "Cache-Control": CACHE_CONTROL}
-    if _matches(request.headers.get("if-none-match"), etag):
+    if matches_etag(request.headers.get("if-none-match"), etag):
         return Response(status_code=304, headers=headers)
     png = renderer(request).png((region.id, region.generation, z, x, y), raster, z, x, y)
     return Response(png, media_type="image/png", headers=headers)

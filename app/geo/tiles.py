@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 from pathlib import Path
 
 import cv2
@@ -139,6 +139,10 @@ class TileRenderer:
 
     def png(self, key: Hashable, path: Path | str, z: int, x: int, y: int) -> bytes:
         """The tile's PNG, from the cache when `key` was rendered before (key it by raster generation)."""
+        return self.cached(key, lambda: render_tile(path, z, x, y))
+
+    def cached(self, key: Hashable, render: Callable[[], np.ndarray]) -> bytes:
+        """The PNG of `render()`'s RGBA array, from the cache when `key` was rendered before."""
         with self._lock:
             if key in self._cache:
                 self._cache.move_to_end(key)
@@ -146,7 +150,7 @@ class TileRenderer:
                 return self._cache[key]
             self.misses += 1
         with self._slots:
-            data = encode_png(render_tile(path, z, x, y))
+            data = encode_png(render())
         with self._lock:
             if key not in self._cache:
                 self._cache[key] = data

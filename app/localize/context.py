@@ -8,10 +8,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import rasterio
 from rasterio.crs import CRS
+from rasterio.errors import RasterioIOError
 
 from app.datafiles import features_path
-from app.errors import NotReady
+from app.errors import NotFound, NotReady
 from app.geo.grid import FastWgs84, Grid
 from app.geo.raster import read_working_raster
 from app.localize.config import DEFAULT, EngineConfig, KeypointConfig
@@ -30,6 +32,18 @@ def region_raster(region: Region) -> tuple[Grid, np.ndarray, np.ndarray]:
     grid = Grid(transform, crs, rgb.shape[1], rgb.shape[0],
                 round(float(region.cell_size_m or 0) / gsd), round(float(region.stride_m or 0) / gsd))
     return grid, rgb, valid
+
+
+def region_grid(region: Region) -> Grid:
+    """A published region's grid, from its working raster's header (no pixels read)."""
+    try:
+        with rasterio.open(str(region.raster_path)) as ds:
+            transform, crs, width, height = ds.transform, ds.crs, ds.width, ds.height
+    except RasterioIOError as exc:  # deleted or re-ingested meanwhile
+        raise NotFound(f"the imagery of region {region.id!r} is gone") from exc
+    gsd = float(transform.a)
+    return Grid(transform, crs, width, height, round(float(region.cell_size_m or 0) / gsd),
+                round(float(region.stride_m or 0) / gsd))
 
 
 @dataclass

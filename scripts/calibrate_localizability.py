@@ -1,0 +1,112 @@
+"""Fit the localizability predictor's constants (app/localize/localizability.py) on trainable NAIP dates.
+
+Ingests one NAIP date as the map (default 2014), renders frames from another date (default 2018) over a
+sample of its cells at the region's reference altitude, runs one-shots through the engine in-process, and
+fits: the logistic model of "claimed and within 50 m" on the cells' cues, the 95 % error of correct locks
+in working pixels (times sqrt(isotropy)), and the 95 % quantile of wrong locks' distances. Prints the
+constants as the `MODEL = ...` line to paste. The validation (scripts/validate_localizability.py) uses
+another pair of dates.
+Usage: python scripts/calibrate_localizability.py [--cells 150] [--frames-per-cell 2] [--seed 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from app.config import REPO_DIR, Settings
+from app.eval.localizability import (
+    CORRECT_M,
+    NO_FIX_ERROR_M,
+    CellTrial,
+    describe,
+    fit_logistic,
+    load_trials,
+    roc_auc,
+    run_trials,
+    save_trials,
+    spearman,
+)
+from app.localize.localizability import CellCues
+from app.services import open_services
+
+NAIP = REPO_DIR / "data" / "naip"
+ALTITUDES = (380.0, 480.0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--map-date", default="20140720")
+    parser.add_argument("--frames-date", default="20180716")
+    parser.add_argument("--cells", type=int, default=150)
+    parser.add_argument("--frames-per-cell", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--work", type=Path, default=None,
+                        help="keep the ingested region and the one-shot trials here (reused by a rerun)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="vnps-locmap-") as tmp:
+        work = args.work or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        trials, gsd = collect(work, args.map_date, args.frames_date, args.cells, args.frames_per_cell, args.seed)
+    report(trials, gsd, args)
+
+
+def collect(
+    work: Path, map_date: str, frames_date: str, cells: int, per_cell: int, seed: int,
+) -> tuple[list[CellTrial], float]:
+    """The trials (cached in `work`) with the cues and predictions of the map's cells, and the map's GSD."""
+    map_tif = next(NAIP.glob(f"*_{map_date}.tif"))
+    frames_tif = next(NAIP.glob(f"*_{frames_date}.tif"))
+    settings = Settings(data_dir=work / "var")
+    name = f"naip-{map_date}"
+    with open_services(settings) as services:
+        region = next((r for r in services.stores.regions.list_regions() if r.name == name and r.state == "ready"),
+                      None)
+        if region is None:
+            region, _ = services.ingest_here(map_tif, name, {"altitude_m_min": ALTITUDES[0],
+                                                             "altitude_m_max": ALTITUDES[1]})
+        cache = work / f"trials-{map_date}-{frames_date}-c{cells}-f{per_cell}-s{seed}.json"
+        if cache.exists():
+            trials = load_trials(cache)
+        else:
+            trials = run_trials(services, region, frames_tif, cells, per_cell, sum(ALTITUDES) / 2,
+                                settings.default_hfov_deg, seed)
+            save_trials(cache, trials)
+        return describe(services, region, trials), float(region.gsd_m or 1.0)
+
+
+def report(trials: list[CellTrial], gsd: float, args: argparse.Namespace) -> None:
+    """Fit and print the constants."""
+    x = np.array([features(t.cues) for t in trials for _ in t.trial.errors_m])
+    y = np.array([c for t in trials for c in t.trial.correct])
+    err = np.array([e for t in trials for e in t.trial.errors_m])
+    iso = np.array([t.cues.isotropy for t in trials for _ in t.trial.errors_m])
+    w = fit_logistic(x, y)
+    p = 1 / (1 + np.exp(-(w[0] + x @ w[1:])))
+    lock_px = float(np.quantile(err[y] * np.sqrt(np.maximum(iso[y], 0.05)) / gsd, 0.95)) if y.any() else 3.0
+    wrong = err[(~y) & (err < NO_FIX_ERROR_M) & (err > CORRECT_M)]
+    wrong_m = float(np.quantile(wrong, 0.95)) if wrong.size else 2000.0
+    print(f"{len(trials)} cells x {args.frames_per_cell} frames: map {args.map_date}, frames {args.frames_date}, "
+          f"{int(y.sum())} correct locks of {len(y)}")
+    for name, col in zip(FEATURES, x.T, strict=True):
+        print(f"  {name:12s} AUC alone {roc_auc(col, y):.3f}, mean {col.mean():.3f}")
+    print(f"in-sample AUC of the fit {roc_auc(p, y):.3f}; Spearman(-p, error) {spearman(-p, err):.3f}")
+    weights = ", ".join(f"w_{n}={v:.3f}" for n, v in zip(FEATURES, w[1:], strict=True))
+    print(f"MODEL = LocalizabilityModel(bias={w[0]:.3f}, {weights}, lock_error_px={lock_px:.2f}, "
+          f"wrong_lock_m={wrong_m:.0f})")
+
+
+FEATURES = ("far", "grad", "iso")
+
+
+def features(cues: CellCues) -> list[float]:
+    """The model's inputs, as `LocalizabilityModel.p_unique` forms them."""
+    return [cues.d_far, math.log1p(cues.grad), cues.isotropy]
+
+
+if __name__ == "__main__":
+    main()
