@@ -2,8 +2,9 @@
 
 Ingests one NAIP date as the map (default 2014), renders frames from another date (default 2018) over a
 sample of its cells at the region's reference altitude, runs one-shots through the engine in-process, and
-fits: the logistic model of "claimed and within 50 m" on the cells' cues, the 95 % error of correct locks
-in working pixels (times sqrt(isotropy)), and the 95 % quantile of wrong locks' distances. Prints the
+fits: the logistic model of "claimed and within 50 m" on the cells' cues (L2-regularised on standardised
+cues, printed in raw units), the 95 % error of correct locks in working pixels (times sqrt(isotropy)), and
+the 95 % quantile of wrong locks' distances. Prints the
 constants as the `MODEL = ...` line to paste. The validation (scripts/validate_localizability.py) uses
 another pair of dates.
 Usage: python scripts/calibrate_localizability.py [--cells 150] [--frames-per-cell 2] [--seed 1]
@@ -12,7 +13,6 @@ Usage: python scripts/calibrate_localizability.py [--cells 150] [--frames-per-ce
 from __future__ import annotations
 
 import argparse
-import math
 import tempfile
 from pathlib import Path
 
@@ -85,7 +85,9 @@ def report(trials: list[CellTrial], gsd: float, args: argparse.Namespace) -> Non
     y = np.array([c for t in trials for c in t.trial.correct])
     err = np.array([e for t in trials for e in t.trial.errors_m])
     iso = np.array([t.cues.isotropy for t in trials for _ in t.trial.errors_m])
-    w = fit_logistic(x, y)
+    mu, sd = x.mean(0), x.std(0) + 1e-12
+    ws = fit_logistic((x - mu) / sd, y, l2=1.0)  # standardised, so that one penalty suits every cue
+    w = np.concatenate([[ws[0] - float(np.sum(ws[1:] * mu / sd))], ws[1:] / sd])  # back to raw units
     p = 1 / (1 + np.exp(-(w[0] + x @ w[1:])))
     lock_px = float(np.quantile(err[y] * np.sqrt(np.maximum(iso[y], 0.05)) / gsd, 0.95)) if y.any() else 3.0
     wrong = err[(~y) & (err < NO_FIX_ERROR_M) & (err > CORRECT_M)]
@@ -95,17 +97,17 @@ def report(trials: list[CellTrial], gsd: float, args: argparse.Namespace) -> Non
     for name, col in zip(FEATURES, x.T, strict=True):
         print(f"  {name:12s} AUC alone {roc_auc(col, y):.3f}, mean {col.mean():.3f}")
     print(f"in-sample AUC of the fit {roc_auc(p, y):.3f}; Spearman(-p, error) {spearman(-p, err):.3f}")
-    weights = ", ".join(f"w_{n}={v:.3f}" for n, v in zip(FEATURES, w[1:], strict=True))
-    print(f"MODEL = LocalizabilityModel(bias={w[0]:.3f}, {weights}, lock_error_px={lock_px:.2f}, "
+    weights = ", ".join(f"w_{n}={v:.4g}" for n, v in zip(FEATURES, w[1:], strict=True))
+    print(f"MODEL = LocalizabilityModel(bias={w[0]:.4g}, {weights}, lock_error_px={lock_px:.2f}, "
           f"wrong_lock_m={wrong_m:.0f})")
 
 
-FEATURES = ("far", "grad", "iso")
+FEATURES = ("far", "look", "contrast", "edges")
 
 
 def features(cues: CellCues) -> list[float]:
-    """The model's inputs, as `LocalizabilityModel.p_unique` forms them."""
-    return [cues.d_far, math.log1p(cues.grad), cues.isotropy]
+    """The model's inputs, as `LocalizabilityModel.p_unique` weighs them."""
+    return [cues.d_far, cues.look_alike, cues.contrast, cues.edges]
 
 
 if __name__ == "__main__":

@@ -10,7 +10,15 @@ from typing import Any
 import numpy as np
 
 from app.config import Settings
-from app.localize.localizability import MODEL, CellCues, LocalizabilityModel, far_distance, texture_cues
+from app.localize.localizability import (
+    LOOK_ALIKE_CELLS,
+    MODEL,
+    CellCues,
+    LocalizabilityModel,
+    far_distance,
+    look_alike,
+    texture_cues,
+)
 from app.store import Stores
 from app.store.models import CellScore, LocalizabilityReference
 from workers.generation import CellPlan, CropSource, Progress
@@ -41,13 +49,16 @@ def measure_cues(
     k = int(min(len(plan.positions), MAX_K, 4 * math.ceil(exclusion + 1) ** 2 + 16))
     cues = []
     n = grid.cell_px
+    reach = LOOK_ALIKE_CELLS * n
     for i, (row, col) in enumerate(plan.positions):
         hits = stores.regions.search(region_id, generation, stored[i], k)
         d_far = far_distance(np.array([h.cell.row for h in hits]), np.array([h.cell.col for h in hits]),
                              np.array([h.distance for h in hits]), row, col, exclusion)
         x0, y0 = grid.cell_origin_px(row, col)
-        grad, isotropy = texture_cues(crops.crop(x0, y0, n))
-        cues.append(CellCues(d_far, grad, isotropy))
+        contrast, edges, isotropy = texture_cues(crops.crop(x0, y0, n))
+        wx, wy = max(0, x0 - reach), max(0, y0 - reach)
+        similar = look_alike(crops.crop(wx, wy, n + 2 * reach), x0 - wx, y0 - wy, n)
+        cues.append(CellCues(d_far, similar, contrast, edges, isotropy))
         if i % 200 == 0:
             progress(i / len(plan.positions), f"localizability {i}/{len(plan.positions)} cells")
     return cues

@@ -38,11 +38,18 @@ class Trial:
     col: int
     errors_m: list[float]  # per frame (NO_FIX_ERROR_M without a position)
     correct: list[bool]  # per frame: claimed and within CORRECT_M
+    claimed: list[bool]  # per frame: the one-shot vouched for its position (`ok`)
 
     @property
     def error_m(self) -> float:
-        """The cell's measured error: the median over its frames."""
+        """The cell's measured position error: the median over its frames, claimed or not."""
         return float(np.median(self.errors_m))
+
+    @property
+    def claimed_error_m(self) -> float:
+        """The cell's measured error of what the service claims: the median over its frames, a frame without
+        a claimed position counting as NO_FIX_ERROR_M (it gives nothing to fly on)."""
+        return float(np.median([e if c else NO_FIX_ERROR_M for e, c in zip(self.errors_m, self.claimed, strict=True)]))
 
 
 @dataclass(frozen=True)
@@ -89,7 +96,7 @@ def run_trials(
     jitter = float(region.stride_m or 0) / 2
     trials = []
     for i, cell in enumerate(chosen):
-        errors, correct = [], []
+        errors, correct, claimed = [], [], []
         for _ in range(frames_per_cell):
             pose = Pose(0.0, cell.x + float(rng.uniform(-jitter, jitter)), cell.y + float(rng.uniform(-jitter, jitter)),
                         altitude_m, float(rng.uniform(0, 360)))
@@ -100,7 +107,8 @@ def run_trials(
             err = NO_FIX_ERROR_M if fix.x is None or fix.y is None else math.hypot(fix.x - pose.x, fix.y - pose.y)
             errors.append(round(min(err, NO_FIX_ERROR_M), 2))
             correct.append(fix.status == "ok" and err <= CORRECT_M)
-        trials.append(Trial(cell.row, cell.col, errors, correct))
+            claimed.append(fix.status == "ok")
+        trials.append(Trial(cell.row, cell.col, errors, correct, claimed))
         if progress and (i + 1) % 20 == 0:
             print(f"  {i + 1}/{len(chosen)} cells", flush=True)
     return trials
@@ -113,8 +121,8 @@ def save_trials(path: Path, trials: list[Trial]) -> None:
 
 def load_trials(path: Path) -> list[Trial]:
     """Trials written by `save_trials`."""
-    return [Trial(int(t["row"]), int(t["col"]), [float(e) for e in t["errors_m"]], [bool(c) for c in t["correct"]])
-            for t in json.loads(path.read_text())]
+    return [Trial(int(t["row"]), int(t["col"]), [float(e) for e in t["errors_m"]], [bool(c) for c in t["correct"]],
+                  [bool(c) for c in t["claimed"]]) for t in json.loads(path.read_text())]
 
 
 def describe(services: Services, region: Region, trials: list[Trial]) -> list[CellTrial]:

@@ -1,18 +1,22 @@
 """The localizability predictor: how well a frame over a map cell can be fixed, from the map alone.
 
-Three cues per cell, all measured at ingestion:
-- `d_far`: cosine distance from the cell's stored vector to the nearest cell that does not overlap it
-  (centre farther than one cell size). Small = a look-alike elsewhere (repeated pattern, uniform fields).
-- `grad`: RMS grey-level gradient of the cell's working-raster crop (grey levels per pixel): texture.
-- `isotropy`: smallest / largest eigenvalue of the crop's structure tensor (0: every edge runs one way, so
-  the fix slides along it; 1: edges in all directions).
+Cues per cell, all measured at ingestion:
+- `d_far`: cosine distance from the cell's stored vector to its nearest cells that do not overlap it (centre
+  farther than one cell size; the mean of the FAR_HITS nearest). Small = look-alikes elsewhere for retrieval.
+- `look_alike`: the best normalised correlation of the cell's gradient-orientation field (the field dense
+  registration matches) at any placement more than half a cell away within LOOK_ALIKE_CELLS cell sizes:
+  repeated patterns.
+- `contrast`: standard deviation of the crop's grey levels.
+- `edges`: share of the crop's pixels with a gradient over EDGE_GREY grey levels per pixel (roads, buildings,
+  tree rows: the structure that survives from one year to the next, where crop fields do not).
+- `isotropy`: smallest / largest eigenvalue of the crop's structure tensor (0: every edge runs one way, so a
+  fix slides along it), which widens the error of a correct lock.
 
-`p_unique` (the probability of a unique, correct lock) is a logistic model of those cues. The predicted
-95 % error radius mixes a correct lock (`lock_error_px` working pixels at the reference altitude, widened
-when the texture is one-directional) with a wrong one (anywhere within `wrong_lock_m`): when p >= 0.95
-the radius is the lock's own; below, the 95 % quantile falls in the wrong-lock part,
-`wrong_lock_m * (0.95 - p) / (1 - p)`. The constants come from `scripts/calibrate_localizability.py`
-on cross-year NAIP frames (trainable data only).
+`p_unique` (the probability of a unique, correct lock) is a logistic model of the first four. The predicted
+95 % error radius mixes a correct lock (`lock_error_px` working pixels, divided by sqrt(isotropy)) with a
+wrong or missing one (anywhere within `wrong_lock_m`): when p >= 0.95 the radius is the lock's own; below,
+the 95 % quantile falls in the other part, `wrong_lock_m * (0.95 - p) / (1 - p)`. The constants come from
+`scripts/calibrate_localizability.py` on cross-year NAIP frames (trainable data only).
 """
 
 from __future__ import annotations
@@ -23,8 +27,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from app.localize.correlate import orientation_field
+
 TEXTURE_PX = 128  # crops are reduced to at most this many pixels a side before the texture cues
 QUANTILE = 0.95
+FAR_HITS = 5  # non-overlapping nearest cells averaged into d_far
+LOOK_ALIKE_CELLS = 4  # the look-alike search reaches this many cell sizes around the cell
+EDGE_GREY = 16.0  # grey levels per working pixel that make an edge pixel
 
 
 @dataclass(frozen=True)
@@ -32,25 +41,29 @@ class CellCues:
     """The measured cues of one cell (see the module docstring)."""
 
     d_far: float
-    grad: float
+    look_alike: float
+    contrast: float
+    edges: float
     isotropy: float
 
 
 @dataclass(frozen=True)
 class LocalizabilityModel:
-    """The calibrated constants: logit(p) = bias + w_far*d_far + w_grad*log1p(grad) + w_iso*isotropy."""
+    """The calibrated constants: logit(p) = bias + w_far*d_far + w_look*look_alike + w_contrast*contrast
+    + w_edges*edges."""
 
     bias: float
     w_far: float
-    w_grad: float
-    w_iso: float
+    w_look: float
+    w_contrast: float
+    w_edges: float
     lock_error_px: float  # 95 % error of a correct lock, in working pixels, at the reference altitude
     wrong_lock_m: float  # how far a wrong lock lands (its 95 % quantile, metres)
 
     def p_unique(self, cues: CellCues) -> float:
         """The probability (0..1) of a unique, correct lock for a frame over the cell."""
-        z = (self.bias + self.w_far * cues.d_far + self.w_grad * math.log1p(max(cues.grad, 0.0))
-             + self.w_iso * cues.isotropy)
+        z = (self.bias + self.w_far * cues.d_far + self.w_look * cues.look_alike + self.w_contrast * cues.contrast
+             + self.w_edges * cues.edges)
         return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
 
     def predicted_error_m(self, cues: CellCues, p_unique: float, gsd_m: float) -> float:
@@ -61,13 +74,16 @@ class LocalizabilityModel:
         return max(lock, self.wrong_lock_m * (QUANTILE - p_unique) / (1.0 - p_unique))
 
 
-# Fitted by scripts/calibrate_localizability.py (see README, "Localizability map").
-MODEL = LocalizabilityModel(bias=-2.0, w_far=20.0, w_grad=0.6, w_iso=1.0, lock_error_px=3.0, wrong_lock_m=1500.0)
+# Fitted by `scripts/calibrate_localizability.py --work DIR` (map NAIP 2014, frames 2018, 150 cells x 2 frames,
+# seed 1; in-sample AUC 0.789): see README, "Localizability map".
+MODEL = LocalizabilityModel(bias=-10.38, w_far=9.059, w_look=32.86, w_contrast=0.08629, w_edges=27.55,
+                            lock_error_px=1.67, wrong_lock_m=3550.0)
 
 
-def texture_cues(rgb: np.ndarray) -> tuple[float, float]:
-    """(RMS gradient in grey levels per working pixel, structure-tensor isotropy 0..1) of a cell crop."""
+def texture_cues(rgb: np.ndarray) -> tuple[float, float, float]:
+    """(grey-level standard deviation, share of edge pixels, structure-tensor isotropy 0..1) of a cell crop."""
     grey: np.ndarray = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    contrast = float(grey.std())
     side = max(grey.shape[:2])
     scale = 1.0
     if side > TEXTURE_PX:
@@ -75,23 +91,37 @@ def texture_cues(rgb: np.ndarray) -> tuple[float, float]:
         grey = cv2.resize(grey, (max(1, round(grey.shape[1] / scale)), max(1, round(grey.shape[0] / scale))),
                           interpolation=cv2.INTER_AREA)
     grey = cv2.GaussianBlur(grey, (0, 0), 1.0)
-    gx = np.asarray(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3), np.float64) / 8.0
-    gy = np.asarray(cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3), np.float64) / 8.0
+    gx = np.asarray(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3), np.float64) / 8.0 / scale  # per working pixel
+    gy = np.asarray(cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3), np.float64) / 8.0 / scale
+    edges = float(np.mean(np.hypot(gx, gy) > EDGE_GREY))
     jxx, jyy, jxy = float(np.mean(gx * gx)), float(np.mean(gy * gy)), float(np.mean(gx * gy))
-    grad = math.sqrt(max(jxx + jyy, 0.0)) / scale  # per working pixel
     half_trace, det = (jxx + jyy) / 2, jxx * jyy - jxy * jxy
     root = math.sqrt(max(half_trace * half_trace - det, 0.0))
     big, small = half_trace + root, half_trace - root
     isotropy = float(small / big) if big > 1e-9 else 0.0
-    return grad, max(0.0, min(1.0, isotropy))
+    return contrast, edges, max(0.0, min(1.0, isotropy))
+
+
+def look_alike(window: np.ndarray, x: int, y: int, n: int) -> float:
+    """The best normalised correlation (0..1) of the orientation field of the n x n cell at (x, y) of `window`
+    (RGB, the cell and its surroundings) at placements more than n / 2 pixels from its own; 0 when none."""
+    field = orientation_field(np.ascontiguousarray(window[..., :3]))
+    template = field[y : y + n, x : x + n]
+    if template.shape[:2] != (n, n) or field.shape[0] <= n or field.shape[1] <= n:
+        return 0.0
+    scores = cv2.matchTemplate(field, np.ascontiguousarray(template), cv2.TM_CCORR_NORMED)
+    rows, cols = np.ogrid[: scores.shape[0], : scores.shape[1]]
+    away = (rows - y) ** 2 + (cols - x) ** 2 > (n / 2) ** 2
+    return float(np.clip(scores[away].max(), 0.0, 1.0)) if away.any() else 0.0
 
 
 def far_distance(
     rows: np.ndarray, cols: np.ndarray, distances: np.ndarray, row: int, col: int, exclusion_strides: float,
 ) -> float:
-    """The smallest of `distances` among the hits whose grid offset from (row, col) exceeds the exclusion
-    radius (in strides); the largest distance seen when every hit lies inside it (a lower bound)."""
+    """The mean of the FAR_HITS smallest `distances` among the hits whose grid offset from (row, col) exceeds
+    the exclusion radius (in strides), the largest distance seen standing in for missing ones (a lower bound)."""
     if distances.size == 0:
         return 2.0
-    far = np.hypot(rows - row, cols - col) > exclusion_strides
-    return float(distances[far].min()) if far.any() else float(distances.max())
+    far = np.sort(distances[np.hypot(rows - row, cols - col) > exclusion_strides])[:FAR_HITS]
+    filled = np.concatenate([far, np.full(FAR_HITS - far.size, distances.max())])
+    return float(filled.mean())
