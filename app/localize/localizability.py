@@ -12,7 +12,11 @@ Cues per cell, all measured at ingestion:
 - `isotropy`: smallest / largest eigenvalue of the crop's structure tensor (0: every edge runs one way, so a
   fix slides along it), which widens the error of a correct lock.
 
-`p_unique` (the probability of a unique, correct lock) is a logistic model of the first four. The predicted
+`p_unique` (the probability of a unique, correct lock) is a logistic model of the first four, times a repeat
+factor. On the calibration data a higher `look_alike` (up to 0.31 there) marks structured ground (roads, tree
+rows) that locks well, so the logistic term reads it only up to LOOK_FIT_MAX; a look-alike near 1 means the
+pattern repeats and no lock can be unique: the factor falls linearly from 1 at REPEAT_FROM to 0 at
+REPEAT_TO. Those two are a stated rule (NAIP has no such repeats to fit them on). The predicted
 95 % error radius mixes a correct lock (`lock_error_px` working pixels, divided by sqrt(isotropy)) with a
 wrong or missing one (anywhere within `wrong_lock_m`): when p >= 0.95 the radius is the lock's own; below,
 the 95 % quantile falls in the other part, `wrong_lock_m * (0.95 - p) / (1 - p)`. The constants come from
@@ -34,6 +38,8 @@ QUANTILE = 0.95
 FAR_HITS = 5  # non-overlapping nearest cells averaged into d_far
 LOOK_ALIKE_CELLS = 4  # the look-alike search reaches this many cell sizes around the cell
 EDGE_GREY = 16.0  # grey levels per working pixel that make an edge pixel
+LOOK_FIT_MAX = 0.35  # the logistic term's look_alike is clipped here (the calibration data's range)
+REPEAT_FROM, REPEAT_TO = 0.45, 0.75  # look_alike over which the repeat factor falls from 1 to 0
 
 
 @dataclass(frozen=True)
@@ -62,9 +68,10 @@ class LocalizabilityModel:
 
     def p_unique(self, cues: CellCues) -> float:
         """The probability (0..1) of a unique, correct lock for a frame over the cell."""
-        z = (self.bias + self.w_far * cues.d_far + self.w_look * cues.look_alike + self.w_contrast * cues.contrast
-             + self.w_edges * cues.edges)
-        return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
+        z = (self.bias + self.w_far * cues.d_far + self.w_look * min(cues.look_alike, LOOK_FIT_MAX)
+             + self.w_contrast * cues.contrast + self.w_edges * cues.edges)
+        repeat = min(1.0, max(0.0, (REPEAT_TO - cues.look_alike) / (REPEAT_TO - REPEAT_FROM)))
+        return repeat / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
 
     def predicted_error_m(self, cues: CellCues, p_unique: float, gsd_m: float) -> float:
         """The predicted 95 % error radius (metres) of a frame over the cell at the reference altitude."""
