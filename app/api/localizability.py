@@ -129,6 +129,9 @@ def assess(region_id: str, body: AssessRequest, services: ServicesDep) -> dict[s
     lons, lats = lonlat[:, 0], lonlat[:, 1]
     box = _padded(Bounds(float(lons.min()), float(lats.min()), float(lons.max()), float(lats.max())),
                   float(region.cell_size_m or 0))
+    b = region.bounds
+    if b is not None and not (box.west < b.east and b.west < box.east and box.south < b.north and b.south < box.north):
+        raise InvalidInput("the route does not cross the region's map")
     scores, loc = score_grid(services, region, box)
     if altitudes is None:
         altitudes = np.full(len(lonlat), loc.reference.altitude_m)

@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from rasterio._err import CPLE_BaseError
+from rasterio.errors import RasterioError
 
 from app.errors import InvalidInput
 from app.geo.grid import from_wgs84, to_wgs84
@@ -82,10 +84,13 @@ def assess_route(
 ) -> RouteAssessment:
     """Sample the route (N x 2 lon/lat vertices, N altitudes) every `spacing_m` (more where it is long)."""
     crs = scores.grid.crs
-    xs, ys = from_wgs84(crs, lonlat[:, 0].tolist(), lonlat[:, 1].tolist())
+    try:
+        xs, ys = from_wgs84(crs, lonlat[:, 0].tolist(), lonlat[:, 1].tolist())
+    except (RasterioError, CPLE_BaseError) as exc:  # a vertex outside the working projection's domain (far from the region)
+        raise InvalidInput("the route reaches too far from the region to be placed on its map") from exc
     pts = np.column_stack([np.asarray(xs, np.float64), np.asarray(ys, np.float64)])
     if not np.isfinite(pts).all():
-        raise InvalidInput("the route has a vertex that cannot be placed in the region's coordinates")
+        raise InvalidInput("the route reaches too far from the region to be placed on its map")
     seg = np.hypot(*(pts[1:] - pts[:-1]).T)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     length = float(cum[-1])
