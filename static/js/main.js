@@ -3,6 +3,7 @@
 import { apiKey, setApiKey } from "./api.js";
 import { Feed } from "./feed.js";
 import { Jobs } from "./jobs.js";
+import { Localizability } from "./localizability.js";
 import { OneShot } from "./oneshot.js";
 import { Regions, setupUpload } from "./regions.js";
 import { Sessions } from "./sessions.js";
@@ -17,12 +18,13 @@ const regions = new Regions(map, { onDeleted: (id) => jobs.forgetRegion(id), onJ
 const jobs = new Jobs(regions);
 const sessions = new Sessions(map, regions);
 new OneShot(map);
+const localizability = new Localizability(map, regions);
 setupUpload(regions, jobs);
 
 async function loadAll() {
   try {
     await regions.load();
-    await Promise.all([jobs.load(), sessions.load()]);
+    await Promise.all([jobs.load(), sessions.load(), localizability.refresh()]);
     clearNotice();
   } catch (err) {
     const hint = err.status === 401 ? " Enter an API key at the top right." : "";
@@ -39,7 +41,9 @@ const feed = new Feed({
   },
   onEvent(event) {
     if (event.type === "job") jobs.upsert(event.job);
-    else if (event.type === "region") regions.upsert(event.region).catch((err) => notify(err.message));
+    else if (event.type === "region") {
+      regions.upsert(event.region).then(() => localizability.refresh()).catch((err) => notify(err.message));
+    }
     else if (event.type === "region_deleted") {
       regions.remove(event.region_id);
       jobs.forgetRegion(event.region_id);

@@ -18,6 +18,7 @@ export class Regions {
     this.regions = new Map(); // id -> {region, footprint, tiles, generation}
     this.list = document.getElementById("regions");
     this.select = document.getElementById("oneshot-region");
+    this.selects = [this.select, document.getElementById("assess-region")].filter(Boolean);
     this.fitted = false;
   }
 
@@ -115,10 +116,12 @@ export class Regions {
   renderList() {
     const items = [...this.regions.values()].map(({ region }) => this.listItem(region));
     this.list.replaceChildren(...(items.length ? items : [el("li", { class: "empty" }, "no region yet: add one below")]));
-    const current = this.select.value;
     const ready = [...this.regions.values()].filter((e) => e.region.state === "ready");
-    this.select.replaceChildren(...ready.map(({ region }) => el("option", { value: region.id }, region.name)));
-    if (ready.some((e) => e.region.id === current)) this.select.value = current;
+    for (const select of this.selects) {
+      const current = select.value;
+      select.replaceChildren(...ready.map(({ region }) => el("option", { value: region.id }, region.name)));
+      if (ready.some((e) => e.region.id === current)) select.value = current;
+    }
   }
 
   listItem(region) {
