@@ -1,13 +1,14 @@
 """Fit the localizability predictor's constants (app/localize/localizability.py) on trainable NAIP dates.
 
-Ingests one NAIP date as the map (default 2014), renders frames from another date (default 2018) over a
-sample of its cells at the region's reference altitude, runs one-shots through the engine in-process, and
-fits: the logistic model of "claimed and within 50 m" on the cells' cues (L2-regularised on standardised
-cues, printed in raw units), the 95 % error of correct locks in working pixels (times sqrt(isotropy)), and
-the 95 % quantile of wrong locks' distances. Prints the
-constants as the `MODEL = ...` line to paste. The validation (scripts/validate_localizability.py) uses
-another pair of dates.
-Usage: python scripts/calibrate_localizability.py [--cells 150] [--frames-per-cell 2] [--seed 1]
+For each pair of NAIP dates (default: map 2014 / frames 2018, seed 1, and map 2016 / frames 2019, seed 3)
+ingests the map, renders frames from the other date over a sample of its cells at the region's reference
+altitude, runs one-shots through the engine in-process, and fits on the pairs pooled: the logistic model of
+"claimed and within 50 m" on the cells' cues (L2-regularised on standardised cues, printed in raw units),
+the 95 % error of correct locks in working pixels (times sqrt(isotropy)) and the 95 % quantile of wrong
+locks' distances; each pair's fit is also tried on the other (how well the cues carry across dates). Prints
+the constants as the `MODEL = ...` line. The validation (scripts/validate_localizability.py) uses another
+pair of dates (map 2012, frames 2020).
+Usage: python scripts/calibrate_localizability.py [--pairs 20140720:20180716:1 ...] [--cells 150] [--work DIR]
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from app.eval.localizability import (
     save_trials,
     spearman,
 )
-from app.localize.localizability import CellCues
+from app.localize.localizability import CellCues, LocalizabilityModel
 from app.services import open_services
 
 NAIP = REPO_DIR / "data" / "naip"
@@ -40,19 +41,29 @@ ALTITUDES = (380.0, 480.0)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--map-date", default="20140720")
-    parser.add_argument("--frames-date", default="20180716")
+    parser.add_argument("--pairs", nargs="+", default=["20140720:20180716:1", "20160816:20190904:3"],
+                        help="MAPDATE:FRAMESDATE:SEED of each pair")
     parser.add_argument("--cells", type=int, default=150)
     parser.add_argument("--frames-per-cell", type=int, default=2)
-    parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--work", type=Path, default=None,
                         help="keep the ingested region and the one-shot trials here (reused by a rerun)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="vnps-locmap-") as tmp:
         work = args.work or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        trials, gsd = collect(work, args.map_date, args.frames_date, args.cells, args.frames_per_cell, args.seed)
-    report(trials, gsd, args)
+        pairs = []
+        for pair in args.pairs:
+            map_date, frames_date, seed = pair.split(":")
+            trials, gsd = collect(work / f"{map_date}-{frames_date}", map_date, frames_date, args.cells,
+                                  args.frames_per_cell, int(seed))
+            pairs.append((pair, trials))
+    for (name, trials), (other, held) in zip(pairs, pairs[1:] + pairs[:1], strict=True):
+        if name != other:
+            model = fit(trials, gsd)
+            p = np.array([model.p_unique(t.cues) for t in held for _ in t.trial.correct])
+            y = np.array([c for t in held for c in t.trial.correct])
+            print(f"fit on {name}, tried on {other}: AUC {roc_auc(p, y):.3f}")
+    report([t for _, trials in pairs for t in trials], gsd)
 
 
 def collect(
@@ -79,8 +90,8 @@ def collect(
         return describe(services, region, trials), float(region.gsd_m or 1.0)
 
 
-def report(trials: list[CellTrial], gsd: float, args: argparse.Namespace) -> None:
-    """Fit and print the constants."""
+def fit(trials: list[CellTrial], gsd: float) -> LocalizabilityModel:
+    """The constants fitted on the trials (each frame one sample with its cell's cues)."""
     x = np.array([features(t.cues) for t in trials for _ in t.trial.errors_m])
     y = np.array([c for t in trials for c in t.trial.correct])
     err = np.array([e for t in trials for e in t.trial.errors_m])
@@ -88,26 +99,34 @@ def report(trials: list[CellTrial], gsd: float, args: argparse.Namespace) -> Non
     mu, sd = x.mean(0), x.std(0) + 1e-12
     ws = fit_logistic((x - mu) / sd, y, l2=1.0)  # standardised, so that one penalty suits every cue
     w = np.concatenate([[ws[0] - float(np.sum(ws[1:] * mu / sd))], ws[1:] / sd])  # back to raw units
-    p = 1 / (1 + np.exp(-(w[0] + x @ w[1:])))
     lock_px = float(np.quantile(err[y] * np.sqrt(np.maximum(iso[y], 0.05)) / gsd, 0.95)) if y.any() else 3.0
     wrong = err[(~y) & (err < NO_FIX_ERROR_M) & (err > CORRECT_M)]
     wrong_m = float(np.quantile(wrong, 0.95)) if wrong.size else 2000.0
-    print(f"{len(trials)} cells x {args.frames_per_cell} frames: map {args.map_date}, frames {args.frames_date}, "
-          f"{int(y.sum())} correct locks of {len(y)}")
+    return LocalizabilityModel(bias=float(w[0]), w_far=float(w[1]), w_edges=float(w[2]), lock_error_px=lock_px,
+                               wrong_lock_m=wrong_m)
+
+
+def report(trials: list[CellTrial], gsd: float) -> None:
+    """Fit on every trial and print the constants with the cues' separate AUCs."""
+    model = fit(trials, gsd)
+    x = np.array([features(t.cues) for t in trials for _ in t.trial.errors_m])
+    y = np.array([c for t in trials for c in t.trial.correct])
+    err = np.array([e for t in trials for e in t.trial.errors_m])
+    p = np.array([model.p_unique(t.cues) for t in trials for _ in t.trial.errors_m])
+    print(f"pooled: {len(trials)} cells, {int(y.sum())} correct locks of {len(y)} frames")
     for name, col in zip(FEATURES, x.T, strict=True):
-        print(f"  {name:12s} AUC alone {roc_auc(col, y):.3f}, mean {col.mean():.3f}")
+        print(f"  {name:6s} AUC alone {roc_auc(col, y):.3f}, mean {col.mean():.4f}")
     print(f"in-sample AUC of the fit {roc_auc(p, y):.3f}; Spearman(-p, error) {spearman(-p, err):.3f}")
-    weights = ", ".join(f"w_{n}={v:.4g}" for n, v in zip(FEATURES, w[1:], strict=True))
-    print(f"MODEL = LocalizabilityModel(bias={w[0]:.4g}, {weights}, lock_error_px={lock_px:.2f}, "
-          f"wrong_lock_m={wrong_m:.0f})")
+    print(f"MODEL = LocalizabilityModel(bias={model.bias:.4g}, w_far={model.w_far:.4g}, w_edges={model.w_edges:.4g}, "
+          f"lock_error_px={model.lock_error_px:.3g}, wrong_lock_m={model.wrong_lock_m:.0f})")
 
 
-FEATURES = ("far", "look", "contrast", "edges")
+FEATURES = ("far", "edges")
 
 
 def features(cues: CellCues) -> list[float]:
     """The model's inputs, as `LocalizabilityModel.p_unique` weighs them."""
-    return [cues.d_far, cues.look_alike, cues.contrast, cues.edges]
+    return [cues.d_far, cues.edges]
 
 
 if __name__ == "__main__":

@@ -55,10 +55,10 @@ def measure_cues(
         d_far = far_distance(np.array([h.cell.row for h in hits]), np.array([h.cell.col for h in hits]),
                              np.array([h.distance for h in hits]), row, col, exclusion)
         x0, y0 = grid.cell_origin_px(row, col)
-        contrast, edges, isotropy = texture_cues(crops.crop(x0, y0, n))
+        edges, isotropy = texture_cues(crops.crop(x0, y0, n))
         wx, wy = max(0, x0 - reach), max(0, y0 - reach)
         similar = look_alike(crops.crop(wx, wy, n + 2 * reach), x0 - wx, y0 - wy, n)
-        cues.append(CellCues(d_far, similar, contrast, edges, isotropy))
+        cues.append(CellCues(d_far, similar, edges, isotropy))
         if i % 200 == 0:
             progress(i / len(plan.positions), f"localizability {i}/{len(plan.positions)} cells")
     return cues

@@ -6,17 +6,16 @@ Cues per cell, all measured at ingestion:
 - `look_alike`: the best normalised correlation of the cell's gradient-orientation field (the field dense
   registration matches) at any placement more than half a cell away within LOOK_ALIKE_CELLS cell sizes:
   repeated patterns.
-- `contrast`: standard deviation of the crop's grey levels.
 - `edges`: share of the crop's pixels with a gradient over EDGE_GREY grey levels per pixel (roads, buildings,
   tree rows: the structure that survives from one year to the next, where crop fields do not).
 - `isotropy`: smallest / largest eigenvalue of the crop's structure tensor (0: every edge runs one way, so a
   fix slides along it), which widens the error of a correct lock.
 
-`p_unique` (the probability of a unique, correct lock) is a logistic model of the first four, times a repeat
-factor. On the calibration data a higher `look_alike` (up to 0.31 there) marks structured ground (roads, tree
-rows) that locks well, so the logistic term reads it only up to LOOK_FIT_MAX; a look-alike near 1 means the
-pattern repeats and no lock can be unique: the factor falls linearly from 1 at REPEAT_FROM to 0 at
-REPEAT_TO. Those two are a stated rule (NAIP has no such repeats to fit them on). The predicted
+`p_unique` (the probability of a unique, correct lock) is a logistic model of `d_far` and `edges` (the two cues
+whose fit on one pair of NAIP dates held on another; contrast and the look-alike score as such did not),
+times a repeat factor: a look-alike near 1 means the pattern repeats and no lock can be unique, so the factor
+falls linearly from 1 at REPEAT_FROM to 0 at REPEAT_TO. Those two are a stated rule, not a fit: NAIP has no
+such repeats (its look-alike scores stay under 0.32). The predicted
 95 % error radius mixes a correct lock (`lock_error_px` working pixels, divided by sqrt(isotropy)) with a
 wrong or missing one (anywhere within `wrong_lock_m`): when p >= 0.95 the radius is the lock's own; below,
 the 95 % quantile falls in the other part, `wrong_lock_m * (0.95 - p) / (1 - p)`. The constants come from
@@ -38,7 +37,6 @@ QUANTILE = 0.95
 FAR_HITS = 5  # non-overlapping nearest cells averaged into d_far
 LOOK_ALIKE_CELLS = 4  # the look-alike search reaches this many cell sizes around the cell
 EDGE_GREY = 16.0  # grey levels per working pixel that make an edge pixel
-LOOK_FIT_MAX = 0.35  # the logistic term's look_alike is clipped here (the calibration data's range)
 REPEAT_FROM, REPEAT_TO = 0.45, 0.75  # look_alike over which the repeat factor falls from 1 to 0
 
 
@@ -48,28 +46,23 @@ class CellCues:
 
     d_far: float
     look_alike: float
-    contrast: float
     edges: float
     isotropy: float
 
 
 @dataclass(frozen=True)
 class LocalizabilityModel:
-    """The calibrated constants: logit(p) = bias + w_far*d_far + w_look*look_alike + w_contrast*contrast
-    + w_edges*edges."""
+    """The calibrated constants: logit(p) = bias + w_far * d_far + w_edges * edges."""
 
     bias: float
     w_far: float
-    w_look: float
-    w_contrast: float
     w_edges: float
     lock_error_px: float  # 95 % error of a correct lock, in working pixels, at the reference altitude
     wrong_lock_m: float  # how far a wrong lock lands (its 95 % quantile, metres)
 
     def p_unique(self, cues: CellCues) -> float:
         """The probability (0..1) of a unique, correct lock for a frame over the cell."""
-        z = (self.bias + self.w_far * cues.d_far + self.w_look * min(cues.look_alike, LOOK_FIT_MAX)
-             + self.w_contrast * cues.contrast + self.w_edges * cues.edges)
+        z = self.bias + self.w_far * cues.d_far + self.w_edges * cues.edges
         repeat = min(1.0, max(0.0, (REPEAT_TO - cues.look_alike) / (REPEAT_TO - REPEAT_FROM)))
         return repeat / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
 
@@ -81,16 +74,14 @@ class LocalizabilityModel:
         return max(lock, self.wrong_lock_m * (QUANTILE - p_unique) / (1.0 - p_unique))
 
 
-# Fitted by `scripts/calibrate_localizability.py --work DIR` (map NAIP 2014, frames 2018, 150 cells x 2 frames,
-# seed 1; in-sample AUC 0.789): see README, "Localizability map".
-MODEL = LocalizabilityModel(bias=-10.38, w_far=9.059, w_look=32.86, w_contrast=0.08629, w_edges=27.55,
-                            lock_error_px=1.67, wrong_lock_m=3550.0)
+# Fitted by `scripts/calibrate_localizability.py` (NAIP map 2014 / frames 2018 and map 2016 / frames 2019,
+# 150 cells x 2 frames each, pooled; in-sample AUC 0.677, each pair's fit on the other 0.644 / 0.679).
+MODEL = LocalizabilityModel(bias=-2.563, w_far=5.347, w_edges=33.72, lock_error_px=1.69, wrong_lock_m=3272.0)
 
 
-def texture_cues(rgb: np.ndarray) -> tuple[float, float, float]:
-    """(grey-level standard deviation, share of edge pixels, structure-tensor isotropy 0..1) of a cell crop."""
+def texture_cues(rgb: np.ndarray) -> tuple[float, float]:
+    """(share of edge pixels, structure-tensor isotropy 0..1) of a cell crop."""
     grey: np.ndarray = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY).astype(np.float32)
-    contrast = float(grey.std())
     side = max(grey.shape[:2])
     scale = 1.0
     if side > TEXTURE_PX:
@@ -106,7 +97,7 @@ def texture_cues(rgb: np.ndarray) -> tuple[float, float, float]:
     root = math.sqrt(max(half_trace * half_trace - det, 0.0))
     big, small = half_trace + root, half_trace - root
     isotropy = float(small / big) if big > 1e-9 else 0.0
-    return contrast, edges, max(0.0, min(1.0, isotropy))
+    return edges, max(0.0, min(1.0, isotropy))
 
 
 def look_alike(window: np.ndarray, x: int, y: int, n: int) -> float:

@@ -36,14 +36,13 @@ def test_texture_cues_of_flat_striped_and_natural_crops() -> None:
     stripes = np.zeros((64, 64, 3), np.uint8)
     stripes[:, ::8] = 255
     stripes[:, 1::8] = 255
-    contrast, edges, iso = texture_cues(flat)
-    assert (contrast, edges, iso) == (0.0, 0.0, 0.0)
-    s_contrast, s_edges, s_iso = texture_cues(stripes)
-    assert s_contrast > 90 and s_edges > 0.2 and s_iso < 0.01  # every edge runs north-south: a fix slides along
-    n_contrast, n_edges, n_iso = texture_cues(naip_hwc((300, 250, 64, 64)))
-    assert 5 < n_contrast < 60 and n_iso > 0.2
-    big = texture_cues(np.repeat(np.repeat(naip_hwc((300, 250, 64, 64)), 4, 0), 4, 1))  # reduced to 128 px
-    assert big[2] > 0.2
+    assert texture_cues(flat) == (0.0, 0.0)
+    s_edges, s_iso = texture_cues(stripes)
+    assert s_edges > 0.2 and s_iso < 0.01  # every edge runs north-south: a fix slides along them
+    n_edges, n_iso = texture_cues(naip_hwc((300, 250, 64, 64)))
+    assert 0.0 < n_edges < s_edges and n_iso > 0.2
+    big_edges, big_iso = texture_cues(np.repeat(np.repeat(naip_hwc((300, 250, 64, 64)), 4, 0), 4, 1))
+    assert big_iso > 0.2 and big_edges < n_edges  # reduced to 128 px; edges counted per working pixel
 
 
 def test_look_alike_sees_a_repeated_pattern_and_not_a_unique_one() -> None:
@@ -66,13 +65,13 @@ def test_far_distance_skips_overlapping_cells_and_averages_the_nearest_others() 
 
 
 def test_the_error_model_is_the_locks_own_when_sure_and_grows_as_p_falls() -> None:
-    cues = CellCues(d_far=0.5, look_alike=0.15, contrast=20.0, edges=0.02, isotropy=0.25)
+    cues = CellCues(d_far=0.5, look_alike=0.15, edges=0.02, isotropy=0.25)
     lock = MODEL.predicted_error_m(cues, 0.99, gsd_m=5.0)
     assert lock == pytest.approx(MODEL.lock_error_px * 5.0 / 0.5)
     assert MODEL.predicted_error_m(cues, QUANTILE, 5.0) == pytest.approx(lock)
     errors = [MODEL.predicted_error_m(cues, p, 5.0) for p in (0.9, 0.7, 0.5, 0.1, 0.0)]
     assert errors == sorted(errors) and errors[-1] == pytest.approx(MODEL.wrong_lock_m * QUANTILE)
-    repeated = CellCues(d_far=0.01, look_alike=0.9, contrast=20.0, edges=0.02, isotropy=0.25)
+    repeated = CellCues(d_far=0.01, look_alike=0.9, edges=0.02, isotropy=0.25)
     assert MODEL.p_unique(repeated) == 0.0 < MODEL.p_unique(cues)
 
 
