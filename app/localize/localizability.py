@@ -35,7 +35,8 @@ from app.localize.correlate import orientation_field
 TEXTURE_PX = 128  # crops are reduced to at most this many pixels a side before the texture cues
 QUANTILE = 0.95
 FAR_HITS = 5  # non-overlapping nearest cells averaged into d_far
-LOOK_ALIKE_CELLS = 4  # the look-alike search reaches this many cell sizes around the cell
+LOOK_ALIKE_CELLS = 2  # the look-alike search reaches this many cell sizes around the cell
+LOOK_ALIKE_PX = 32  # the look-alike search shrinks the cell to about this many pixels (at least)
 EDGE_GREY = 16.0  # grey levels per working pixel that make an edge pixel
 REPEAT_FROM, REPEAT_TO = 0.45, 0.75  # look_alike over which the repeat factor falls from 1 to 0
 
@@ -102,7 +103,14 @@ def texture_cues(rgb: np.ndarray) -> tuple[float, float]:
 
 def look_alike(window: np.ndarray, x: int, y: int, n: int) -> float:
     """The best normalised correlation (0..1) of the orientation field of the n x n cell at (x, y) of `window`
-    (RGB, the cell and its surroundings) at placements more than n / 2 pixels from its own; 0 when none."""
+    (RGB, the cell and its surroundings) at placements more than n / 2 pixels from its own; 0 when none.
+    Computed on the window shrunk by n // LOOK_ALIKE_PX."""
+    shrink = max(1, n // LOOK_ALIKE_PX)  # a repeat shows at a coarser scale too, for a fraction of the work
+    if shrink > 1:
+        h, w = window.shape[0] // shrink, window.shape[1] // shrink
+        window = cv2.resize(np.ascontiguousarray(window[: h * shrink, : w * shrink, :3]), (w, h),
+                            interpolation=cv2.INTER_AREA)
+        x, y, n = x // shrink, y // shrink, n // shrink
     field = orientation_field(np.ascontiguousarray(window[..., :3]))
     template = field[y : y + n, x : x + n]
     if template.shape[:2] != (n, n) or field.shape[0] <= n or field.shape[1] <= n:

@@ -48,7 +48,7 @@ def test_texture_cues_of_flat_striped_and_natural_crops() -> None:
 def test_look_alike_sees_a_repeated_pattern_and_not_a_unique_one() -> None:
     tile = naip_hwc((300, 250, CELL_PX, CELL_PX))
     repeated = np.tile(tile, (3, 3, 1))
-    assert look_alike(repeated, CELL_PX, CELL_PX, CELL_PX) > 0.95
+    assert look_alike(repeated, CELL_PX, CELL_PX, CELL_PX) > 0.9  # past REPEAT_TO: no unique lock
     unique = naip_hwc((300, 250, 3 * CELL_PX, 3 * CELL_PX))
     assert look_alike(unique, CELL_PX, CELL_PX, CELL_PX) < 0.5
     assert look_alike(unique[:CELL_PX, :CELL_PX], 0, 0, CELL_PX) == 0.0  # no room for another placement
