@@ -60,7 +60,8 @@ def reference_properties(region: Region, loc: LocalizabilityMap) -> dict[str, An
 @router.get("/{region_id}/localizability", dependencies=[StationDep], responses=errors(*AUTHED, 404, 409, 413, 422))
 def get_localizability(
     region_id: str, services: ServicesDep,
-    bbox: str | None = Query(None, description="west,south,east,north (WGS84): only the cells centred inside"),
+    bbox: str | None = Query(None, max_length=200, examples=["-99.1,47.1,-99.0,47.2"],
+                             description="west,south,east,north (WGS84 degrees): only the cells centred inside"),
 ) -> dict[str, Any]:
     """GeoJSON FeatureCollection: one Point per cell centre with row, col, predicted_error_m (95 % radius at
     the reference altitude and HFOV of the collection's properties) and p_unique."""
