@@ -21,6 +21,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,10 +38,15 @@ from app.store.ivf import NPROBE, assign, list_count, probe, train_centroids  # 
 from app.store.models import Cell  # noqa: E402
 from workers.generation import WRITE_BATCH  # noqa: E402
 
+if TYPE_CHECKING:
+    from pgserver.postgres_server import PostgresServer
+
 K = 10
 GRID_COLS = 4096  # synthetic cells sit on a grid this wide: (row, col) identifies a cell in both stores
 WARMUP = 10
 DATA_SEED, QUERY_SEED = 1, 2
+CHUNK_INDEX = ("CREATE INDEX IF NOT EXISTS cell_vectors_chunks_partition"
+               " ON cell_vectors_chunks (partition00, chunk_id)")
 
 
 @dataclass
@@ -131,12 +137,18 @@ def pg_ef_search(ef: int) -> Iterator[None]:
 
 
 def bench_sqlite(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.ndarray, float], queries: np.ndarray,
-                 truth: np.ndarray, nprobes: list[int]) -> list[Result]:
-    """sqlite-vec with the IVF partitions ingestion writes, one result per probe count."""
+                 truth: np.ndarray, nprobes: list[int], chunk_index: bool = False) -> list[Result]:
+    """sqlite-vec with the IVF partitions ingestion writes, one result per probe count.
+
+    `chunk_index`: first index sqlite-vec's chunks table by partition (CHUNK_INDEX), which the shipped
+    migrations do not: without it every insert and every probed list scans that table."""
     path = work / "knn.db"
     for leftover in work.glob("knn.db*"):
         leftover.unlink()
     db = Database(path, REPO_DIR / "migrations")
+    if chunk_index:
+        with db.tx() as c:
+            c.execute(CHUNK_INDEX)
     store = sqlite_regions.SqliteRegionStore(db)
     centroids, lists, kmeans_s = index
     region_id, write_s, publish_s = load(store, data, centroids, lists)
@@ -145,16 +157,17 @@ def bench_sqlite(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.ndarr
     checkpoint.close()
     size = sum(p.stat().st_size for p in work.glob("knn.db*"))
     results = []
+    extra = ", chunk index" if chunk_index else ""
     for n in nprobes:
         with sqlite_probes(n):
             results.append(measure(store, region_id, queries, truth, Result(
-                "sqlite-vec IVF", f"{len(centroids)} lists, nprobe {n}", len(data), write_s, kmeans_s + publish_s,
-                size)))
+                "sqlite-vec IVF", f"{len(centroids)} lists, nprobe {n}{extra}", len(data), write_s,
+                kmeans_s + publish_s, size)))
     db.close()
     return results
 
 
-def start_postgres(root: Path, shared_buffers: str) -> tuple[object, str]:
+def start_postgres(root: Path, shared_buffers: str) -> tuple[PostgresServer, str]:
     """A pgserver PostgreSQL (pgvector included) in `root` with `shared_buffers` set; (server, database URL)."""
     import pgserver
     import psycopg
@@ -200,7 +213,7 @@ def bench_postgres(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.nda
                   f" {size:,} bytes", flush=True)
         db.close()
     finally:
-        getattr(server, "cleanup")()
+        server.cleanup()
     return results
 
 
@@ -233,6 +246,8 @@ def main() -> None:
     parser.add_argument("--backends", default="sqlite,postgresql")
     parser.add_argument("--nprobe", default=str(NPROBE), help="sqlite-vec lists probed (comma-separated sweep)")
     parser.add_argument("--ef-search", default=str(pg_regions.HNSW_EF_SEARCH), help="pgvector ef_search sweep")
+    parser.add_argument("--chunk-index", choices=("no", "yes", "both"), default="no",
+                        help="sqlite-vec: index its chunks table by partition first (both: a run without, one with)")
     parser.add_argument("--shared-buffers", default="2GB", help="the PostgreSQL server's shared_buffers")
     parser.add_argument("--data", type=Path, default=REPO_DIR.parent / "shared" / "data")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "vnps-eval")
@@ -263,7 +278,9 @@ def main() -> None:
               f" {index[2]:.1f} s", flush=True)
         results: list[Result] = []
         if "sqlite" in backends:
-            results += bench_sqlite(args.work, data, index, queries, truth, [int(n) for n in args.nprobe.split(",")])
+            for chunk_index in {"no": [False], "yes": [True], "both": [False, True]}[args.chunk_index]:
+                results += bench_sqlite(args.work, data, index, queries, truth,
+                                        [int(n) for n in args.nprobe.split(",")], chunk_index)
             print(table(results), flush=True)
         if "postgresql" in backends:
             results += bench_postgres(args.work, data, index, queries, truth,
