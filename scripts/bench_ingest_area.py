@@ -12,6 +12,7 @@ Usage: nice -n 10 python scripts/bench_ingest_area.py [--map data/naip/m_4709963
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -54,15 +55,16 @@ def main() -> None:
         area = resampled_crop(args.map, args.gsd, args.km * 1000.0, crop)
         settings = Settings(data_dir=Path(tmp) / "data", auth=False, ort_threads=args.threads)
         with open_services(settings, ort_threads=args.threads) as services:
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.process_time()
             region, job = services.ingest_here(crop, crop.stem, {})
-            elapsed = time.perf_counter() - t0
+            elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
         if job.state != "succeeded":
             raise SystemExit(f"ingestion failed: {job.error}")
     print(f"{args.map.name} resampled to {args.gsd:g} m/px, {area:.2f} km2: grid gsd {region.gsd_m:g} m, cell"
           f" {region.cell_size_m:.1f} m, stride {region.stride_m:.1f} m; {region.cells} cells"
           f" ({region.cells / area:.0f} per km2) in {elapsed:.1f} s = {region.cells / elapsed:.0f} cells/s,"
-          f" {elapsed / area:.1f} s per km2 ({args.threads} threads, one job)")
+          f" {elapsed / area:.1f} s per km2 ({args.threads} threads, one job); CPU {cpu:.1f} s ="
+          f" {cpu / area:.1f} CPU s per km2, load average {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -288,7 +288,9 @@ def main() -> None:
         print(f"\n{size:,} cells\n" + table(results), flush=True)
         sq = [r for r in results if r.backend.startswith("sqlite")]
         pg = [r for r in results if r.backend.startswith("pgvector")]
-        if sq and pg:
+        if sq and pg:  # the product's own settings where the sweep has them
+            sq.sort(key=lambda r: f"nprobe {NPROBE}" not in r.setting)
+            pg.sort(key=lambda r: f"ef_search {pg_regions.HNSW_EF_SEARCH} " not in r.setting)
             print(ratios(sq[0], pg[0]), flush=True)
 
 
