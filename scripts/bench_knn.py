@@ -207,7 +207,8 @@ def bench_postgres(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.nda
             with pg_ef_search(ef):
                 results.append(measure(store, region_id, queries, truth, Result(
                     "pgvector HNSW", f"m {pg_regions.HNSW_M}, ef_c {pg_regions.HNSW_EF_CONSTRUCTION}, ef_search {ef}"
-                    f" ({halfvec})", len(data), write_s, kmeans_s + publish_s, size)))
+                    f" ({halfvec}, build memory {pg_regions.INDEX_MEMORY})", len(data), write_s, kmeans_s + publish_s,
+                    size)))
         if row:
             print(f"  PostgreSQL {row[3]}, pgvector {row[2]}: the HNSW index is {int(row[1]):,} of the partition's"
                   f" {size:,} bytes", flush=True)
@@ -248,12 +249,15 @@ def main() -> None:
     parser.add_argument("--ef-search", default=str(pg_regions.HNSW_EF_SEARCH), help="pgvector ef_search sweep")
     parser.add_argument("--chunk-index", choices=("no", "yes", "both"), default="no",
                         help="sqlite-vec: index its chunks table by partition first (both: a run without, one with)")
+    parser.add_argument("--index-memory", default=pg_regions.INDEX_MEMORY,
+                        help="maintenance_work_mem of the HNSW build (the store's INDEX_MEMORY)")
     parser.add_argument("--shared-buffers", default="2GB", help="the PostgreSQL server's shared_buffers")
     parser.add_argument("--data", type=Path, default=REPO_DIR.parent / "shared" / "data")
     parser.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "vnps-eval")
     parser.add_argument("--work", type=Path, default=Path("/tmp/knn-bench"))
     args = parser.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
+    pg_regions.INDEX_MEMORY = args.index_memory
     backends = args.backends.split(",")
     real, source = real_vectors(args.data, args.cache)
     perturber = Perturber(real, source)
