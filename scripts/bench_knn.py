@@ -7,7 +7,9 @@ index), then queried with `search(..., k=10)`. Recall@10 is against exact cosine
 Prints one table per size and the pgvector / sqlite-vec ratios of the same run; it is not a test.
 
 Usage: nice -n 10 python scripts/bench_knn.py --sizes 100000,1000000 [--queries 200] [--backends sqlite,postgresql]
-       [--ef-search 40,100,200] [--nprobe 4,8,16] [--data ../shared/data] [--work /tmp/knn-bench]
+       [--ef-search 40,100,200] [--nprobe 4,8,16] [--index-memory 1536MB] [--chunk-index no|yes|both]
+       [--data ../shared/data] [--cache ~/.cache/vnps-eval] [--work /tmp/knn-bench]
+The real vectors are cached in CACHE/knn_real_vectors.npz (delete it to ingest again); WORK holds the databases.
 """
 
 from __future__ import annotations
