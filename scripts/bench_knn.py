@@ -7,7 +7,7 @@ index), then queried with `search(..., k=10)`. Recall@10 is against exact cosine
 Prints one table per size and the pgvector / sqlite-vec ratios of the same run; it is not a test.
 
 Usage: nice -n 10 python scripts/bench_knn.py --sizes 100000,1000000 [--queries 200] [--backends sqlite,postgresql]
-       [--ef-search 40,100,200] [--nprobe 4,8,16] [--index-memory 1536MB] [--chunk-index no|yes|both]
+       [--ef-search 40,100,200] [--nprobe 4,8,16] [--index-memory 1536MB] [--chunk-index no|yes|both] [--reuse]
        [--data ../shared/data] [--cache ~/.cache/vnps-eval] [--work /tmp/knn-bench]
 The real vectors are cached in CACHE/knn_real_vectors.npz (delete it to ingest again); WORK holds the databases.
 """
@@ -138,22 +138,35 @@ def pg_ef_search(ef: int) -> Iterator[None]:
         pg_regions.HNSW_EF_SEARCH = original
 
 
-def bench_sqlite(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.ndarray, float], queries: np.ndarray,
+def bench_sqlite(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.ndarray, float] | None,
+                 queries: np.ndarray,
                  truth: np.ndarray, nprobes: list[int], chunk_index: bool = False) -> list[Result]:
     """sqlite-vec with the IVF partitions ingestion writes, one result per probe count.
 
+    `index` None: query the region a previous run left in `work` (build times unknown).
     `chunk_index`: first index sqlite-vec's chunks table by partition (CHUNK_INDEX), which the shipped
     migrations do not: without it every insert and every probed list scans that table."""
     path = work / "knn.db"
-    for leftover in work.glob("knn.db*"):
-        leftover.unlink()
-    db = Database(path, REPO_DIR / "migrations")
-    if chunk_index:
-        with db.tx() as c:
-            c.execute(CHUNK_INDEX)
-    store = sqlite_regions.SqliteRegionStore(db)
-    centroids, lists, kmeans_s = index
-    region_id, write_s, publish_s = load(store, data, centroids, lists)
+    if index is None:  # reuse the database a previous run loaded with the same cells
+        db = Database(path, REPO_DIR / "migrations")
+        store = sqlite_regions.SqliteRegionStore(db)
+        region = next((r for r in store.list_regions() if r.cells == len(data)), None)
+        if region is None:
+            raise SystemExit(f"{path} holds no region of {len(data)} cells to reuse")
+        with db.read() as c:
+            n_lists = int(c.execute("SELECT lists FROM region_ivf WHERE region_id = ?", (region.id,)).fetchone()[0])
+        region_id, write_s, publish_s, kmeans_s = region.id, float("nan"), float("nan"), float("nan")
+    else:
+        for leftover in work.glob("knn.db*"):
+            leftover.unlink()
+        db = Database(path, REPO_DIR / "migrations")
+        if chunk_index:
+            with db.tx() as c:
+                c.execute(CHUNK_INDEX)
+        store = sqlite_regions.SqliteRegionStore(db)
+        centroids, lists, kmeans_s = index
+        n_lists = len(centroids)
+        region_id, write_s, publish_s = load(store, data, centroids, lists)
     checkpoint = connect(path)
     checkpoint.execute("PRAGMA wal_checkpoint(TRUNCATE)")
     checkpoint.close()
@@ -163,7 +176,7 @@ def bench_sqlite(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.ndarr
     for n in nprobes:
         with sqlite_probes(n):
             results.append(measure(store, region_id, queries, truth, Result(
-                "sqlite-vec IVF", f"{len(centroids)} lists, nprobe {n}{extra}", len(data), write_s,
+                "sqlite-vec IVF", f"{n_lists} lists, nprobe {n}{extra}", len(data), write_s,
                 kmeans_s + publish_s, size)))
     db.close()
     return results
@@ -251,6 +264,8 @@ def main() -> None:
     parser.add_argument("--ef-search", default=str(pg_regions.HNSW_EF_SEARCH), help="pgvector ef_search sweep")
     parser.add_argument("--chunk-index", choices=("no", "yes", "both"), default="no",
                         help="sqlite-vec: index its chunks table by partition first (both: a run without, one with)")
+    parser.add_argument("--reuse", action="store_true",
+                        help="sqlite only: query the database the last run left in WORK (one size) instead of loading")
     parser.add_argument("--index-memory", default=pg_regions.INDEX_MEMORY,
                         help="maintenance_work_mem of the HNSW build (the store's INDEX_MEMORY)")
     parser.add_argument("--shared-buffers", default="2GB", help="the PostgreSQL server's shared_buffers")
@@ -276,13 +291,19 @@ def main() -> None:
         t0 = time.perf_counter()
         truth = exact_top_k(data, queries)
         exact_ms = (time.perf_counter() - t0) * 1e3 / len(queries)
+        print(f"{size:,} cells: exact search {exact_ms:.1f} ms per query (numpy, batched)", flush=True)
+        results: list[Result] = []
+        if args.reuse:
+            if backends != ["sqlite"]:
+                raise SystemExit("--reuse is for --backends sqlite")
+            results += bench_sqlite(args.work, data, None, queries, truth, [int(n) for n in args.nprobe.split(",")])
+            print(f"\n{size:,} cells\n" + table(results), flush=True)
+            continue
         t0 = time.perf_counter()
         centroids = train_centroids(data, list_count(size))
         lists = assign(data, centroids)
         index = (centroids, lists, time.perf_counter() - t0)
-        print(f"{size:,} cells: exact search {exact_ms:.1f} ms per query (numpy, batched); k-means + lists"
-              f" {index[2]:.1f} s", flush=True)
-        results: list[Result] = []
+        print(f"  k-means + lists {index[2]:.1f} s", flush=True)
         if "sqlite" in backends:
             for chunk_index in {"no": [False], "yes": [True], "both": [False, True]}[args.chunk_index]:
                 results += bench_sqlite(args.work, data, index, queries, truth,
