@@ -179,7 +179,7 @@ def main() -> None:
         print("  stages p50 (ms): " + ", ".join(f"{k} {pct(v, 50):.2f}" for k, v in stages.items()))
         engine.close_session(session_id)
         ctx = engine.cache.get(region_id)
-        map_rgb = ctx.rgb
+        map_rgb = ctx.rgb(0, 0, ctx.grid.width, ctx.grid.height)
         n_err, n_times = ncc_baseline(frames, map_rgb, ctx.grid.transform, ctx.grid.gsd_m)
         n_rmse = math.sqrt(np.mean(np.square(n_err)))
         print(f"NCC baseline (gray, given heading and altitude): p50 {pct(n_times, 50):.1f} ms  RMSE {n_rmse:.1f} m;"

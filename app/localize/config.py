@@ -143,6 +143,7 @@ class WindowConfig:
     weighted: bool = knob(True, "False: plain cosine (ablation)")
     vote_floor: float = knob(1e-3, "vote weight of a pair exactly at tau")
     smoothing_bins: int = knob(1, "vote map smoothing and cluster radius, bins")
+    nearest_k: int = knob(256, "regions too large to hold their cells: each frame votes over its k nearest cells")
 
 
 @dataclass(frozen=True)
@@ -322,7 +323,13 @@ class ContextConfig:
     """The cache of loaded regions."""
 
     cache_size: int = knob(4, "region contexts kept loaded")
-    global_field_max_px: int = knob(8_000_000, "regions up to this size keep a whole-map orientation field, px")
+    global_field_max_px: int = knob(8_000_000, "regions up to this size keep a whole-map orientation field "
+                                               "(8 bytes per pixel: 64 MB at the default), px")
+    raster_cache_mb: float = knob(32.0, "decoded blocks of a region's working raster kept per region, MB "
+                                        "(the raster itself is read by window, never whole)")
+    cell_arrays_max_mb: float = knob(64.0, "regions whose cell arrays (centre, vector, norms: 536 bytes a cell) fit "
+                                           "in this keep them in memory; larger ones vote over their nearest "
+                                           "cells from the store, MB")
     load_attempts: int = knob(3, "loads retried when a publish swaps a region's files meanwhile")
 
 

@@ -99,7 +99,7 @@ def place_global(
     ctx: RegionContext, hyp: Hypothesis, template: np.ndarray, config: EngineConfig = DEFAULT
 ) -> Placement | None:
     """Best placement anywhere on the map (small regions only)."""
-    h, w = ctx.rgb.shape[:2]
+    h, w = ctx.grid.height, ctx.grid.width
     return place(ctx, hyp, template, w / 2.0, h / 2.0, max(w, h), config)
 
 

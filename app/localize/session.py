@@ -447,8 +447,7 @@ class StreamSession:
         cfg, engine = self.config, self.engine_config
         grid = ctx.grid
         rgb = view.rgb
-        vote = self.window.vote(ctx.cell_xy, ctx.cell_vectors, ctx.cell_norms, grid.stride_px * grid.gsd_m,
-                                ctx.cell_lengths)
+        vote = ctx.vote(self.window, engine)
         prior = None
         if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:
             prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)

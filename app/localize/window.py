@@ -10,13 +10,17 @@ its weighted centroid the sub-cell ("sliding") interpolation. One bad frame adds
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from app.localize.config import WindowConfig
+from app.store.models import Neighbour
 
-__all__ = ["SlidingWindow", "Vote", "WindowConfig", "WindowEntry", "weighted_cosine"]
+__all__ = ["Nearest", "SlidingWindow", "Vote", "WindowConfig", "WindowEntry", "weighted_cosine"]
+
+Nearest = Callable[[np.ndarray], Sequence[Neighbour]]  # a frame's vector -> its nearest cells (cosine distance)
 
 
 @dataclass(frozen=True)
@@ -84,7 +88,7 @@ class SlidingWindow:
         self, cell_xy: np.ndarray, cell_vectors: np.ndarray, cell_norms: np.ndarray, bin_m: float,
         cell_lengths: np.ndarray | None = None,
     ) -> Vote | None:
-        """Accumulate the window's votes for the current position; None when nothing passes tau.
+        """Accumulate the window's votes over every given cell; None when nothing passes tau.
 
         `cell_lengths` (the vectors' Euclidean lengths) come precomputed from the region context.
         """
@@ -94,19 +98,55 @@ class SlidingWindow:
         if cell_lengths is None:
             cell_lengths = np.linalg.norm(cell_vectors, axis=1)
         power = cfg.magnitude_power if cfg.weighted else 0.0
+        lengths = cell_lengths
+
+        def score(entry: WindowEntry) -> tuple[np.ndarray, np.ndarray]:
+            s = weighted_cosine(entry.vector, entry.norm, cell_vectors, cell_norms, power, lengths)
+            keep = np.nonzero(s >= cfg.tau)[0]
+            return cell_xy[keep], s[keep]
+
+        return self._accumulate(score, bin_m)
+
+    def vote_nearest(self, nearest: Nearest, bin_m: float) -> Vote | None:
+        """The same vote over each frame's nearest cells only (`nearest(vector)`: cosine k-NN of the store).
+
+        For regions too large to hold their cells: the pairs at or above tau that fall outside a frame's k
+        nearest cells do not vote.
+        """
+        if not self.entries:
+            return None
+        cfg = self.config
+        power = cfg.magnitude_power if cfg.weighted else 0.0
+
+        def score(entry: WindowEntry) -> tuple[np.ndarray, np.ndarray]:
+            hits = nearest(entry.vector)
+            xy = np.array([[h.cell.x, h.cell.y] for h in hits], np.float64).reshape(-1, 2)
+            cos = 1.0 - np.array([h.distance for h in hits], np.float64)
+            norms = np.array([h.cell.norm for h in hits], np.float64)
+            ratio = np.minimum(norms, entry.norm) / np.maximum(np.maximum(norms, entry.norm), 1e-12)
+            s = cos * ratio**power
+            keep = np.nonzero(s >= cfg.tau)[0]
+            return xy[keep], s[keep]
+
+        return self._accumulate(score, bin_m)
+
+    def _accumulate(
+        self, score: Callable[[WindowEntry], tuple[np.ndarray, np.ndarray]], bin_m: float
+    ) -> Vote | None:
+        """Votes of the recent frames: `score(entry)` gives the (x, y) and similarity of its pairs at or above tau."""
+        cfg = self.config
         reach = range(-cfg.smoothing_bins, cfg.smoothing_bins + 1)
         recent = list(self.entries)[-self.size :]
         now = np.asarray(recent[-1].odometry)
         positions, weights, frames = [], [], []
         for j, entry in enumerate(recent):
-            s = weighted_cosine(entry.vector, entry.norm, cell_vectors, cell_norms, power, cell_lengths)
-            keep = np.nonzero(s >= cfg.tau)[0]
-            if keep.size == 0:
+            xy, s = score(entry)
+            if s.size == 0:
                 continue
             shift = now - np.asarray(entry.odometry)
-            positions.append(cell_xy[keep] + shift)
-            weights.append(s[keep] - cfg.tau + cfg.vote_floor)
-            frames.append(np.full(keep.size, j))
+            positions.append(xy + shift)
+            weights.append(s - cfg.tau + cfg.vote_floor)
+            frames.append(np.full(s.size, j))
         if not positions:
             return None
         p = np.concatenate(positions)

@@ -140,7 +140,7 @@ def test_a_publish_switches_the_next_frame_wholly_to_the_new_generation(
     assert len(searched) >= 12 and set(searched) == {2}
     ctx = engine.cache.get(region.id)
     assert ctx.generation == 2 and not {c.id for c in stores.regions.cells(region.id)} & old_ids
-    assert ctx.search(ctx.cell_vectors[0], 3)[0].cell.id not in old_ids
+    assert ctx.cells is not None and ctx.search(ctx.cells.vectors[0], 3)[0].cell.id not in old_ids
 
     published: list[int] = []
 

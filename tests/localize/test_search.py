@@ -24,14 +24,14 @@ def _cell_crop(ctx: RegionContext, row: int, col: int) -> np.ndarray:
     """The working-raster pixels of one grid cell (what ingestion encoded for it)."""
     x0, y0 = ctx.grid.cell_origin_px(row, col)
     n = ctx.grid.cell_px
-    return ctx.rgb[y0 : y0 + n, x0 : x0 + n]
+    return ctx.rgb(x0, y0, x0 + n, y0 + n)
 
 
 def test_region_layout_matches_the_map(ctx: RegionContext) -> None:
     g = ctx.grid
     assert (g.width, g.height, g.gsd_m) == (934, 723, 5.0)
     assert (g.cell_px, g.stride_px) == (88, 22)  # 440 m cells, 110 m stride for 380-480 m altitudes
-    assert len(ctx.cell_xy) == g.rows * g.cols == 1131
+    assert ctx.cells is not None and len(ctx.cells.xy) == g.rows * g.cols == 1131
     assert ctx.altitude_range_m == (380.0, 480.0)
 
 

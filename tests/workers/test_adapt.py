@@ -97,11 +97,11 @@ def test_adaptation_re_encodes_and_switches_the_region(region_env: tuple[Setting
     cell = stores.regions.cells(region.id)[5]
     x0, y0 = ctx.grid.cell_origin_px(cell.row, cell.col)
     n = ctx.grid.cell_px
-    mine = project(ctx.pca, adapted.baseline.encode([ctx.rgb[y0 : y0 + n, x0 : x0 + n]]))[0]
+    mine = project(ctx.pca, adapted.baseline.encode([ctx.rgb(x0, y0, x0 + n, y0 + n)]))[0]
     stored = stores.regions.cell_vectors(region.id, [cell.id])[0]
     cos = float(mine @ stored / (np.linalg.norm(mine) * np.linalg.norm(stored)))
     assert cos > 0.999
-    old = project(ctx.pca, encoders.baseline.encode([ctx.rgb[y0 : y0 + n, x0 : x0 + n]]))[0]
+    old = project(ctx.pca, encoders.baseline.encode([ctx.rgb(x0, y0, x0 + n, y0 + n)]))[0]
     assert float(old @ stored / (np.linalg.norm(old) * np.linalg.norm(stored))) < 0.999
 
     # a live stream drops the window vectors of the old encoders and goes on with the new ones
