@@ -19,6 +19,7 @@ from affine import Affine
 from rasterio.windows import Window
 
 from app.localize.config import DEFAULT, FeatureConfig
+from app.localize.mapped import mapped_member
 
 FORMAT = "vnps-features/1"
 
@@ -74,14 +75,23 @@ def frame_features(rgb: np.ndarray, cfg: FeatureConfig = DEFAULT.features,
 
 
 class MapFeatures:
-    """A generation's keypoints in registration pixels, bucketed for window queries."""
+    """A generation's keypoints in registration pixels, bucketed for window queries.
+
+    With `presorted` (the order `save_levels` wrote), the arrays are used as given, memory-mapped ones
+    included: only the bucket index is built, reading the points a chunk at a time.
+    """
 
     def __init__(self, points: np.ndarray, descriptors: np.ndarray, transform: Affine, width: int, height: int,
-                 bucket_px: int) -> None:
+                 bucket_px: int, presorted: bool = False) -> None:
         self.transform = transform  # registration pixel -> working CRS (north-up, square pixels)
         self.width, self.height = width, height
         self.gsd_m = float(transform.a)
         self.bucket_px = bucket_px
+        if presorted:
+            self._cols, self._rows, starts = _bucket_index(points, bucket_px)
+            if starts is not None:
+                self.points, self.descriptors, self._starts = points, descriptors, starts
+                return
         bx = np.clip(points[:, 0] // bucket_px, 0, None).astype(np.int64)
         by = np.clip(points[:, 1] // bucket_px, 0, None).astype(np.int64)
         self._cols = int(bx.max(initial=0)) + 1
@@ -108,6 +118,28 @@ class MapFeatures:
         keep = (p[:, 0] >= x0) & (p[:, 0] < x1) & (p[:, 1] >= y0) & (p[:, 1] < y1)
         return idx[keep]
 
+def _bucket_index(points: np.ndarray, bucket_px: int, chunk: int = 1 << 20) -> tuple[int, int, np.ndarray | None]:
+    """(cols, rows, bucket starts) of points already in bucket order, read `chunk` points at a time; starts
+    None when they are not in that order."""
+    n = len(points)
+    cols = rows = 1
+    for i in range(0, n, chunk):
+        p = np.asarray(points[i : i + chunk])
+        cols = max(cols, int(np.clip(p[:, 0] // bucket_px, 0, None).max(initial=0)) + 1)
+        rows = max(rows, int(np.clip(p[:, 1] // bucket_px, 0, None).max(initial=0)) + 1)
+    counts = np.zeros(rows * cols, np.int64)
+    last = -1
+    for i in range(0, n, chunk):
+        p = np.asarray(points[i : i + chunk])
+        keys = (np.clip(p[:, 1] // bucket_px, 0, None).astype(np.int64) * cols
+                + np.clip(p[:, 0] // bucket_px, 0, None).astype(np.int64))
+        if len(keys) and (keys[0] < last or np.any(np.diff(keys) < 0)):
+            return cols, rows, None
+        last = int(keys[-1]) if len(keys) else last
+        counts += np.bincount(keys, minlength=rows * cols)
+    return cols, rows, np.concatenate([[0], np.cumsum(counts)])
+
+
 def save_levels(levels: list[MapFeatures], path: Path) -> None:
     """Write a generation's feature levels (finest last) in one file, atomically."""
     arrays: dict[str, np.ndarray] = {"format": np.array(FORMAT), "levels": np.array(len(levels))}
@@ -122,15 +154,22 @@ def save_levels(levels: list[MapFeatures], path: Path) -> None:
 
 
 def load_levels(path: Path) -> list[MapFeatures]:
-    """Read the levels written by `save_levels`."""
+    """Read the levels written by `save_levels`; points and descriptors are memory-mapped from the file
+    (pages are read only where a frame looks), small arrays are read."""
     with np.load(path, allow_pickle=False) as doc:
         if str(doc["format"]) != FORMAT:
             raise ValueError(f"{path.name} is not a {FORMAT} file")
         levels = []
         for i in range(int(doc["levels"])):
             width, height, bucket = (int(v) for v in doc[f"size_{i}"])
-            levels.append(MapFeatures(doc[f"points_{i}"], doc[f"descriptors_{i}"], Affine(*doc[f"transform_{i}"]),
-                                      width, height, bucket))
+            points = mapped_member(path, f"points_{i}")
+            descriptors = mapped_member(path, f"descriptors_{i}")
+            if points is None or descriptors is None:  # a compressed member: read it
+                points, descriptors = doc[f"points_{i}"], doc[f"descriptors_{i}"]
+            if points.ndim != 2 or points.shape[1] != 2 or len(descriptors) != len(points):
+                raise ValueError(f"{path.name}: level {i} has malformed arrays")
+            levels.append(MapFeatures(points, descriptors, Affine(*doc[f"transform_{i}"]), width, height, bucket,
+                                      presorted=True))
     return levels
 
 

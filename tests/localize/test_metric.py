@@ -125,3 +125,38 @@ def test_frame_features_of_a_large_frame_are_in_its_own_pixels() -> None:
     small = frame_features(big[:, :, ::-1].copy())
     assert isinstance(small, FrameFeatures) and small.width == 1800 and small.height == 1200
     assert small.points[:, 0].max() > 1500 and len(small.points) > 100
+
+
+def test_loaded_levels_are_memory_mapped_and_query_like_the_originals(
+    naip: tuple[MapFeatures, np.ndarray], tmp_path: Path
+) -> None:
+    features, _ = naip
+    path = tmp_path / "g1.features.npz"
+    save_levels([features], path)
+    (loaded,) = load_levels(path)
+    assert isinstance(loaded.points, np.memmap) and isinstance(loaded.descriptors, np.memmap)
+    np.testing.assert_array_equal(np.asarray(loaded.points), features.points)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x0, y0 = rng.uniform(-50, features.width, 2)
+        x1, y1 = x0 + rng.uniform(1, 400), y0 + rng.uniform(1, 400)
+        np.testing.assert_array_equal(loaded.inside(x0, y0, x1, y1), features.inside(x0, y0, x1, y1))
+    idx = loaded.inside(0, 0, features.width, features.height)
+    assert len(idx) == len(features)
+    np.testing.assert_array_equal(loaded.descriptors[idx[:50]], features.descriptors[idx[:50]])
+
+
+def test_levels_out_of_bucket_order_are_sorted_on_load(naip: tuple[MapFeatures, np.ndarray], tmp_path: Path) -> None:
+    features, _ = naip
+    shuffled = MapFeatures(features.points, features.descriptors, features.transform, features.width,
+                           features.height, features.bucket_px)
+    order = np.random.default_rng(5).permutation(len(features))
+    shuffled.points, shuffled.descriptors = features.points[order], features.descriptors[order]
+    path = tmp_path / "g1.features.npz"
+    save_levels([shuffled], path)
+    (loaded,) = load_levels(path)
+    assert not isinstance(loaded.points, np.memmap)  # sorted in memory instead
+    mine = loaded.points[loaded.inside(100, 150, 300, 260)]
+    theirs = features.points[features.inside(100, 150, 300, 260)]
+    assert len(mine) == len(theirs) > 20
+    np.testing.assert_array_equal(np.unique(mine, axis=0), np.unique(theirs, axis=0))
