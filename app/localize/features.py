@@ -9,6 +9,7 @@ the whole map.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -121,16 +122,13 @@ class MapFeatures:
 def _bucket_index(points: np.ndarray, bucket_px: int, chunk: int = 1 << 20) -> tuple[int, int, np.ndarray | None]:
     """(cols, rows, bucket starts) of points already in bucket order, read `chunk` points at a time; starts
     None when they are not in that order."""
-    n = len(points)
     cols = rows = 1
-    for i in range(0, n, chunk):
-        p = np.asarray(points[i : i + chunk])
+    for p in _chunks(points, chunk):
         cols = max(cols, int(np.clip(p[:, 0] // bucket_px, 0, None).max(initial=0)) + 1)
         rows = max(rows, int(np.clip(p[:, 1] // bucket_px, 0, None).max(initial=0)) + 1)
     counts = np.zeros(rows * cols, np.int64)
     last = -1
-    for i in range(0, n, chunk):
-        p = np.asarray(points[i : i + chunk])
+    for p in _chunks(points, chunk):
         keys = (np.clip(p[:, 1] // bucket_px, 0, None).astype(np.int64) * cols
                 + np.clip(p[:, 0] // bucket_px, 0, None).astype(np.int64))
         if len(keys) and (keys[0] < last or np.any(np.diff(keys) < 0)):
@@ -138,6 +136,21 @@ def _bucket_index(points: np.ndarray, bucket_px: int, chunk: int = 1 << 20) -> t
         last = int(keys[-1]) if len(keys) else last
         counts += np.bincount(keys, minlength=rows * cols)
     return cols, rows, np.concatenate([[0], np.cumsum(counts)])
+
+
+def _chunks(points: np.ndarray, chunk: int) -> Iterator[np.ndarray]:
+    """`points` a chunk of rows at a time; a memory-mapped array is read with plain file reads, so that
+    building the index leaves none of its pages mapped into the process."""
+    if not isinstance(points, np.memmap) or points.filename is None:
+        for i in range(0, len(points), chunk):
+            yield np.asarray(points[i : i + chunk])
+        return
+    row = points.dtype.itemsize * points.shape[1]
+    with open(points.filename, "rb") as f:
+        for i in range(0, len(points), chunk):
+            f.seek(points.offset + i * row)
+            n = min(chunk, len(points) - i)
+            yield np.frombuffer(f.read(n * row), points.dtype).reshape(n, points.shape[1])
 
 
 def save_levels(levels: list[MapFeatures], path: Path) -> None:

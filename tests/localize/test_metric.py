@@ -160,3 +160,19 @@ def test_levels_out_of_bucket_order_are_sorted_on_load(naip: tuple[MapFeatures, 
     theirs = features.points[features.inside(100, 150, 300, 260)]
     assert len(mine) == len(theirs) > 20
     np.testing.assert_array_equal(np.unique(mine, axis=0), np.unique(theirs, axis=0))
+
+
+def test_the_bucket_index_of_a_mapped_level_is_read_in_chunks_alike(
+    naip: tuple[MapFeatures, np.ndarray], tmp_path: Path
+) -> None:
+    from app.localize.features import _bucket_index
+
+    features, _ = naip
+    path = tmp_path / "g1.features.npz"
+    save_levels([features], path)
+    (loaded,) = load_levels(path)
+    whole = _bucket_index(np.asarray(features.points), features.bucket_px)
+    chunked = _bucket_index(loaded.points, features.bucket_px, chunk=97)
+    assert whole[:2] == chunked[:2] and whole[2] is not None and chunked[2] is not None
+    np.testing.assert_array_equal(whole[2], chunked[2])
+    assert int(chunked[2][-1]) == len(features)
