@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from app.datafiles import DataFiles
@@ -13,6 +14,15 @@ from app.datafiles import DataFiles
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
 LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1"}
+
+
+_S3_PREFIX = re.compile(r"s3://[a-z0-9][a-z0-9.-]{1,61}[a-z0-9](/[A-Za-z0-9._-]+)*/?")
+
+
+def is_s3_prefix(url: str) -> bool:
+    """Whether `url` is s3://BUCKET[/PREFIX] with a valid bucket name and plain prefix segments."""
+    return _S3_PREFIX.fullmatch(url) is not None and not any(
+        part in (".", "..") for part in url.removeprefix("s3://").split("/"))
 
 
 class Settings(BaseSettings):
@@ -24,6 +34,10 @@ class Settings(BaseSettings):
     database_url: str = Field("", description="A postgresql:// URL: store regions, vectors, jobs and keys in that "
                               "PostgreSQL + pgvector server (shared by many processes); empty: the SQLite file "
                               "under data_dir.")
+    raster_url: str = Field("", description="An object-storage prefix, s3://BUCKET[/PREFIX]: each published "
+                            "working raster is also written there (REGION/gN.tif) and the engine and tiles read it "
+                            "through GDAL's /vsis3/ (credentials from GDAL's AWS_* settings); empty: read from "
+                            "data_dir.")
     host: str = "127.0.0.1"
     port: int = 8000
     auth: bool = Field(True, description="Require API keys. May be false only when bound to loopback.")
@@ -63,6 +77,15 @@ class Settings(BaseSettings):
     job_timeout_s: float = Field(60.0, gt=0, description="A running job without heartbeat this long is reclaimed.")
     job_max_attempts: int = 3
     worker_poll_s: float = 0.5
+
+    @field_validator("raster_url")
+    @classmethod
+    def _raster_url_is_an_s3_prefix(cls, url: str) -> str:
+        if url and not is_s3_prefix(url):
+            raise ValueError("VNPS_RASTER_URL must be empty or s3://BUCKET[/PREFIX] (a bucket name of 3-63 "
+                             "lower-case letters, digits, dots and hyphens; prefix segments of letters, digits, "
+                             "'.', '_', '-', not '.' or '..')")
+        return url.rstrip("/")
 
     @model_validator(mode="after")
     def _auth_off_only_on_loopback(self) -> Settings:

@@ -19,6 +19,7 @@ from app.errors import Forbidden, InvalidInput, VNPSError
 from app.events import EventBus
 from app.geo.layout import choose_layout
 from app.geo.raster import inspect_source, working_size
+from app.geo.raster_store import RasterStore
 from app.localize.config import EngineConfig
 from app.localize.engine import Engine
 from app.localize.enrich import MAX_MAP_ACCURACY_M
@@ -110,6 +111,7 @@ class Services:
         uploads = [Path(j.params["source"]) for j in jobs
                    if j.state in ("queued", "running") and "source" in j.params and not j.params.get("keep_source", True)]
         self.settings.files.remove_region(region_id, job_ids=idle, uploads=uploads)
+        RasterStore.of(self.settings).remove(region_id, range(1, region.generation + 1))
 
     def model_version(self, region: Region) -> str | None:
         """The version of the encoder pair a region's vectors were made with (None: not known)."""

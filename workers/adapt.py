@@ -17,6 +17,7 @@ from app.config import Settings
 from app.datafiles import features_path
 from app.errors import BadRaster, NotReady, VNPSError
 from app.geo.raster import inspect_source, read_onto_grid
+from app.geo.raster_store import RasterStore
 from app.localize.context import region_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores
@@ -126,6 +127,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     _link_raster(working, new_raster)
     if features_path(working).exists():  # same raster, same map features
         _link_raster(features_path(working), features_path(new_raster))
+    RasterStore.of(settings).upload(new_raster, region.id, generation)
     stores.regions.publish_generation(region.id, generation, str(new_raster), None, str(out_dir), outcome["version"],
                                       lease=(job.id, job.worker_id))
     _after_publish(settings, stores, encoders, job, new_raster)

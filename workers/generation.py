@@ -20,6 +20,7 @@ from app.config import Settings
 from app.datafiles import features_path
 from app.geo.grid import Grid, to_wgs84
 from app.geo.raster import build_working_raster
+from app.geo.raster_store import RasterStore
 from app.localize.config import DEFAULT, FeatureConfig
 from app.localize.features import MapFeatures, extract_map_features
 from app.runtime.encoder import Encoders
@@ -185,8 +186,12 @@ def store_generation(
 
 
 def after_publish(settings: Settings, job: Job, raster: Path) -> None:
-    """What follows a publish, for any job kind: older working rasters and the job's scratch go."""
+    """What follows a publish, for any job kind: older working rasters and the job's scratch go (in object
+    storage, all but the previous generation: processes that have not yet seen the publish still read it)."""
     remove_other_rasters(raster)
+    generation = int(job.params.get("generation", 0))
+    if job.region_id is not None and generation > 2:
+        RasterStore.of(settings).remove(job.region_id, range(1, generation - 1))
     settings.files.remove_job(job.id)
 
 

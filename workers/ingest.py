@@ -11,6 +11,7 @@ from app.geo.blocks import CellWindows, valid_counts
 from app.geo.grid import Grid
 from app.geo.layout import choose_layout
 from app.geo.raster import build_working_raster, inspect_source, raster_georeferencing
+from app.geo.raster_store import RasterStore
 from app.localize.features import save_levels
 from app.runtime.encoder import Encoders
 from app.store import Stores
@@ -88,6 +89,7 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
     count = store_generation(stores, region_id, generation, grid, plan, raw, within(progress, 0.9, 0.99))
     requested = {k: params[k] for k in GRID_PARAMS if params.get(k) is not None}
     progress(0.99, "publishing")
+    RasterStore.of(settings).upload(out, region_id, generation)
     stores.regions.publish_generation(region_id, generation, str(out), grid_layout, region.model_dir, model.version,
                                       requested, lease=(job.id, job.worker_id))
     _after_publish(settings, job, out)

@@ -15,6 +15,7 @@ from fastapi import APIRouter, Request, Response
 from app.api.deps import Services, ServicesDep, TileKeyDep
 from app.api.openapi import AUTHED, errors
 from app.errors import NotFound, NotReady
+from app.geo.raster_store import RasterStore
 from app.geo.tiles import TileRenderer, tile_overlaps, valid_tile, zoom_range
 from app.store.models import Bounds, Region
 
@@ -44,7 +45,7 @@ def _published(services: Services, region_id: str) -> tuple[Region, Bounds, floa
     region = services.stores.regions.get_region(region_id)
     if region.state != "ready" or region.raster_path is None or region.bounds is None or region.gsd_m is None:
         raise NotReady(f"region {region_id!r} is {region.state}; it has no imagery to show yet")
-    return region, region.bounds, region.gsd_m, region.raster_path
+    return region, region.bounds, region.gsd_m, RasterStore.of(services.settings).location(region)
 
 
 def etag_of(region: Region) -> str:

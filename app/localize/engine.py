@@ -15,6 +15,7 @@ from app.config import Settings
 from app.errors import Busy, InvalidInput, NotFound
 from app.geo.camera import frame_gsd_m
 from app.geo.grid import from_wgs84
+from app.geo.raster_store import RasterStore
 from app.localize.config import EngineConfig
 from app.localize.context import RegionCache, RegionContext
 from app.localize.enrich import complete, grid_telemetry, map_accuracy_m
@@ -47,7 +48,8 @@ class Engine:
         self.encoders = encoders
         self.config = config or EngineConfig()
         self.cache = RegionCache(
-            store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m), self.config
+            store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m), self.config,
+            raster_location=RasterStore.of(settings).location,
         )
         self.sessions: dict[str, StreamSession] = {}
         self._attached: set[str] = set()  # sessions a stream owns (it closes them)
