@@ -36,7 +36,7 @@ def test_windows_are_bit_identical_to_slices_of_the_whole_raster(working: Path) 
     rng = np.random.default_rng(11)
     boxes = [(0, 0, w, h), (w - 7, h - 5, w + 40, h + 40), (-30, -20, 9, 13), (511, 511, 513, 513),
              (100, 600, 100, 700), (w + 5, 0, w + 50, 10)]
-    boxes += [tuple(int(v) for v in (x, y, x + rng.integers(1, 700), y + rng.integers(1, 700)))
+    boxes += [(int(x), int(y), int(x + rng.integers(1, 700)), int(y + rng.integers(1, 700)))
               for x, y in zip(rng.integers(-100, w, 40), rng.integers(-100, h, 40), strict=True)]
     for x0, y0, x1, y1 in boxes:
         cx0, cy0 = max(0, x0), max(0, y0)

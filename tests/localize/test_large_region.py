@@ -62,7 +62,7 @@ def test_the_nearest_cells_vote_like_every_cell_when_k_covers_them(large: Engine
     rng = np.random.default_rng(2)
     window = SlidingWindow()
     for i, cell in enumerate(rng.choice(len(ctx.cells.xy), 5, replace=False)):
-        v = ctx.cells.vectors[cell] + rng.normal(0, 0.02, ctx.cells.vectors.shape[1]).astype(np.float32)
+        v = ctx.cells.vectors[cell] + rng.normal(0, 0.02, (ctx.cells.vectors.shape[1],)).astype(np.float32)
         window.push(WindowEntry(v / np.linalg.norm(v), float(ctx.cells.norms[cell]), (10.0 * i, 0.0), 0.0, 1.0))
     dense, nearest = ctx.vote(window), big.vote(window, LARGE)
     assert dense is not None and nearest is not None
@@ -79,7 +79,8 @@ def test_one_shot_fixes_on_the_large_path_land_like_the_normal_ones(large: Engin
         frame = map_2020.frame(pose, rng)
         for name, eng in (("normal", engine), ("large", large)):
             fix = eng.localize(region_id, frame, Telemetry(pose.altitude_m, pose.heading_deg, HFOV_DEG))
-            errors[name].append(math.hypot(fix.x - pose.x, fix.y - pose.y) if fix.x is not None else math.inf)
+            ok = fix.x is not None and fix.y is not None
+            errors[name].append(math.hypot(fix.x - pose.x, fix.y - pose.y) if ok else math.inf)  # type: ignore[operator]
     print(f"one-shot errors, normal {np.round(errors['normal'], 1)} m, large path {np.round(errors['large'], 1)} m")
     within = {k: sum(e < 25.0 for e in v) for k, v in errors.items()}
     assert within["large"] >= within["normal"] - 1 and within["large"] >= 4
