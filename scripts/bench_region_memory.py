@@ -302,6 +302,8 @@ def growth_per_pixel(tiling: Tiling, cells: int, n_lists: int) -> dict[str, floa
         "feature bucket index (8 B per 256 x 256 px bucket)": 8.0 * math.ceil(tiling.width / bucket)
         * math.ceil(tiling.height / bucket),
         "IVF centroids (512 B per list, lists ~ sqrt(cells))": 512.0 * n_lists,
+        "COG tile index (16 B per 512 x 512 px tile, overviews a third more)": 16.0 * 4 / 3
+        * math.ceil(tiling.width / 512) * math.ceil(tiling.height / 512),
         "cell arrays (none above cell_arrays_max_mb)": 0.0 if cells * CELL_BYTES > 64 * 2**20 else cells * CELL_BYTES,
     }
 
@@ -351,7 +353,9 @@ def main() -> int:
     total = sum(growing.values()) / 2**20
     scale = 1e10 / px
     # lists ~ sqrt(cells): the centroids grow as the square root, the bucket index linearly
-    extra = (growing["feature bucket index (8 B per 256 x 256 px bucket)"] * (scale - 1)
+    linear = growing["feature bucket index (8 B per 256 x 256 px bucket)"] + growing[
+        "COG tile index (16 B per 512 x 512 px tile, overviews a third more)"]
+    extra = (linear * (scale - 1)
              + growing["IVF centroids (512 B per list, lists ~ sqrt(cells))"] * (math.sqrt(scale) - 1)) / 2**20
     print(f"extrapolation to 1e10 px: the same fixed caches (raster blocks, sqlite, encoders) plus {total:.1f} -> "
           f"{total + extra:.1f} MB of size-proportional state: RSS about {large.loaded[0] + extra:.0f} MB, "
