@@ -143,7 +143,8 @@ class WindowConfig:
     weighted: bool = knob(True, "False: plain cosine (ablation)")
     vote_floor: float = knob(1e-3, "vote weight of a pair exactly at tau")
     smoothing_bins: int = knob(1, "vote map smoothing and cluster radius, bins")
-    nearest_k: int = knob(256, "regions too large to hold their cells: each frame votes over its k nearest cells")
+    nearest_k: int = knob(256, "regions too large to hold their cells: each frame votes over its k nearest cells "
+                                "(sqlite-vec answers at most 4096)")
 
 
 @dataclass(frozen=True)
