@@ -82,6 +82,20 @@ class WindowReader:
         """The window clipped to the raster as h x w bool: pixels holding map data."""
         return self.rgba(x0, y0, x1, y1)[3] > 0
 
+    def valid_at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Whether each pixel (rows[i], cols[i]), all inside the raster, holds map data; reads only the blocks
+        the pixels fall in."""
+        rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+        out = np.zeros(rows.shape, bool)
+        per_row = -(-self.width // self.block_w)
+        keys = (rows // self.block_h) * per_row + cols // self.block_w
+        for key in np.unique(keys):
+            by, bx = divmod(int(key), per_row)
+            sel = keys == key
+            block = self._block(bx, by)
+            out[sel] = block[3, rows[sel] - by * self.block_h, cols[sel] - bx * self.block_w] > 0
+        return out
+
     def _block(self, bx: int, by: int) -> np.ndarray:
         key = (bx, by)
         with self._lock:

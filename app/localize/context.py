@@ -9,11 +9,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import rasterio
 from rasterio.crs import CRS
+from rasterio.errors import RasterioIOError
 from rasterio.transform import Affine
 
 from app.datafiles import features_path
-from app.errors import NotReady
+from app.errors import NotFound, NotReady
 from app.geo.grid import FastWgs84, Grid
 from app.geo.raster import read_working_raster
 from app.geo.window_reader import WindowReader
@@ -29,7 +31,7 @@ from app.store.models import VECTOR_DIM, Neighbour, Pca, Region
 CELL_BYTES = 2 * 8 + VECTOR_DIM * 4 + 4 + 4  # a held cell: centre (2 float64), vector (float32), two lengths
 
 
-def region_grid(region: Region, transform: Affine, crs: CRS, width: int, height: int) -> Grid:
+def grid_over(region: Region, transform: Affine, crs: CRS, width: int, height: int) -> Grid:
     """A published region's grid over its working raster of `width` x `height` pixels."""
     gsd = float(transform.a)
     return Grid(transform, crs, width, height,
@@ -42,7 +44,7 @@ def region_raster(region: Region) -> tuple[Grid, np.ndarray, np.ndarray]:
     For jobs that train on the whole map (adaptation); the engine reads windows (`RegionContext.raster`).
     """
     rgb, valid, transform, crs = read_working_raster(Path(str(region.raster_path)))
-    return region_grid(region, transform, crs, rgb.shape[1], rgb.shape[0]), rgb, valid
+    return grid_over(region, transform, crs, rgb.shape[1], rgb.shape[0]), rgb, valid
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,16 @@ class CellArrays:
     def nbytes(self) -> int:
         """Bytes held."""
         return int(self.xy.nbytes + self.vectors.nbytes + self.norms.nbytes + self.lengths.nbytes)
+
+
+def region_grid(region: Region) -> Grid:
+    """A published region's grid, from its working raster's header (no pixels read)."""
+    try:
+        with rasterio.open(str(region.raster_path)) as ds:
+            transform, crs, width, height = ds.transform, ds.crs, ds.width, ds.height
+    except RasterioIOError as exc:  # deleted or re-ingested meanwhile
+        raise NotFound(f"the imagery of region {region.id!r} is gone") from exc
+    return grid_over(region, transform, crs, width, height)
 
 
 @dataclass
@@ -235,7 +247,7 @@ class RegionCache:
             )
         cfg = self.config
         raster = WindowReader(self.raster_location(region), round(cfg.context.raster_cache_mb * 2**20))
-        grid = region_grid(region, raster.transform, raster.crs, raster.width, raster.height)
+        grid = grid_over(region, raster.transform, raster.crs, raster.width, raster.height)
         crs = grid.crs
         small = grid.width * grid.height <= cfg.context.global_field_max_px
         field = orientation_field(raster.rgb(0, 0, grid.width, grid.height), cfg.correlate) if small else None

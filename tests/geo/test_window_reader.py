@@ -47,6 +47,9 @@ def test_windows_are_bit_identical_to_slices_of_the_whole_raster(working: Path) 
         np.testing.assert_array_equal(reader.valid(x0, y0, x1, y1), valid[cy0:y1, cx0:x1])
         assert reader.cached_bytes <= reader.cache_bytes
     assert reader.misses > 6 and reader.hits > 0
+    rows, cols = rng.integers(0, h, 500), rng.integers(0, w, 500)
+    np.testing.assert_array_equal(reader.valid_at(rows, cols), valid[rows, cols])
+    assert not valid.all() and valid.any()  # the NAIP map warped to UTM has nodata corners to tell apart
     reader.close()
 
 
