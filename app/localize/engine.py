@@ -14,6 +14,7 @@ from app.config import Settings
 from app.errors import Busy, InvalidInput, NotFound, NotReady
 from app.geo.camera import frame_gsd_m
 from app.geo.grid import from_wgs84
+from app.geo.raster_store import RasterStore
 from app.localize.choice import best_fix
 from app.localize.config import EngineConfig
 from app.localize.context import RegionCache, RegionContext
@@ -43,7 +44,8 @@ class Engine:
         self.encoders = encoders
         self.config = config or EngineConfig()
         self.cache = RegionCache(
-            store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m), self.config
+            store, encoders, (settings.default_altitude_min_m, settings.default_altitude_max_m), self.config,
+            raster_location=RasterStore.of(settings).location,
         )
         self.sessions: dict[str, LiveSession] = {}
         self._attached: set[str] = set()  # sessions a stream owns (it closes them)

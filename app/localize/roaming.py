@@ -166,7 +166,7 @@ def room_m(ctx: RegionContext, x: float, y: float, reach_m: float) -> float:
     inside = (cols >= 0) & (rows >= 0) & (cols < grid.width) & (rows < grid.height)
     ok = inside.copy()
     ci, ri = cols[inside].astype(np.int64), rows[inside].astype(np.int64)
-    ok[inside] = ctx.valid[ri, ci]
+    ok[inside] = ctx.raster.valid_at(ri, ci)
     first_bad = np.where(ok.all(axis=1), len(steps), np.argmin(ok, axis=1))
     return min(reach_m, float(first_bad.min()) * step_px * grid.gsd_m)
 
