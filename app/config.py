@@ -45,6 +45,8 @@ class Settings(BaseSettings):
     max_search_regions: int = Field(4, ge=1, le=64, description="Regions a one-shot or a stream without region_id "
                                     "searches at once (the ready regions its prior reaches, or every ready one); "
                                     "more is refused (422: give region_id or a narrower prior).")
+    session_lease_s: float = Field(30.0, gt=0, description="A session in the shared registry whose API process has "
+                                   "not touched it this long is listed as closed (that process stopped).")
 
     grid_cell_px_min: int = Field(64, description="A grid cell spans at least this many working pixels.")
     grid_stride_fraction: float = Field(0.25, description="Stride as a fraction of the cell size.")

@@ -19,6 +19,7 @@ from app.api.guard import Guard
 from app.api.logs import install_redaction
 from app.api.metrics import Metrics, RequestIds
 from app.api.openapi import allowed_methods, operation_id
+from app.api.session_registry import SessionMirror, new_instance_id
 from app.api.sockets import LiveSockets
 from app.config import Settings
 from app.localize.config import EngineConfig
@@ -45,17 +46,21 @@ def create_app(settings: Settings | None = None, engine_config: EngineConfig | N
             app.state.services = services
             app.state.metrics = Metrics(services)
             app.state.work_gate = asyncio.Semaphore(settings.work_concurrency)
+            mirror = SessionMirror(services.stores.sessions, new_instance_id())
+            app.state.session_mirror = mirror
             if services.stores.events is not None:  # a shared database: the live feed spans its API processes
                 services.events.share(services.stores.events, asyncio.get_running_loop())
             if services.worker is not None:
                 services.worker.start_thread()
             tasks = [asyncio.create_task(_reap_idle_sessions(services)),
-                     asyncio.create_task(app.state.sockets.watch(services))]
+                     asyncio.create_task(app.state.sockets.watch(services)),
+                     asyncio.create_task(_touch_sessions(services, mirror))]
             try:
                 yield
             finally:
                 for task in tasks:
                     task.cancel()
+                await asyncio.to_thread(mirror.stop)
 
     app = FastAPI(title="VNPS", version=__version__, lifespan=lifespan, description=DESCRIPTION,
                   generate_unique_id_function=operation_id)
@@ -93,6 +98,14 @@ def server_options(settings: Settings) -> dict[str, Any]:
     """uvicorn options every server of this app needs: WebSocket messages a little over the image limit
     (so an oversized frame is answered `too_large`; beyond twice the limit the protocol closes with 1009)."""
     return {"ws_max_size": int(settings.max_image_mb * 2**20 * 2) + (1 << 16)}
+
+
+async def _touch_sessions(services: Services, mirror: SessionMirror) -> None:
+    """Keep this process's sessions live in the shared registry (a third of the lease apart)."""
+    interval = max(0.2, services.settings.session_lease_s / 3)
+    while True:
+        await asyncio.to_thread(mirror.beat, dict(services.engine.sessions))
+        await asyncio.sleep(interval)
 
 
 async def _reap_idle_sessions(services: Services) -> None:

@@ -21,11 +21,13 @@ from pydantic import BaseModel, Field
 
 from app.api.deps import ServicesDep, StationDep
 from app.api.openapi import AUTHED, BODY, errors
+from app.api.session_registry import SessionMirror, last_fix_of, uncertainty_of
 from app.api.trackfiles import GPX_TYPE, KML_TYPE, gpx, kml
 from app.errors import NotFound
 from app.localize.engine import Engine
 from app.localize.frame import MAX_TIME_USEC
 from app.localize.roaming import LiveSession
+from app.store.models import SessionRecord
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"], dependencies=[StationDep])
 
@@ -149,34 +151,61 @@ class SessionPublic(BaseModel):
     uncertainty_m: float | None
     last_fix: LastFix | None
     gnss: GnssStatus | None = Field(None, description="the last GNSS comparison a bridge reported (None: none)")
+    instance: str | None = Field(None, description="the API process holding the session's stream (host:pid:id); "
+                                 "its track and GNSS reports are served by that process")
 
 
-def _uncertainty(session: LiveSession) -> float | None:
-    if session.state != "tracking" or not session.filter.initialised:
-        return None
-    return round(float(session.filter.position_sigma) * 2.0, 2)
+def mirror_of(app: FastAPI) -> SessionMirror | None:
+    """The app's side of the shared session registry (None before the app started)."""
+    return getattr(app.state, "session_mirror", None)
 
 
-def _public(session_id: str, seen: Seen) -> SessionPublic:
+def _public(session_id: str, seen: Seen, instance: str | None = None) -> SessionPublic:
     s = seen.session
-    last = s.track[-1] if s.track else None
+    last = last_fix_of(s)
     return SessionPublic(
         id=session_id, region_id=s.region_id, state=s.state, live=seen.closed_at is None, frames=s.frames,
-        heading_deg=s.heading_deg, uncertainty_m=_uncertainty(s),
-        last_fix=LastFix(**{k: last[k] for k in LastFix.model_fields}) if last else None, gnss=seen.gnss,
+        heading_deg=s.heading_deg, uncertainty_m=uncertainty_of(s),
+        last_fix=LastFix(**last) if last else None, gnss=seen.gnss, instance=instance,
+    )
+
+
+def _remote(record: SessionRecord) -> SessionPublic:
+    state = record.state if record.state in ("initializing", "tracking", "lost") else "lost"
+    fix = record.last_fix
+    last = LastFix(**{k: fix.get(k) for k in LastFix.model_fields}) if isinstance(fix, dict) and "t" in fix else None
+    return SessionPublic(
+        id=record.id, region_id=record.region_id, state=state, live=record.live, frames=record.frames,
+        heading_deg=record.heading_deg, uncertainty_m=record.uncertainty_m if record.live else None, last_fix=last,
+        instance=record.instance,
     )
 
 
 @router.get("", response_model=list[SessionPublic], responses=errors(*AUTHED))
 def list_sessions(request: Request, services: ServicesDep) -> list[SessionPublic]:
-    """Live sessions, then recently closed ones (`live: false`), newest first."""
-    return [_public(sid, seen) for sid, seen in archive_of(request.app).snapshot(services.engine)]
+    """Live sessions of every API process on the database, then recently closed ones (`live: false`), newest
+    first within each; a session whose process stopped heartbeating is listed as closed."""
+    mirror = mirror_of(request.app)
+    instance = mirror.instance if mirror is not None else None
+    local = [_public(sid, seen, instance) for sid, seen in archive_of(request.app).snapshot(services.engine)]
+    known = {s.id for s in local}
+    remote = [_remote(r) for r in services.stores.sessions.list_sessions(exclude_instance=instance)
+              if r.id not in known]
+    return sorted([*local, *remote], key=lambda s: not s.live)  # stable: each group keeps its order
 
 
 @router.get("/{session_id}", response_model=SessionPublic, responses=errors(*AUTHED, 404))
 def get_session(session_id: str, request: Request, services: ServicesDep) -> SessionPublic:
-    """One session's state and latest fix."""
-    return _public(session_id, archive_of(request.app).get(services.engine, session_id))
+    """One session's state and latest fix (of any API process on the database)."""
+    mirror = mirror_of(request.app)
+    try:
+        return _public(session_id, archive_of(request.app).get(services.engine, session_id),
+                       mirror.instance if mirror is not None else None)
+    except NotFound:
+        record = services.stores.sessions.get_session(session_id)
+        if record is None or (mirror is not None and record.instance == mirror.instance):
+            raise
+        return _remote(record)
 
 
 @router.get("/{session_id}/track", responses=errors(*AUTHED, 404))

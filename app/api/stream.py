@@ -22,7 +22,7 @@ from app.api.forms import prior_of
 from app.api.frames import decode_frame, run_frame_work, work_gate
 from app.api.logs import session_id as session_var
 from app.api.schemas import FixPublic, FrameHeader
-from app.api.sessions import archive_of
+from app.api.sessions import archive_of, mirror_of
 from app.errors import TooLarge, VNPSError
 from app.localize.frame import Telemetry
 from app.localize.roaming import LiveSession, RoamingSession
@@ -103,6 +103,9 @@ async def stream(ws: WebSocket, region_id: str | None = None, camera_yaw_offset_
     region_id = session.region_id
     regions = session.regions if isinstance(session, RoamingSession) else [region_id]
     archive.sync(services.engine)  # kept once closed, whether or not a viewer saw it live
+    mirror = mirror_of(ws.app)
+    if mirror is not None:  # listed by every API process on the database
+        await asyncio.to_thread(mirror.opened, session_id, session)
     sid_token = session_var.set(session_id)
     await ws.accept()
     events = services.events
@@ -127,6 +130,9 @@ async def stream(ws: WebSocket, region_id: str | None = None, camera_yaw_offset_
                 await worker
         services.engine.close_session(session_id)
         archive.sync(services.engine)
+        if mirror is not None:
+            with contextlib.suppress(BaseException):
+                await asyncio.to_thread(mirror.closed, session_id, session)
         events.publish({"type": "session_closed", "session_id": session_id, "region_id": session.region_id})
         log.info("session closed")
         session_var.reset(sid_token)
@@ -212,6 +218,9 @@ async def _process(
         metrics.stage_times("stream", result.fix.timing_ms)
         await ws.send_json(message)
         services.events.publish({k: v for k, v in message.items() if k != "candidates"} | {"type": "fix"})
+        mirror = mirror_of(ws.app)
+        if mirror is not None and mirror.due(session_id):  # one registry write a second at most
+            await asyncio.to_thread(mirror.updated, session_id, session)
 
 
 def _localize_frame(services: Services, session: LiveSession, data: bytes, telemetry: Telemetry, t: float) -> StreamFix:

@@ -11,22 +11,24 @@ from dataclasses import dataclass
 from app.config import Settings
 from app.errors import VNPSError
 from app.store.database import Database
-from app.store.interfaces import JobQueue, KeyStore, RegionStore, SharedEvents, StoreDatabase
+from app.store.interfaces import JobQueue, KeyStore, RegionStore, SessionRegistry, SharedEvents, StoreDatabase
 from app.store.jobs import SqliteJobQueue
 from app.store.keys import SqliteKeyStore
 from app.store.regions import SqliteRegionStore
+from app.store.sql_sessions import SqlSessionRegistry
 
 POSTGRES_SCHEMES = ("postgresql://", "postgres://")
 
 
 @dataclass
 class Stores:
-    """The three stores over one database, and its event channel when processes share it (PostgreSQL)."""
+    """The stores over one database, and its event channel when processes share it (PostgreSQL)."""
 
     db: StoreDatabase
     regions: RegionStore
     jobs: JobQueue
     keys: KeyStore
+    sessions: SessionRegistry
     events: SharedEvents | None = None
 
     def close(self) -> None:
@@ -45,11 +47,13 @@ def open_stores(settings: Settings) -> Stores:
             raise VNPSError("VNPS_DATABASE_URL must be a postgresql:// URL (or empty for the SQLite file)")
         from app.store.postgres import open_postgres  # psycopg is only loaded when a server is configured
 
-        return open_postgres(url, settings.migrations_dir / "postgres", settings.job_timeout_s, settings.job_max_attempts)
+        return open_postgres(url, settings.migrations_dir / "postgres", settings.job_timeout_s, settings.job_max_attempts,
+                             settings.session_lease_s)
     db = Database(settings.files.db, settings.migrations_dir)
     return Stores(
         db=db,
         regions=SqliteRegionStore(db),
         jobs=SqliteJobQueue(db, settings.job_timeout_s, settings.job_max_attempts),
         keys=SqliteKeyStore(db),
+        sessions=SqlSessionRegistry(db, settings.session_lease_s),
     )

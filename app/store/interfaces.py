@@ -13,7 +13,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from app.events import EventChannel
-from app.store.models import ApiKey, Bounds, Cell, Job, Neighbour, Pca, Region, Role
+from app.store.models import ApiKey, Bounds, Cell, Job, Neighbour, Pca, Region, Role, SessionRecord
 
 Backend = Literal["sqlite", "postgresql"]
 
@@ -194,6 +194,36 @@ class JobQueue(Protocol):
 
     def fail(self, job_id: str, worker_id: str, error: str, retry: bool = False) -> None:
         """Mark the job failed (or queue it again when `retry` and attempts remain)."""
+        ...
+
+
+class SessionRegistry(Protocol):
+    """The streaming sessions of every API process on the database: owner, latest summary, heartbeat."""
+
+    lease_s: float
+
+    def record(self, session: SessionRecord, closed: bool = False) -> None:
+        """Insert or update a session of `session.instance` (with `closed`, close it)."""
+        ...
+
+    def beat(self, instance: str) -> int:
+        """Touch every open session of `instance`; returns how many."""
+        ...
+
+    def close_instance(self, instance: str) -> int:
+        """Close every open session of `instance` (its process is stopping)."""
+        ...
+
+    def list_sessions(self, exclude_instance: str | None = None, limit: int = 500) -> list[SessionRecord]:
+        """Sessions of every process but `exclude_instance`, live first; rows past the lease are not live."""
+        ...
+
+    def get_session(self, session_id: str) -> SessionRecord | None:
+        """One session of any process, or None."""
+        ...
+
+    def prune(self, keep_s: float) -> int:
+        """Delete sessions closed (or abandoned) more than `keep_s` ago."""
         ...
 
 

@@ -99,3 +99,21 @@ class ApiKey:
     role: Role
     created_at: str
     revoked_at: str | None = None
+
+
+@dataclass
+class SessionRecord:
+    """A streaming session as the shared registry keeps it: which process owns it and its latest summary."""
+
+    id: str
+    region_id: str
+    instance: str  # the API process holding its WebSocket
+    state: str
+    frames: int = 0
+    heading_deg: float | None = None
+    uncertainty_m: float | None = None
+    last_fix: dict[str, Any] | None = None
+    opened_at: float = 0.0  # seconds since the epoch
+    heartbeat_at: float = 0.0
+    closed_at: float | None = None
+    live: bool = True  # open, and its process touched it within the lease

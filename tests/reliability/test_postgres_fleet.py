@@ -193,7 +193,14 @@ def test_two_apis_and_two_workers_share_one_postgresql(tmp_path: Path, pg_url: s
                     answer = stream.send(frame_header(seq, 0.5 * seq, altitude_m=420, heading_deg=30), jpeg)
                     assert answer["type"] == "fix", answer
                 session_id = stream.session_id
+                # the other process lists the session (the shared registry), with the process that holds it
+                listed = httpx.get(f"{api_b.url}/v1/sessions", timeout=30).json()
+                [remote] = [s for s in listed if s["id"] == session_id]
+                assert remote["live"] is True and remote["region_id"] == region_id, remote
+                assert remote["instance"] and f":{api_a.pid}:" in remote["instance"], remote
             feed_b.wait_for("session_closed", session_id)
         kinds = [m["type"] for m in feed_b.messages if m.get("session_id") == session_id]
         assert kinds[0] == "session_open" and kinds.count("fix") == 2 and kinds[-1] == "session_closed", kinds
+        [ended] = [s for s in httpx.get(f"{api_b.url}/v1/sessions", timeout=30).json() if s["id"] == session_id]
+        assert ended["live"] is False and ended["frames"] == 2, ended
         assert api_a.alive() and api_b.alive()

@@ -10,11 +10,15 @@ from app.store.postgres.jobs import PgJobQueue
 from app.store.postgres.keys import PgKeyStore
 from app.store.postgres.notify import PgEventChannel
 from app.store.postgres.regions import PgRegionStore
+from app.store.sql_sessions import SqlSessionRegistry
 
 
-def open_postgres(url: str, migrations_dir: Path, job_timeout_s: float, job_max_attempts: int) -> Stores:
+def open_postgres(
+    url: str, migrations_dir: Path, job_timeout_s: float, job_max_attempts: int, session_lease_s: float = 30.0
+) -> Stores:
     """Connect to (and migrate) the database at `url`; the stores over it and its event channel (whose
     threads start on first use)."""
     db = PgDatabase(url, migrations_dir)
     return Stores(db=db, regions=PgRegionStore(db), jobs=PgJobQueue(db, job_timeout_s, job_max_attempts),
-                  keys=PgKeyStore(db), events=PgEventChannel(url))
+                  keys=PgKeyStore(db), sessions=SqlSessionRegistry(db, session_lease_s),
+                  events=PgEventChannel(url))
