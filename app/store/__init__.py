@@ -11,10 +11,11 @@ from dataclasses import dataclass
 from app.config import Settings
 from app.errors import VNPSError
 from app.store.database import Database
-from app.store.interfaces import JobQueue, KeyStore, RegionStore, SessionRegistry, SharedEvents, StoreDatabase
+from app.store.interfaces import ChunkQueue, JobQueue, KeyStore, RegionStore, SessionRegistry, SharedEvents, StoreDatabase
 from app.store.jobs import SqliteJobQueue
 from app.store.keys import SqliteKeyStore
 from app.store.regions import SqliteRegionStore
+from app.store.sql_chunks import SqlChunkQueue
 from app.store.sql_sessions import SqlSessionRegistry
 
 POSTGRES_SCHEMES = ("postgresql://", "postgres://")
@@ -29,6 +30,7 @@ class Stores:
     jobs: JobQueue
     keys: KeyStore
     sessions: SessionRegistry
+    chunks: ChunkQueue
     events: SharedEvents | None = None
 
     def close(self) -> None:
@@ -56,4 +58,5 @@ def open_stores(settings: Settings) -> Stores:
         jobs=SqliteJobQueue(db, settings.job_timeout_s, settings.job_max_attempts),
         keys=SqliteKeyStore(db),
         sessions=SqlSessionRegistry(db, settings.session_lease_s),
+        chunks=SqlChunkQueue(db, settings.job_timeout_s, settings.job_max_attempts),
     )

@@ -13,7 +13,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from app.events import EventChannel
-from app.store.models import ApiKey, Bounds, Cell, Job, Neighbour, Pca, Region, Role, SessionRecord
+from app.store.models import ApiKey, Bounds, Cell, Chunk, Job, Neighbour, Pca, Region, Role, SessionRecord
 
 Backend = Literal["sqlite", "postgresql"]
 
@@ -194,6 +194,47 @@ class JobQueue(Protocol):
 
     def fail(self, job_id: str, worker_id: str, error: str, retry: bool = False) -> None:
         """Mark the job failed (or queue it again when `retry` and attempts remain)."""
+        ...
+
+
+class ChunkQueue(Protocol):
+    """Chunk leases of a running job: contiguous ranges of its cells that several workers encode at once."""
+
+    timeout_s: float
+    max_attempts: int
+
+    def split(self, job_id: str, worker_id: str, total: int, size: int) -> list[Chunk]:
+        """The job's chunks of `size` cells over `total` (made now unless it has them); LeaseLost unless
+        `worker_id` holds the job."""
+        ...
+
+    def chunks(self, job_id: str) -> list[Chunk]:
+        """The job's chunks, in order."""
+        ...
+
+    def claim(self, worker_id: str, job_id: str | None = None) -> Chunk | None:
+        """Take a queued chunk of a running job (of `job_id` only, when given)."""
+        ...
+
+    def beat(self, chunk: Chunk, worker_id: str, done: int, span: tuple[float, float] = (0.0, 1.0)) -> int:
+        """Record `done` cells of the chunk on disk; keeps the job alive, sets its progress on `span`; returns
+        the job's cells done. LeaseLost when the chunk was reclaimed or the job ended."""
+        ...
+
+    def finish(self, chunk: Chunk, worker_id: str) -> bool:
+        """Mark the chunk done; True when it was the last (and `worker_id` now holds the job)."""
+        ...
+
+    def all_done(self, job_id: str) -> bool:
+        """Whether the job has chunks and every one is done."""
+        ...
+
+    def fail(self, chunk: Chunk, worker_id: str, error: str) -> None:
+        """Fail the chunk's job (its other chunks stop)."""
+        ...
+
+    def reap_stale(self) -> list[str]:
+        """Queue again chunks whose worker stopped heartbeating; ids of jobs failed for running out of attempts."""
         ...
 
 

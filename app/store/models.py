@@ -117,3 +117,21 @@ class SessionRecord:
     heartbeat_at: float = 0.0
     closed_at: float | None = None
     live: bool = True  # open, and its process touched it within the lease
+
+
+ChunkState = Literal["queued", "running", "done", "failed"]
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One lease of an ingestion job: the cells `start` .. `stop` - 1 of its plan."""
+
+    job_id: str
+    index: int
+    start: int
+    stop: int
+    state: ChunkState
+    done: int = 0  # cells of the chunk encoded and on disk
+    attempts: int = 0
+    worker_id: str | None = None
+    heartbeat_at: float | None = None

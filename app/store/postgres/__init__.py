@@ -10,6 +10,7 @@ from app.store.postgres.jobs import PgJobQueue
 from app.store.postgres.keys import PgKeyStore
 from app.store.postgres.notify import PgEventChannel
 from app.store.postgres.regions import PgRegionStore
+from app.store.sql_chunks import SqlChunkQueue
 from app.store.sql_sessions import SqlSessionRegistry
 
 
@@ -21,4 +22,5 @@ def open_postgres(
     db = PgDatabase(url, migrations_dir)
     return Stores(db=db, regions=PgRegionStore(db), jobs=PgJobQueue(db, job_timeout_s, job_max_attempts),
                   keys=PgKeyStore(db), sessions=SqlSessionRegistry(db, session_lease_s),
+                  chunks=SqlChunkQueue(db, job_timeout_s, job_max_attempts),
                   events=PgEventChannel(url))
