@@ -54,6 +54,9 @@ class Settings(BaseSettings):
     default_altitude_max_m: float = 150.0
     default_hfov_deg: float = 60.0
     encode_batch: int = 32
+    ingest_chunk_cells: int = Field(4096, ge=1, description="Cells per chunk lease of an ingestion job (rounded up "
+                                    "to whole encode batches): the workers of one database encode a region's chunks "
+                                    "in parallel.")
     ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
     train_threads: int = Field(2, description="torch threads of an adaptation job.")
 

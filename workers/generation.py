@@ -11,7 +11,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import BinaryIO, Protocol
 
 import numpy as np
 import rasterio
@@ -106,23 +106,10 @@ def encode_cells(
             done = int(state["done"])
     if done == 0:
         with vec_path.open("wb") as fh:
-            _reserve(fh.fileno(), total * row_bytes)
-    encoder = encoders.baseline
+            reserve(fh.fileno(), total * row_bytes)
     with vec_path.open("r+b") as fh:
         for start in range(done, total, batch):
-            chunk = plan.positions[start : start + batch]
-            images = []
-            for row, col in chunk:
-                x0, y0 = plan.grid.cell_origin_px(row, col)
-                images.append(crops.crop(x0, y0, n))
-            vectors = np.ascontiguousarray(encoder.encode(images), dtype=np.float32)
-            if vectors.shape[1] != VECTOR_WIDTH:
-                raise ValueError(f"the baseline encoder gives {vectors.shape[1]} values, not {VECTOR_WIDTH}")
-            fh.seek(start * row_bytes)
-            fh.write(vectors.tobytes())
-            fh.flush()
-            os.fsync(fh.fileno())
-            done = start + len(chunk)
+            done = encode_batch_into(fh, plan, crops, encoders, start, min(start + batch, total))
             _write_state(state_path, {"signature": signature, "done": done})
             progress(done / total, f"encoded {done}/{total} cells")
     if total == 0:
@@ -130,7 +117,27 @@ def encode_cells(
     return np.memmap(vec_path, dtype=np.float32, mode="r", shape=(total, VECTOR_WIDTH))
 
 
-def _reserve(fd: int, size: int) -> None:
+def encode_batch_into(
+    fh: BinaryIO, plan: CellPlan, crops: CropSource, encoders: Encoders, start: int, stop: int
+) -> int:
+    """Encode the planned cells `start` .. `stop` - 1 as one batch and write their vectors at their rows of the
+    open vectors file, on disk (fsync) before returning `stop`."""
+    n = plan.grid.cell_px
+    images = []
+    for row, col in plan.positions[start:stop]:
+        x0, y0 = plan.grid.cell_origin_px(row, col)
+        images.append(crops.crop(x0, y0, n))
+    vectors = np.ascontiguousarray(encoders.baseline.encode(images), dtype=np.float32)
+    if vectors.shape[1] != VECTOR_WIDTH:
+        raise ValueError(f"the baseline encoder gives {vectors.shape[1]} values, not {VECTOR_WIDTH}")
+    fh.seek(start * VECTOR_WIDTH * 4)
+    fh.write(vectors.tobytes())
+    fh.flush()
+    os.fsync(fh.fileno())
+    return stop
+
+
+def reserve(fd: int, size: int) -> None:
     """Allocate `size` bytes of disk for a file now (ENOSPC here, not later)."""
     if size == 0:
         return

@@ -19,10 +19,11 @@ from app.errors import NotFound, VNPSError
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.jobs import LeaseLost
-from app.store.models import Job, Region
+from app.store.models import Chunk, Job, Region
 from workers.adapt import discard_partial_adapt, run_adapt
-from workers.generation import discard_generation
-from workers.ingest import run_ingest
+from workers.chunks import HandedOver, work_chunks
+from workers.generation import Progress, discard_generation
+from workers.ingest import finalize_ingest, run_ingest
 
 log = logging.getLogger("vnps.worker")
 
@@ -72,14 +73,101 @@ class Worker:
         self.io_errors = 0  # jobs failed by I/O errors (a full disk), for the back-off
 
     def run_once(self) -> Job | None:
-        """Claim and run one job; returns it (finished or failed), or None when the queue is empty."""
-        for given_up in self.stores.jobs.reap_stale():  # out of attempts: its region and files are cleaned up
-            log.warning("job %s gave up after %d attempts", given_up.id, given_up.attempts)
-            self._clean_up_failed(given_up, given_up.error or "gave up")
+        """Encode chunks of a running ingestion if any are queued, else claim and run one job; returns the job
+        worked on (finished, failed or still running under other workers' chunks), or None when idle."""
+        self._reap()
+        if "ingest" in self.kinds and (chunk := self.stores.chunks.claim(self.worker_id)) is not None:
+            return self._help(chunk)
         job = self.stores.jobs.claim(self.worker_id, self.kinds)
         if job is None:
             return None
         log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.worker_id, job.attempts)
+        if job.attempts > 1 and job.id in self._reap_chunks():  # chunks of its dead holder(s) are queued again
+            return self._current(job)
+        handler = HANDLERS[job.kind]
+        return self._hold(job, lambda progress: handler(job, self.settings, self.stores, self.encoders, progress))
+
+    def _reap(self) -> None:
+        """Requeue the jobs and chunks whose worker died; clean up those out of attempts."""
+        for given_up in self.stores.jobs.reap_stale():  # out of attempts: its region and files are cleaned up
+            log.warning("job %s gave up after %d attempts", given_up.id, given_up.attempts)
+            self._clean_up_failed(given_up, given_up.error or "gave up")
+        self._reap_chunks()
+
+    def _reap_chunks(self) -> list[str]:
+        """Requeue the chunks (of running jobs) whose worker died; clean up the jobs out of attempts (their ids)."""
+        given_up = self.stores.chunks.reap_stale()
+        for job_id in given_up:
+            try:
+                failed = self.stores.jobs.get_job(job_id)
+            except NotFound:
+                continue
+            log.warning("job %s gave up: %s", job_id, failed.error)
+            self._clean_up_failed(failed, failed.error or "gave up")
+        return given_up
+
+    def _help(self, chunk: Chunk) -> Job | None:
+        """Encode chunks of a job another worker prepared; publish it when this worker finishes the last one."""
+        try:
+            job = self.stores.jobs.get_job(chunk.job_id)
+        except NotFound:  # its region was deleted just now
+            return None
+        log.info("chunk %d of job %s claimed by %s, attempt %d", chunk.index, job.id, self.worker_id, chunk.attempts)
+
+        def report(fraction: float, message: str) -> None:
+            if self.on_progress is not None:
+                self.on_progress(job, fraction, message)
+
+        scratch = self.settings.files.scratch(job.id)
+        try:
+            last = work_chunks(self.stores, self.encoders, scratch, job.id, self.worker_id,
+                               min(1.0, self.settings.job_heartbeat_s), report, first=chunk)
+        except LeaseLost:
+            log.warning("a chunk of job %s was taken over (or the job ended); stopping it here", job.id)
+            self._release(job)
+            self._after_region_deleted(job)
+            return job
+        except VNPSError as exc:
+            return self._fail_chunk(job, scrub_paths(str(exc), self._roots(job)))
+        except OSError as exc:
+            log.error("job %s: I/O error: %s", job.id, exc.strerror or exc)
+            self.io_errors += 1
+            return self._fail_chunk(job, io_error_text(exc))
+        except Exception as exc:
+            log.exception("a chunk of job %s crashed", job.id)
+            return self._fail_chunk(job, scrub_paths(f"internal error: {type(exc).__name__}: {exc}", self._roots(job)))
+        if not last:
+            return self._current(job)
+        held = self.stores.jobs.get_job(job.id)  # this worker holds it now
+        log.info("job %s: last chunk done by %s; publishing", job.id, self.worker_id)
+        return self._hold(held, lambda progress: finalize_ingest(held, self.settings, self.stores, self.encoders,
+                                                                 progress))
+
+    def _release(self, job: Job) -> None:
+        """Give back the chunks of `job` this worker still holds (it stops working on the job)."""
+        try:
+            self.stores.chunks.release(job.id, self.worker_id)
+        except Exception:  # the database is unreachable: the chunks go stale and are reclaimed
+            log.exception("giving back the chunks of job %s failed", job.id)
+
+    def _fail_chunk(self, job: Job, error: str) -> Job:
+        try:
+            self.stores.chunks.fail(job.id, self.worker_id, error)
+        except LeaseLost:
+            self._after_region_deleted(job)
+            return job
+        self._clean_up_failed(job, error)
+        return self._current(job)
+
+    def _current(self, job: Job) -> Job:
+        try:
+            return self.stores.jobs.get_job(job.id)
+        except NotFound:  # its region (and with it the job) was deleted while it ran
+            return job
+
+    def _hold(self, job: Job, work: Callable[[Progress], dict[str, Any] | None]) -> Job:
+        """Run `work` under the job's lease (progress heartbeats, a keep-alive for quiet steps) and finish or
+        fail the job by its outcome."""
         state = {"fraction": 0.0, "beat": 0.0}
         lost = threading.Event()
         done = threading.Event()
@@ -117,11 +205,14 @@ class Worker:
         pulse = threading.Thread(target=keep_alive, name=f"vnps-heartbeat-{job.id}", daemon=True)
         pulse.start()
         try:
-            result = HANDLERS[job.kind](job, self.settings, self.stores, self.encoders, progress)
+            result = work(progress)
             done.set()
             self.stores.jobs.finish(job.id, self.worker_id, result)
+        except HandedOver:
+            log.info("job %s goes on under other workers' chunk leases", job.id)
         except LeaseLost:
             log.warning("job %s was taken over by another worker (or its region deleted); stopping it here", job.id)
+            self._release(job)
             self._after_region_deleted(job)
         except VNPSError as exc:
             self._fail(job, scrub_paths(str(exc), self._roots(job)))
@@ -135,10 +226,7 @@ class Worker:
         finally:
             done.set()
             pulse.join()
-        try:
-            return self.stores.jobs.get_job(job.id)
-        except NotFound:  # its region (and with it the job) was deleted while it ran
-            return job
+        return self._current(job)
 
     def _after_region_deleted(self, job: Job) -> None:
         """A job whose region was deleted under it: remove what it wrote outside the database."""
@@ -206,9 +294,16 @@ class Worker:
                 self.stop_event.wait(self.settings.worker_poll_s)
 
     def run_until(self, job: Job) -> tuple[Region, Job]:
-        """Run queued jobs here until `job` has ended; returns its region and the job afterwards."""
-        while (done := self.run_once()) is not None and done.id != job.id:
-            pass
+        """Run queued jobs (and chunks) here until `job` has ended, or is queued with nothing left here to run;
+        returns its region and the job afterwards."""
+        while True:
+            current = self.stores.jobs.get_job(job.id)
+            if current.state in ("succeeded", "failed"):
+                break
+            if self.run_once() is None:
+                if current.state == "queued":  # no worker here can take it
+                    break
+                self.stop_event.wait(self.settings.worker_poll_s)  # its last chunks run in other workers
         job = self.stores.jobs.get_job(job.id)
         return self.stores.regions.get_region(str(job.region_id)), job
 

@@ -229,8 +229,12 @@ class ChunkQueue(Protocol):
         """Whether the job has chunks and every one is done."""
         ...
 
-    def fail(self, chunk: Chunk, worker_id: str, error: str) -> None:
-        """Fail the chunk's job (its other chunks stop)."""
+    def fail(self, job_id: str, worker_id: str, error: str) -> None:
+        """Fail the job of a chunk `worker_id` holds (its other chunks stop)."""
+        ...
+
+    def release(self, job_id: str, worker_id: str) -> int:
+        """Queue again the job's chunks `worker_id` holds (it stops); returns how many."""
         ...
 
     def reap_stale(self) -> list[str]:

@@ -142,20 +142,30 @@ class SqlChunkQueue:
                                " WHERE job_id = ?", (job_id,)).fetchone()
         return int(row[0]) > 0 and int(row[0]) == int(row[1] or 0)
 
-    def fail(self, chunk: Chunk, worker_id: str, error: str) -> None:
-        """A chunk failed for good (bad data, a full disk): its job fails and its other chunks stop (their
-        workers' next heartbeat is LeaseLost). LeaseLost when the chunk or the job was lost meanwhile."""
+    def fail(self, job_id: str, worker_id: str, error: str) -> None:
+        """A chunk of the job failed for good here (bad data, a full disk): the job fails and its other chunks
+        stop (their workers' next heartbeat is LeaseLost). LeaseLost unless `worker_id` holds a running chunk
+        of the job (it may have been reclaimed meanwhile) or the job itself."""
         with self.db.tx() as c:
-            self._hold_job(c, chunk.job_id)
-            held = self._run(c, "SELECT worker_id, state FROM job_chunks WHERE job_id = ? AND idx = ?",
-                             (chunk.job_id, chunk.index)).fetchone()
-            if held is None or held[0] != worker_id or held[1] != "running":
-                raise LeaseLost(f"chunk {chunk.index} of job {chunk.job_id} is no longer held by {worker_id}")
-            self._fail_job(c, chunk.job_id, error)
+            self._hold_job(c, job_id)
+            held = self._run(c, "SELECT COUNT(*) FROM job_chunks WHERE job_id = ? AND worker_id = ? AND state = 'running'",
+                             (job_id, worker_id)).fetchone()[0]
+            holder = self._run(c, "SELECT worker_id FROM jobs WHERE id = ?", (job_id,)).fetchone()[0]
+            if not int(held) and holder != worker_id:
+                raise LeaseLost(f"no chunk of job {job_id} is held by {worker_id}")
+            self._fail_job(c, job_id, error)
 
     def _fail_job(self, c: Connection, job_id: str, error: str) -> None:
         self._run(c, "UPDATE jobs SET state = 'failed', error = ?, updated_at = ? WHERE id = ?", (error, utcnow(), job_id))
         self._run(c, "UPDATE job_chunks SET state = 'failed' WHERE job_id = ? AND state != 'done'", (job_id,))
+
+    def release(self, job_id: str, worker_id: str) -> int:
+        """Queue again the job's chunks `worker_id` holds (it stops: it lost the job's lease); keeps what they
+        did. Returns how many."""
+        with self.db.tx() as c:
+            cur = self._run(c, "UPDATE job_chunks SET state = 'queued', worker_id = NULL WHERE job_id = ?"
+                               " AND worker_id = ? AND state = 'running'", (job_id, worker_id))
+            return int(cur.rowcount)
 
     def reap_stale(self) -> list[str]:
         """Queue again the running chunks (of running jobs) whose worker stopped heartbeating; a chunk out of

@@ -94,6 +94,20 @@ def test_a_dead_workers_chunk_is_reclaimed_where_it_stopped(stores: Stores) -> N
         stores.chunks.finish(dead, "w-dead")
 
 
+def test_a_worker_that_stops_gives_its_chunks_back(stores: Stores) -> None:
+    job = running_job(stores)
+    stores.chunks.split(job.id, "w1", 12, 4)
+    mine = [stores.chunks.claim("w1"), stores.chunks.claim("w1")]
+    other = stores.chunks.claim("w2")
+    assert mine[0] is not None and other is not None
+    stores.chunks.beat(mine[0], "w1", 4)
+    assert stores.chunks.release(job.id, "w1") == 2
+    states = {c.index: (c.state, c.worker_id, c.done) for c in stores.chunks.chunks(job.id)}
+    assert states == {0: ("queued", None, 4), 1: ("queued", None, 0), 2: ("running", "w2", 0)}
+    again = stores.chunks.claim("w3")
+    assert again is not None and again.index == 0 and again.done == 4
+
+
 def test_a_chunk_out_of_attempts_fails_its_job(stores: Stores) -> None:
     job = running_job(stores)
     stores.chunks.split(job.id, "w1", 4, 4)
@@ -142,8 +156,8 @@ def test_a_failed_chunk_stops_the_others(stores: Stores) -> None:
     a, b = stores.chunks.claim("w1"), stores.chunks.claim("w2")
     assert a is not None and b is not None
     with pytest.raises(LeaseLost):
-        stores.chunks.fail(a, "w2", "not mine")
-    stores.chunks.fail(a, "w1", "bad block")
+        stores.chunks.fail(job.id, "w3", "holds nothing")
+    stores.chunks.fail(job.id, "w2", "bad block")
     assert stores.jobs.get_job(job.id).state == "failed" and stores.jobs.get_job(job.id).error == "bad block"
     with pytest.raises(LeaseLost):
         stores.chunks.beat(b, "w2", 1)
