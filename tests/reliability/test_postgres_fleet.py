@@ -1,7 +1,7 @@
 """Two API processes and two `vnps worker` processes on one PostgreSQL: an upload on one API is ingested by
-whichever worker claims it, the other API shows the job in its feed and serves one-shot fixes from the region;
-a worker killed (-9) mid-job is replaced by the other, which finishes with the exact cell count; a stream on
-one API shows in the other's live feed."""
+both workers at once (its cells in chunk leases), the other API shows the job in its feed and serves one-shot
+fixes from the region; a worker killed (-9) mid-chunk is replaced by the other, which reclaims its chunk and
+finishes with the exact cell count; a stream on one API shows in the other's live feed and session list."""
 
 from __future__ import annotations
 
@@ -58,7 +58,8 @@ def worker_process(settings: Settings, log: Path) -> Iterator[subprocess.Popen[b
     env = os.environ | {"PYTHONPATH": str(REPO), "VNPS_DATA_DIR": str(settings.data_dir),
                         "VNPS_MODEL_DIR": str(settings.model_dir), "VNPS_DATABASE_URL": settings.database_url,
                         "VNPS_ORT_THREADS": "1", "VNPS_ENCODE_BATCH": "4", "VNPS_JOB_TIMEOUT_S": "2",
-                        "VNPS_JOB_HEARTBEAT_S": "0.2", "VNPS_WORKER_POLL_S": "0.1"}
+                        "VNPS_JOB_HEARTBEAT_S": "0.2", "VNPS_WORKER_POLL_S": "0.1",
+                        "VNPS_INGEST_CHUNK_CELLS": "24"}
     with log.open("wb") as out:
         proc = subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], cwd=REPO, env=env, stdout=out,
                                 stderr=subprocess.STDOUT)
@@ -149,15 +150,21 @@ def test_two_apis_and_two_workers_share_one_postgresql(tmp_path: Path, pg_url: s
 
         stores = stack.enter_context(closing_stores(settings))
         deadline = time.monotonic() + 120
-        while (job := stores.jobs.get_job(job_id)).progress < 0.3 or job.state != "running":
+        while True:  # both workers encode chunks of the one job at once
+            job = stores.jobs.get_job(job_id)
             assert job.state in ("queued", "running") and time.monotonic() < deadline, job
-            time.sleep(0.05)
-        first = job.worker_id or ""
-        [victim] = [p for p in workers if f":{p.pid}:" in first]
+            running = [c for c in stores.chunks.chunks(job_id) if c.state == "running"]
+            busy = [p for p in workers if any(f":{p.pid}:" in (c.worker_id or "") for c in running)]
+            if job.progress >= 0.3 and len(busy) == 2:
+                break
+            time.sleep(0.02)
+        [victim] = [p for p in workers if f":{p.pid}:" in (job.worker_id or "")]  # the one that prepared the job
         [survivor] = [p for p in workers if p is not victim]
         victim.send_signal(signal.SIGKILL)
         victim.wait(10)
         assert victim.returncode == -signal.SIGKILL
+        cut = [c.index for c in stores.chunks.chunks(job_id)
+               if c.state == "running" and f":{victim.pid}:" in (c.worker_id or "")]
         feed = feed_job_events(api_b.ws_url, job_id, timeout_s=10)  # the other API's feed shows the unfinished job
         assert feed and feed[0]["state"] == "running" and feed[0]["region_id"] == region_id, feed
 
@@ -166,8 +173,13 @@ def test_two_apis_and_two_workers_share_one_postgresql(tmp_path: Path, pg_url: s
             assert time.monotonic() < deadline, f"job not finished: {job}"
             assert survivor.poll() is None, "the surviving worker exited"
             time.sleep(0.1)
-        assert job.state == "succeeded" and job.attempts == 2, job
-        assert job.worker_id is not None and f":{survivor.pid}:" in job.worker_id
+        # the survivor's chunk heartbeats kept the job alive (1 attempt); it is claimed again (2) only when the
+        # killed worker's chunk and the job went stale in the same poll
+        assert job.state == "succeeded" and job.attempts in (1, 2), job
+        assert job.worker_id is not None and f":{survivor.pid}:" in job.worker_id  # it finished the last chunk
+        chunks = {c.index: c for c in stores.chunks.chunks(job_id)}
+        assert cut and all(chunks[i].attempts == 2 and f":{survivor.pid}:" in (chunks[i].worker_id or "") for i in cut)
+        assert all(c.state == "done" for c in chunks.values()) and len(chunks) > 10
 
         region = httpx.get(f"{api_b.url}/v1/regions/{region_id}", timeout=30).json()
         planned = planned_cells(Path(stores.regions.get_region(region_id).raster_path or ""))
