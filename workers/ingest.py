@@ -65,10 +65,11 @@ def run_ingest(job: Job, settings: Settings, stores: Stores, encoders: Encoders,
         raise VNPSError(f"superseded: the region already serves generation {region.generation}")
     scratch = settings.files.scratch(job.id)
     prepared = load_prepared(scratch)
+    fresh = prepared is None
     if prepared is None:  # (again, after a crash while preparing: nobody else reads its files yet)
         prepared = _prepare(job, settings, stores, encoders, progress, out, scratch)
     size = chunk_cells(max(settings.ingest_chunk_cells, -(-prepared.total // MAX_CHUNKS)), prepared.batch)
-    stores.chunks.split(job.id, worker_id, prepared.total, size)
+    stores.chunks.split(job.id, worker_id, prepared.total, size, reset=fresh)  # new files: chunks from scratch
     last = work_chunks(stores, encoders, scratch, job.id, worker_id, min(1.0, settings.job_heartbeat_s), progress)
     if not last and not (stores.chunks.all_done(job.id) and stores.jobs.get_job(job.id).worker_id == worker_id):
         raise HandedOver(f"job {job.id}: the other chunks are being encoded by other workers")

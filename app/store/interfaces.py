@@ -203,9 +203,9 @@ class ChunkQueue(Protocol):
     timeout_s: float
     max_attempts: int
 
-    def split(self, job_id: str, worker_id: str, total: int, size: int) -> list[Chunk]:
-        """The job's chunks of `size` cells over `total` (made now unless it has them); LeaseLost unless
-        `worker_id` holds the job."""
+    def split(self, job_id: str, worker_id: str, total: int, size: int, reset: bool = False) -> list[Chunk]:
+        """The job's chunks of `size` cells over `total` (made now unless it has them, or with `reset`);
+        LeaseLost unless `worker_id` holds the job."""
         ...
 
     def chunks(self, job_id: str) -> list[Chunk]:

@@ -43,9 +43,10 @@ class SqlChunkQueue:
         if row is None or row[0] != "running":
             raise LeaseLost(f"job {job_id} is {'gone' if row is None else row[0]}")
 
-    def split(self, job_id: str, worker_id: str, total: int, size: int) -> list[Chunk]:
+    def split(self, job_id: str, worker_id: str, total: int, size: int, reset: bool = False) -> list[Chunk]:
         """The job's chunks of `size` cells over `total`, made now unless the job has them already (a resumed
-        job keeps its chunks and what they did); LeaseLost unless `worker_id` holds the job."""
+        job keeps its chunks and what they did; with `reset`, its files were made again and so are its chunks);
+        LeaseLost unless `worker_id` holds the job."""
         if total < 0 or size < 1:
             raise ValueError("a split needs total >= 0 and size >= 1")
         size = max(size, -(-total // MAX_CHUNKS))
@@ -55,7 +56,7 @@ class SqlChunkQueue:
             if held is None or held[0] != worker_id or held[1] != "running":
                 raise LeaseLost(f"job {job_id} is no longer held by {worker_id}")
             rows = self._run(c, f"SELECT {COLUMNS} FROM job_chunks WHERE job_id = ? ORDER BY idx", (job_id,)).fetchall()
-            if rows and max(int(r[3]) for r in rows) == total:
+            if rows and not reset and max(int(r[3]) for r in rows) == total:
                 return [_chunk(r) for r in rows]
             self._run(c, "DELETE FROM job_chunks WHERE job_id = ?", (job_id,))
             for index, start in enumerate(range(0, total, size)):

@@ -36,6 +36,8 @@ def test_split_is_made_once_by_the_holder(stores: Stores) -> None:
     assert claimed is not None and claimed.index == 0 and claimed.attempts == 1
     again = stores.chunks.split(job.id, "w1", 10, 4)  # a resumed job keeps its chunks and their state
     assert [c.state for c in again] == ["running", "queued", "queued"]
+    fresh = stores.chunks.split(job.id, "w1", 10, 5, reset=True)  # its files were made again: so are its chunks
+    assert [(c.start, c.stop, c.state, c.attempts) for c in fresh] == [(0, 5, "queued", 0), (5, 10, "queued", 0)]
 
 
 def test_two_workers_never_get_the_same_chunk(settings: Settings, stores: Stores) -> None:
