@@ -1,8 +1,8 @@
 """Ingestion throughput with 1 and with N `vnps worker` processes on the same region, in one run: each pass
 starts the workers on a fresh data directory (its SQLite file shared by the workers), queues one ingestion of
-the map and times it from the moment a worker claims it. Reports cells/s of the encoding stage (progress
-10 % -> 90 %, where the chunks run) and of the whole job, and the ratio N : 1 of both. A measurement script,
-not a test.
+the map and times it from the moment a worker claims it. Reports cells/s of the encoding stage (from the split
+into chunks to the last chunk's finish, read from the chunk rows) and of the whole job, and the ratio N : 1 of
+both. A measurement script, not a test.
 
 Usage: python scripts/bench_ingest_workers.py [--map MAP.tif] [--workers 2] [--chunk-cells 256]
            [--cell-size-m 320 --stride-m 160] [--ort-threads 1]
@@ -83,26 +83,26 @@ def one_pass(n_workers: int, args: argparse.Namespace, root: Path) -> Pass:
             params |= {"cell_size_m": args.cell_size_m, "stride_m": args.stride_m or args.cell_size_m / 2}
         region = stores.regions.create_region(f"bench-{n_workers}", {})
         job = stores.jobs.enqueue_generation("ingest", region.id, params)
-        claimed = encode_from = encode_to = None
+        claimed = encode_from = None
         deadline = time.monotonic() + TIMEOUT_S
         while (job := stores.jobs.get_job(job.id)).state in ("queued", "running"):
-            now = time.monotonic()
-            if now > deadline or any(p.poll() is not None for p in procs):
+            now = time.time()  # wall clock: compared with the chunks' heartbeat times
+            if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
                 raise SystemExit(f"pass with {n_workers} worker(s) did not finish: {job}")
             if claimed is None and job.state == "running":
                 claimed = now
-            if encode_from is None and job.progress >= 0.1 and (job.message or "").startswith("encoded"):
+            if encode_from is None and stores.chunks.chunks(job.id):  # split: the chunks are being claimed
                 encode_from = now
-            if encode_to is None and job.progress >= 0.9:
-                encode_to = now
             time.sleep(0.05)
-        end = time.monotonic()
+        end = time.time()
         if job.state != "succeeded":
             raise SystemExit(f"pass with {n_workers} worker(s) failed: {job.error}")
         cells = stores.regions.get_region(region.id).cells
-        holders = {c.worker_id for c in stores.chunks.chunks(job.id)}
+        chunks = stores.chunks.chunks(job.id)
+        holders = {c.worker_id for c in chunks}
+        encode_to = max(c.heartbeat_at or end for c in chunks)  # the last chunk's finish
     assert claimed is not None and encode_from is not None
-    encode_end = encode_to or end
+    encode_end = encode_to
     return Pass(n_workers, cells, encode_end - encode_from, end - claimed, encode_from - claimed, end - encode_end,
                 len(holders))
 

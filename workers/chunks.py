@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -130,7 +130,7 @@ def work_chunks(
 
 def encode_chunk(
     stores: Stores, chunk: Chunk, worker_id: str, plan: CellPlan, crops: CellWindows, model: Encoders,
-    fh: Any, batch: int, beat_s: float, report: Report,
+    fh: BinaryIO, batch: int, beat_s: float, report: Report,
 ) -> bool:
     """Encode one chunk from where its last holder stopped, heartbeating at most every `beat_s`; finish it.
     True when it was the job's last chunk."""
