@@ -18,7 +18,8 @@ from app.store.models import SessionRecord
 COLUMNS = ("id, region_id, instance, state, frames, heading_deg, uncertainty_m, last_fix, opened_at,"
            " heartbeat_at, closed_at")
 UPSERT = (f"INSERT INTO stream_sessions ({COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
-          " ON CONFLICT (id) DO UPDATE SET state = excluded.state, frames = excluded.frames,"
+          " ON CONFLICT (id) DO UPDATE SET region_id = excluded.region_id, state = excluded.state,"
+          " frames = excluded.frames,"
           " heading_deg = excluded.heading_deg, uncertainty_m = excluded.uncertainty_m,"
           " last_fix = excluded.last_fix, heartbeat_at = excluded.heartbeat_at, closed_at = excluded.closed_at"
           " WHERE stream_sessions.instance = excluded.instance")

@@ -32,6 +32,11 @@ def test_a_session_recorded_by_one_process_is_listed_by_another(settings: Settin
         assert b.last_fix["lat"] == 47.1 and b.closed_at is None
         assert [s.id for s in stores.sessions.list_sessions(exclude_instance="proc-a")] == ["s-b"]
 
+        moved = record("s-b", "proc-b", frames=5, state="tracking")
+        moved.region_id = "r2"  # a stream handed over to a neighbouring region
+        other.sessions.record(moved)
+        got = stores.sessions.get_session("s-b")
+        assert got is not None and got.region_id == "r2" and got.frames == 5
         other.sessions.record(record("s-b", "proc-b", frames=9, state="lost"), closed=True)
         got = stores.sessions.get_session("s-b")
         assert got is not None and got.frames == 9 and got.state == "lost" and not got.live
