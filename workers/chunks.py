@@ -132,15 +132,21 @@ def encode_chunk(
     stores: Stores, chunk: Chunk, worker_id: str, plan: CellPlan, crops: CellWindows, model: Encoders,
     fh: BinaryIO, batch: int, beat_s: float, report: Report,
 ) -> bool:
-    """Encode one chunk from where its last holder stopped, heartbeating at most every `beat_s`; finish it.
-    True when it was the job's last chunk."""
+    """Encode one chunk from where its last holder stopped, heartbeating at most every `beat_s` (and after its
+    first batch); finish it. Reports the job's cells done after every batch. True when it was the job's last."""
+    total = len(plan.positions)
+    lo, hi = ENCODE_SPAN
     done = chunk.done - chunk.done % batch  # whole batches only (the last one of a reclaimed chunk is redone)
-    last_beat = time.monotonic()
+    last_beat: float | None = None
+    others = 0  # cells of the job's other chunks, as of the last heartbeat
     for start in range(chunk.start + done, chunk.stop, batch):
         stop = encode_batch_into(fh, plan, crops, model, start, min(start + batch, chunk.stop))
-        if time.monotonic() - last_beat >= beat_s:
-            cells = stores.chunks.beat(chunk, worker_id, stop - chunk.start, ENCODE_SPAN)
+        if last_beat is None or time.monotonic() - last_beat >= beat_s:
+            others = stores.chunks.beat(chunk, worker_id, stop - chunk.start, ENCODE_SPAN) - (stop - chunk.start)
             last_beat = time.monotonic()
-            total = len(plan.positions)
-            report(ENCODE_SPAN[0] + (ENCODE_SPAN[1] - ENCODE_SPAN[0]) * cells / total, f"encoded {cells}/{total} cells")
-    return stores.chunks.finish(chunk, worker_id)
+        cells = min(total, others + stop - chunk.start)
+        report(lo + (hi - lo) * cells / total, f"encoded {cells}/{total} cells")
+    last = stores.chunks.finish(chunk, worker_id)
+    if last:
+        report(hi, f"encoded {total}/{total} cells")
+    return last
