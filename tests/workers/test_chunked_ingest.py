@@ -7,17 +7,20 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from support import NAIP_2012, build_tiny_encoders, enqueue_ingest, make_settings
 
 from app.config import Settings
+from app.errors import BadRaster
 from app.geo.grid import Grid
 from app.geo.raster import read_working_raster
 from app.runtime.encoder import Encoders
 from app.store import Stores, open_stores
 from app.store.models import Job, Region
+from workers import chunks as chunks_module
 from workers.generation import plan_cells
 from workers.runner import Worker
 
@@ -142,3 +145,37 @@ def planned_cells(region: Region) -> int:
     gsd = transform.a
     grid = Grid(transform, crs, rgb.shape[1], rgb.shape[0], round(CELL_M / gsd), round(STRIDE_M / gsd))
     return len(plan_cells(grid, valid).positions)
+
+
+@pytest.mark.slow
+def test_a_chunk_that_fails_fails_the_job_and_stops_the_other_worker(
+    settings: Settings, stores: Stores, slow_model_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    region_id, job = enqueue_ingest(stores, NAIP_2012, "bad", cell_size_m=CELL_M, stride_m=STRIDE_M)
+    real = chunks_module.encode_batch_into
+
+    def unreadable_after_100(fh: Any, plan: Any, crops: Any, encoders: Any, start: int, stop: int) -> int:
+        if start >= 100:  # a damaged block of the raster
+            raise BadRaster("the working raster could not be read at a block")
+        return real(fh, plan, crops, encoders, start, stop)
+
+    monkeypatch.setattr(chunks_module, "encode_batch_into", unreadable_after_100)
+    helper_stores = open_stores(settings)
+    helper = Worker(settings, helper_stores, Encoders(slow_model_dir, 1))
+    helped: list[Job | None] = []
+
+    def help_once(_job: Job, fraction: float, message: str) -> None:  # another worker joins mid-encoding
+        if message.startswith("encoded") and not helped:
+            helped.append(helper.run_once())
+
+    try:
+        first = Worker(settings, stores, Encoders(slow_model_dir, 1), on_progress=help_once).run_once()
+    finally:
+        helper_stores.close()
+    assert helped and helped[0] is not None and helped[0].state == "failed"
+    assert first is not None and first.state == "failed"  # the preparing worker stopped at its next heartbeat
+    failed = stores.jobs.get_job(job.id)
+    assert failed.error == "the working raster could not be read at a block"
+    region = stores.regions.get_region(region_id)
+    assert region.state == "failed" and region.generation == 0 and region.cells == 0
+    assert stores.chunks.claim("anyone") is None and not settings.files.scratch(job.id).exists()

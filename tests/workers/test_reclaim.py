@@ -76,7 +76,9 @@ def test_killed_worker_process_job_is_reclaimed_and_finished(tmp_path: Path, slo
     while (done := worker.run_once()) is None:  # not claimable until its heartbeat is 2 s old
         assert time.monotonic() < deadline, "the dead worker's job was never reclaimed"
         time.sleep(0.1)
-    assert done.id == job.id and done.state == "succeeded" and done.attempts == 2, done
+    # the dead worker's chunk is reclaimed (its job too when both leases went stale in the same poll)
+    assert done.id == job.id and done.state == "succeeded" and done.attempts in (1, 2), done
+    assert [c.attempts for c in stores.chunks.chunks(job.id)] == [2] and done.worker_id == worker.worker_id
     region = stores.regions.get_region(region_id)
     assert region.state == "ready" and region.generation == 1
     assert region.cell_size_m == 320.0 and region.stride_m == 160.0
