@@ -18,6 +18,7 @@ from app.store.models import (
     Bounds,
     Cell,
     CellScore,
+    Chunk,
     Job,
     LocalizabilityMap,
     LocalizabilityReference,
@@ -25,6 +26,7 @@ from app.store.models import (
     Pca,
     Region,
     Role,
+    SessionRecord,
 )
 
 Backend = Literal["sqlite", "postgresql"]
@@ -219,6 +221,81 @@ class JobQueue(Protocol):
 
     def fail(self, job_id: str, worker_id: str, error: str, retry: bool = False) -> None:
         """Mark the job failed (or queue it again when `retry` and attempts remain)."""
+        ...
+
+
+class ChunkQueue(Protocol):
+    """Chunk leases of a running job: contiguous ranges of its cells that several workers encode at once."""
+
+    timeout_s: float
+    max_attempts: int
+
+    def split(self, job_id: str, worker_id: str, total: int, size: int, reset: bool = False) -> list[Chunk]:
+        """The job's chunks of `size` cells over `total` (made now unless it has them, or with `reset`);
+        LeaseLost unless `worker_id` holds the job."""
+        ...
+
+    def chunks(self, job_id: str) -> list[Chunk]:
+        """The job's chunks, in order."""
+        ...
+
+    def claim(self, worker_id: str, job_id: str | None = None) -> Chunk | None:
+        """Take a queued chunk of a running job (of `job_id` only, when given)."""
+        ...
+
+    def beat(self, chunk: Chunk, worker_id: str, done: int, span: tuple[float, float] = (0.0, 1.0)) -> int:
+        """Record `done` cells of the chunk on disk; keeps the job alive, sets its progress on `span`; returns
+        the job's cells done. LeaseLost when the chunk was reclaimed or the job ended."""
+        ...
+
+    def finish(self, chunk: Chunk, worker_id: str) -> bool:
+        """Mark the chunk done; True when it was the last (and `worker_id` now holds the job)."""
+        ...
+
+    def all_done(self, job_id: str) -> bool:
+        """Whether the job has chunks and every one is done."""
+        ...
+
+    def fail(self, job_id: str, worker_id: str, error: str) -> None:
+        """Fail the job of a chunk `worker_id` holds (its other chunks stop)."""
+        ...
+
+    def release(self, job_id: str, worker_id: str) -> int:
+        """Queue again the job's chunks `worker_id` holds (it stops); returns how many."""
+        ...
+
+    def reap_stale(self) -> list[str]:
+        """Queue again chunks whose worker stopped heartbeating; ids of jobs failed for running out of attempts."""
+        ...
+
+
+class SessionRegistry(Protocol):
+    """The streaming sessions of every API process on the database: owner, latest summary, heartbeat."""
+
+    lease_s: float
+
+    def record(self, session: SessionRecord, closed: bool = False) -> None:
+        """Insert or update a session of `session.instance` (with `closed`, close it)."""
+        ...
+
+    def beat(self, instance: str) -> int:
+        """Touch every open session of `instance`; returns how many."""
+        ...
+
+    def close_instance(self, instance: str) -> int:
+        """Close every open session of `instance` (its process is stopping)."""
+        ...
+
+    def list_sessions(self, exclude_instance: str | None = None, limit: int = 500) -> list[SessionRecord]:
+        """Sessions of every process but `exclude_instance`, live first; rows past the lease are not live."""
+        ...
+
+    def get_session(self, session_id: str) -> SessionRecord | None:
+        """One session of any process, or None."""
+        ...
+
+    def prune(self, keep_s: float) -> int:
+        """Delete sessions closed (or abandoned) more than `keep_s` ago."""
         ...
 
 

@@ -136,3 +136,39 @@ class LocalizabilityMap:
     generation: int
     reference: LocalizabilityReference
     cells: list[ScoredCell]
+
+
+@dataclass
+class SessionRecord:
+    """A streaming session as the shared registry keeps it: which process owns it and its latest summary."""
+
+    id: str
+    region_id: str
+    instance: str  # the API process holding its WebSocket
+    state: str
+    frames: int = 0
+    heading_deg: float | None = None
+    uncertainty_m: float | None = None
+    last_fix: dict[str, Any] | None = None
+    opened_at: float = 0.0  # seconds since the epoch
+    heartbeat_at: float = 0.0
+    closed_at: float | None = None
+    live: bool = True  # open, and its process touched it within the lease
+
+
+ChunkState = Literal["queued", "running", "done", "failed"]
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One lease of an ingestion job: the cells `start` .. `stop` - 1 of its plan."""
+
+    job_id: str
+    index: int
+    start: int
+    stop: int
+    state: ChunkState
+    done: int = 0  # cells of the chunk encoded and on disk
+    attempts: int = 0
+    worker_id: str | None = None
+    heartbeat_at: float | None = None
