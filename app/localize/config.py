@@ -123,9 +123,9 @@ class LockConfig:
     min_support: int = knob(6, "frames of that window in which a match must land on the hypothesis before it locks")
     min_ratio: float = knob(3.0, "its evidence must exceed the best distinct rival's by this factor")
     rival_floor: float = knob(0.16, "a rival's evidence counts as at least this much (one weak match)")
-    gate_m: float = knob(25.0, "a match lands on a hypothesis within this many metres of its odometry prediction...")
-    gate_strides: float = knob(1.5, "... or this many grid strides, whichever is larger")
-    gate_growth: float = knob(0.05, "... widened by this share of the distance flown on odometry since its last match")
+    gate_m: float = knob(30.0, "a match lands on a hypothesis within this many metres of its odometry prediction...")
+    gate_strides: float = knob(0.3, "... or this many grid strides, whichever is larger")
+    gate_growth: float = knob(0.1, "... widened by this share of the distance flown on odometry since its last match")
     max_hypotheses: int = knob(16, "hypotheses kept (the least supported are dropped)")
     probe_top: int = knob(4, "the best this many hypotheses are also searched for where odometry puts them, when "
                              "the frame's retrieval did not land on them")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -43,6 +43,9 @@ class PlaceHypothesis:
     evidence: deque[float]  # per frame of the window: the score that landed on it (0 for none)
     flown_m: float = 0.0  # odometry distance since its last match
     last: Sighting | None = None  # its latest match
+    origin: tuple[float, float] = (0.0, 0.0)  # its first match
+    carried: np.ndarray = field(default_factory=lambda: np.zeros(2))  # odometry since its first match, metres
+    carried_m: float = 0.0  # the length of that path
 
     def advance(self, step: np.ndarray, heading_deg: float, scale: float) -> None:
         """Carry it by one frame's odometry `step` (grid metres, measured with the frame turned to `heading_deg`
@@ -52,6 +55,13 @@ class PlaceHypothesis:
         self.x += float(step[0])
         self.y += float(step[1])
         self.flown_m += float(np.hypot(*step))
+        self.carried = self.carried + step
+        self.carried_m += float(np.hypot(*step))
+
+    def drift_m(self, s: Sighting) -> float:
+        """How far a sighting lies from where odometry carried the first match: a spot of the map that resembles
+        the view stays where it is while the aircraft moves on, so its matches fall ever farther behind."""
+        return math.hypot(s.x - self.origin[0] - float(self.carried[0]), s.y - self.origin[1] - float(self.carried[1]))
 
     def predicted(self) -> np.ndarray:
         """Where it is now."""
@@ -95,6 +105,15 @@ class HypothesisBank:
         cfg = self.config
         return max(cfg.gate_m, cfg.gate_strides * self.stride_m) + cfg.gate_growth * hyp.flown_m
 
+    def fits(self, hyp: PlaceHypothesis, s: Sighting) -> bool:
+        """Whether a sighting lands on a hypothesis: near its prediction, and near where the odometry carried its
+        first match (the same gate, widened with the whole path flown since)."""
+        cfg = self.config
+        here = hyp.predicted()
+        if math.hypot(s.x - here[0], s.y - here[1]) > self.gate_m(hyp):
+            return False
+        return hyp.drift_m(s) <= max(cfg.gate_m, cfg.gate_strides * self.stride_m) + cfg.gate_growth * hyp.carried_m
+
     def advance(self, step: np.ndarray, heading_deg: float, scale: float) -> None:
         """Carry every hypothesis by one frame's odometry (see PlaceHypothesis.advance)."""
         for hyp in self.hypotheses:
@@ -107,10 +126,9 @@ class HypothesisBank:
         taken: set[int] = set()
         fresh: list[PlaceHypothesis] = []
         for hyp in self.hypotheses:
-            here = hyp.predicted()
             best, score = None, 0.0
             for i, s in enumerate(sightings):
-                if math.hypot(s.x - here[0], s.y - here[1]) <= self.gate_m(hyp) and s.score > score:
+                if s.score > score and self.fits(hyp, s):
                     best, score = i, s.score
             hyp.evidence.append(score)
             if best is not None:
@@ -122,7 +140,7 @@ class HypothesisBank:
             if i in taken or any(math.hypot(s.x - o.x, s.y - o.y) <= self.gate_m(o) for o in fresh):
                 continue  # landed on a hypothesis (or on one born from this frame)
             evidence: deque[float] = deque([s.score], maxlen=cfg.window_frames)
-            fresh.append(PlaceHypothesis(s.x, s.y, evidence, last=s))
+            fresh.append(PlaceHypothesis(s.x, s.y, evidence, last=s, origin=(s.x, s.y)))
         self.hypotheses += fresh
         self.hypotheses.sort(key=lambda h: -h.weight)
         del self.hypotheses[cfg.max_hypotheses:]

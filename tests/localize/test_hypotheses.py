@@ -79,3 +79,15 @@ def test_odometry_is_turned_to_each_hypothesis_heading() -> None:
     assert np.allclose(hyp.predicted(), [10.0, 0.0], atol=1e-9)
     bank.advance(np.array([0.0, 10.0]), 0.0, 2.0)  # measured at twice its scale: half the metres
     assert np.allclose(hyp.predicted(), [15.0, 0.0], atol=1e-9)
+
+
+def test_a_lookalike_that_stays_put_while_the_aircraft_moves_never_locks() -> None:
+    """Consecutive frames overlap almost wholly, so one spot of the map that resembles the view keeps matching
+    frame after frame, where it is, not where odometry carries the aircraft; NAIP stride 100 m, 10 m per frame."""
+    stride_m = 100.0
+    bank = HypothesisBank(LockConfig(), stride_m)
+    for k in range(20):
+        bank.advance(STEP, 0.0, 1.0)
+        bank.observe([Sighting(2500.0, 800.0, 0.3)])  # the same map spot on every frame
+        v = bank.verdict()
+        assert v is not None and not v.locked, k
