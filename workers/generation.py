@@ -18,6 +18,7 @@ import rasterio
 
 from app.config import Settings
 from app.datafiles import features_path
+from app.geo.blocks import shrink_blocks
 from app.geo.grid import Grid, to_wgs84
 from app.geo.raster import build_working_raster
 from app.geo.raster_store import RasterStore
@@ -74,6 +75,8 @@ class CropSource(Protocol):
 
     def crop(self, x0: int, y0: int, n: int) -> np.ndarray: ...
 
+    def shrunk(self, x0: int, y0: int, n: int, shrink: int) -> np.ndarray: ...
+
 
 @dataclass(frozen=True)
 class ArrayCrops:
@@ -83,6 +86,10 @@ class ArrayCrops:
 
     def crop(self, x0: int, y0: int, n: int) -> np.ndarray:
         return self.rgb[y0 : y0 + n, x0 : x0 + n]
+
+    def shrunk(self, x0: int, y0: int, n: int, shrink: int) -> np.ndarray:
+        """The crop averaged over shrink x shrink blocks."""
+        return shrink_blocks(self.crop(x0, y0, n), shrink)
 
 
 def encode_cells(

@@ -143,10 +143,10 @@ def finalize_ingest(job: Job, settings: Settings, stores: Stores, encoders: Enco
         raise VNPSError("the job's prepared files are gone; ingest the region again")
     plan = load_plan(scratch, prepared)
     raw = load_vectors(scratch, prepared)
-    stored = write_generation(stores, region_id, generation, plan.grid, plan, raw, within(progress, 0.88, 0.93))
+    stored = write_generation(stores, region_id, generation, plan.grid, plan, raw, within(progress, 0.9, 0.94))
     with CellWindows(prepared.raster) as crops:
         store_localizability(stores, region_id, generation, plan, stored, crops, reference_of(params, settings),
-                             within(progress, 0.93, 0.99))
+                             within(progress, 0.94, 0.99))
     count = len(stored)
     requested = {k: params[k] for k in GRID_PARAMS if params.get(k) is not None}
     progress(0.99, "publishing")

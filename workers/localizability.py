@@ -17,6 +17,7 @@ from app.localize.localizability import (
     LocalizabilityModel,
     far_distance,
     look_alike,
+    look_alike_shrink,
     texture_cues,
 )
 from app.store import Stores
@@ -57,7 +58,9 @@ def measure_cues(
         x0, y0 = grid.cell_origin_px(row, col)
         edges, isotropy = texture_cues(crops.crop(x0, y0, n))
         wx, wy = max(0, x0 - reach), max(0, y0 - reach)
-        similar = look_alike(crops.crop(wx, wy, n + 2 * reach), x0 - wx, y0 - wy, n)
+        shrink = look_alike_shrink(n)  # read shrunk: the surroundings are 5 x 5 cells
+        window = crops.shrunk(wx, wy, n + 2 * reach, shrink)
+        similar = look_alike(window, (x0 - wx) // shrink, (y0 - wy) // shrink, n // shrink)
         cues.append(CellCues(d_far, similar, edges, isotropy))
         if i % 200 == 0:
             progress(i / len(plan.positions), f"localizability {i}/{len(plan.positions)} cells")

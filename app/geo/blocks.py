@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator
 
+import cv2
 import numpy as np
 import rasterio
 from rasterio.crs import CRS
@@ -76,6 +77,18 @@ def write_rgba_blocks(
     return valid_pixels / max(1, width * height)
 
 
+SHRUNK_STRIP_PX = 512  # raster rows per read of a shrunk crop
+
+
+def shrink_blocks(rgb: np.ndarray, shrink: int) -> np.ndarray:
+    """An H x W x 3 image averaged over shrink x shrink blocks (its last partial blocks dropped)."""
+    h, w = rgb.shape[0] // shrink, rgb.shape[1] // shrink
+    if shrink == 1:
+        return rgb[:h, :w]
+    return np.asarray(cv2.resize(np.ascontiguousarray(rgb[: h * shrink, : w * shrink, :3]), (w, h),
+                                 interpolation=cv2.INTER_AREA))
+
+
 class CellWindows:
     """Cell crops of a working raster, read a band of rows at a time (memory: one band, not the raster)."""
 
@@ -92,6 +105,18 @@ class CellWindows:
             self._band = (y0, y1, np.ascontiguousarray(data.transpose(1, 2, 0)))
         first, _, rgb = self._band
         return rgb[y0 - first : y0 - first + n, x0 : x0 + n]
+
+    def shrunk(self, x0: int, y0: int, n: int, shrink: int) -> np.ndarray:
+        """The n x n crop at (x0, y0) (clipped to the raster) averaged over shrink x shrink blocks, read from the
+        file a few block rows at a time (memory: a strip of the crop, not of the raster)."""
+        w, h = min(n, self._ds.width - x0) // shrink, min(n, self._ds.height - y0) // shrink
+        out = np.empty((max(h, 0), max(w, 0), 3), np.uint8)
+        step = max(1, SHRUNK_STRIP_PX // shrink)  # output rows per read
+        for r in range(0, h, step):
+            rows = min(step, h - r)
+            data = self._ds.read([1, 2, 3], window=Window(x0, y0 + r * shrink, w * shrink, rows * shrink))
+            out[r : r + rows] = shrink_blocks(np.ascontiguousarray(data.transpose(1, 2, 0)), shrink)
+        return out
 
     def close(self) -> None:
         self._band = None

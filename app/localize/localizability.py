@@ -101,11 +101,16 @@ def texture_cues(rgb: np.ndarray) -> tuple[float, float]:
     return edges, max(0.0, min(1.0, isotropy))
 
 
+def look_alike_shrink(n: int) -> int:
+    """The factor a look-alike search shrinks an n-pixel cell (and its surroundings) by."""
+    return max(1, n // LOOK_ALIKE_PX)
+
+
 def look_alike(window: np.ndarray, x: int, y: int, n: int) -> float:
     """The best normalised correlation (0..1) of the orientation field of the n x n cell at (x, y) of `window`
     (RGB, the cell and its surroundings) at placements more than n / 2 pixels from its own; 0 when none.
     Computed on the window shrunk by n // LOOK_ALIKE_PX."""
-    shrink = max(1, n // LOOK_ALIKE_PX)  # a repeat shows at a coarser scale too, for a fraction of the work
+    shrink = look_alike_shrink(n)  # a repeat shows at a coarser scale too, for a fraction of the work
     if shrink > 1:
         h, w = window.shape[0] // shrink, window.shape[1] // shrink
         window = cv2.resize(np.ascontiguousarray(window[: h * shrink, : w * shrink, :3]), (w, h),

@@ -72,3 +72,18 @@ def test_a_file_that_is_not_a_working_raster_is_refused(tmp_path: Path) -> None:
                          Affine(1.0, 0, 487400.0, 0, -1.0, 5208000.0))
     with pytest.raises(ValueError, match="4 uint8 bands"):
         WindowReader(str(path), 2**20)
+
+
+def test_shrunk_crops_read_in_strips_equal_the_shrunk_whole_crop(working: Path) -> None:
+    """The localizability's look-alike windows (5 x 5 cells, read shrunk a strip at a time) are the crops of
+    the whole raster shrunk at once, also where they are clipped by the raster's edges."""
+    from app.geo.blocks import CellWindows
+    from workers.generation import ArrayCrops
+
+    rgb = read_working_raster(working)[0]
+    whole = ArrayCrops(rgb)
+    with CellWindows(str(working)) as windows:
+        for x0, y0, n, shrink in [(0, 0, 700, 7), (900, 300, 600, 31), (13, 600, 1000, 3), (0, 0, 40, 1)]:
+            got, want = windows.shrunk(x0, y0, n, shrink), whole.shrunk(x0, y0, n, shrink)
+            assert got.shape == want.shape and got.size > 0
+            assert np.array_equal(got, want)
