@@ -61,6 +61,10 @@ class Settings(BaseSettings):
                                     "more is refused (422: give region_id or a narrower prior).")
     session_lease_s: float = Field(30.0, gt=0, description="A session in the shared registry whose API process has "
                                    "not touched it this long is listed as closed (that process stopped).")
+    pg_index_memory_mb: int = Field(512, ge=64, le=262144, description="PostgreSQL only: maintenance_work_mem "
+                                    "of a region's HNSW index build, MB. The graph takes about 1 KB per cell; a "
+                                    "build that does not fit goes on on disk, many times slower (5e6 cells: 23 "
+                                    "min with 6144, hours with 512).")
 
     grid_cell_px_min: int = Field(64, description="A grid cell spans at least this many working pixels.")
     grid_stride_fraction: float = Field(0.25, description="Stride as a fraction of the cell size.")

@@ -208,7 +208,7 @@ def bench_postgres(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.nda
     server, url = start_postgres(root, shared_buffers)
     try:
         db = PgDatabase(url, REPO_DIR / "migrations" / "postgres")
-        store = pg_regions.PgRegionStore(db)
+        store = pg_regions.PgRegionStore(db, pg_regions.INDEX_MEMORY)
         centroids, lists, kmeans_s = index
         region_id, write_s, publish_s = load(store, data, centroids, lists)
         with db.read() as c:

@@ -50,7 +50,7 @@ def open_stores(settings: Settings) -> Stores:
         from app.store.postgres import open_postgres  # psycopg is only loaded when a server is configured
 
         return open_postgres(url, settings.migrations_dir / "postgres", settings.job_timeout_s, settings.job_max_attempts,
-                             settings.session_lease_s)
+                             settings.session_lease_s, settings.pg_index_memory_mb)
     db = Database(settings.files.db, settings.migrations_dir)
     return Stores(
         db=db,

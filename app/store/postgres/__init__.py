@@ -15,12 +15,14 @@ from app.store.sql_sessions import SqlSessionRegistry
 
 
 def open_postgres(
-    url: str, migrations_dir: Path, job_timeout_s: float, job_max_attempts: int, session_lease_s: float = 30.0
+    url: str, migrations_dir: Path, job_timeout_s: float, job_max_attempts: int, session_lease_s: float = 30.0,
+    index_memory_mb: int = 512,
 ) -> Stores:
     """Connect to (and migrate) the database at `url`; the stores over it and its event channel (whose
     threads start on first use)."""
     db = PgDatabase(url, migrations_dir)
-    return Stores(db=db, regions=PgRegionStore(db), jobs=PgJobQueue(db, job_timeout_s, job_max_attempts),
+    regions = PgRegionStore(db, f"{int(index_memory_mb)}MB")
+    return Stores(db=db, regions=regions, jobs=PgJobQueue(db, job_timeout_s, job_max_attempts),
                   keys=PgKeyStore(db), sessions=SqlSessionRegistry(db, session_lease_s),
                   chunks=SqlChunkQueue(db, job_timeout_s, job_max_attempts),
                   events=PgEventChannel(url))

@@ -102,8 +102,9 @@ def _cell(row: Sequence[Any]) -> Cell:
 class PgRegionStore:
     """Regions, cells, PCA and vectors in PostgreSQL with pgvector."""
 
-    def __init__(self, db: PgDatabase) -> None:
+    def __init__(self, db: PgDatabase, index_memory: str = INDEX_MEMORY) -> None:
         self.db = db
+        self.index_memory = index_memory  # maintenance_work_mem of its index builds
         self._indexed: dict[tuple[str, int], bool] = {}
 
     def create_region(self, name: str, params: dict[str, Any], ground_elevation_m: float | None = None) -> Region:
@@ -314,7 +315,7 @@ class PgRegionStore:
         with self.db.tx() as c:
             if large:
                 indexed, _ = hnsw_expressions(self.db.has_halfvec)
-                c.execute(sql.SQL("SET LOCAL maintenance_work_mem = {}").format(sql.Literal(INDEX_MEMORY)))
+                c.execute(sql.SQL("SET LOCAL maintenance_work_mem = {}").format(sql.Literal(self.index_memory)))
                 c.execute(sql.SQL(
                     "CREATE INDEX IF NOT EXISTS {} ON {} USING hnsw (" + indexed + ")"
                     " WITH (m = {}, ef_construction = {}) WHERE generation = {}"

@@ -4,11 +4,14 @@ generation (used by unboxed searches, never by boxed ones), superseded indexes d
 from __future__ import annotations
 
 import numpy as np
+import pytest
+from pydantic import ValidationError
 
-from app.store import Stores
+from app.config import Settings
+from app.store import Stores, open_stores
 from app.store.ivf import assign, train_centroids
 from app.store.models import VECTOR_DIM, Cell
-from app.store.postgres.regions import index_name, knn_query
+from app.store.postgres.regions import PgRegionStore, index_name, knn_query
 from store.backends import run_sql
 
 
@@ -112,3 +115,19 @@ def test_deleting_a_region_also_drops_partitions_a_crash_left_behind(stores: Sto
     tables = {r[0] for r in run_sql(stores, "SELECT relname FROM pg_class WHERE relkind = 'r' AND relname LIKE ?",
                                      "cells\\_%")}
     assert tables == {f"cells_{kept}"}
+
+
+def test_the_index_build_memory_comes_from_the_settings(settings: Settings) -> None:
+    """`VNPS_PG_INDEX_MEMORY_MB` reaches the HNSW build (it decides whether a large index is built in memory); a
+    value PostgreSQL would refuse is refused first."""
+    opened = open_stores(settings.model_copy(update={"pg_index_memory_mb": 1536}))
+    try:
+        store = opened.regions
+        assert isinstance(store, PgRegionStore) and store.index_memory == "1536MB"
+        region = store.create_region("sized", {}).id
+        write_large(opened, region, 1, vectors(3000, 3))  # the build runs with it
+        assert opened.regions.search(region, 1, vectors(1, 4)[0], 5)
+    finally:
+        opened.close()
+    with pytest.raises(ValidationError):
+        Settings(pg_index_memory_mb=10)
