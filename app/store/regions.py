@@ -24,9 +24,9 @@ from app.store.models import (
     Neighbour,
     Pca,
     Region,
-    ScoredCell,
 )
 from app.store.rows import region_from
+from app.store.sql_localizability import read_localizability
 
 CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
 LOCALIZABILITY_TABLES = ("cell_localizability", "region_localizability")
@@ -367,22 +367,4 @@ class SqliteRegionStore:
         at most `limit` + 1 cells; NotReady when the generation has none (ingested before the map existed)."""
         with self.db.tx(immediate=False) as c:  # one snapshot: a publish cannot slip in between
             region = self._published(region_id)
-            ref = c.execute("SELECT altitude_m, hfov_deg, model FROM region_localizability"
-                            " WHERE region_id = ? AND generation = ?", (region_id, region.generation)).fetchone()
-            if ref is None:
-                raise NotReady(f"region {region_id!r} has no localizability map; re-ingest it to compute one")
-            sql = (f"SELECT {', '.join('c.' + k for k in CELL_COLUMNS.split(', '))}, l.predicted_error_m, l.p_unique"
-                   " FROM cells c JOIN cell_localizability l ON l.region_id = c.region_id"
-                   " AND l.generation = c.generation AND l.cell_row = c.cell_row AND l.cell_col = c.cell_col"
-                   " WHERE c.region_id = ? AND c.generation = ?")
-            args: list[Any] = [region_id, region.generation]
-            if bbox is not None:
-                sql += " AND c.lon >= ? AND c.lon <= ? AND c.lat >= ? AND c.lat <= ?"
-                args += [bbox.west, bbox.east, bbox.south, bbox.north]
-            sql += " ORDER BY c.cell_row, c.cell_col"
-            if limit is not None:
-                sql += " LIMIT ?"
-                args.append(int(limit) + 1)
-            rows = c.execute(sql, args).fetchall()
-        return LocalizabilityMap(region.generation, LocalizabilityReference(float(ref[0]), float(ref[1]), str(ref[2])),
-                                 [ScoredCell(_cell(r), float(r[8]), float(r[9])) for r in rows])
+            return read_localizability(c, self.db.dialect, region_id, region.generation, bbox, limit)

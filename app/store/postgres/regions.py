@@ -35,11 +35,11 @@ from app.store.models import (
     Neighbour,
     Pca,
     Region,
-    ScoredCell,
 )
 from app.store.postgres.database import Conn, PgDatabase
 from app.store.postgres.vectors import decode
 from app.store.rows import region_from
+from app.store.sql_localizability import read_localizability
 
 log = logging.getLogger("vnps.store")
 
@@ -453,22 +453,4 @@ class PgRegionStore:
         at most `limit` + 1 cells; NotReady when the generation has none (ingested before the map existed)."""
         with self.db.snapshot() as c:  # one snapshot: a publish cannot slip in between
             region = self._published(region_id)
-            ref = c.execute("SELECT altitude_m, hfov_deg, model FROM region_localizability"
-                            " WHERE region_id = %s AND generation = %s", (region_id, region.generation)).fetchone()
-            if ref is None:
-                raise NotReady(f"region {region_id!r} has no localizability map; re-ingest it to compute one")
-            query = (f"SELECT {', '.join('c.' + k for k in CELL_COLUMNS.split(', '))}, l.predicted_error_m, l.p_unique"
-                     " FROM cells c JOIN cell_localizability l ON l.region_id = c.region_id"
-                     " AND l.generation = c.generation AND l.cell_row = c.cell_row AND l.cell_col = c.cell_col"
-                     " WHERE c.region_id = %s AND c.generation = %s")
-            args: list[Any] = [region_id, region.generation]
-            if bbox is not None:
-                query += " AND c.lon >= %s AND c.lon <= %s AND c.lat >= %s AND c.lat <= %s"
-                args += [bbox.west, bbox.east, bbox.south, bbox.north]
-            query += " ORDER BY c.cell_row, c.cell_col"
-            if limit is not None:
-                query += " LIMIT %s"
-                args.append(int(limit) + 1)
-            rows = c.execute(query, args).fetchall()
-        return LocalizabilityMap(region.generation, LocalizabilityReference(float(ref[0]), float(ref[1]), str(ref[2])),
-                                 [ScoredCell(_cell(r), float(r[8]), float(r[9])) for r in rows])
+            return read_localizability(c, self.db.dialect, region_id, region.generation, bbox, limit)
