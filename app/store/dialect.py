@@ -46,6 +46,10 @@ class Dialect:
         """The statement, written with `?` placeholders, with this dialect's."""
         return query if self.mark == "?" else query.replace("?", self.mark)
 
+    def run(self, c: Connection, query: str, params: Sequence[Any] = ()) -> Cursor:
+        """Run one statement written with `?` placeholders on `c`."""
+        return c.execute(self.sql(query), params)
+
     def any_of(self, column: str, values: Sequence[Any]) -> tuple[str, list[Any]]:
         """A condition that `column` is one of `values` (written with `?`), and its parameters."""
         return f"{column} IN ({', '.join('?' * len(values))})", list(values)

@@ -7,11 +7,10 @@ works on it. The worker that finishes the last chunk becomes the job's holder (i
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from typing import Any
 
 from app.store.database import utcnow
-from app.store.dialect import Connection, Cursor, SqlDatabase
+from app.store.dialect import Connection, SqlDatabase
 from app.store.interfaces import LeaseLost
 from app.store.models import Chunk
 
@@ -33,13 +32,10 @@ class SqlChunkQueue:
         self.timeout_s = timeout_s
         self.max_attempts = max_attempts
 
-    def _run(self, c: Connection, query: str, params: Sequence[Any] = ()) -> Cursor:
-        return c.execute(self.dialect.sql(query), params)
-
     def _hold_job(self, c: Connection, job_id: str) -> None:
         """Lock the job's row (PostgreSQL: finishes of one job's chunks run one after the other); LeaseLost
         when the job no longer runs."""
-        row = self._run(c, f"SELECT state FROM jobs WHERE id = ?{self.dialect.for_update}", (job_id,)).fetchone()
+        row = self.dialect.run(c, f"SELECT state FROM jobs WHERE id = ?{self.dialect.for_update}", (job_id,)).fetchone()
         if row is None or row[0] != "running":
             raise LeaseLost(f"job {job_id} is {'gone' if row is None else row[0]}")
 
@@ -51,23 +47,25 @@ class SqlChunkQueue:
             raise ValueError("a split needs total >= 0 and size >= 1")
         size = max(size, -(-total // MAX_CHUNKS))
         with self.db.tx() as c:
-            held = self._run(c, f"SELECT worker_id, state FROM jobs WHERE id = ?{self.dialect.for_update}",
-                             (job_id,)).fetchone()
+            held = self.dialect.run(c, f"SELECT worker_id, state FROM jobs WHERE id = ?{self.dialect.for_update}",
+                                    (job_id,)).fetchone()
             if held is None or held[0] != worker_id or held[1] != "running":
                 raise LeaseLost(f"job {job_id} is no longer held by {worker_id}")
-            rows = self._run(c, f"SELECT {COLUMNS} FROM job_chunks WHERE job_id = ? ORDER BY idx", (job_id,)).fetchall()
+            rows = self.dialect.run(c, f"SELECT {COLUMNS} FROM job_chunks WHERE job_id = ? ORDER BY idx",
+                                    (job_id,)).fetchall()
             if rows and not reset and max(int(r[3]) for r in rows) == total:
                 return [_chunk(r) for r in rows]
-            self._run(c, "DELETE FROM job_chunks WHERE job_id = ?", (job_id,))
+            self.dialect.run(c, "DELETE FROM job_chunks WHERE job_id = ?", (job_id,))
             for index, start in enumerate(range(0, total, size)):
-                self._run(c, "INSERT INTO job_chunks (job_id, idx, start_cell, stop_cell, state)"
+                self.dialect.run(c, "INSERT INTO job_chunks (job_id, idx, start_cell, stop_cell, state)"
                              " VALUES (?, ?, ?, ?, 'queued')", (job_id, index, start, min(start + size, total)))
         return self.chunks(job_id)
 
     def chunks(self, job_id: str) -> list[Chunk]:
         """The job's chunks, in order."""
         with self.db.read() as c:
-            rows = self._run(c, f"SELECT {COLUMNS} FROM job_chunks WHERE job_id = ? ORDER BY idx", (job_id,)).fetchall()
+            rows = self.dialect.run(c, f"SELECT {COLUMNS} FROM job_chunks WHERE job_id = ? ORDER BY idx",
+                                    (job_id,)).fetchall()
         return [_chunk(r) for r in rows]
 
     def claim(self, worker_id: str, job_id: str | None = None) -> Chunk | None:
@@ -76,17 +74,18 @@ class SqlChunkQueue:
         now = time.time()
         job_sql, args = ("id = ? AND ", [job_id]) if job_id is not None else ("", [])
         with self.db.tx() as c:
-            row = self._run(
+            row = self.dialect.run(
                 c, "SELECT job_id, idx FROM job_chunks WHERE state = 'queued' AND job_id IN"
                    f" (SELECT id FROM jobs WHERE {job_sql}state = 'running') ORDER BY job_id, idx"
                    f" LIMIT 1{self.dialect.skip_locked}", args,
             ).fetchone()
             if row is None:
                 return None
-            self._run(c, "UPDATE job_chunks SET state = 'running', worker_id = ?, heartbeat_at = ?,"
+            self.dialect.run(c, "UPDATE job_chunks SET state = 'running', worker_id = ?, heartbeat_at = ?,"
                          " attempts = attempts + 1 WHERE job_id = ? AND idx = ?", (worker_id, now, row[0], row[1]))
-            self._run(c, "UPDATE jobs SET heartbeat_at = ? WHERE id = ? AND state = 'running'", (now, row[0]))
-            got = self._run(c, f"SELECT {COLUMNS} FROM job_chunks WHERE job_id = ? AND idx = ?", (row[0], row[1])).fetchone()
+            self.dialect.run(c, "UPDATE jobs SET heartbeat_at = ? WHERE id = ? AND state = 'running'", (now, row[0]))
+            got = self.dialect.run(c, f"SELECT {COLUMNS} FROM job_chunks WHERE job_id = ? AND idx = ?",
+                                   (row[0], row[1])).fetchone()
         return _chunk(got)
 
     def beat(self, chunk: Chunk, worker_id: str, done: int, span: tuple[float, float] = (0.0, 1.0)) -> int:
@@ -95,18 +94,18 @@ class SqlChunkQueue:
         chunk was reclaimed or the job ended (failed, deleted)."""
         now = time.time()
         with self.db.tx() as c:
-            cur = self._run(
+            cur = self.dialect.run(
                 c, "UPDATE job_chunks SET done_cells = ?, heartbeat_at = ? WHERE job_id = ? AND idx = ?"
                    " AND worker_id = ? AND state = 'running'",
                 (max(0, min(int(done), chunk.stop - chunk.start)), now, chunk.job_id, chunk.index, worker_id),
             )
             if cur.rowcount == 0:
                 raise LeaseLost(f"chunk {chunk.index} of job {chunk.job_id} is no longer held by {worker_id}")
-            cells, total = self._run(c, "SELECT COALESCE(SUM(done_cells), 0), COALESCE(MAX(stop_cell), 0)"
+            cells, total = self.dialect.run(c, "SELECT COALESCE(SUM(done_cells), 0), COALESCE(MAX(stop_cell), 0)"
                                         " FROM job_chunks WHERE job_id = ?", (chunk.job_id,)).fetchone()
             lo, hi = span
             fraction = lo + (hi - lo) * (int(cells) / int(total) if total else 1.0)
-            cur = self._run(
+            cur = self.dialect.run(
                 c, "UPDATE jobs SET heartbeat_at = ?, progress = ?, message = ?, updated_at = ?"
                    " WHERE id = ? AND state = 'running'",
                 (now, min(max(fraction, 0.0), 1.0), f"encoded {cells}/{total} cells", utcnow(), chunk.job_id),
@@ -121,25 +120,25 @@ class SqlChunkQueue:
         now = time.time()
         with self.db.tx() as c:
             self._hold_job(c, chunk.job_id)
-            cur = self._run(
+            cur = self.dialect.run(
                 c, "UPDATE job_chunks SET state = 'done', done_cells = stop_cell - start_cell, heartbeat_at = ?"
                    " WHERE job_id = ? AND idx = ? AND worker_id = ? AND state = 'running'",
                 (now, chunk.job_id, chunk.index, worker_id),
             )
             if cur.rowcount == 0:
                 raise LeaseLost(f"chunk {chunk.index} of job {chunk.job_id} is no longer held by {worker_id}")
-            left = self._run(c, "SELECT COUNT(*) FROM job_chunks WHERE job_id = ? AND state != 'done'",
-                             (chunk.job_id,)).fetchone()[0]
+            left = self.dialect.run(c, "SELECT COUNT(*) FROM job_chunks WHERE job_id = ? AND state != 'done'",
+                                    (chunk.job_id,)).fetchone()[0]
             if int(left):
                 return False
-            self._run(c, "UPDATE jobs SET worker_id = ?, heartbeat_at = ?, updated_at = ? WHERE id = ?",
-                      (worker_id, now, utcnow(), chunk.job_id))
+            self.dialect.run(c, "UPDATE jobs SET worker_id = ?, heartbeat_at = ?, updated_at = ? WHERE id = ?",
+                             (worker_id, now, utcnow(), chunk.job_id))
             return True
 
     def all_done(self, job_id: str) -> bool:
         """Whether the job has chunks and every one is done."""
         with self.db.read() as c:
-            row = self._run(c, "SELECT COUNT(*), SUM(CASE WHEN state = 'done' THEN 1 ELSE 0 END) FROM job_chunks"
+            row = self.dialect.run(c, "SELECT COUNT(*), SUM(CASE WHEN state = 'done' THEN 1 ELSE 0 END) FROM job_chunks"
                                " WHERE job_id = ?", (job_id,)).fetchone()
         return int(row[0]) > 0 and int(row[0]) == int(row[1] or 0)
 
@@ -149,22 +148,23 @@ class SqlChunkQueue:
         of the job (it may have been reclaimed meanwhile) or the job itself."""
         with self.db.tx() as c:
             self._hold_job(c, job_id)
-            held = self._run(c, "SELECT COUNT(*) FROM job_chunks WHERE job_id = ? AND worker_id = ? AND state = 'running'",
-                             (job_id, worker_id)).fetchone()[0]
-            holder = self._run(c, "SELECT worker_id FROM jobs WHERE id = ?", (job_id,)).fetchone()[0]
+            held = self.dialect.run(c, "SELECT COUNT(*) FROM job_chunks WHERE job_id = ? AND worker_id = ?"
+                                       " AND state = 'running'", (job_id, worker_id)).fetchone()[0]
+            holder = self.dialect.run(c, "SELECT worker_id FROM jobs WHERE id = ?", (job_id,)).fetchone()[0]
             if not int(held) and holder != worker_id:
                 raise LeaseLost(f"no chunk of job {job_id} is held by {worker_id}")
             self._fail_job(c, job_id, error)
 
     def _fail_job(self, c: Connection, job_id: str, error: str) -> None:
-        self._run(c, "UPDATE jobs SET state = 'failed', error = ?, updated_at = ? WHERE id = ?", (error, utcnow(), job_id))
-        self._run(c, "UPDATE job_chunks SET state = 'failed' WHERE job_id = ? AND state != 'done'", (job_id,))
+        self.dialect.run(c, "UPDATE jobs SET state = 'failed', error = ?, updated_at = ? WHERE id = ?",
+                         (error, utcnow(), job_id))
+        self.dialect.run(c, "UPDATE job_chunks SET state = 'failed' WHERE job_id = ? AND state != 'done'", (job_id,))
 
     def release(self, job_id: str, worker_id: str) -> int:
         """Queue again the job's chunks `worker_id` holds (it stops: it lost the job's lease); keeps what they
         did. Returns how many."""
         with self.db.tx() as c:
-            cur = self._run(c, "UPDATE job_chunks SET state = 'queued', worker_id = NULL WHERE job_id = ?"
+            cur = self.dialect.run(c, "UPDATE job_chunks SET state = 'queued', worker_id = NULL WHERE job_id = ?"
                                " AND worker_id = ? AND state = 'running'", (job_id, worker_id))
             return int(cur.rowcount)
 
@@ -174,7 +174,7 @@ class SqlChunkQueue:
         now = time.time()
         given_up: list[str] = []
         with self.db.tx() as c:
-            stale = self._run(
+            stale = self.dialect.run(
                 c, "SELECT job_id, idx, attempts FROM job_chunks WHERE state = 'running' AND heartbeat_at < ?"
                    f" AND job_id IN (SELECT id FROM jobs WHERE state = 'running'){self.dialect.skip_locked}",
                 (now - self.timeout_s,),
@@ -187,6 +187,6 @@ class SqlChunkQueue:
                                               " giving up")
                     given_up.append(job_id)
                 else:
-                    self._run(c, "UPDATE job_chunks SET state = 'queued', worker_id = NULL WHERE job_id = ? AND idx = ?",
-                              (job_id, index))
+                    self.dialect.run(c, "UPDATE job_chunks SET state = 'queued', worker_id = NULL"
+                                        " WHERE job_id = ? AND idx = ?", (job_id, index))
         return given_up

@@ -11,7 +11,7 @@ from typing import Any
 
 from app.errors import Conflict, NotFound
 from app.store.database import utcnow
-from app.store.dialect import Connection, Cursor, SqlDatabase
+from app.store.dialect import Connection, SqlDatabase
 from app.store.interfaces import LeaseLost
 from app.store.models import Job
 from app.store.rows import job_from
@@ -29,15 +29,12 @@ class SqlJobQueue:
         self.timeout_s = timeout_s
         self.max_attempts = max_attempts
 
-    def _run(self, c: Connection, query: str, params: Sequence[Any] = ()) -> Cursor:
-        return c.execute(self.dialect.sql(query), params)
-
     def enqueue(self, kind: str, region_id: str | None, params: dict[str, Any]) -> Job:
         """Add a queued job."""
         now = utcnow()
         job_id = uuid.uuid4().hex[:12]
         with self.db.tx() as c:
-            self._run(c, INSERT, (job_id, kind, region_id, json.dumps(params), now, now))
+            self.dialect.run(c, INSERT, (job_id, kind, region_id, json.dumps(params), now, now))
         return self.get_job(job_id)
 
     def enqueue_generation(
@@ -52,25 +49,27 @@ class SqlJobQueue:
         now = utcnow()
         job_id = uuid.uuid4().hex[:12]
         with self.db.tx() as c:
-            region = self._run(
+            region = self.dialect.run(
                 c, f"SELECT generation FROM regions WHERE id = ?{self.dialect.for_update}", (region_id,)
             ).fetchone()
             if region is None:
                 raise NotFound(f"region {region_id!r} does not exist")
-            rows = self._run(c, "SELECT id, kind, state, params FROM jobs WHERE region_id = ?", (region_id,)).fetchall()
+            rows = self.dialect.run(c, "SELECT id, kind, state, params FROM jobs WHERE region_id = ?",
+                                    (region_id,)).fetchall()
             for other_id, kind_, state, _ in rows:
                 if state in ("queued", "running") and (blocked_by is None or kind_ in blocked_by):
                     raise Conflict(f"region {region_id!r} already has a {state} {kind_} job ({other_id}); "
                                    "try again when that one has ended")
             queued = [int(json.loads(r[3]).get("generation", 0)) for r in rows]
             generation = max([region[0], *queued]) + 1
-            self._run(c, INSERT, (job_id, kind, region_id, json.dumps({**params, "generation": generation}), now, now))
+            self.dialect.run(c, INSERT,
+                             (job_id, kind, region_id, json.dumps({**params, "generation": generation}), now, now))
         return self.get_job(job_id)
 
     def get_job(self, job_id: str) -> Job:
         """The job, or NotFound."""
         with self.db.read() as c:
-            row = self._run(self.dialect.named_rows(c), "SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            row = self.dialect.run(self.dialect.named_rows(c), "SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         if row is None:
             raise NotFound(f"job {job_id!r} does not exist")
         return job_from(row)
@@ -82,7 +81,7 @@ class SqlJobQueue:
             query, args = query + " WHERE region_id = ?", [region_id]
         query += f" ORDER BY created_at DESC, {self.dialect.order_key} DESC"
         with self.db.read() as c:
-            rows = self._run(self.dialect.named_rows(c), query, args).fetchall()
+            rows = self.dialect.run(self.dialect.named_rows(c), query, args).fetchall()
         return [job_from(r) for r in rows]
 
     def counts(self) -> dict[tuple[str, str], int]:
@@ -101,13 +100,13 @@ class SqlJobQueue:
             if kinds is not None:
                 among, args = self.dialect.any_of("kind", kinds)
                 kind_sql = " AND " + among
-            row = self._run(
+            row = self.dialect.run(
                 c, f"SELECT id FROM jobs WHERE state = 'queued'{kind_sql} ORDER BY created_at, {self.dialect.order_key}"
                    f" LIMIT 1{self.dialect.skip_locked}", args,
             ).fetchone()
             if row is None:
                 return None
-            self._run(
+            self.dialect.run(
                 c, "UPDATE jobs SET state = 'running', worker_id = ?, heartbeat_at = ?, attempts = attempts + 1,"
                    " updated_at = ? WHERE id = ?",
                 (worker_id, now, utcnow(), row[0]),
@@ -122,26 +121,26 @@ class SqlJobQueue:
         return [self.get_job(job_id) for job_id in given_up]
 
     def _reap(self, c: Connection, now: float) -> list[str]:
-        stale = self._run(
+        stale = self.dialect.run(
             c, f"SELECT id, attempts FROM jobs WHERE state = 'running' AND heartbeat_at < ?{self.dialect.skip_locked}",
             (now - self.timeout_s,),
         ).fetchall()
         given_up = []
         for job_id, attempts in stale:
             if attempts >= self.max_attempts:
-                self._run(
+                self.dialect.run(
                     c, "UPDATE jobs SET state = 'failed', error = ?, updated_at = ? WHERE id = ?",
                     (f"worker stopped responding {attempts} times; giving up", utcnow(), job_id),
                 )
                 given_up.append(job_id)
             else:
-                self._run(c, "UPDATE jobs SET state = 'queued', worker_id = NULL WHERE id = ?", (job_id,))
+                self.dialect.run(c, "UPDATE jobs SET state = 'queued', worker_id = NULL WHERE id = ?", (job_id,))
         return given_up
 
     def heartbeat(self, job_id: str, worker_id: str, progress: float, message: str | None = None) -> None:
         """Record progress (0..1); raises LeaseLost when another worker owns the job now."""
         with self.db.tx() as c:
-            cur = self._run(
+            cur = self.dialect.run(
                 c, "UPDATE jobs SET progress = ?, message = COALESCE(?, message), heartbeat_at = ?, updated_at = ?"
                    " WHERE id = ? AND worker_id = ? AND state = 'running'",
                 (min(max(progress, 0.0), 1.0), message, time.time(), utcnow(), job_id, worker_id),
@@ -156,7 +155,7 @@ class SqlJobQueue:
     def cancel(self, job_id: str) -> None:
         """Remove a job that no worker has started (Conflict once one has, even if it is queued again)."""
         with self.db.tx() as c:
-            row = self._run(
+            row = self.dialect.run(
                 c, f"SELECT state, attempts FROM jobs WHERE id = ?{self.dialect.for_update}", (job_id,)
             ).fetchone()
             if row is None:
@@ -164,7 +163,7 @@ class SqlJobQueue:
             if row[0] != "queued" or row[1] > 0:
                 what = row[0] if row[1] == 0 else "queued again after a worker died"
                 raise Conflict(f"job {job_id!r} is {what}: only a job no worker has started can be cancelled")
-            self._run(c, "DELETE FROM jobs WHERE id = ?", (job_id,))
+            self.dialect.run(c, "DELETE FROM jobs WHERE id = ?", (job_id,))
 
     def active(self, region_id: str) -> list[Job]:
         """The region's queued and running jobs."""
@@ -183,7 +182,7 @@ class SqlJobQueue:
     ) -> None:
         progress_sql = ", progress = 1" if state == "succeeded" else ""
         with self.db.tx() as c:
-            cur = self._run(
+            cur = self.dialect.run(
                 c, f"UPDATE jobs SET state = ?, error = ?, result = ?, updated_at = ?{progress_sql}"
                    " WHERE id = ? AND worker_id = ? AND state = 'running'",
                 (state, error, json.dumps(result) if result is not None else None, utcnow(), job_id, worker_id),

@@ -18,8 +18,8 @@ def read_localizability(
     """The generation's localizability, of the cells whose centre lies in `bbox` (WGS84), row-major; at most
     `limit` + 1 cells; NotReady when the generation has none (ingested before the map existed). Run it inside
     one snapshot with the read of `generation`."""
-    ref = c.execute(dialect.sql("SELECT altitude_m, hfov_deg, model FROM region_localizability"
-                                " WHERE region_id = ? AND generation = ?"), (region_id, generation)).fetchone()
+    ref = dialect.run(c, "SELECT altitude_m, hfov_deg, model FROM region_localizability"
+                      " WHERE region_id = ? AND generation = ?", (region_id, generation)).fetchone()
     if ref is None:
         raise NotReady(f"region {region_id!r} has no localizability map; re-ingest it to compute one")
     query = (f"SELECT {', '.join('c.' + k for k in CELL_COLUMNS.split(', '))}, l.predicted_error_m, l.p_unique"
@@ -34,6 +34,6 @@ def read_localizability(
     if limit is not None:
         query += " LIMIT ?"
         args.append(int(limit) + 1)
-    rows = c.execute(dialect.sql(query), args).fetchall()
+    rows = dialect.run(c, query, args).fetchall()
     cells = [ScoredCell(Cell(*(r[i] for i in range(8))), float(r[8]), float(r[9])) for r in rows]
     return LocalizabilityMap(generation, LocalizabilityReference(float(ref[0]), float(ref[1]), str(ref[2])), cells)

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
 from typing import Any
 
-from app.store.dialect import Connection, Cursor, SqlDatabase
+from app.store.dialect import SqlDatabase
 from app.store.models import SessionRecord
 
 COLUMNS = ("id, region_id, instance, state, frames, heading_deg, uncertainty_m, last_fix, opened_at,"
@@ -34,16 +33,13 @@ class SqlSessionRegistry:
         self.dialect = db.dialect
         self.lease_s = lease_s
 
-    def _run(self, c: Connection, query: str, params: Sequence[Any] = ()) -> Cursor:
-        return c.execute(self.dialect.sql(query), params)
-
     def record(self, session: SessionRecord, closed: bool = False) -> None:
         """Insert or update a session of `session.instance` with its summary (and, with `closed`, close it);
         a row another process owns is left alone."""
         now = time.time()
         fix = json.dumps(session.last_fix) if session.last_fix is not None else None
         with self.db.tx() as c:
-            self._run(c, UPSERT, (
+            self.dialect.run(c, UPSERT, (
                 session.id, session.region_id, session.instance, session.state, int(session.frames),
                 session.heading_deg, session.uncertainty_m, fix, session.opened_at or now, now,
                 now if closed else None,
@@ -52,15 +48,15 @@ class SqlSessionRegistry:
     def beat(self, instance: str) -> int:
         """Touch every open session of `instance` (one statement); returns how many."""
         with self.db.tx() as c:
-            cur = self._run(c, "UPDATE stream_sessions SET heartbeat_at = ? WHERE instance = ? AND closed_at IS NULL",
-                            (time.time(), instance))
+            cur = self.dialect.run(c, "UPDATE stream_sessions SET heartbeat_at = ? WHERE instance = ? AND closed_at IS NULL",
+                                   (time.time(), instance))
             return int(cur.rowcount)
 
     def close_instance(self, instance: str) -> int:
         """Close every open session of `instance` (its process is stopping); returns how many."""
         with self.db.tx() as c:
-            cur = self._run(c, "UPDATE stream_sessions SET closed_at = ? WHERE instance = ? AND closed_at IS NULL",
-                            (time.time(), instance))
+            cur = self.dialect.run(c, "UPDATE stream_sessions SET closed_at = ? WHERE instance = ? AND closed_at IS NULL",
+                                   (time.time(), instance))
             return int(cur.rowcount)
 
     def list_sessions(self, exclude_instance: str | None = None, limit: int = LIST_MAX) -> list[SessionRecord]:
@@ -70,21 +66,21 @@ class SqlSessionRegistry:
             query, args = query + " WHERE instance != ?", [exclude_instance]
         query += " ORDER BY opened_at DESC LIMIT ?"
         with self.db.read() as c:
-            rows = self._run(c, query, [*args, max(0, min(int(limit), LIST_MAX))]).fetchall()
+            rows = self.dialect.run(c, query, [*args, max(0, min(int(limit), LIST_MAX))]).fetchall()
         records = [self._record(r, time.time()) for r in rows]
         return sorted(records, key=lambda s: not s.live)
 
     def get_session(self, session_id: str) -> SessionRecord | None:
         """One session of any process, or None."""
         with self.db.read() as c:
-            row = self._run(c, f"SELECT {COLUMNS} FROM stream_sessions WHERE id = ?", (session_id,)).fetchone()
+            row = self.dialect.run(c, f"SELECT {COLUMNS} FROM stream_sessions WHERE id = ?", (session_id,)).fetchone()
         return None if row is None else self._record(row, time.time())
 
     def prune(self, keep_s: float) -> int:
         """Delete sessions closed (or abandoned by their process) more than `keep_s` ago; returns how many."""
         cutoff = time.time() - keep_s
         with self.db.tx() as c:
-            cur = self._run(
+            cur = self.dialect.run(
                 c, "DELETE FROM stream_sessions WHERE (closed_at IS NOT NULL AND closed_at < ?)"
                    " OR (closed_at IS NULL AND heartbeat_at < ?)",
                 (cutoff, cutoff - self.lease_s),
