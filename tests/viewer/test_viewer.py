@@ -4,38 +4,21 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
-import pytest
 from affine import Affine
 from support import REPO, ServerThread, make_settings, naip_rgb, write_geotiff
 
 from app.client import Client
 from app.store import open_stores
+from viewer.chromium import BROWSER_MARKS
 from viewer.flight import Flight, flight_frames
 
-CHROMIUM = Path("/usr/bin/chromium")
 DOCS_SCREENSHOT = REPO / "docs" / "viewer.png"
 FRAMES = 40
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason=f"needs Debian's Chromium at {CHROMIUM} (apt-get install chromium)"),
-]
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[object]:
-    sync_api = pytest.importorskip("playwright.sync_api", reason="needs playwright (the dev extra)")
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=str(CHROMIUM), headless=True,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update"],
-        )
-        yield browser
-        browser.close()
+pytestmark = BROWSER_MARKS
 
 
 def path_points(d: str | None) -> int:
