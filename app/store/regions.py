@@ -25,10 +25,9 @@ from app.store.models import (
     Pca,
     Region,
 )
-from app.store.rows import region_from
+from app.store.rows import CELL_COLUMNS, cell_from, region_from
 from app.store.sql_localizability import read_localizability
 
-CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
 LOCALIZABILITY_TABLES = ("cell_localizability", "region_localizability")
 VECTOR_BATCH = 30_000  # cell ids per query: under SQLite's variable limit (32,766 by default since 3.32)
 
@@ -36,10 +35,6 @@ VECTOR_BATCH = 30_000  # cell ids per query: under SQLite's variable limit (32,7
 def _part(region_id: str, generation: int, ivf_list: int | None = None) -> str:
     """The cell_vectors partition of a generation (or of one inverted list of it)."""
     return f"{region_id}/{generation}" if ivf_list is None else f"{region_id}/{generation}/{ivf_list}"
-
-
-def _cell(row: sqlite3.Row) -> Cell:
-    return Cell(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7])
 
 
 class SqliteRegionStore:
@@ -306,7 +301,7 @@ class SqliteRegionStore:
             ids = [h[0] for h in hits]
             marks = ",".join("?" * len(ids))
             by_id = {
-                r[0]: _cell(r)
+                r[0]: cell_from(r)
                 for r in c.execute(f"SELECT {CELL_COLUMNS} FROM cells WHERE id IN ({marks})", ids).fetchall()
             }
         return [Neighbour(by_id[cid], float(dist)) for cid, dist in hits if cid in by_id]
@@ -319,7 +314,7 @@ class SqliteRegionStore:
                 f"SELECT {CELL_COLUMNS} FROM cells WHERE region_id = ? AND generation = ? ORDER BY cell_row, cell_col",
                 (region_id, region.generation),
             ).fetchall()
-        return [_cell(r) for r in rows]
+        return [cell_from(r) for r in rows]
 
     def cell_vectors(self, region_id: str, cell_ids: Sequence[int]) -> np.ndarray:
         """Stored vectors of the given cells (in the given order), len(cell_ids) x VECTOR_DIM.

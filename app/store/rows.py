@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from app.store.models import Bounds, Job, Region
+from app.store.models import Bounds, Cell, Job, Region
+
+CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"  # a cells row, in the order cell_from reads it
 
 
 def region_from(row: Any) -> Region:
@@ -32,3 +34,8 @@ def job_from(row: Any) -> Job:
         created_at=row["created_at"], updated_at=row["updated_at"],
         result=json.loads(row["result"]) if row["result"] else None,
     )
+
+
+def cell_from(row: Any) -> Cell:
+    """A row that starts with CELL_COLUMNS as a Cell."""
+    return Cell(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7])

@@ -7,9 +7,8 @@ from typing import Any
 
 from app.errors import NotReady
 from app.store.dialect import Connection, Dialect
-from app.store.models import Bounds, Cell, LocalizabilityMap, LocalizabilityReference, ScoredCell
-
-CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
+from app.store.models import Bounds, LocalizabilityMap, LocalizabilityReference, ScoredCell
+from app.store.rows import CELL_COLUMNS, cell_from
 
 
 def read_localizability(
@@ -35,5 +34,5 @@ def read_localizability(
         query += " LIMIT ?"
         args.append(int(limit) + 1)
     rows = dialect.run(c, query, args).fetchall()
-    cells = [ScoredCell(Cell(*(r[i] for i in range(8))), float(r[8]), float(r[9])) for r in rows]
+    cells = [ScoredCell(cell_from(r), float(r[8]), float(r[9])) for r in rows]
     return LocalizabilityMap(generation, LocalizabilityReference(float(ref[0]), float(ref[1]), str(ref[2])), cells)

@@ -38,12 +38,11 @@ from app.store.models import (
 )
 from app.store.postgres.database import Conn, PgDatabase
 from app.store.postgres.vectors import decode
-from app.store.rows import region_from
+from app.store.rows import CELL_COLUMNS, cell_from, region_from
 from app.store.sql_localizability import read_localizability
 
 log = logging.getLogger("vnps.store")
 
-CELL_COLUMNS = "id, cell_row, cell_col, x, y, lat, lon, norm"
 LOCALIZABILITY_TABLES = ("cell_localizability", "region_localizability")
 VECTOR_BATCH = 30_000  # cell ids per query
 HNSW_M = 16
@@ -93,10 +92,6 @@ def knn_query(
         args |= {"c0": int(cols[0]), "c1": int(cols[1])}
     order = hnsw_expressions(has_halfvec)[1] if indexed else "(embedding <=> %(q)b) + 0"
     return f"SELECT {CELL_COLUMNS}, embedding <=> %(q)b FROM cells WHERE {where} ORDER BY {order} LIMIT %(k)s", args
-
-
-def _cell(row: Sequence[Any]) -> Cell:
-    return Cell(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7])
 
 
 class PgRegionStore:
@@ -396,7 +391,7 @@ class PgRegionStore:
                 c.execute("SELECT set_config('hnsw.ef_search', %s, true)", (str(max(HNSW_EF_SEARCH, int(k))),))
             found = c.execute(*statement).fetchall()
         found.sort(key=lambda h: h[8])
-        return [Neighbour(_cell(h), float(h[8])) for h in found]
+        return [Neighbour(cell_from(h), float(h[8])) for h in found]
 
     def cells(self, region_id: str) -> list[Cell]:
         """Every cell of the published generation, in row-major order."""
@@ -406,7 +401,7 @@ class PgRegionStore:
                 f"SELECT {CELL_COLUMNS} FROM cells WHERE region_id = %s AND generation = %s ORDER BY cell_row, cell_col",
                 (region_id, region.generation),
             ).fetchall()
-        return [_cell(r) for r in rows]
+        return [cell_from(r) for r in rows]
 
     def cell_vectors(self, region_id: str, cell_ids: Sequence[int]) -> np.ndarray:
         """Stored vectors of the region's given cells (in the given order), len(cell_ids) x VECTOR_DIM."""
