@@ -100,19 +100,22 @@ class HypothesisBank:
     def clear(self) -> None:
         self.hypotheses = []
 
+    @property
+    def base_gate_m(self) -> float:
+        """The gate before any distance flown widens it."""
+        return max(self.config.gate_m, self.config.gate_strides * self.stride_m)
+
     def gate_m(self, hyp: PlaceHypothesis) -> float:
         """How far from its prediction a match may land on it."""
-        cfg = self.config
-        return max(cfg.gate_m, cfg.gate_strides * self.stride_m) + cfg.gate_growth * hyp.flown_m
+        return self.base_gate_m + self.config.gate_growth * hyp.flown_m
 
     def fits(self, hyp: PlaceHypothesis, s: Sighting) -> bool:
         """Whether a sighting lands on a hypothesis: near its prediction, and near where the odometry carried its
         first match (the same gate, widened with the whole path flown since)."""
-        cfg = self.config
         here = hyp.predicted()
         if math.hypot(s.x - here[0], s.y - here[1]) > self.gate_m(hyp):
             return False
-        return hyp.drift_m(s) <= max(cfg.gate_m, cfg.gate_strides * self.stride_m) + cfg.gate_growth * hyp.carried_m
+        return hyp.drift_m(s) <= self.base_gate_m + self.config.gate_growth * hyp.carried_m
 
     def advance(self, step: np.ndarray, heading_deg: float, scale: float) -> None:
         """Carry every hypothesis by one frame's odometry (see PlaceHypothesis.advance)."""
