@@ -6,7 +6,7 @@ Builds, in one data directory (--work, default a temporary one):
   strides, repeated by translation (T x U copies), written block by block with the ingestion's own
   `write_rgba_blocks` and converted to a COG as ingestion does (DEFLATE, 512 px tiles, overviews). Its
   cells are the sample's stored vectors at every copy's grid positions, with a little noise so that the
-  copies differ, IVF-indexed and written through the store as `store_generation` does; its map features
+  copies differ, IVF-indexed and written through the store as `write_generation` does; its map features
   are the sample's, repeated likewise. Nothing is encoded again (at 42-81 cells/s the 1.7e6 cells would
   take days on two cores).
 Then, for each region in turn, it starts `vnps serve --no-worker` on 127.0.0.1 (a fresh process), reads

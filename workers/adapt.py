@@ -20,7 +20,6 @@ from app.geo.raster import inspect_source, read_onto_grid
 from app.geo.raster_store import RasterStore
 from app.localize.context import region_raster
 from app.runtime.encoder import Encoders
-from app.runtime.pca import fit_pca, project
 from app.store import Stores
 from app.store.models import Job, Region
 from workers.generation import (
@@ -30,8 +29,8 @@ from workers.generation import (
     discard_generation,
     encode_cells,
     plan_cells,
-    store_generation,
     within,
+    write_generation,
 )
 from workers.localizability import reference_of, store_localizability
 
@@ -122,8 +121,8 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     adapted = encoders.for_model(out_dir)
     plan = plan_cells(grid, region_valid)
     raw = encode_cells(plan, rgb, adapted, scratch / "cells", settings.encode_batch, within(progress, 0.8, 0.95))
-    count = store_generation(stores, region.id, generation, grid, plan, raw, within(progress, 0.95, 0.97))
-    stored = project(fit_pca(raw), raw)  # the vectors just written (the PCA is deterministic)
+    stored = write_generation(stores, region.id, generation, grid, plan, raw, within(progress, 0.95, 0.97))
+    count = len(stored)
     store_localizability(stores, region.id, generation, plan, stored, ArrayCrops(rgb),
                          reference_of(region.params, settings), within(progress, 0.97, 0.99))
     progress(0.99, "publishing")  # raises if another worker took the job over meanwhile

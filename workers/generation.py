@@ -168,21 +168,12 @@ def _write_state(path: Path, state: dict[str, object]) -> None:
     os.replace(tmp, path)
 
 
-
-def store_generation(
-    stores: Stores, region_id: str, generation: int, grid: Grid, plan: CellPlan, raw: np.ndarray, progress: Progress
-) -> int:
-    """PCA-compress the encoder vectors and write the generation's cells (and its IVF lists); returns the count.
-
-    The generation stays invisible to readers until it is published (progress 0..1).
-    """
-    return len(write_generation(stores, region_id, generation, grid, plan, raw, progress))
-
-
 def write_generation(
     stores: Stores, region_id: str, generation: int, grid: Grid, plan: CellPlan, raw: np.ndarray, progress: Progress
 ) -> np.ndarray:
-    """`store_generation` that returns the stored (PCA-compressed) vectors, one row per planned cell."""
+    """PCA-compress the encoder vectors and write the generation's cells (and its IVF lists); returns the stored
+    (compressed) vectors, one row per planned cell. The generation stays invisible to readers until it is
+    published (progress 0..1)."""
     progress(0.0, "fitting the PCA")
     pca = fit_pca(raw)
     stored = project(pca, raw)

@@ -132,13 +132,13 @@ def test_adaptation_that_crashes_before_publishing_leaves_nothing_behind(
     region_env: tuple[Settings, Stores, Encoders, Region], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     settings, stores, encoders, region = region_env
-    real = adapt_job.store_generation
+    real = adapt_job.write_generation
 
-    def write_then_crash(*args: object, **kwargs: object) -> int:
+    def write_then_crash(*args: object, **kwargs: object) -> np.ndarray:
         real(*args, **kwargs)  # type: ignore[arg-type]
         raise RuntimeError("disk gone")
 
-    monkeypatch.setattr(adapt_job, "store_generation", write_then_crash)
+    monkeypatch.setattr(adapt_job, "write_generation", write_then_crash)
     job = queue_adaptation(stores, region.id, {**FAST, "force": True})
     done = run_jobs(stores, settings, encoders, job.id)
     assert done.state == "failed" and done.error is not None and "disk gone" in done.error
