@@ -36,7 +36,7 @@ import app.store.regions as sqlite_regions  # noqa: E402
 from app.config import REPO_DIR  # noqa: E402
 from app.store.database import Database, connect  # noqa: E402
 from app.store.interfaces import RegionStore  # noqa: E402
-from app.store.ivf import NPROBE, assign, list_count, probe, train_centroids  # noqa: E402
+from app.store.ivf import assign, list_count, probe, probe_count, train_centroids  # noqa: E402
 from app.store.models import Cell  # noqa: E402
 from workers.generation import WRITE_BATCH  # noqa: E402
 
@@ -118,7 +118,7 @@ def measure(store: RegionStore, region_id: str, queries: np.ndarray, truth: np.n
 
 @contextmanager
 def sqlite_probes(nprobe: int) -> Iterator[None]:
-    """The SQLite store probing `nprobe` inverted lists per query instead of NPROBE."""
+    """The SQLite store probing `nprobe` inverted lists per query instead of its `probe_count`."""
     original = sqlite_regions.probe
     sqlite_regions.probe = partial(probe, nprobe=nprobe)
     try:
@@ -174,9 +174,11 @@ def bench_sqlite(work: Path, data: np.ndarray, index: tuple[np.ndarray, np.ndarr
     results = []
     extra = ", chunk index" if chunk_index else ""
     for n in nprobes:
+        n = n or probe_count(n_lists)
+        own = " (the store's)" if n == probe_count(n_lists) else ""
         with sqlite_probes(n):
             results.append(measure(store, region_id, queries, truth, Result(
-                "sqlite-vec IVF", f"{n_lists} lists, nprobe {n}{extra}", len(data), write_s,
+                "sqlite-vec IVF", f"{n_lists} lists, nprobe {n}{own}{extra}", len(data), write_s,
                 kmeans_s + publish_s, size)))
     db.close()
     return results
@@ -260,7 +262,8 @@ def main() -> None:
     parser.add_argument("--sizes", default="100000", help="comma-separated cell counts")
     parser.add_argument("--queries", type=int, default=200)
     parser.add_argument("--backends", default="sqlite,postgresql")
-    parser.add_argument("--nprobe", default=str(NPROBE), help="sqlite-vec lists probed (comma-separated sweep)")
+    parser.add_argument("--nprobe", default="0",
+                        help="sqlite-vec lists probed (comma-separated sweep; 0: the store's own probe_count)")
     parser.add_argument("--ef-search", default=str(pg_regions.HNSW_EF_SEARCH), help="pgvector ef_search sweep")
     parser.add_argument("--chunk-index", choices=("no", "yes", "both"), default="no",
                         help="sqlite-vec: index its chunks table by partition first (both: a run without, one with)")
@@ -316,7 +319,7 @@ def main() -> None:
         sq = [r for r in results if r.backend.startswith("sqlite")]
         pg = [r for r in results if r.backend.startswith("pgvector")]
         if sq and pg:  # the product's own settings where the sweep has them
-            sq.sort(key=lambda r: f"nprobe {NPROBE}" not in r.setting)
+            sq.sort(key=lambda r: "(the store's)" not in r.setting)
             pg.sort(key=lambda r: f"ef_search {pg_regions.HNSW_EF_SEARCH} " not in r.setting)
             print(ratios(sq[0], pg[0]), flush=True)
 

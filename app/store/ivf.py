@@ -7,7 +7,9 @@ import math
 import numpy as np
 
 IVF_MIN_CELLS = 20_000  # smaller regions are searched exhaustively (one partition)
-NPROBE = 8  # lists scanned per query
+PROBE_CANDIDATES = 8192  # cells a query should scan: lists probed = this / the mean list length
+PROBE_MIN = 6  # never fewer lists, however long they are
+PROBE_MAX = 64  # never more, however short
 TRAIN_SAMPLE = 50_000
 ITERATIONS = 12
 ASSIGN_CHUNK = 65_536
@@ -46,8 +48,19 @@ def assign(vectors: np.ndarray, centroids: np.ndarray) -> np.ndarray:
     return out
 
 
-def probe(query: np.ndarray, centroids: np.ndarray, nprobe: int = NPROBE) -> list[int]:
-    """The lists nearest to the query, best first."""
+def probe_count(lists: int) -> int:
+    """Lists to probe in an index of `lists` lists: about PROBE_CANDIDATES cells, within PROBE_MIN..PROBE_MAX.
+
+    Lists hold about sqrt(cells) = `lists` cells each (`list_count`), so a fixed number of probes scans more
+    cells as a region grows: 8 probes give recall@10 0.947 at 1e5 cells but cost 22.6 ms at 5e6. Scanning a
+    fixed number of cells instead keeps recall and latency level across sizes (measured in
+    scripts/bench_knn.py; see the README's "Running at scale").
+    """
+    return int(min(max(math.ceil(PROBE_CANDIDATES / max(lists, 1)), PROBE_MIN), PROBE_MAX, max(lists, 1)))
+
+
+def probe(query: np.ndarray, centroids: np.ndarray, nprobe: int | None = None) -> list[int]:
+    """The `nprobe` lists nearest to the query (default `probe_count`), best first."""
     sims = centroids @ (query / max(float(np.linalg.norm(query)), 1e-12))
-    n = min(nprobe, len(centroids))
+    n = min(probe_count(len(centroids)) if nprobe is None else nprobe, len(centroids))
     return [int(i) for i in np.argsort(-sims)[:n]]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from app.store import Stores
-from app.store.ivf import assign, list_count, probe, train_centroids
+from app.store.ivf import PROBE_MAX, PROBE_MIN, assign, list_count, probe, probe_count, train_centroids
 from app.store.models import VECTOR_DIM, Cell
 
 
@@ -19,6 +19,18 @@ def test_list_count_grows_with_the_square_root() -> None:
     assert list_count(19_999) == 0
     assert list_count(40_000) == 200
     assert list_count(1_000_000) == 1000
+
+
+def test_probes_scan_about_the_same_number_of_cells_at_every_size() -> None:
+    """Short lists are probed more, long ones fewer, so the cells scanned stay near 8192 from 1e5 to 5e6."""
+    counts = {cells: probe_count(list_count(cells)) for cells in (20_000, 100_000, 1_000_000, 5_000_000)}
+    assert counts == {20_000: 59, 100_000: 26, 1_000_000: 9, 5_000_000: PROBE_MIN}
+    assert probe_count(10) == 10  # never more lists than there are
+    assert probe_count(1) == 1
+    assert probe_count(2) == 2 and probe_count(100) == PROBE_MAX
+    rng = np.random.default_rng(3)
+    centroids = train_centroids(clustered(5000, rng), 300)
+    assert len(probe(centroids[0], centroids)) == probe_count(300) == 28
 
 
 def test_kmeans_assigns_each_vector_to_its_nearest_centroid() -> None:
