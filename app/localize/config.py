@@ -46,6 +46,14 @@ class OneShotConfig:
     refine: bool = knob(True, "polish heading and scale of the best placement")
     keypoints: bool = knob(True, "without heading or altitude, let map keypoints propose them")
     keypoint_radius_px: float = knob(6.0, "search radius around a keypoint guess, working px")
+    keypoint_rival_share: float = knob(0.5, "a keypoint guess whose runner-up similarity (among the other matches) "
+                                            "has more than this share of its inliers is repeated structure: no guess")
+    keypoint_min_inliers: int = knob(20, "the metric fit seeded from a keypoint guess needs this many inliers to "
+                                         "place the frame against the dense registration's choice")
+    keypoint_polish_sigmas: float = knob(2.5, "the metric fit seeded from a keypoint guess polishes within this many "
+                                              "sigmas of its residuals (real frames scatter more than rendered ones)")
+    keypoint_agree_factor: float = knob(3.0, "a confident dense fix and a keypoint fix farther apart than this "
+                                             "many times the larger uncertainty_m disagree: `ambiguous`")
     verify_strides: int = knob(1, "verification radius: half a cell plus this many strides")
 
     def accepts(self, peak: Peak) -> bool:
@@ -264,6 +272,9 @@ class MetricConfig:
     ransac_frame_px: float = knob(2.0, "... or this many frame px, when larger")
     polish_px: float = knob(1.0, "the least-squares polish keeps matches this close to the fit, registration px")
     polish_frame_px: float = knob(0.8, "... or this many frame px, when larger")
+    polish_sigmas: float = knob(0.0, "... or this many sigmas of the robust fit's inlier residuals, when larger "
+                                     "(never beyond the robust threshold; 0: off)")
+    unique_matches: bool = knob(False, "keep one frame keypoint per map keypoint (the closest descriptor)")
     ransac_iterations: int = knob(2000, "robust fit iterations")
     ransac_confidence: float = knob(0.999, "robust fit confidence")
     min_inliers: int = knob(12, "fewer inliers: no metric fit")

@@ -111,6 +111,12 @@ def guided_matches(
     second = np.where(has_second, dist[np.minimum(starts + 1, len(q) - 1)], np.inf)
     keep = best < cfg.ratio * second
     chosen = starts[keep]
+    if cfg.unique_matches:
+        # one frame keypoint per map keypoint (the closest descriptor): SIFT gives a corner several keypoints (one
+        # per dominant orientation), which would otherwise all match one map keypoint and fit any model exactly
+        chosen = chosen[np.argsort(dist[chosen], kind="stable")]
+        _, first_of_map = np.unique(c[chosen], return_index=True)
+        chosen = chosen[np.sort(first_of_map)]
     return frame.points[q[chosen]].astype(np.float64), map_pts[c[chosen]]
 
 
@@ -146,7 +152,12 @@ def fit(
                 model, matrix, inlier = "homography", hom / hom[2, 2], h_in
     if inlier.sum() < cfg.min_inlier_ratio * len(src):
         return None  # most matches disagree with the best fit: not one consistent place
-    matrix, inlier = _polish(model, matrix, src, dst, max(cfg.polish_px, cfg.polish_frame_px * coarse_scale))
+    # the polish keeps matches within a few sigmas of the robust fit's own residual spread (median of the 2-D
+    # residual = 1.1774 sigma), never tighter than the floor nor looser than the robust threshold: real frames
+    # (lens, relief, an orthophoto's seams) scatter more than a rendered one
+    spread_px = float(np.median(np.hypot(*(apply(matrix, src[inlier]) - dst[inlier]).T))) / 1.1774
+    polish = min(threshold, max(cfg.polish_px, cfg.polish_frame_px * coarse_scale, cfg.polish_sigmas * spread_px))
+    matrix, inlier = _polish(model, matrix, src, dst, polish)
     n = int(inlier.sum())
     if n < cfg.min_inliers:
         return None

@@ -11,15 +11,17 @@ import numpy as np
 from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, FixConfig, OneShotConfig
 from app.localize.context import RegionContext
-from app.localize.features import frame_features
+from app.localize.features import FrameFeatures, frame_features
 from app.localize.fix import Candidate, Fix, FixStatus
 from app.localize.frame import Hypothesis, clamp_scale, north_up, scale_limits
+from app.localize.keypoints import PoseGuess
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
 from app.localize.register import Placement, place, place_global, refine, template_of
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
 
-__all__ = ["OneShotConfig", "fix_from", "keypoint_placement", "localize_once", "prior_box", "retrieval_crop", "retrieve"]
+__all__ = ["OneShotConfig", "fix_from", "keypoint_guess", "keypoint_placement", "localize_once", "placed_guess",
+           "prior_box", "retrieval_crop", "retrieve"]
 
 
 def retrieval_crop(img: np.ndarray, cell_px: int) -> np.ndarray:
@@ -100,8 +102,10 @@ def localize_once(
         placed = place(ctx, hyps[i], templates[i], float(px), float(py), radius, config)
         if placed is not None:
             placements.append(placed)
+    guess, guessed = None, None
     if conf.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
-        guessed = keypoint_placement(ctx, rgb, hyps[0], prior, config, hfov_deg)
+        guess = keypoint_guess(ctx, rgb, prior, config, hfov_deg)
+        guessed = placed_guess(ctx, rgb, guess, hyps[0], config) if guess is not None else None
         if guessed is not None:
             placements.append(guessed)
     best = max(placements, key=lambda p: (conf.accepts(p.peak), p.peak.score), default=None)
@@ -126,15 +130,56 @@ def localize_once(
     }
     fix = fix_from(ctx, best, placements, candidates, timing, config)
     pose = None
-    if best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
-        pose = precise_pose(ctx, frame_features(rgb, config.features, mask), best.hypothesis.heading_deg,
+    features = frame_features(rgb, config.features, mask) if guess is not None or fix.status == "ok" else None
+    if features is not None and best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
+        pose = precise_pose(ctx, features, best.hypothesis.heading_deg,
                             best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)
-        if pose is not None:
-            fix = with_precise(ctx, fix, pose)
-            best = replace(best, cx=pose.cx, cy=pose.cy,
-                           hypothesis=precise_hypothesis(best.hypothesis, pose, config.metric))
+    if features is not None and guess is not None and guessed is not None:
+        fix, best, pose = _with_keypoint_evidence(ctx, features, guess, guessed, fix, best, pose, placements,
+                                                  candidates, config)
+    elif pose is not None and best is not None:
+        fix = with_precise(ctx, fix, pose)
+    if pose is not None and best is not None:
+        best = replace(best, cx=pose.cx, cy=pose.cy,
+                       hypothesis=precise_hypothesis(best.hypothesis, pose, config.metric))
     fix.timing_ms["total"] = (time.perf_counter() - t0) * 1e3
     return fix, best, pose
+
+
+def _with_keypoint_evidence(
+    ctx: RegionContext, features: FrameFeatures, guess: PoseGuess, guessed: Placement, fix: Fix,
+    best: Placement | None, pose: PrecisePose | None, placements: list[Placement], candidates: list[Candidate],
+    config: EngineConfig,
+) -> tuple[Fix, Placement | None, PrecisePose | None]:
+    """The choice between the dense winner and the keypoint guess, from each one's own evidence.
+
+    A similarity that many keypoints agree on, with no second one nearly as strong among the other matches
+    (repeated structure), confirmed by the metric fit seeded from it, places the frame even where the dense
+    correlation is weak or prefers another place: the dense score measures the hypothesis grid's heading and
+    scale as much as the place. When the dense winner would be claimed (its own metric fit holds, or its
+    confidence reaches `claim_min_confidence`) and lies elsewhere, the two disagree and the fix is `ambiguous`."""
+    conf = config.oneshot
+    gsd = ctx.grid.gsd_m
+    unique = guess.rival_inliers <= conf.keypoint_rival_share * guess.inliers
+    # a fit on the keypoints' word alone: one frame keypoint per map keypoint (duplicates of one corner fit any
+    # model with no residual) and a polish that follows the residuals (real frames: lens, relief, seams)
+    strict = replace(config, metric=replace(config.metric, unique_matches=True,
+                                            polish_sigmas=conf.keypoint_polish_sigmas))
+    kp = precise_pose(ctx, features, guess.heading_deg, guessed.hypothesis.scale, guess.cx, guess.cy,
+                      conf.keypoint_radius_px * gsd / 2.45, strict) if unique else None
+    if kp is None or kp.fit.inliers < conf.keypoint_min_inliers:
+        return (with_precise(ctx, fix, pose) if pose is not None else fix), best, pose
+    claimed = fix.status == "ok" and (pose is not None or fix.confidence >= conf.claim_min_confidence)
+    if claimed and fix.x is not None and fix.y is not None:
+        here = (pose.x, pose.y) if pose is not None else (fix.x, fix.y)
+        apart = math.hypot(here[0] - kp.x, here[1] - kp.y)
+        if apart > conf.keypoint_agree_factor * max(float(fix.uncertainty_m or 0.0), kp.uncertainty_m, gsd):
+            return replace(fix, status="ambiguous",
+                           reason=f"keypoints place the frame {apart:.0f} m from the dense registration"), best, pose
+        if pose is not None:
+            return with_precise(ctx, fix, pose), best, pose
+    keyed = fix_from(ctx, guessed, placements, candidates, dict(fix.timing_ms), config)
+    return with_precise(ctx, replace(keyed, status="ok"), kp), guessed, kp
 
 
 def keypoint_placement(
@@ -142,6 +187,16 @@ def keypoint_placement(
     config: EngineConfig, hfov_deg: float = 60.0,
 ) -> Placement | None:
     """A placement from the keypoint similarity, verified densely (None when keypoints disagree)."""
+    guess = keypoint_guess(ctx, rgb, prior, config, hfov_deg)
+    return placed_guess(ctx, rgb, guess, like, config) if guess is not None else None
+
+
+def keypoint_guess(
+    ctx: RegionContext, rgb: np.ndarray, prior: tuple[float, float, float] | None, config: EngineConfig,
+    hfov_deg: float = 60.0,
+) -> PoseGuess | None:
+    """The map keypoints' similarity for the frame, inside the prior and with its scale clamped to the region's
+    altitudes (None when keypoints find none, or a degenerate one)."""
     checkpoint()
     index = ctx.keypoints(config.keypoints)
     guess = index.guess(rgb) if index is not None else None
@@ -157,7 +212,13 @@ def keypoint_placement(
     scale = clamp_scale(guess.scale, limits)
     if scale is None or not math.isfinite(guess.heading_deg):
         return None
-    hyp = Hypothesis(north_up(rgb, guess.heading_deg, scale, cfg=config.frame), guess.heading_deg, scale,
+    return replace(guess, scale=scale)
+
+
+def placed_guess(ctx: RegionContext, rgb: np.ndarray, guess: PoseGuess, like: Hypothesis,
+                 config: EngineConfig) -> Placement | None:
+    """The keypoint guess verified densely within `keypoint_radius_px` of where it puts the frame."""
+    hyp = Hypothesis(north_up(rgb, guess.heading_deg, guess.scale, cfg=config.frame), guess.heading_deg, guess.scale,
                      like.heading_known, like.scale_known)
     return place(ctx, hyp, template_of(hyp, config), guess.cx, guess.cy, config.oneshot.keypoint_radius_px, config)
 

@@ -34,7 +34,7 @@ from app.localize.view import (
     at_nadir,
     estimated_pose,
     frame_view,
-    fused_with_telemetry,
+    fused_with_view,
     nadir_sigma_m,
     station_view,
 )
@@ -232,7 +232,7 @@ class StreamSession:
             return None
         self._lens = (camera.k1, max(camera.k1_var, self.engine_config.attitude.lens_min_sigma**2))
         if view.source == "telemetry":
-            return fused_with_telemetry(view, camera)
+            return fused_with_view(view, camera)
         attitude, sigma = self._tilts.update(camera.attitude, camera.cov[:2, :2], t)
         return TiltEstimate(attitude, sigma, camera.height_m, "estimated")
 

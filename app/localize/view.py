@@ -135,17 +135,18 @@ def nadir_sigma_m(view: FrameView, metres_per_px: float, estimate: TiltEstimate 
 
 
 def pose_estimate(pose: CameraPose | None, view: FrameView) -> TiltEstimate | None:
-    """A camera pose's attitude as an estimate, fused with the station's when it sent one (None for no pose)."""
+    """A camera pose's attitude as an estimate, fused with the view's own (the station's when it sent one, else
+    the assumed level attitude with its sigma); None for no pose, or one the view's attitude refutes."""
     if pose is None:
         return None
-    if view.source != "telemetry":
-        return TiltEstimate(pose.attitude, pose.tilt_sigma_deg, pose.height_m, "estimated")
-    return fused_with_telemetry(view, pose)
+    return fused_with_view(view, pose)
 
 
-def fused_with_telemetry(view: FrameView, pose: CameraPose, gate_sigmas: float = 3.0) -> TiltEstimate | None:
-    """The station's roll and pitch and the frame's own estimate, weighted by their variances per axis; None
-    when they disagree beyond `gate_sigmas` of their combined spread (the station's alone then holds)."""
+def fused_with_view(view: FrameView, pose: CameraPose, gate_sigmas: float = 3.0) -> TiltEstimate | None:
+    """The view's roll and pitch (the station's, or level when only assumed) and the frame's own estimate,
+    weighted by their variances per axis; None when they disagree beyond `gate_sigmas` of their combined spread
+    (the view's alone then holds). A frame's perspective on a small or flat footprint measures its tilt poorly:
+    the prior of a stabilised camera keeps such an estimate from moving the nadir by metres."""
     sent = np.array([view.attitude.roll_deg, view.attitude.pitch_deg])
     own = np.array([pose.attitude.roll_deg, pose.attitude.pitch_deg])
     v_sent = np.full(2, max(view.sigma_deg, 1e-3) ** 2)
@@ -154,7 +155,8 @@ def fused_with_telemetry(view: FrameView, pose: CameraPose, gate_sigmas: float =
         return None
     mean = (sent / v_sent + own / v_own) / (1.0 / v_sent + 1.0 / v_own)
     sigma = math.sqrt(float((1.0 / (1.0 / v_sent + 1.0 / v_own)).max()))
-    return TiltEstimate(Attitude(float(mean[0]), float(mean[1])), sigma, pose.height_m, "fused")
+    return TiltEstimate(Attitude(float(mean[0]), float(mean[1])), sigma, pose.height_m,
+                        "fused" if view.source == "telemetry" else "estimated")
 
 
 def estimated_pose(precise: PrecisePose | None, view: FrameView, cfg: AttitudeConfig,

@@ -29,7 +29,7 @@ from app.localize.features import MapFeatures, extract_map_features, frame_featu
 from app.localize.metric import fit, similarity_matrix
 from app.localize.pose import CameraPose, camera_pose, undistort
 from app.localize.tilt import TiltTrack
-from app.localize.view import frame_view, fused_with_telemetry
+from app.localize.view import frame_view, fused_with_view, pose_estimate
 
 GSD = 0.2  # the NAIP crop's pixels, labelled as a 0.2 m/px map (the geometry only sees pixels)
 ORIGIN = (500000.0, 5000000.0)
@@ -197,9 +197,28 @@ def test_the_station_attitude_and_the_frame_estimate_are_weighed(
     view = frame_view(np.ascontiguousarray(rgb), HFOV, Attitude(2.0, 1.0), "telemetry", 0.6, DEFAULT.attitude)
     cov = np.diag([0.09, 0.09, 0.01, 0.1, 0.1, 0.1, 1e-6]) * 4.0  # roll, pitch sigma 0.6
     agree = CameraPose(0.0, 0.0, 100.0, 0.0, Attitude(3.0, 0.0), 0.0, cov, 0.5, 80)
-    fused = fused_with_telemetry(view, agree)
+    fused = fused_with_view(view, agree)
     assert fused is not None and fused.source == "fused"
     assert (fused.attitude.roll_deg, fused.attitude.pitch_deg) == pytest.approx((2.5, 0.5))
     assert fused.sigma_deg == pytest.approx(0.6 / math.sqrt(2))
     odd = CameraPose(0.0, 0.0, 100.0, 0.0, Attitude(6.0, 1.0), 0.0, cov, 0.5, 80)  # 4 degrees off: 4.7 sigmas
-    assert fused_with_telemetry(view, odd) is None
+    assert fused_with_view(view, odd) is None
+
+
+def test_a_one_shot_tilt_estimate_is_weighed_against_the_assumed_level_camera(
+        hires: tuple[np.ndarray, Affine, MapFeatures]) -> None:
+    """Without the station's attitude the view's prior is a level camera with `assumed_sigma_deg` (2): a frame's
+    estimate of 1.5 degrees moves the nadir by part of it, one of 8 degrees (measured to 1.5) is refuted."""
+    rgb = np.ascontiguousarray(hires[0][:H, :W])
+    view = frame_view(rgb, HFOV, None, "assumed", DEFAULT.attitude.assumed_sigma_deg, DEFAULT.attitude)
+    cov = np.diag([2.25, 2.25, 0.01, 0.1, 0.1, 0.1, 1e-6])  # roll, pitch sigma 1.5
+    mild = CameraPose(0.0, 0.0, 40.0, 0.0, Attitude(0.0, 1.5), 0.0, cov, 0.5, 80)
+    estimate = pose_estimate(mild, view)
+    assert estimate is not None and estimate.source == "estimated"
+    assert estimate.attitude.pitch_deg == pytest.approx(1.5 * 4.0 / 6.25)
+    assert estimate.sigma_deg == pytest.approx(math.sqrt(1.0 / (1 / 4.0 + 1 / 2.25)))
+    steep = CameraPose(0.0, 0.0, 40.0, 0.0, Attitude(1.9, 7.9), 0.0, cov, 0.5, 80)
+    assert pose_estimate(steep, view) is None
+    declared = frame_view(rgb, HFOV, None, "assumed", 8.0, DEFAULT.attitude)  # a camera fixed to the airframe
+    tilted = pose_estimate(steep, declared)
+    assert tilted is not None and tilted.attitude.pitch_deg == pytest.approx(7.9 * 64.0 / 66.25)

@@ -106,3 +106,30 @@ def test_without_keypoints_dense_registration_takes_over(engine: Engine, region_
     assert {r.fix.method for r in results[1:5]} == {"keypoints"}
     blurred = [r for r in results[5:] if r.accepted]
     assert blurred and {r.fix.method for r in blurred} == {"orientation"}
+
+
+def test_a_one_shot_off_the_hypothesis_grid_is_placed_by_the_keypoints_evidence(engine: Engine, region_id: str,
+                                                                                map_2012: Raster) -> None:
+    """No heading, no altitude, and a frame from twice the region's altitudes at a heading between the grid's
+    steps: no dense hypothesis fits it, while the keypoints agree on one similarity whose metric fit places the
+    frame within its uncertainty. The evidence of the fit decides, not the dense score; without keypoints nothing is claimed."""
+    rng = np.random.default_rng(11)
+    truths, fixes = [], []
+    for _ in range(4):
+        pose = replace(map_2012.random_pose(rng, margin_m=900.0), altitude_m=900.0, heading_deg=float(rng.uniform(0, 360)))
+        rgb = map_2012.frame(pose, rng)
+        fix = engine.localize(region_id, rgb, Telemetry(hfov_deg=HFOV_DEG))
+        truths.append(pose)
+        fixes.append(fix)
+    claimed = [(f, p) for f, p in zip(fixes, truths, strict=True) if f.status == "ok"]
+    assert len(claimed) >= 3 and all(f.method == "keypoints" for f, _ in claimed)
+    # the frames are tilted (about 1.5 degrees, not sent): at 900 m their nadir lies up to some 30 m from the image
+    # centre, which the tilt's sigma (assumed, or estimated from the fit) puts into uncertainty_m
+    assert all(math.hypot(f.x - p.x, f.y - p.y) < min(3.0 * f.uncertainty_m, 45.0) for f, p in claimed)
+    assert all(abs((f.heading_deg - p.heading_deg + 180) % 360 - 180) < 2.0 for f, p in claimed)
+    blind = Engine(engine.settings, engine.store, engine.encoders,
+                   replace(engine.config, oneshot=replace(engine.config.oneshot, keypoints=False)))
+    rng = np.random.default_rng(11)
+    dense = [blind.localize(region_id, map_2012.frame(pose, rng), Telemetry(hfov_deg=HFOV_DEG)) for pose in truths]
+    assert sum(f.status == "ok" and math.hypot(f.x - p.x, f.y - p.y) < 25.0 for f, p in zip(dense, truths, strict=True)
+               ) <= 1

@@ -13,7 +13,7 @@ from support import NAIP_2012
 
 from app.localize.config import DEFAULT
 from app.localize.features import FrameFeatures, MapFeatures, extract_map_features, frame_features, load_levels, save_levels
-from app.localize.metric import apply, fit, similarity_matrix
+from app.localize.metric import apply, fit, guided_matches, similarity_matrix
 
 CFG = DEFAULT.metric
 
@@ -176,3 +176,42 @@ def test_the_bucket_index_of_a_mapped_level_is_read_in_chunks_alike(
     assert whole[:2] == chunked[:2] and whole[2] is not None and chunked[2] is not None
     np.testing.assert_array_equal(whole[2], chunked[2])
     assert int(chunked[2][-1]) == len(features)
+
+
+def test_one_frame_keypoint_per_map_keypoint(naip: tuple[MapFeatures, np.ndarray]) -> None:
+    """SIFT gives one corner several keypoints (one per orientation): copies of a frame keypoint all find the
+    same map keypoint, and only the closest descriptor keeps the match (else they fit any model exactly)."""
+    features, rgb = naip
+    size = (256, 192)
+    centre = ((size[0] - 1) / 2, (size[1] - 1) / 2)
+    truth = similarity_matrix(centre, 0.0, 1.0, (420.0, 330.0))
+    frame = frame_features(_frame(rgb, truth, size))
+    copies = FrameFeatures(np.concatenate([frame.points] * 3), np.concatenate([frame.descriptors] * 3),
+                           frame.width, frame.height)
+    unique = replace(CFG, unique_matches=True)
+    src, dst = guided_matches(copies, features, truth, 12.0, unique)
+    once, _ = guided_matches(frame, features, truth, 12.0, unique)
+    assert len(guided_matches(copies, features, truth, 12.0, CFG)[0]) > 2 * len(once)  # without: every copy matches
+    assert len(src) > 20
+    locations, used = np.unique(dst, axis=0, return_counts=True)
+    on_map = {tuple(p): n for p, n in zip(*np.unique(features.points.astype(np.float64), axis=0, return_counts=True),
+                                           strict=True)}
+    assert all(n <= on_map[tuple(p)] for p, n in zip(locations, used, strict=True))  # no map keypoint twice
+    assert len(src) <= len(once) * 1.05  # the copies add nothing
+
+
+def test_the_polish_follows_the_residual_spread_of_real_imagery(naip: tuple[MapFeatures, np.ndarray]) -> None:
+    """Matches scattered by 1 px (lens, relief, an orthophoto's seams) keep most of their inliers through the
+    polish: a fixed 1 px polish would drop about 40 % of them and, with them, the fit."""
+    features, rgb = naip
+    size = (320, 240)
+    centre = ((size[0] - 1) / 2, (size[1] - 1) / 2)
+    truth = similarity_matrix(centre, 25.0, 1.0, (470.0, 360.0))
+    frame = frame_features(_frame(rgb, truth, size))
+    jitter = np.random.default_rng(4).normal(0.0, 1.0, frame.points.shape).astype(np.float32)
+    noisy = FrameFeatures(frame.points + jitter, frame.descriptors, frame.width, frame.height)
+    coarse = similarity_matrix(centre, 27.0, 1.02, (474.0, 357.0))
+    adaptive = fit(noisy, features, coarse, 4.0, replace(CFG, polish_sigmas=2.5))
+    fixed = fit(noisy, features, coarse, 4.0, CFG)  # polish_sigmas 0: the fixed floor
+    assert adaptive is not None and math.hypot(adaptive.cx - 470.0, adaptive.cy - 360.0) < 0.5
+    assert fixed is None or adaptive.inliers >= 1.3 * fixed.inliers
