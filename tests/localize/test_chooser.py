@@ -112,7 +112,8 @@ def test_a_one_shot_off_the_hypothesis_grid_is_placed_by_the_keypoints_evidence(
                                                                                 map_2012: Raster) -> None:
     """No heading, no altitude, and a frame from twice the region's altitudes at a heading between the grid's
     steps: no dense hypothesis fits it, while the keypoints agree on one similarity whose metric fit places the
-    frame within its uncertainty. The evidence of the fit decides, not the dense score; without keypoints nothing is claimed."""
+    frame within its uncertainty. The evidence of the fit decides, not the dense score; without keypoints nothing
+    is claimed."""
     rng = np.random.default_rng(11)
     truths, fixes = [], []
     for _ in range(4):
