@@ -76,6 +76,8 @@ def _place_coarse_to_fine(
     cfg = config.register
     side = template.shape[0]
     field, ox, oy = _window(ctx, cx, cy, radius, side, config)
+    if field.shape[0] < side or field.shape[1] < side:
+        return None  # the window lies (mostly) off the map: the frame cannot be placed there
     small = max(cfg.coarse_min_template_px, round(side / factor))
     coarse_t = cv2.resize(template, (small, small), interpolation=cv2.INTER_AREA)
     fh, fw = field.shape[:2]

@@ -119,3 +119,12 @@ def test_covariance_on_a_straight_road_is_elongated_along_it(angle: float) -> No
     assert misalignment < 5.0
     assert evals[1] > 2.0 * evals[0]
     assert across < 1.0
+
+
+@pytest.mark.parametrize("radius", [10.0, 200.0])  # matched directly, and coarse-to-fine
+def test_a_placement_searched_off_the_map_is_none(map_2012: Raster, ctx: RegionContext, radius: float) -> None:
+    """A hypothesis predicted beyond the map's edge (a bank's probe, say) finds nothing instead of failing."""
+    frame = render_view(map_2012.rgb, (300.0, 300.0), 0.0, 1.0, 256)
+    hyp = Hypothesis(north_up(frame, 0.0, 1.0), 0.0, 1.0, True, True)
+    far = (ctx.grid.width + 2000.0, -3000.0)
+    assert place(ctx, hyp, template_of(hyp), far[0], far[1], radius) is None
