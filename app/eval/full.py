@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import json
+import shutil
 from pathlib import Path
 from typing import cast
 
@@ -28,9 +30,23 @@ ALL_OURS = tuple(PRESETS)
 
 
 def _flight(map_tif: Path, frames_tif: Path, out: Path, cfg: SimConfig) -> Path:
-    if not (out / "flight.json").exists():
+    """The simulated flight in the cache `out`, rendered again when missing or written by an older simulator."""
+    if not _current(out / "flight.json", cfg.camera.attitude is not None):
+        if out.exists():
+            shutil.rmtree(out)
         simulate(map_tif, frames_tif, out, cfg)
     return out
+
+
+def _current(path: Path, tilted: bool) -> bool:
+    """Whether a cached simulated flight is the present simulator's: for a camera with an attitude model
+    (`tilted`), every frame's truth has its image centre. Older files rendered the image centre on the truth
+    point, so scoring today's nadir fixes against them counts the camera's tilt as error."""
+    try:
+        frames = json.loads(path.read_text())["frames"]
+    except (OSError, ValueError, KeyError):
+        return False
+    return bool(frames) and (not tilted or all("image_center" in f.get("truth", {}) for f in frames))
 
 
 NAIP_SEEDS = (7, 8, 9)  # 7 first: its flights keep the paper table's names (R1, R2, R3)
