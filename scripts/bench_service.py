@@ -22,7 +22,7 @@ from app.services import open_services
 from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
 from app.store.database import Database
-from app.store.ivf import IVF_MIN_CELLS, NPROBE, assign, list_count, train_centroids
+from app.store.ivf import IVF_MIN_CELLS, assign, list_count, probe_count, train_centroids
 from app.store.models import VECTOR_DIM, Cell
 from app.store.regions import SqliteRegionStore
 
@@ -128,7 +128,7 @@ def search_scaling(sizes: list[int]) -> None:
             pairs = zip(results["ivf"][1], results["exhaustive"][1], strict=True)
             recall = np.mean([len(a & b) / 10 for a, b in pairs])
             print(f"  {size:>9,d} cells: exhaustive k-NN p50 {results['exhaustive'][0]:8.1f} ms   IVF"
-                  f" ({list_count(size)} lists, {NPROBE} probed) p50 {results['ivf'][0]:7.1f} ms,"
+                  f" ({list_count(size)} lists, {probe_count(list_count(size))} probed) p50 {results['ivf'][0]:7.1f} ms,"
                   f" recall@10 {recall:.2f}")
 
 

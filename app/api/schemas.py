@@ -215,8 +215,10 @@ class FixPublic(BaseModel):
                           "variances) or `assumed` (neither: a nadir view "
                           "assumed, the uncertainty widened for the tilt it may have)")
 
-    reason: str | None = Field(None, description="why a search across regions (no region_id) gave no fix: two "
-                                                 "regions claim different places; null otherwise")
+    reason: str | None = Field(None, description="why conflicting evidence gave no claim: a search across regions "
+                                                 "(no region_id) where two regions claim different places "
+                                                 "(`no_match`), or a one-shot whose keypoints place the frame away "
+                                                 "from the dense registration (`ambiguous`); null otherwise")
 
     @classmethod
     def of(cls, f: Fix) -> FixPublic:

@@ -44,9 +44,9 @@ def _current(path: Path, tilted: bool) -> bool:
     point, so scoring today's nadir fixes against them counts the camera's tilt as error."""
     try:
         frames = json.loads(path.read_text())["frames"]
-    except (OSError, ValueError, KeyError):
+        return bool(frames) and (not tilted or all("image_center" in (f.get("truth") or {}) for f in frames))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):  # unreadable, or not a flight file
         return False
-    return bool(frames) and (not tilted or all("image_center" in f.get("truth", {}) for f in frames))
 
 
 NAIP_SEEDS = (7, 8, 9)  # 7 first: its flights keep the paper table's names (R1, R2, R3)

@@ -49,9 +49,13 @@ class OneShotConfig:
     keypoint_rival_share: float = knob(0.5, "a keypoint guess whose runner-up similarity (among the other matches) "
                                             "has more than this share of its inliers is repeated structure: no guess")
     keypoint_min_inliers: int = knob(20, "the metric fit seeded from a keypoint guess needs this many inliers to "
-                                         "place the frame against the dense registration's choice")
+                                         "place the frame against the dense registration's choice (about where "
+                                         "inliers / (inliers + 10) reaches claim_min_confidence)")
     keypoint_polish_sigmas: float = knob(2.5, "the metric fit seeded from a keypoint guess polishes within this many "
                                               "sigmas of its residuals (real frames scatter more than rendered ones)")
+    ambiguous_confidence: float = knob(0.4, "the confidence of a fix made `ambiguous` because its evidence conflicts "
+                                            "is at most this (below the claim threshold and a stream's "
+                                            "lock_confidence)")
     keypoint_agree_factor: float = knob(3.0, "a confident dense fix and a keypoint fix farther apart than this "
                                              "many times the larger uncertainty_m disagree: `ambiguous`")
     verify_strides: int = knob(1, "verification radius: half a cell plus this many strides")
@@ -232,6 +236,7 @@ class KeypointConfig:
     frame_max_px: int = knob(1_500_000, "frames are shrunk to at most this before their keypoints are found, px")
     ratio: float = knob(0.8, "Lowe's ratio test")
     min_inliers: int = knob(12, "fewer agreeing keypoints give no guess")
+    rival_min_inliers: int = knob(4, "a runner-up similarity (repeated structure) counts from this many inliers")
     ransac_px: float = knob(4.0, "RANSAC reprojection threshold, map px")
     ransac_iterations: int = knob(4000, "RANSAC iterations")
     ransac_confidence: float = knob(0.999, "RANSAC confidence")

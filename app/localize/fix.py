@@ -57,7 +57,7 @@ class Fix:
     image_center: dict[str, float] | None = None  # {"lat", "lon", "x", "y"}
     attitude: dict[str, float | None] | None = None  # {"roll_deg", "pitch_deg", "yaw_deg"}
     attitude_source: str | None = None  # "telemetry", "fused", "estimated" or "assumed"
-    reason: str | None = None  # why a search across regions gave no fix (their answers conflict)
+    reason: str | None = None  # why conflicting evidence gave no claim (regions, or keypoints against dense)
     candidates: list[Candidate] = field(default_factory=list)
     timing_ms: dict[str, float] = field(default_factory=dict)
 

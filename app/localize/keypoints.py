@@ -68,13 +68,13 @@ class MapKeypoints:
             return None
         src = np.array([keypoints[m.queryIdx].pt for m in good], np.float32)
         dst = self.points[[m.trainIdx for m in good]]
-        best = self._similarity(src, dst)
+        best = self._similarity(src, dst, cfg.min_inliers)
         if best is None:
             return None
         m, inliers = best
         # a second similarity among the matches the first leaves out: repeated structure shows as a strong one
-        rest = ~inliers
-        rival = self._similarity(src[rest], dst[rest]) if int(rest.sum()) >= cfg.min_inliers else None
+        rest, rival_min = ~inliers, cfg.rival_min_inliers
+        rival = self._similarity(src[rest], dst[rest], rival_min) if int(rest.sum()) >= rival_min else None
         scale = math.hypot(m[0, 0], m[1, 0]) * (small.shape[1] / w0)  # map px per pixel of the frame as given
         heading = math.degrees(math.atan2(m[1, 0], m[0, 0])) % 360.0
         h, w = gray.shape
@@ -82,11 +82,11 @@ class MapKeypoints:
         return PoseGuess(heading, scale, float(cx) + 0.5, float(cy) + 0.5, int(inliers.sum()),
                          int(rival[1].sum()) if rival is not None else 0)
 
-    def _similarity(self, src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _similarity(self, src: np.ndarray, dst: np.ndarray, min_inliers: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The RANSAC similarity of matched points and its inlier mask, or None under `min_inliers`."""
         cfg = self.cfg
         m, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=cfg.ransac_px,
                                                  maxIters=cfg.ransac_iterations, confidence=cfg.ransac_confidence)
-        if m is None or inliers is None or int(inliers.sum()) < cfg.min_inliers:
+        if m is None or inliers is None or int(inliers.sum()) < min_inliers:
             return None
         return m, inliers.ravel().astype(bool)

@@ -130,7 +130,7 @@ def localize_once(
     }
     fix = fix_from(ctx, best, placements, candidates, timing, config)
     pose = None
-    features = frame_features(rgb, config.features, mask) if guess is not None or fix.status == "ok" else None
+    features = frame_features(rgb, config.features, mask) if guessed is not None or fix.status == "ok" else None
     if features is not None and best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
         pose = precise_pose(ctx, features, best.hypothesis.heading_deg,
                             best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)
@@ -171,15 +171,16 @@ def _with_keypoint_evidence(
         return (with_precise(ctx, fix, pose) if pose is not None else fix), best, pose
     claimed = fix.status == "ok" and (pose is not None or fix.confidence >= conf.claim_min_confidence)
     if claimed and fix.x is not None and fix.y is not None:
-        here = (pose.x, pose.y) if pose is not None else (fix.x, fix.y)
-        apart = math.hypot(here[0] - kp.x, here[1] - kp.y)
-        if apart > conf.keypoint_agree_factor * max(float(fix.uncertainty_m or 0.0), kp.uncertainty_m, gsd):
-            return replace(fix, status="ambiguous",
+        dense = with_precise(ctx, fix, pose) if pose is not None else fix
+        apart = math.hypot(float(dense.x or 0.0) - kp.x, float(dense.y or 0.0) - kp.y)
+        if apart > conf.keypoint_agree_factor * max(float(dense.uncertainty_m or 0.0), kp.uncertainty_m, gsd):
+            # a position, not one to fly on: below the claim confidence too (a caller that reads only it must not
+            # confirm a track on a place the keypoints contradict)
+            return replace(dense, status="ambiguous", confidence=min(dense.confidence, conf.ambiguous_confidence),
                            reason=f"keypoints place the frame {apart:.0f} m from the dense registration"), best, pose
-        if pose is not None:
-            return with_precise(ctx, fix, pose), best, pose
+        return dense, best, pose
     keyed = fix_from(ctx, guessed, placements, candidates, dict(fix.timing_ms), config)
-    return with_precise(ctx, replace(keyed, status="ok"), kp), guessed, kp
+    return with_precise(ctx, keyed, kp), guessed, kp
 
 
 def keypoint_placement(

@@ -136,10 +136,17 @@ def nadir_sigma_m(view: FrameView, metres_per_px: float, estimate: TiltEstimate 
 
 def pose_estimate(pose: CameraPose | None, view: FrameView) -> TiltEstimate | None:
     """A camera pose's attitude as an estimate, fused with the view's own (the station's when it sent one, else
-    the assumed level attitude with its sigma); None for no pose, or one the view's attitude refutes."""
+    the assumed level attitude with its sigma); None for no pose, or one the station's attitude refutes. One that
+    refutes an assumed level camera leaves the camera level with a sigma as wide as the disagreement."""
     if pose is None:
         return None
-    return fused_with_view(view, pose)
+    fused = fused_with_view(view, pose)
+    if fused is not None or view.source == "telemetry":
+        return fused  # a station's attitude that the frame refutes holds alone (None)
+    # the frame refutes the level camera only assumed: either may be wrong, so the nadir stays where a level camera
+    # puts it and the uncertainty covers the tilt the frame measured
+    gap = max(abs(pose.attitude.roll_deg - view.attitude.roll_deg), abs(pose.attitude.pitch_deg - view.attitude.pitch_deg))
+    return TiltEstimate(view.attitude, max(view.sigma_deg, gap), pose.height_m, "assumed")
 
 
 def fused_with_view(view: FrameView, pose: CameraPose, gate_sigmas: float = 3.0) -> TiltEstimate | None:

@@ -28,3 +28,10 @@ def test_a_flight_without_image_centres_is_stale_for_a_tilted_camera(tmp_path: P
     (tmp_path / "broken.json").write_text("{not json")
     assert not _current(tmp_path / "broken.json", tilted=True)
     assert not _current(_write(tmp_path / "empty.json", []), tilted=False)
+
+
+def test_a_malformed_cache_file_is_rendered_again(tmp_path: Path) -> None:
+    for i, doc in enumerate(('{"frames": [null]}', '{"frames": [{"truth": null}]}', '{"frames": 3}', '[]')):
+        path = tmp_path / f"bad{i}.json"
+        path.write_text(doc)
+        assert not _current(path, tilted=True)

@@ -208,7 +208,8 @@ def test_the_station_attitude_and_the_frame_estimate_are_weighed(
 def test_a_one_shot_tilt_estimate_is_weighed_against_the_assumed_level_camera(
         hires: tuple[np.ndarray, Affine, MapFeatures]) -> None:
     """Without the station's attitude the view's prior is a level camera with `assumed_sigma_deg` (2): a frame's
-    estimate of 1.5 degrees moves the nadir by part of it, one of 8 degrees (measured to 1.5) is refuted."""
+    estimate of 1.5 degrees moves the nadir by part of it; one of 8 degrees (measured to 1.5) and the prior refute
+    each other, and the uncertainty then covers the 8 degrees."""
     rgb = np.ascontiguousarray(hires[0][:H, :W])
     view = frame_view(rgb, HFOV, None, "assumed", DEFAULT.attitude.assumed_sigma_deg, DEFAULT.attitude)
     cov = np.diag([2.25, 2.25, 0.01, 0.1, 0.1, 0.1, 1e-6])  # roll, pitch sigma 1.5
@@ -218,7 +219,9 @@ def test_a_one_shot_tilt_estimate_is_weighed_against_the_assumed_level_camera(
     assert estimate.attitude.pitch_deg == pytest.approx(1.5 * 4.0 / 6.25)
     assert estimate.sigma_deg == pytest.approx(math.sqrt(1.0 / (1 / 4.0 + 1 / 2.25)))
     steep = CameraPose(0.0, 0.0, 40.0, 0.0, Attitude(1.9, 7.9), 0.0, cov, 0.5, 80)
-    assert pose_estimate(steep, view) is None
+    refuted = pose_estimate(steep, view)  # the camera stays level, its sigma as wide as the 7.9 degrees measured
+    assert refuted is not None and refuted.source == "assumed"
+    assert (refuted.attitude.roll_deg, refuted.attitude.pitch_deg) == (0.0, 0.0) and refuted.sigma_deg == 7.9
     declared = frame_view(rgb, HFOV, None, "assumed", 8.0, DEFAULT.attitude)  # a camera fixed to the airframe
     tilted = pose_estimate(steep, declared)
     assert tilted is not None and tilted.attitude.pitch_deg == pytest.approx(7.9 * 64.0 / 66.25)

@@ -134,3 +134,45 @@ def test_a_one_shot_off_the_hypothesis_grid_is_placed_by_the_keypoints_evidence(
     dense = [blind.localize(region_id, map_2012.frame(pose, rng), Telemetry(hfov_deg=HFOV_DEG)) for pose in truths]
     assert sum(f.status == "ok" and math.hypot(f.x - p.x, f.y - p.y) < 25.0 for f, p in zip(dense, truths, strict=True)
                ) <= 1
+
+
+
+def test_keypoints_that_contradict_a_claimed_dense_fix_make_it_ambiguous(
+        engine: Engine, region_id: str, map_2012: Raster, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A one-shot the dense registration claims, while a keypoint guess without rival, confirmed by its own
+    metric fit, puts the frame 500 m away: the evidence conflicts, so the fix is `ambiguous` with the reason and a
+    confidence below any claim or lock. Without the contradiction the same frame is claimed where it is."""
+    from app.localize import oneshot
+    from app.localize.keypoints import PoseGuess
+
+    real = oneshot.precise_pose
+    strict: list = []
+
+    def spy(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202 - records the keypoint path's own fits
+        found = real(*args, **kwargs)
+        if args[-1].metric.unique_matches and found is not None:
+            strict.append(found)
+        return found
+
+    monkeypatch.setattr(oneshot, "precise_pose", spy)
+    rng = np.random.default_rng(11)
+    high = replace(map_2012.random_pose(rng, margin_m=900.0), altitude_m=900.0, heading_deg=float(rng.uniform(0, 360)))
+    assert engine.localize(region_id, map_2012.frame(high, rng), Telemetry(hfov_deg=HFOV_DEG)).method == "keypoints"
+    assert strict  # a real metric fit of the keypoint path, to move elsewhere below
+
+    rng = np.random.default_rng(5)
+    pose = replace(map_2012.random_pose(rng, margin_m=900.0), altitude_m=430.0, heading_deg=60.0)
+    rgb = map_2012.frame(pose, rng)
+    clean = engine.localize(region_id, rgb, Telemetry(hfov_deg=HFOV_DEG))
+    assert clean.status == "ok" and math.hypot(clean.x - pose.x, clean.y - pose.y) < 25.0
+    far_x, far_y = map_2012.world_to_px(clean.x + 500.0, clean.y)
+    scale = 430.0 * 2 * math.tan(math.radians(HFOV_DEG / 2)) / rgb.shape[1] / 5.0  # working px per frame px
+    monkeypatch.setattr(oneshot, "keypoint_guess",
+                        lambda *_a, **_k: PoseGuess(60.0, scale, far_x, far_y, inliers=60, rival_inliers=0))
+    elsewhere = replace(strict[0], x=clean.x + 500.0, y=clean.y, fit=replace(strict[0].fit, inliers=60))
+    monkeypatch.setattr(oneshot, "precise_pose", lambda *args, **kwargs: (
+        elsewhere if args[-1].metric.unique_matches else real(*args, **kwargs)))
+    fix = engine.localize(region_id, rgb, Telemetry(hfov_deg=HFOV_DEG))
+    assert fix.status == "ambiguous" and fix.reason is not None and "from the dense registration" in fix.reason
+    assert fix.confidence <= engine.config.oneshot.ambiguous_confidence
+    assert math.hypot(fix.x - clean.x, fix.y - clean.y) < 1.0  # the dense position, given but not vouched for
