@@ -2,8 +2,10 @@
 
 Streams each flight (vnps-flight/1 directories, e.g. those `vnps eval --full` caches) through the engine in one
 process, with its telemetry, and prints per scenario and phase the median and p95 of every stage the fix reports
-in `timing_ms` (normalise, odometry, encode, match, and inside match retrieve / verify / refine / metric where
-they ran), beside what the server adds around it: decoding the JPEG and serialising the fix (FixPublic JSON).
+in `timing_ms` (normalise, odometry, encode, match, and inside match: a relocalization's retrieve / verify /
+refine / metric, a tracked frame's keypoint features / metric fit / dense register; the rest of match is the
+filter and the bookkeeping), beside what the server adds around it: decoding the JPEG and serialising the fix
+(FixPublic JSON).
 CPU time per frame is process CPU seconds over frames (one onnxruntime thread). A measurement script, not a test.
 
 Usage: python scripts/profile_stages.py [NAME=MAP.tif,FLIGHT_DIR,ALT_MIN,ALT_MAX ...] [--no-telemetry]
@@ -29,7 +31,8 @@ from app.sim.recording import read_flight
 from app.sim.replay import frame_telemetry
 
 AROUND = ("decode", "serialise")  # what the server does around the engine, timed here
-ORDER = ("decode", "normalise", "odometry", "encode", "retrieve", "verify", "refine", "metric", "match", "serialise")
+ORDER = ("decode", "normalise", "odometry", "encode", "retrieve", "verify", "refine", "features", "metric", "register",
+         "match", "serialise")
 
 
 @dataclass(frozen=True)
@@ -125,8 +128,8 @@ def main() -> None:
     specs = args.specs or default_specs(args.data, args.cache)
     if not specs:
         raise SystemExit("no flights: give NAME=MAP.tif,FLIGHT_DIR,ALT_MIN,ALT_MAX or run `vnps eval --full` first")
-    print("median / p95 wall ms per stage (match holds retrieve, verify, refine and metric; decode and serialise "
-          "are the server's, around the engine)\n")
+    print("median / p95 wall ms per stage over the frames that ran it (match holds retrieve, verify, refine, features, "
+          "metric and register; decode and serialise are the server's, around the engine)\n")
     for spec in specs:
         print(table(spec.name, profile(spec, not args.no_telemetry)) + "\n", flush=True)
 

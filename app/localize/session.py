@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -105,6 +107,7 @@ class StreamSession:
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted since the last lock
+        self._stage_ms: dict[str, float] = {}  # the frame being processed: ms per part of tracking (`_timed`)
         self.bank: HypothesisBank | None = None  # place hypotheses while locking (made with the first frame's grid)
         self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
         self.last_active = time.monotonic()
@@ -116,6 +119,7 @@ class StreamSession:
         that is not a finite number of seconds after the previous frame's, or for bad telemetry."""
         t0 = time.perf_counter()
         self._check_time(t)
+        self._stage_ms = {}
         telemetry = telemetry.validate(self.default_hfov)
         self.last_active = time.monotonic()
         self.frames += 1
@@ -157,6 +161,8 @@ class StreamSession:
             "normalise": (t_norm - t0) * 1e3, "odometry": (t_odo - t_norm) * 1e3, "encode": (t_enc - t_odo) * 1e3,
             "match": (t_end - t_enc) * 1e3, "total": (t_end - t0) * 1e3,
         })
+        for stage, ms in self._stage_ms.items():  # the tracked frame's parts of `match` (a one-shot's keep theirs)
+            result.fix.timing_ms.setdefault(stage, ms)
         fix = result.fix
         self.track.append({"t": t, "lat": fix.lat, "lon": fix.lon, "state": result.state,
                            "confidence": fix.confidence, "time_usec": fix.time_usec,
@@ -256,6 +262,15 @@ class StreamSession:
             self.filter.predict(t)
             self.filter.update_velocity(step / (t - prev_t), odo.sigma_px * gsd / (t - prev_t))
 
+    @contextmanager
+    def _timed(self, stage: str) -> Iterator[None]:
+        """Add the time of the block to this frame's `stage` (milliseconds, in `timing_ms`)."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._stage_ms[stage] = self._stage_ms.get(stage, 0.0) + (time.perf_counter() - start) * 1e3
+
     def _track(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg, engine = self.config, self.engine_config
         gsd = ctx.grid.gsd_m
@@ -271,30 +286,35 @@ class StreamSession:
         radius_m = max(cfg.min_radius_m, cfg.search_sigmas * sigma) if cfg.sparse else 1e9
         radius_px = min(radius_m / gsd, max(ctx.grid.width, ctx.grid.height))
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
-        frame = frame_features(rgb, engine.features, view.mask) if self._metric_due(ctx) else None
+        with self._timed("features"):
+            frame = frame_features(rgb, engine.features, view.mask) if self._metric_due(ctx) else None
         pose = None
         if frame is not None:  # keypoints around the prediction first: when they fit, no dense search is needed
-            pose = precise_pose(ctx, frame, main.heading_deg, main.scale, float(px), float(py), sigma, engine)
+            with self._timed("metric"):
+                pose = precise_pose(ctx, frame, main.heading_deg, main.scale, float(px), float(py), sigma, engine)
         if pose is not None:
             return self._accept_precise(ctx, Fix("no_match", ctx.region.id, ctx.crs.to_string()), pose, main, t, view)
         placement = None
         oneshot = engine.oneshot
-        if oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
-            # no heading or altitude from the station: keypoints measure both, for one dense placement
-            placement = keypoint_placement(ctx, rgb, hyps[0], (float(pred[0]), float(pred[1]), radius_m), engine,
-                                           self._hfov)
-        if placement is None or not oneshot.accepts(placement.peak):
-            placements = [place(ctx, h, template_of(h, engine), float(px), float(py), radius_px, engine) for h in hyps]
-            placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
-        if placement is not None and cfg.refine and oneshot.accepts(placement.peak):
-            placement = refine(ctx, rgb, placement, engine)
+        with self._timed("register"):
+            if oneshot.keypoints and not (hyps[0].heading_known and hyps[0].scale_known):
+                # no heading or altitude from the station: keypoints measure both, for one dense placement
+                placement = keypoint_placement(ctx, rgb, hyps[0], (float(pred[0]), float(pred[1]), radius_m), engine,
+                                               self._hfov)
+            if placement is None or not oneshot.accepts(placement.peak):
+                placements = [place(ctx, h, template_of(h, engine), float(px), float(py), radius_px, engine)
+                              for h in hyps]
+                placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
+            if placement is not None and cfg.refine and oneshot.accepts(placement.peak):
+                placement = refine(ctx, rgb, placement, engine)
         if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
             placement = None  # the best score sits on the window's edge: the true place is not inside
         fix = fix_from(ctx, placement, [placement] if placement else [], [], {}, engine)
         if frame is not None and placement is not None and fix.status == "ok" and fix.uncertainty_m is not None:
             hyp = placement.hypothesis
-            pose = precise_pose(ctx, frame, hyp.heading_deg, hyp.scale, placement.cx, placement.cy,
-                                fix.uncertainty_m / 2.45, engine)
+            with self._timed("metric"):
+                pose = precise_pose(ctx, frame, hyp.heading_deg, hyp.scale, placement.cx, placement.cy,
+                                    fix.uncertainty_m / 2.45, engine)
             if pose is not None:
                 return self._accept_precise(ctx, fix, pose, hyp, t, view)
         if frame is not None:

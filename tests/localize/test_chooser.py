@@ -176,3 +176,17 @@ def test_keypoints_that_contradict_a_claimed_dense_fix_make_it_ambiguous(
     assert fix.status == "ambiguous" and fix.reason is not None and "from the dense registration" in fix.reason
     assert fix.confidence <= engine.config.oneshot.ambiguous_confidence
     assert math.hypot(fix.x - clean.x, fix.y - clean.y) < 1.0  # the dense position, given but not vouched for
+
+
+def test_a_tracked_frame_reports_the_parts_of_its_match(engine: Engine, region_id: str, same_date: list) -> None:
+    """`timing_ms` of a tracked frame splits `match` into its keypoint features, the metric fit and the dense
+    registration (when it ran); the parts fit inside the whole."""
+    results = _stream(engine, region_id, same_date[:LOCKED + 5])
+    start = next(i for i, r in enumerate(results) if r.state == "tracking")  # the lock: a relocalization's timing
+    tracked = [r for r in results[start + 1:] if r.state == "tracking"]
+    assert len(tracked) >= 3
+    for r in tracked:
+        timing = r.fix.timing_ms
+        parts = [timing.get(k, 0.0) for k in ("features", "metric", "register")]
+        assert "features" in timing and "metric" in timing and "retrieve" not in timing
+        assert all(p >= 0.0 for p in parts) and sum(parts) <= timing["match"] + 1e-6
