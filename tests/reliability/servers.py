@@ -63,13 +63,8 @@ class ServerProcess:
         raise RuntimeError("the server did not start within 90 s")
 
     def __exit__(self, *exc: object) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        if self.proc is not None:
+            stop(self.proc)
 
     @property
     def pid(self) -> int:
@@ -101,3 +96,14 @@ def png_bomb(width: int, height: int) -> bytes:
     parts += [packer.compress(row * (height % 64)), packer.flush()]
     header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 0, 0, 0, 0])
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", b"".join(parts)) + chunk(b"IEND", b"")
+
+
+def stop(proc: subprocess.Popen[bytes]) -> None:
+    """End a child process that may still run: SIGTERM, 15 s to exit, then SIGKILL."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)

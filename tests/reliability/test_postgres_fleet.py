@@ -28,7 +28,7 @@ from app.config import Settings
 from app.geo.grid import Grid
 from app.geo.raster import read_working_raster
 from app.store import Stores, open_stores
-from reliability.servers import ServerProcess
+from reliability.servers import ServerProcess, stop
 from workers.ingest import plan_cells
 
 CELL_M, STRIDE_M = 320.0, 160.0
@@ -66,13 +66,7 @@ def worker_process(settings: Settings, log: Path) -> Iterator[subprocess.Popen[b
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        stop(proc)
 
 
 def feed_job_events(ws_url: str, job_id: str, timeout_s: float) -> list[dict[str, object]]:
