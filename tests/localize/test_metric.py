@@ -35,6 +35,14 @@ def _frame(rgb: np.ndarray, to_map: np.ndarray, size: tuple[int, int]) -> np.nda
     return cv2.warpPerspective(rgb, m, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT)
 
 
+def _saved_and_loaded(level: MapFeatures, tmp_path: Path) -> MapFeatures:
+    """One level written by `save_levels` and read back by `load_levels`."""
+    path = tmp_path / "g1.features.npz"
+    save_levels([level], path)
+    (loaded,) = load_levels(path)
+    return loaded
+
+
 def _corner_error(found: np.ndarray, truth: np.ndarray, size: tuple[int, int]) -> float:
     w, h = size
     pts = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1], [(w - 1) / 2, (h - 1) / 2]], np.float64)
@@ -131,9 +139,7 @@ def test_loaded_levels_are_memory_mapped_and_query_like_the_originals(
     naip: tuple[MapFeatures, np.ndarray], tmp_path: Path
 ) -> None:
     features, _ = naip
-    path = tmp_path / "g1.features.npz"
-    save_levels([features], path)
-    (loaded,) = load_levels(path)
+    loaded = _saved_and_loaded(features, tmp_path)
     assert isinstance(loaded.points, np.memmap) and isinstance(loaded.descriptors, np.memmap)
     np.testing.assert_array_equal(np.asarray(loaded.points), features.points)
     rng = np.random.default_rng(3)
@@ -152,9 +158,7 @@ def test_levels_out_of_bucket_order_are_sorted_on_load(naip: tuple[MapFeatures, 
                            features.height, features.bucket_px)
     order = np.random.default_rng(5).permutation(len(features))
     shuffled.points, shuffled.descriptors = features.points[order], features.descriptors[order]
-    path = tmp_path / "g1.features.npz"
-    save_levels([shuffled], path)
-    (loaded,) = load_levels(path)
+    loaded = _saved_and_loaded(shuffled, tmp_path)
     assert not isinstance(loaded.points, np.memmap)  # sorted in memory instead
     mine = loaded.points[loaded.inside(100, 150, 300, 260)]
     theirs = features.points[features.inside(100, 150, 300, 260)]
@@ -168,9 +172,7 @@ def test_the_bucket_index_of_a_mapped_level_is_read_in_chunks_alike(
     from app.localize.features import _bucket_index
 
     features, _ = naip
-    path = tmp_path / "g1.features.npz"
-    save_levels([features], path)
-    (loaded,) = load_levels(path)
+    loaded = _saved_and_loaded(features, tmp_path)
     whole = _bucket_index(np.asarray(features.points), features.bucket_px)
     chunked = _bucket_index(loaded.points, features.bucket_px, chunk=97)
     assert whole[:2] == chunked[:2] and whole[2] is not None and chunked[2] is not None
