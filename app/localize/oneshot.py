@@ -134,11 +134,12 @@ def localize_once(
     if features is not None and best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
         pose = precise_pose(ctx, features, best.hypothesis.heading_deg,
                             best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)
+    dense = with_precise(ctx, fix, pose) if pose is not None else fix  # the dense winner, at its metric pose
     if features is not None and guess is not None and guessed is not None:
-        fix, best, pose = _with_keypoint_evidence(ctx, features, guess, guessed, fix, best, pose, placements,
+        fix, best, pose = _with_keypoint_evidence(ctx, features, guess, guessed, dense, best, pose, placements,
                                                   candidates, config)
-    elif pose is not None and best is not None:
-        fix = with_precise(ctx, fix, pose)
+    else:
+        fix = dense
     if pose is not None and best is not None:
         best = replace(best, cx=pose.cx, cy=pose.cy,
                        hypothesis=precise_hypothesis(best.hypothesis, pose, config.metric))
@@ -147,11 +148,12 @@ def localize_once(
 
 
 def _with_keypoint_evidence(
-    ctx: RegionContext, features: FrameFeatures, guess: PoseGuess, guessed: Placement, fix: Fix,
+    ctx: RegionContext, features: FrameFeatures, guess: PoseGuess, guessed: Placement, dense: Fix,
     best: Placement | None, pose: PrecisePose | None, placements: list[Placement], candidates: list[Candidate],
     config: EngineConfig,
 ) -> tuple[Fix, Placement | None, PrecisePose | None]:
-    """The choice between the dense winner and the keypoint guess, from each one's own evidence.
+    """The choice between the dense winner (`dense`, at its metric `pose` when it has one) and the keypoint
+    guess, from each one's own evidence.
 
     A similarity that many keypoints agree on, with no second one nearly as strong among the other matches
     (repeated structure), confirmed by the metric fit seeded from it, places the frame even where the dense
@@ -160,26 +162,25 @@ def _with_keypoint_evidence(
     confidence reaches `claim_min_confidence`) and lies elsewhere, the two disagree and the fix is `ambiguous`."""
     conf = config.oneshot
     gsd = ctx.grid.gsd_m
-    unique = guess.rival_inliers <= conf.keypoint_rival_share * guess.inliers
+    distinct = guess.rival_inliers <= conf.keypoint_rival_share * guess.inliers
     # a fit on the keypoints' word alone: one frame keypoint per map keypoint (duplicates of one corner fit any
     # model with no residual) and a polish that follows the residuals (real frames: lens, relief, seams)
     strict = replace(config, metric=replace(config.metric, unique_matches=True,
                                             polish_sigmas=conf.keypoint_polish_sigmas))
     kp = precise_pose(ctx, features, guess.heading_deg, guessed.hypothesis.scale, guess.cx, guess.cy,
-                      conf.keypoint_radius_px * gsd / 2.45, strict) if unique else None
+                      conf.keypoint_radius_px * gsd / 2.45, strict) if distinct else None
     if kp is None or kp.fit.inliers < conf.keypoint_min_inliers:
-        return (with_precise(ctx, fix, pose) if pose is not None else fix), best, pose
-    claimed = fix.status == "ok" and (pose is not None or fix.confidence >= conf.claim_min_confidence)
-    if claimed and fix.x is not None and fix.y is not None:
-        dense = with_precise(ctx, fix, pose) if pose is not None else fix
-        apart = math.hypot(float(dense.x or 0.0) - kp.x, float(dense.y or 0.0) - kp.y)
+        return dense, best, pose
+    claimed = dense.status == "ok" and (pose is not None or dense.confidence >= conf.claim_min_confidence)
+    if claimed and dense.x is not None and dense.y is not None:
+        apart = math.hypot(dense.x - kp.x, dense.y - kp.y)
         if apart > conf.keypoint_agree_factor * max(float(dense.uncertainty_m or 0.0), kp.uncertainty_m, gsd):
             # a position, not one to fly on: below the claim confidence too (a caller that reads only it must not
             # confirm a track on a place the keypoints contradict)
             return replace(dense, status="ambiguous", confidence=min(dense.confidence, conf.ambiguous_confidence),
                            reason=f"keypoints place the frame {apart:.0f} m from the dense registration"), best, pose
         return dense, best, pose
-    keyed = fix_from(ctx, guessed, placements, candidates, dict(fix.timing_ms), config)
+    keyed = fix_from(ctx, guessed, placements, candidates, dict(dense.timing_ms), config)
     return with_precise(ctx, keyed, kp), guessed, kp
 
 
