@@ -23,6 +23,14 @@ def _prepare(img: np.ndarray, side: int, size: int) -> np.ndarray:
     return np.sqrt(gx * gx + gy * gy)
 
 
+def step_sigma_px(previous: np.ndarray, current: np.ndarray, cfg: OdometryConfig = DEFAULT.odometry) -> float:
+    """1-sigma error per axis of `relative_shift` between these frames, working px. It grows with the compared
+    square: the step errors of real flights (tilt and heading noise between the two normalisations, parallax)
+    are a near-constant share of the frame's side, not a fixed number of pixels."""
+    side = min(previous.shape[0], previous.shape[1], current.shape[0], current.shape[1])
+    return max(cfg.sigma_px, cfg.sigma_share * side)
+
+
 def relative_shift(
     previous: np.ndarray, current: np.ndarray, cfg: OdometryConfig = DEFAULT.odometry
 ) -> tuple[float, float, float] | None:

@@ -23,7 +23,7 @@ from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.handover import LocalMap
 from app.localize.hypotheses import HypothesisBank, Lock, Sighting
-from app.localize.odometry import relative_shift
+from app.localize.odometry import relative_shift, step_sigma_px
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
@@ -260,7 +260,8 @@ class StreamSession:
             self.bank.advance(step, hyp.heading_deg, hyp.scale)
         if self.config.use_filter and self.state == "tracking" and self.filter.initialised and t > prev_t:
             self.filter.predict(t)
-            self.filter.update_velocity(step / (t - prev_t), odo.sigma_px * gsd / (t - prev_t))
+            sigma_mps = step_sigma_px(prev.image, hyp.image, odo) * gsd / (t - prev_t)
+            self.filter.update_velocity(step / (t - prev_t), sigma_mps)
 
     @contextmanager
     def _timed(self, stage: str) -> Iterator[None]:
@@ -342,7 +343,7 @@ class StreamSession:
         estimate = self._fused(estimated_pose(pose, view, self.engine_config.attitude, self._lens), t, view)
         # a fused attitude moves the nadir closer to the truth; the filter still weighs the measurement as the
         # station's attitude alone would (a tighter track gates out the frames whose heading telemetry is off)
-        weighed = None if estimate is not None and estimate.source == "fused" else estimate
+        weighed = estimate
         sigma = math.hypot(pose.uncertainty_m / 2.45, self._attitude_sigma_m(view, metres_per_px, weighed))
         at_nadir(ctx, fix, view, pose.heading_deg, metres_per_px, estimate)
         accepted = True

@@ -11,7 +11,7 @@ import pytest
 from app.localize.config import LockConfig
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image, north_up
-from app.localize.odometry import relative_shift
+from app.localize.odometry import relative_shift, step_sigma_px
 from app.localize.session import StreamFix, StreamSession
 from app.sim.flight import Camera, render_flight
 from app.sim.render import render_view
@@ -175,6 +175,13 @@ def test_relative_shift_of_large_frames_and_mismatched_sizes(map_2020: Raster) -
     assert math.hypot(result[0] - 5.0, result[1]) < 1.0
     centred = relative_shift(a, b[28:228, 28:228])  # a smaller frame about the same centre
     assert centred is not None and math.hypot(centred[0] - 5.0, centred[1]) < 1.0
+
+
+def test_step_sigma_grows_with_the_compared_square() -> None:
+    small, large = np.zeros((20, 20, 3), np.uint8), np.zeros((256, 300, 3), np.uint8)
+    assert step_sigma_px(small, small) == 1.0  # the floor
+    assert step_sigma_px(large, small) == 1.0  # the common square decides
+    assert step_sigma_px(large, large) == pytest.approx(0.025 * 256)
 
 
 @pytest.mark.parametrize(("fixes", "bounded"), [(3, False), (10, True)])
