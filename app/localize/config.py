@@ -222,7 +222,8 @@ class OdometryConfig:
 
     dft_sides: tuple[int, ...] = knob((128, 96, 64, 48, 32, 16), "comparison sizes (even, unpadded DFTs), largest first")
     min_side_px: int = knob(16, "frames smaller than this give no step")
-    min_response: float = knob(0.05, "phase-correlation response at or below which a step is not trusted")
+    min_response: float = knob(0.15, "phase-correlation response at or below which a step is not trusted (most "
+                                     "such steps of the simulated Turku flights were off by a third of the frame)")
     sigma_px: float = knob(1.0, "1-sigma error of one step at least, working px")
     sigma_share: float = knob(0.025, "1-sigma error of one step per axis as a share of the compared square's side "
                                      "(measured 0.026 on a NAIP cross-year flight, 0.027 on a Turku one)")

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from app.localize.config import LockConfig
+from app.localize.config import DEFAULT, LockConfig
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image, north_up
 from app.localize.odometry import relative_shift, step_sigma_px
@@ -151,7 +151,7 @@ def test_relative_shift_recovers_a_known_camera_motion(map_2020: Raster, heading
     print(f"camera moved {shift} px at heading {heading:g}: measured ({dx:.2f}, {dy:.2f}), "
           f"error {err:.2f} px, response {response:.2f}")
     assert err < 0.5
-    assert response > 0.05  # the session's threshold for trusting a step
+    assert response > DEFAULT.odometry.min_response  # the session's threshold for trusting a step
 
 
 @pytest.mark.parametrize("side", [64, 72, 80, 99, 100, 128, pytest.param(73, marks=ODD_DFT),
