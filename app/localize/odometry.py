@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
 import cv2
 import numpy as np
 
@@ -52,3 +56,37 @@ def relative_shift(
     window = cv2.createHanningWindow((size, size), cv2.CV_32F)
     (sx, sy), response = cv2.phaseCorrelate(a, b, window)
     return -sx * scale, -sy * scale, float(response)
+
+
+@dataclass
+class RecentMotion:
+    """The last three measured odometry velocities of a stream (grid m/s, with their times): a new step is vetted
+    against their median, and a step that is an outlier or could not be measured is dead-reckoned on the latest
+    velocity that passed."""
+
+    cfg: OdometryConfig = DEFAULT.odometry
+    velocities: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=3))
+    trusted: tuple[float, np.ndarray] | None = None  # the latest step that passed: its time and velocity
+
+    def step(self, measured: np.ndarray | None, sigma_m: float, t: float, dt: float) -> tuple[np.ndarray | None, bool]:
+        """The nadir's motion to integrate over the `dt` seconds before time `t`, and whether it is the measured
+        step (True) or dead-reckoned (False); None when there is neither. `measured` (grid metres, None when the
+        correlation gave no trusted step) has a 1-sigma error of `sigma_m` per axis."""
+        if dt <= 0.0:
+            return None, False
+        if measured is not None:
+            self.velocities.append((t, measured / dt))  # outliers too: a real change of motion soon makes the median
+            recent = [v for when, v in self.velocities if t - when <= self.cfg.dead_reckon_s]
+            allowed = self.cfg.max_accel_mps2 * dt + 3.0 * math.sqrt(2.0) * sigma_m / dt
+            median = np.median(np.array(recent), axis=0)
+            if len(recent) < 3 or float(np.hypot(*(measured / dt - median))) <= allowed:
+                self.trusted = (t, measured / dt)
+                return measured, True
+        if self.trusted is None or t - self.trusted[0] > self.cfg.dead_reckon_s:
+            return None, False
+        return self.trusted[1] * dt, False
+
+    def clear(self) -> None:
+        """Forget the recent motion (e.g. after a handover into another CRS)."""
+        self.velocities.clear()
+        self.trusted = None

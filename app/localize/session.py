@@ -23,7 +23,7 @@ from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.handover import LocalMap
 from app.localize.hypotheses import HypothesisBank, Lock, Sighting
-from app.localize.odometry import relative_shift, step_sigma_px
+from app.localize.odometry import RecentMotion, relative_shift, step_sigma_px
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
@@ -98,6 +98,7 @@ class StreamSession:
         self.odometry = np.zeros(2)
         self._previous: Hypothesis | None = None
         self._previous_t: float | None = None
+        self._motion = RecentMotion(self.engine_config.odometry)  # the recent odometry velocities
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
         attitude_cfg = self.engine_config.attitude
         self._tilts = TiltTrack(attitude_cfg.tilt_tau_s, attitude_cfg.assumed_sigma_deg)  # estimated roll and pitch
@@ -252,16 +253,19 @@ class StreamSession:
             return
         odo = self.engine_config.odometry
         shift = relative_shift(prev.image, hyp.image, odo)
-        if shift is None or shift[2] <= odo.min_response:
+        measured = None
+        if shift is not None and shift[2] > odo.min_response:
+            measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
+        sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
+        step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
+        if step is None:
             return
-        step = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         self.odometry += step
         if self.bank is not None:
             self.bank.advance(step, hyp.heading_deg, hyp.scale)
-        if self.config.use_filter and self.state == "tracking" and self.filter.initialised and t > prev_t:
-            self.filter.predict(t)
-            sigma_mps = step_sigma_px(prev.image, hyp.image, odo) * gsd / (t - prev_t)
-            self.filter.update_velocity(step / (t - prev_t), sigma_mps)
+        if trusted and self.config.use_filter and self.state == "tracking" and self.filter.initialised:
+            self.filter.predict(t)  # a dead-reckoned step tells the filter nothing its own prediction does not
+            self.filter.update_velocity(step / (t - prev_t), sigma_m / (t - prev_t))
 
     @contextmanager
     def _timed(self, stage: str) -> Iterator[None]:
@@ -381,9 +385,18 @@ class StreamSession:
         young = lock.enabled and self._track_fixes < lock.challenge_fixes
         if young and lock.young_max_misses and self.misses >= lock.young_max_misses:
             self.state = "initializing"  # a young track that stops matching is not vouched for; its place stays
-        elif self.misses >= cfg.lost_after or self.filter.speed > cfg.max_speed_mps:
+        elif self._coasted_out() or self.filter.speed > cfg.max_speed_mps:
             self._lose()  # too many rejected frames, or a filter that no aircraft could follow
         return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
+
+    def _coasted_out(self) -> bool:
+        """Whether the rejected frames have run on too long: `lost_after` of them, unless the track coasts on
+        odometry with a 95 % radius still within `coast_radius_m` (then up to `coast_max_misses`)."""
+        cfg = self.config
+        if self.misses < cfg.lost_after:
+            return False
+        radius = self.filter.position_sigma * cfg.reported_sigmas if self.filter.initialised else math.inf
+        return radius > cfg.coast_radius_m or self.misses >= cfg.coast_max_misses
 
     def _metric_due(self, ctx: RegionContext) -> bool:
         """Whether to try keypoints on this frame: always while they work, then only now and then."""
@@ -634,6 +647,7 @@ class StreamSession:
         self.bank = None
         self._pending = None
         self._previous, self._previous_t = None, None
+        self._motion.clear()
         state = self.filter.state
         where = (float(state[0]), float(state[1])) if state is not None else (None, None)
         self.convergence_deg = target.convergence_deg(*where)

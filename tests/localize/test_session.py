@@ -10,8 +10,9 @@ import pytest
 
 from app.localize.config import DEFAULT, LockConfig
 from app.localize.engine import Engine
+from app.localize.fix import Fix
 from app.localize.frame import Telemetry, decode_image, north_up
-from app.localize.odometry import relative_shift, step_sigma_px
+from app.localize.odometry import RecentMotion, relative_shift, step_sigma_px
 from app.localize.session import StreamFix, StreamSession
 from app.sim.flight import Camera, render_flight
 from app.sim.render import render_view
@@ -182,6 +183,56 @@ def test_step_sigma_grows_with_the_compared_square() -> None:
     assert step_sigma_px(small, small) == 1.0  # the floor
     assert step_sigma_px(large, small) == 1.0  # the common square decides
     assert step_sigma_px(large, large) == pytest.approx(0.025 * 256)
+
+
+def test_recent_motion_refuses_a_step_no_aircraft_flies_and_dead_reckons_it() -> None:
+    motion = RecentMotion()  # steps 2 s apart at 10 m/s east; 1 m sigma per step
+    for k in range(3):
+        step, trusted = motion.step(np.array([20.0, 0.0]), 1.0, 2.0 * k, 2.0)
+        assert trusted and step is not None and step[0] == 20.0
+    # a correlation that followed a car: 1 m instead of 20 m. Allowed: 2 m/s^2 x 2 s + 3 sqrt(2) x 0.5 m/s
+    step, trusted = motion.step(np.array([1.0, 0.0]), 1.0, 6.0, 2.0)
+    assert not trusted and step is not None and step.tolist() == [20.0, 0.0]
+    # a turn within the allowance is measured: 3.6 m/s across the track
+    step, trusted = motion.step(np.array([19.0, 7.2]), 1.0, 8.0, 2.0)
+    assert trusted and step is not None and step.tolist() == [19.0, 7.2]
+    # no trusted step (low response): dead-reckoned on the latest that passed, until it is 4 s old
+    step, trusted = motion.step(None, 1.0, 10.0, 2.0)
+    assert not trusted and step is not None and step.tolist() == [19.0, 7.2]
+    assert motion.step(None, 1.0, 12.1, 2.0) == (None, False)
+
+
+def test_recent_motion_follows_a_real_change_of_velocity() -> None:
+    """A sharp stop is refused once, then its repeated measurement makes the median: no lock-in on old motion."""
+    motion = RecentMotion()
+    for k in range(3):
+        motion.step(np.array([20.0, 0.0]), 1.0, 2.0 * k, 2.0)
+    results = [motion.step(np.array([0.0, 0.0]), 1.0, 2.0 * k, 2.0) for k in range(3, 6)]
+    assert [trusted for _, trusted in results] == [False, True, True]
+
+
+@pytest.mark.parametrize(("misses", "sigma_m", "lost"), [
+    (5, 50.0, False),  # fewer rejected frames than lost_after: tracking, however unsure
+    (6, 50.0, True),  # lost_after of them with a wide filter: lost
+    (6, 5.0, False),  # ... but a filter still within coast_radius_m coasts on
+    (29, 5.0, False),
+    (30, 5.0, True),  # never beyond coast_max_misses
+])
+def test_a_tracked_filter_coasts_while_its_radius_is_small(engine: Engine, region_id: str, misses: int,
+                                                           sigma_m: float, lost: bool) -> None:
+    session_id, session = _open(engine, region_id)
+    try:
+        cfg = session.config
+        assert (cfg.lost_after, cfg.coast_max_misses) == (6, 30)
+        assert 5.0 * cfg.reported_sigmas < cfg.coast_radius_m < 50.0 * cfg.reported_sigmas
+        session.state, session._track_fixes = "tracking", 20
+        session.filter.reset(0.0, 0.0, 0.0, sigma_m)
+        session.misses = misses - 1
+        session._conclude(session.cache.get(region_id), Fix("no_match", region_id, "EPSG:32614"), False, None, 1.0)
+        assert session.misses == misses
+        assert (session.state == "lost") is lost
+    finally:
+        engine.close_session(session_id)
 
 
 @pytest.mark.parametrize(("fixes", "bounded"), [(3, False), (10, True)])
