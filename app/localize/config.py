@@ -95,8 +95,9 @@ class StreamConfig:
     lock_confidence: float = knob(0.5, "two consecutive consistent relocalizations this confident lock")
     lock_alone_confidence: float = knob(0.9, "a first relocalization this confident locks alone")
     lost_after: int = knob(6, "consecutive rejected frames before the track is lost")
-    coast_radius_m: float = knob(30.0, "... unless the coasting track's 95 % radius is still within this: it keeps "
-                                       "tracking on odometry (its uncertainty growing)...")
+    coast_radius_m: float = knob(30.0, "... unless the station sends heading and altitude and the coasting track's "
+                                       "95 % radius is still within this: it keeps tracking on odometry (its "
+                                       "uncertainty growing)...")
     coast_max_misses: int = knob(30, "... for at most this many consecutive rejected frames")
     established_fixes: int = knob(10, "a track lost before this many accepted fixes may have been a wrong lock")
     window_every_tracking: int = knob(4, "while tracking, the window takes every n-th frame")
@@ -233,8 +234,10 @@ class OdometryConfig:
                                       "steps) is an outlier, e.g. a moving car the correlation followed, m/s^2")
     dead_reckon_s: float = knob(4.0, "an outlier or unmeasured step is dead-reckoned on the recent velocity while its "
                                      "latest measurement is at most this old, seconds")
-    sigma_share: float = knob(0.025, "1-sigma error of one step per axis as a share of the compared square's side "
-                                     "(measured 0.026 on a NAIP cross-year flight, 0.027 on a Turku one)")
+    sigma_share: float = knob(0.015, "1-sigma error of one step per axis as a share of the compared square's side "
+                                     "(measured 0.026 on a NAIP cross-year flight and 0.027 on a Turku one; the "
+                                     "honest 0.025 let wrong NAIP tracks without telemetry survive: 4.9 -> 9 % of "
+                                     "frames misleading)")
 
 
 @dataclass(frozen=True)

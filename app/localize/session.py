@@ -105,6 +105,7 @@ class StreamSession:
         self._lens = (0.0, attitude_cfg.lens_prior_sigma**2)  # the camera's k1 as measured so far: mean, variance
         self._offset = np.zeros(2)  # image centre -> nadir of the previous frame, grid metres
         self._frame_pose = (0.0, 0.0)  # (grid heading, scale) the frame being processed is normalised with
+        self._told_pose = False  # whether the station sent that frame's heading and altitude
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted since the last lock
@@ -139,6 +140,7 @@ class StreamSession:
         hyps = self._hypotheses(ctx, view.rgb, grid_telemetry(telemetry, self.convergence_deg), t)
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         self._frame_pose = (main.heading_deg, main.scale)  # the station's heading, else the track's prediction
+        self._told_pose = main.heading_known and main.scale_known  # the station sent heading and altitude
         t_norm = time.perf_counter()
         checkpoint()
         self._odometry_step(ctx, main, t, view)
@@ -390,11 +392,15 @@ class StreamSession:
         return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
 
     def _coasted_out(self) -> bool:
-        """Whether the rejected frames have run on too long: `lost_after` of them, unless the track coasts on
-        odometry with a 95 % radius still within `coast_radius_m` (then up to `coast_max_misses`)."""
+        """Whether the rejected frames have run on too long: `lost_after` of them, unless the station sends heading
+        and altitude and the track coasts on odometry with a 95 % radius still within `coast_radius_m` (then up to
+        `coast_max_misses`). Without them the odometry's own heading and scale come from the track: a wrong track
+        coasts as confidently as a right one."""
         cfg = self.config
         if self.misses < cfg.lost_after:
             return False
+        if not self._told_pose:
+            return True
         radius = self.filter.position_sigma * cfg.reported_sigmas if self.filter.initialised else math.inf
         return radius > cfg.coast_radius_m or self.misses >= cfg.coast_max_misses
 

@@ -182,7 +182,8 @@ def test_step_sigma_grows_with_the_compared_square() -> None:
     small, large = np.zeros((20, 20, 3), np.uint8), np.zeros((256, 300, 3), np.uint8)
     assert step_sigma_px(small, small) == 1.0  # the floor
     assert step_sigma_px(large, small) == 1.0  # the common square decides
-    assert step_sigma_px(large, large) == pytest.approx(0.025 * 256)
+    assert step_sigma_px(large, large) == pytest.approx(DEFAULT.odometry.sigma_share * 256)
+    assert step_sigma_px(large, large) > 3.0
 
 
 def test_recent_motion_refuses_a_step_no_aircraft_flies_and_dead_reckons_it() -> None:
@@ -211,21 +212,22 @@ def test_recent_motion_follows_a_real_change_of_velocity() -> None:
     assert [trusted for _, trusted in results] == [False, True, True]
 
 
-@pytest.mark.parametrize(("misses", "sigma_m", "lost"), [
-    (5, 50.0, False),  # fewer rejected frames than lost_after: tracking, however unsure
-    (6, 50.0, True),  # lost_after of them with a wide filter: lost
-    (6, 5.0, False),  # ... but a filter still within coast_radius_m coasts on
-    (29, 5.0, False),
-    (30, 5.0, True),  # never beyond coast_max_misses
+@pytest.mark.parametrize(("misses", "sigma_m", "told", "lost"), [
+    (5, 50.0, True, False),  # fewer rejected frames than lost_after: tracking, however unsure
+    (6, 50.0, True, True),  # lost_after of them with a wide filter: lost
+    (6, 5.0, True, False),  # ... but a filter still within coast_radius_m coasts on
+    (29, 5.0, True, False),
+    (30, 5.0, True, True),  # never beyond coast_max_misses
+    (6, 5.0, False, True),  # nor without the station's heading and altitude
 ])
 def test_a_tracked_filter_coasts_while_its_radius_is_small(engine: Engine, region_id: str, misses: int,
-                                                           sigma_m: float, lost: bool) -> None:
+                                                           sigma_m: float, told: bool, lost: bool) -> None:
     session_id, session = _open(engine, region_id)
     try:
         cfg = session.config
         assert (cfg.lost_after, cfg.coast_max_misses) == (6, 30)
         assert 5.0 * cfg.reported_sigmas < cfg.coast_radius_m < 50.0 * cfg.reported_sigmas
-        session.state, session._track_fixes = "tracking", 20
+        session.state, session._track_fixes, session._told_pose = "tracking", 20, told
         session.filter.reset(0.0, 0.0, 0.0, sigma_m)
         session.misses = misses - 1
         session._conclude(session.cache.get(region_id), Fix("no_match", region_id, "EPSG:32614"), False, None, 1.0)
