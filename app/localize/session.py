@@ -256,10 +256,11 @@ class StreamSession:
         odo = self.engine_config.odometry
         shift = relative_shift(prev.image, hyp.image, odo)
         measured = None
-        if shift is not None and shift[2] > odo.min_response:
+        told = self._told_pose  # the station's heading and altitude: the step's frame does not come from the track
+        if shift is not None and shift[2] > (odo.min_response if told else odo.untold_min_response):
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
-        step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
+        step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t, vet=told)
         if step is None:
             return
         self.odometry += step
