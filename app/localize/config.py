@@ -236,8 +236,8 @@ class OdometryConfig:
     max_accel_mps2: float = knob(2.0, "a step whose velocity departs from the median of the last three measured by "
                                       "more than this acceleration over the frame interval (plus 3 sigma of the "
                                       "steps) is an outlier, e.g. a moving car the correlation followed, m/s^2")
-    dead_reckon_s: float = knob(4.0, "an outlier or unmeasured step is dead-reckoned on the recent velocity while its "
-                                     "latest measurement is at most this old, seconds")
+    dead_reckon_s: float = knob(4.0, "an outlier or unmeasured step is dead-reckoned on the latest step that passed "
+                                     "while that one is at most this old, seconds")
     sigma_share: float = knob(0.015, "1-sigma error of one step per axis as a share of the compared square's side "
                                      "(measured 0.026 on a NAIP cross-year flight and 0.027 on a Turku one; the "
                                      "honest 0.025 let wrong NAIP tracks without telemetry survive: 4.9 -> 9 % of "
