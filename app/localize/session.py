@@ -256,7 +256,7 @@ class StreamSession:
         odo = self.engine_config.odometry
         shift = relative_shift(prev.image, hyp.image, odo)
         measured = None
-        told = self._told_pose  # the station's heading and altitude: the step's frame does not come from the track
+        told = hyp.heading_known and hyp.scale_known  # the station's heading and altitude, not the track's
         if shift is not None and shift[2] > (odo.min_response if told else odo.untold_min_response):
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
@@ -348,10 +348,8 @@ class StreamSession:
         fix = with_precise(ctx, fix, pose)
         metres_per_px = pose.scale * ctx.grid.gsd_m
         estimate = self._fused(estimated_pose(pose, view, self.engine_config.attitude, self._lens), t, view)
-        # a fused attitude moves the nadir closer to the truth; the filter still weighs the measurement as the
-        # station's attitude alone would (a tighter track gates out the frames whose heading telemetry is off)
-        weighed = estimate
-        sigma = math.hypot(pose.uncertainty_m / 2.45, self._attitude_sigma_m(view, metres_per_px, weighed))
+        # the nadir's share of the measurement noise is that of the attitude used: a fused one's is the tighter
+        sigma = math.hypot(pose.uncertainty_m / 2.45, self._attitude_sigma_m(view, metres_per_px, estimate))
         at_nadir(ctx, fix, view, pose.heading_deg, metres_per_px, estimate)
         accepted = True
         if self.config.use_filter:
