@@ -24,6 +24,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from app.config import Settings  # noqa: E402
+from app.processes import stop_process  # noqa: E402
 from app.services import open_services  # noqa: E402
 
 MAP = REPO / "data" / "naip" / "m_4709963_se_14_1_20120731.tif"
@@ -76,7 +77,7 @@ def one_pass(n_workers: int, args: argparse.Namespace, root: Path) -> Pass:
             proc = subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], cwd=REPO, env=env, stdout=log,
                                     stderr=subprocess.STDOUT)
             procs.append(proc)
-            stack.callback(_stop, proc)
+            stack.callback(stop_process, proc)
         time.sleep(3.0)  # let them import onnxruntime and start polling
         params: dict[str, object] = {"source": str(args.map.resolve()), "keep_source": True}
         if args.cell_size_m:
@@ -105,16 +106,6 @@ def one_pass(n_workers: int, args: argparse.Namespace, root: Path) -> Pass:
     encode_end = encode_to
     return Pass(n_workers, cells, encode_end - encode_from, end - claimed, encode_from - claimed, end - encode_end,
                 len(holders))
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 def main() -> None:

@@ -19,6 +19,7 @@ import httpx
 from app.client import JSON, Client
 from app.client.http import OneShotFields
 from app.config import Settings
+from app.processes import stop_process
 from app.sim.recording import Flight
 from app.sim.replay import ATTITUDE, fix_center_lonlat, stream_flight
 
@@ -110,11 +111,7 @@ class Service:
     def __exit__(self, *exc: object) -> None:
         self.client.close()
         if self.proc is not None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+            stop_process(self.proc)
 
     def memory_mb(self) -> tuple[float, float]:
         """(current RSS, peak RSS) of the server process in MiB."""

@@ -15,6 +15,7 @@ import httpx
 from support import REPO, free_port
 
 from app.config import Settings
+from app.processes import stop_process
 
 ADDRESS_SPACE_LIMIT = 6 * 2**30  # a safety net: the server process can never take the machine down
 
@@ -64,7 +65,7 @@ class ServerProcess:
 
     def __exit__(self, *exc: object) -> None:
         if self.proc is not None:
-            stop(self.proc)
+            stop_process(self.proc)
 
     @property
     def pid(self) -> int:
@@ -97,13 +98,3 @@ def png_bomb(width: int, height: int) -> bytes:
     header = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 0, 0, 0, 0])
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", b"".join(parts)) + chunk(b"IEND", b"")
 
-
-def stop(proc: subprocess.Popen[bytes]) -> None:
-    """End a child process that may still run: SIGTERM, 15 s to exit, then SIGKILL."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)

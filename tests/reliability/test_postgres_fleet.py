@@ -27,8 +27,9 @@ from app.client.stream import frame_header
 from app.config import Settings
 from app.geo.grid import Grid
 from app.geo.raster import read_working_raster
+from app.processes import stop_process
 from app.store import Stores, open_stores
-from reliability.servers import ServerProcess, stop
+from reliability.servers import ServerProcess
 from workers.ingest import plan_cells
 
 CELL_M, STRIDE_M = 320.0, 160.0
@@ -66,7 +67,7 @@ def worker_process(settings: Settings, log: Path) -> Iterator[subprocess.Popen[b
     try:
         yield proc
     finally:
-        stop(proc)
+        stop_process(proc)
 
 
 def feed_job_events(ws_url: str, job_id: str, timeout_s: float) -> list[dict[str, object]]:
