@@ -130,12 +130,13 @@ def localize_once(
     }
     fix = fix_from(ctx, best, placements, candidates, timing, config)
     pose = None
-    features = frame_features(rgb, config.features, mask) if guessed is not None or fix.status == "ok" else None
+    keyed = guess is not None and guessed is not None and _distinct(guess, conf)  # a guess worth a metric fit
+    features = frame_features(rgb, config.features, mask) if keyed or fix.status == "ok" else None
     if features is not None and best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
         pose = precise_pose(ctx, features, best.hypothesis.heading_deg,
                             best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)
     dense = with_precise(ctx, fix, pose) if pose is not None else fix  # the dense winner, at its metric pose
-    if features is not None and guess is not None and guessed is not None:
+    if features is not None and keyed and guess is not None and guessed is not None:
         fix, best, pose = _with_keypoint_evidence(ctx, features, guess, guessed, dense, best, pose, placements,
                                                   candidates, config)
     else:
@@ -153,7 +154,7 @@ def _with_keypoint_evidence(
     config: EngineConfig,
 ) -> tuple[Fix, Placement | None, PrecisePose | None]:
     """The choice between the dense winner (`dense`, at its metric `pose` when it has one) and the keypoint
-    guess, from each one's own evidence.
+    guess (one with no runner-up nearly as strong: `_distinct`), from each one's own evidence.
 
     A similarity that many keypoints agree on, with no second one nearly as strong among the other matches
     (repeated structure), confirmed by the metric fit seeded from it, places the frame even where the dense
@@ -162,13 +163,12 @@ def _with_keypoint_evidence(
     confidence reaches `claim_min_confidence`) and lies elsewhere, the two disagree and the fix is `ambiguous`."""
     conf = config.oneshot
     gsd = ctx.grid.gsd_m
-    distinct = guess.rival_inliers <= conf.keypoint_rival_share * guess.inliers
     # a fit on the keypoints' word alone: one frame keypoint per map keypoint (duplicates of one corner fit any
     # model with no residual) and a polish that follows the residuals (real frames: lens, relief, seams)
     strict = replace(config, metric=replace(config.metric, unique_matches=True,
                                             polish_sigmas=conf.keypoint_polish_sigmas))
     kp = precise_pose(ctx, features, guess.heading_deg, guessed.hypothesis.scale, guess.cx, guess.cy,
-                      conf.keypoint_radius_px * gsd / 2.45, strict) if distinct else None
+                      conf.keypoint_radius_px * gsd / 2.45, strict)
     if kp is None or kp.fit.inliers < conf.keypoint_min_inliers:
         return dense, best, pose
     claimed = dense.status == "ok" and (pose is not None or dense.confidence >= conf.claim_min_confidence)
@@ -182,6 +182,11 @@ def _with_keypoint_evidence(
         return dense, best, pose
     keyed = fix_from(ctx, guessed, placements, candidates, dict(dense.timing_ms), config)
     return with_precise(ctx, keyed, kp), guessed, kp
+
+
+def _distinct(guess: PoseGuess, conf: OneShotConfig) -> bool:
+    """Whether a keypoint guess stands alone: no runner-up similarity nearly as strong (repeated structure)."""
+    return guess.rival_inliers <= conf.keypoint_rival_share * guess.inliers
 
 
 def keypoint_placement(
