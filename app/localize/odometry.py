@@ -27,12 +27,16 @@ def _prepare(img: np.ndarray, side: int, size: int) -> np.ndarray:
     return np.sqrt(gx * gx + gy * gy)
 
 
+def _common_side(previous: np.ndarray, current: np.ndarray) -> int:
+    """The side of the centred square both frames hold, px."""
+    return min(previous.shape[0], previous.shape[1], current.shape[0], current.shape[1])
+
+
 def step_sigma_px(previous: np.ndarray, current: np.ndarray, cfg: OdometryConfig = DEFAULT.odometry) -> float:
     """1-sigma error per axis of `relative_shift` between these frames, working px. It grows with the compared
     square: the step errors of real flights (tilt and heading noise between the two normalisations, parallax)
     are a near-constant share of the frame's side, not a fixed number of pixels."""
-    side = min(previous.shape[0], previous.shape[1], current.shape[0], current.shape[1])
-    return max(cfg.sigma_px, cfg.sigma_share * side)
+    return max(cfg.sigma_px, cfg.sigma_share * _common_side(previous, current))
 
 
 def relative_shift(
@@ -45,7 +49,7 @@ def relative_shift(
     DFT (`cfg.dft_sides`: an odd DFT size biases the shift by 0.5 px). The frame content shifts opposite to
     the camera: a camera moving east sees the ground move west.
     """
-    side = min(previous.shape[0], previous.shape[1], current.shape[0], current.shape[1])
+    side = _common_side(previous, current)
     if side < cfg.min_side_px:
         return None
     size = next(n for n in cfg.dft_sides if n <= side)
