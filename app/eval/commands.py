@@ -31,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data dir")
     p.add_argument("--out", type=Path, help="report directory (default: docs/eval for --full, a tmp dir else)")
     p.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="mosaics, crops and flights (not the repo)")
-    p.add_argument("--scenarios", help="comma-separated subset of the full scenarios")
+    p.add_argument("--scenarios", help="comma-separated subset of the full scenarios: builders (naip, turku, aero, odm, "
+                   "bitemporal, tilt) or single scenario names (naip-cross-year-notel)")
     p.add_argument("--flight", type=Path, action="append", help="evaluate this flight dir (with --map)")
     p.add_argument("--map", type=Path, help="map GeoTIFF of --flight")
     p.add_argument("--methods", help="comma-separated methods (ours, 'ours -sparse', ncc, sift, vo, ae, cnn)")

@@ -289,9 +289,15 @@ BUILDERS = {"naip": naip, "turku": turku, "aero": aero_vloc, "odm": odm, "bitemp
 
 
 def full_scenarios(data: Path, cache: Path, wanted: list[str] | None = None) -> list[Scenario]:
-    """Every scenario (or the named builders: naip, turku, aero, odm, bitemporal, tilt)."""
+    """Every scenario, or the named ones: a builder's name (naip, turku, aero, odm, bitemporal, tilt) stands for
+    all of its scenarios, any other name for the one scenario of that name (e.g. naip-cross-year-notel)."""
     names = wanted or list(BUILDERS)
-    unknown = set(names) - set(BUILDERS)
+    single = [n for n in names if n not in BUILDERS]
+    built = {n: BUILDERS[n](data, cache) for n in BUILDERS if n in names or single}
+    known = {s.name for scenarios in built.values() for s in scenarios}
+    unknown = set(single) - known
     if unknown:
-        raise ValueError(f"unknown scenarios {sorted(unknown)}; expected some of {sorted(BUILDERS)}")
-    return [s for n in names for s in BUILDERS[n](data, cache)]
+        raise ValueError(f"unknown scenarios {sorted(unknown)}; expected builders {sorted(BUILDERS)} or scenario "
+                         f"names {sorted(known)}")
+    out = [s for n in names if n in BUILDERS for s in built[n]]
+    return out + [s for scenarios in built.values() for s in scenarios if s.name in single and s not in out]
