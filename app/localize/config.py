@@ -110,6 +110,8 @@ class StreamConfig:
     max_speed_mps: float = knob(120.0, "faster than any drone served: the track is wrong, m/s")
     max_turn_rate_dps: float = knob(60.0, "clamp of the predicted turn rate, deg/s")
     max_zoom_rate: float = knob(0.5, "clamp of the predicted rate of log scale (altitude) change, 1/s")
+    max_climb_mps: float = knob(15.0, "fastest climb or descent served, m/s: without altitude telemetry it also "
+                                      "clamps that rate, to this over the tracked altitude")
     measurement_uncertainty_divisor: float = knob(1.5, "filter measurement sigma: the fix's uncertainty over this")
     measurement_sigma_min_px: float = knob(0.3, "smallest measurement sigma, working px")
     measurement_confidence_floor: float = knob(0.1, "confidence below this widens the measurement sigma no further")
@@ -173,6 +175,8 @@ class RegisterConfig:
     """Dense registration: template sizes, coarse-to-fine matching, heading/scale refinement."""
 
     max_template_px: int = knob(256, "templates are centre crops at most this large, working px")
+    evidence_side_px: int = knob(64, "without an altitude a match's evidence is its score x its template's side "
+                                     "over this: matches at different scales compare by it")
     refine_template_px: int = knob(128, "heading and scale are polished on a central crop this large")
     coarse_above_px: int = knob(160, "larger templates are matched coarse-to-fine")
     coarse_template_px: int = knob(80, "template side at the coarse level")

@@ -26,6 +26,23 @@ class Placement:
     side: int
 
 
+def evidence(placement: Placement, config: EngineConfig = DEFAULT) -> float:
+    """A placement's score weighed by its template's size, for comparing matches made at different scales.
+
+    A correlation over fewer pixels reaches a given score by chance more often: with no match its spread falls
+    as one over the template's side (the square root of its samples). Without an altitude the smallest scale's
+    template would win on look-alikes (measured on cross-year NAIP: wrong sightings sat mostly at the smallest
+    scale, true ones at the true scale). With the station's altitude every template of a frame has one scale:
+    the score itself is the evidence."""
+    return weighed_score(placement.peak.score, placement.side, placement.hypothesis.scale_known, config)
+
+
+def weighed_score(score: float, side: int, scale_known: bool, config: EngineConfig = DEFAULT) -> float:
+    """A correlation score of a template `side` px wide, weighed by its size when the scale was searched (see
+    `evidence`)."""
+    return score if scale_known else score * side / config.register.evidence_side_px
+
+
 def template_of(hyp: Hypothesis, config: EngineConfig = DEFAULT) -> np.ndarray:
     """Orientation template of a hypothesis (centre crop capped at `register.max_template_px`)."""
     img = hyp.image

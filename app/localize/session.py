@@ -27,7 +27,7 @@ from app.localize.odometry import RecentMotion, relative_shift, step_sigma_px
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
-from app.localize.register import Placement, place, refine, template_of
+from app.localize.register import Placement, evidence, place, refine, template_of, weighed_score
 from app.localize.sightings import probes, sightings_of
 from app.localize.tilt import TiltEstimate, TiltTrack
 from app.localize.tracker import ConstantVelocityFilter
@@ -312,7 +312,8 @@ class StreamSession:
             if placement is None or not oneshot.accepts(placement.peak):
                 placements = [place(ctx, h, template_of(h, engine), float(px), float(py), radius_px, engine)
                               for h in hyps]
-                placement = max((p for p in placements if p is not None), key=lambda p: p.peak.score, default=None)
+                placement = max((p for p in placements if p is not None), key=lambda p: evidence(p, engine),
+                                default=None)  # scales compare by evidence: the smallest template is no favourite
             if placement is not None and cfg.refine and oneshot.accepts(placement.peak):
                 placement = refine(ctx, rgb, placement, engine)
         if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
@@ -466,10 +467,18 @@ class StreamSession:
             dt = t - self._est_t
             turn = (heading - self.heading_est + 180.0) % 360.0 - 180.0
             self._heading_rate = float(np.clip(turn / dt, -cfg.max_turn_rate_dps, cfg.max_turn_rate_dps))
-            self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -cfg.max_zoom_rate,
-                                                 cfg.max_zoom_rate))
+            zoom = self._max_zoom_rate(ctx, scale)
+            self._log_scale_rate = float(np.clip(math.log(scale / self.scale_est) / dt, -zoom, zoom))
         self.scale_est, self.heading_est, self._est_t = scale, heading, t
         self._scale_bounds = self._scale_range(ctx, hyp.scale_known)
+
+    def _max_zoom_rate(self, ctx: RegionContext, scale: float) -> float:
+        """The fastest change of log scale a track may predict, 1/s: `max_zoom_rate`, and no more than the fastest
+        climb served (`max_climb_mps`) over the altitude this scale means. Two frames' scales, each matched to a
+        few percent, would otherwise predict a runaway zoom that the next match follows."""
+        cfg = self.config
+        altitude = altitude_from_scale(scale, ctx.grid.gsd_m, self._frame_width or 1, self._hfov)
+        return min(cfg.max_zoom_rate, cfg.max_climb_mps / max(altitude, 1.0))
 
     def _predicted_pose(self, t: float) -> tuple[float, float]:
         """Heading and scale expected at time t from the last match and its rates (scale kept in range)."""
@@ -554,7 +563,7 @@ class StreamSession:
         """Relocalization through the hypothesis bank: the frame's matches are judged against every hypothesis
         carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals."""
         bank = self._bank(ctx)
-        sightings = sightings_of(ctx, view, seen, fix, best, self.engine_config.oneshot)
+        sightings = sightings_of(ctx, view, seen, fix, best, self.engine_config)
         bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config))
         verdict = bank.verdict()
         if verdict is None or not verdict.locked:
@@ -612,10 +621,13 @@ class StreamSession:
         matched = best if best is not None and fix.x is not None and fix.status != "no_match" else None
         if matched is not None:
             at_nadir(ctx, fix, view, matched.hypothesis.heading_deg, matched.hypothesis.scale * ctx.grid.gsd_m)
-        sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config.oneshot)
+        sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config)
         state = self.filter.state
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
-            sightings.append(Sighting(float(state[0]), float(state[1]), max(result.fix.score, 1e-3),
+            main = hyps[len(hyps) // 2]
+            side = min(main.image.shape[0], self.engine_config.register.max_template_px)
+            score = weighed_score(max(result.fix.score, 1e-3), side, main.scale_known, self.engine_config)
+            sightings.append(Sighting(float(state[0]), float(state[1]), score,
                                       self.heading_est or 0.0, self.scale_est or 1.0))
         bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config))
         verdict = bank.verdict()

@@ -7,32 +7,33 @@ import math
 
 import numpy as np
 
-from app.localize.config import EngineConfig, OneShotConfig
+from app.localize.config import EngineConfig
 from app.localize.context import RegionContext
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis
 from app.localize.hypotheses import HypothesisBank, Sighting
-from app.localize.register import Placement, place, template_of
+from app.localize.register import Placement, evidence, place, template_of
 from app.localize.view import FrameView
 
 __all__ = ["probes", "sightings_of"]
 
 
 def sightings_of(ctx: RegionContext, view: FrameView, seen: list[Placement], fix: Fix, best: Placement | None,
-                 oneshot: OneShotConfig) -> list[Sighting]:
+                 engine: EngineConfig) -> list[Sighting]:
     """The places a frame matched: its fix (already at the nadir) and every other accepted placement (moved from
-    the image centre to the nadir with the frame's view)."""
+    the image centre to the nadir with the frame's view), each with its evidence (`register.evidence`)."""
+    oneshot = engine.oneshot
     grid = ctx.grid
     out = []
     if best is not None and fix.x is not None and fix.y is not None:
-        out.append(Sighting(fix.x, fix.y, best.peak.score, best.hypothesis.heading_deg, best.hypothesis.scale))
+        out.append(Sighting(fix.x, fix.y, evidence(best, engine), best.hypothesis.heading_deg, best.hypothesis.scale))
     for p in seen:
         if p is best or not oneshot.accepts(p.peak):
             continue
         x, y = grid.px_to_crs(p.cx, p.cy)
         h = p.hypothesis
         nadir = np.array([float(x), float(y)]) + view.nadir_offset_m(h.heading_deg, h.scale * grid.gsd_m)
-        out.append(Sighting(float(nadir[0]), float(nadir[1]), p.peak.score, h.heading_deg, h.scale))
+        out.append(Sighting(float(nadir[0]), float(nadir[1]), evidence(p, engine), h.heading_deg, h.scale))
     return out
 
 
@@ -58,5 +59,6 @@ def probes(ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], bank: Hy
             continue
         x, y = grid.px_to_crs(placed.cx, placed.cy)
         nadir = np.array([float(x), float(y)]) + view.nadir_offset_m(frame.heading_deg, metres_per_px)
-        out.append(Sighting(float(nadir[0]), float(nadir[1]), placed.peak.score, frame.heading_deg, frame.scale))
+        out.append(Sighting(float(nadir[0]), float(nadir[1]), evidence(placed, engine), frame.heading_deg,
+                            frame.scale))
     return out

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from app.localize.context import RegionContext
-from app.localize.correlate import match, orientation_field
+from app.localize.correlate import Peak, match, orientation_field
 from app.localize.frame import Hypothesis, north_up
-from app.localize.register import place, refine, template_of
+from app.localize.register import Placement, evidence, place, refine, template_of
 from app.sim.render import render_view
 
 from .imagery import Raster
@@ -128,3 +128,27 @@ def test_a_placement_searched_off_the_map_is_none(map_2012: Raster, ctx: RegionC
     hyp = Hypothesis(north_up(frame, 0.0, 1.0), 0.0, 1.0, True, True)
     far = (ctx.grid.width + 2000.0, -3000.0)
     assert place(ctx, hyp, template_of(hyp), far[0], far[1], radius) is None
+
+
+def _noise_field(rng: np.random.Generator, side: int) -> np.ndarray:
+    """The orientation field of smooth random texture (no two draws match)."""
+    gray = cv2.GaussianBlur(rng.normal(128, 40, (side, side)).astype(np.float32), (0, 0), 2.0)
+    return orientation_field(gray.clip(0, 255).astype(np.uint8))
+
+
+def _chance(score: float, side: int, scale_known: bool) -> Placement:
+    hyp = Hypothesis(np.zeros((side, side, 3), np.uint8), 0.0, 1.0, heading_known=False, scale_known=scale_known)
+    return Placement(0.0, 0.0, Peak(0.0, 0.0, score, 0.0, 1.0), hyp, side)
+
+
+def test_evidence_levels_the_chance_score_of_templates_of_every_size() -> None:
+    """With nothing to match, a small template's best score is higher (it falls as one over the side): weighed by
+    the side, chance matches of every size score alike, so the smallest scale no longer wins on look-alikes."""
+    rng = np.random.default_rng(0)
+    search = _noise_field(rng, 400)
+    chance = {side: float(np.mean([match(search, _noise_field(rng, side)).score for _ in range(8)]))  # type: ignore[union-attr]
+              for side in (32, 128)}
+    assert chance[32] > 3.0 * chance[128]
+    weighed = {side: evidence(_chance(score, side, scale_known=False)) for side, score in chance.items()}
+    assert weighed[32] == pytest.approx(weighed[128], rel=0.2)
+    assert evidence(_chance(0.3, 32, scale_known=True)) == 0.3  # one scale (the station's altitude): the score

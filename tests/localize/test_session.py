@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from app.localize.config import DEFAULT, LockConfig
+from app.localize.enrich import altitude_from_scale
 from app.localize.engine import Engine
 from app.localize.fix import Fix
-from app.localize.frame import Telemetry, decode_image, north_up
+from app.localize.frame import Hypothesis, Telemetry, decode_image, north_up
 from app.localize.odometry import RecentMotion, relative_shift, step_sigma_px
 from app.localize.session import StreamFix, StreamSession
 from app.sim.flight import Camera, render_flight
@@ -257,3 +258,26 @@ def test_only_an_established_track_bounds_the_relocalization(
     assert session.state == "lost"
     far = np.array([5000.0, 0.0])  # beyond flying distance 1 s after the last fix
     assert session._reachable(far, 10.0, 1.0) is (not bounded)
+
+
+def _hyp(heading: float, scale: float) -> Hypothesis:
+    """A matched pose without the station's heading or altitude (the image itself does not matter here)."""
+    return Hypothesis(np.zeros((4, 4, 3), np.uint8), heading, scale, heading_known=False, scale_known=False)
+
+
+def test_a_track_without_altitude_predicts_no_zoom_faster_than_any_climb(engine: Engine, region_id: str) -> None:
+    """Two scales 20 % apart a second apart (two matches, each to a few percent) would mean a 100 m/s climb at
+    500 m: the predicted rate is clamped to `max_climb_mps` over the tracked altitude."""
+    session_id, session = _open(engine, region_id)
+    try:
+        ctx = session.cache.get(region_id)
+        session._frame_width, session._hfov = 256, HFOV_DEG
+        scale = 500.0 / altitude_from_scale(1.0, ctx.grid.gsd_m, 256, HFOV_DEG)  # 500 m above ground
+        session._remember(ctx, _hyp(90.0, scale), 10.0)
+        session._remember(ctx, _hyp(90.0, scale * 0.8), 11.0)
+        altitude = altitude_from_scale(scale * 0.8, ctx.grid.gsd_m, 256, HFOV_DEG)
+        assert session._log_scale_rate == pytest.approx(-session.config.max_climb_mps / altitude)
+        assert 0.02 < -session._log_scale_rate < 0.05  # not the 0.22 / s the two scales say
+    finally:
+        engine.close_session(session_id)
+
