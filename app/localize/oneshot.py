@@ -16,7 +16,7 @@ from app.localize.fix import Candidate, Fix, FixStatus
 from app.localize.frame import Hypothesis, clamp_scale, north_up, scale_limits
 from app.localize.keypoints import PoseGuess
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
-from app.localize.register import Placement, place, place_global, refine, template_of
+from app.localize.register import Placement, evidence, place, place_global, refine, template_of, weighed_score
 from app.runtime.encoder import OnnxEncoder
 from app.runtime.pca import project
 
@@ -108,7 +108,7 @@ def localize_once(
         guessed = placed_guess(ctx, rgb, guess, hyps[0], config) if guess is not None else None
         if guessed is not None:
             placements.append(guessed)
-    best = max(placements, key=lambda p: (conf.accepts(p.peak), p.peak.score), default=None)
+    best = max(placements, key=lambda p: (conf.accepts(p.peak), evidence(p, config)), default=None)
     weak = best is None or best.peak.score < conf.accept_score * conf.weak_factor
     if conf.global_fallback and ctx.global_field is not None and weak and prior is None:
         order = sorted({i for _, i, _ in hits[: conf.global_max_hypotheses * conf.global_hits_per_hypothesis]} or {0})
@@ -116,7 +116,7 @@ def localize_once(
             placed = place_global(ctx, hyps[i], templates[i], config)
             if placed is not None:
                 placements.append(placed)
-        best = max(placements, key=lambda p: p.peak.score, default=None)
+        best = max(placements, key=lambda p: evidence(p, config), default=None)
     t_verify = time.perf_counter()
     if seen_out is not None:
         seen_out.extend(placements)
@@ -248,9 +248,11 @@ def fix_from(
     gsd = ctx.grid.gsd_m
     x, y, lat, lon = ctx.px_to_world(best.cx, best.cy)
     far = max(f.rival_min_px, best.side / f.rival_side_divisor)
-    rivals = [p.peak.score for p in placements if math.hypot(p.cx - best.cx, p.cy - best.cy) > far]
-    second = max([best.peak.second, *rivals])
-    distinct = (best.peak.score - second) / max(best.peak.score, 1e-6)
+    # the lead over rivals in evidence: a rival at another scale (no altitude sent) is weighed by its own size
+    rivals = [evidence(p, config) for p in placements if math.hypot(p.cx - best.cx, p.cy - best.cy) > far]
+    own = evidence(best, config)
+    second = max([weighed_score(best.peak.second, best.side, best.hypothesis.scale_known, config), *rivals])
+    distinct = (own - second) / max(own, 1e-6)
     confidence = _confidence(best.peak.score, best.peak.psr, distinct, f)
     status: FixStatus = "ok" if distinct >= 1.0 - conf.ambiguous_ratio else "ambiguous"
     # radius expected to hold the truth: grows with the peak's width and shrinks with its lead over rivals;
