@@ -126,19 +126,25 @@ class HypothesisBank:
         """Judge every hypothesis (already advanced to this frame) on the frame's sightings; unclaimed sightings
         start new hypotheses."""
         cfg = self.config
-        taken: set[int] = set()
+        taken: dict[int, PlaceHypothesis] = {}  # sighting -> the strongest hypothesis it landed on
         fresh: list[PlaceHypothesis] = []
-        for hyp in self.hypotheses:
+        merged: set[int] = set()
+        for hyp in sorted(self.hypotheses, key=lambda h: -h.weight):
             best, score = None, 0.0
             for i, s in enumerate(sightings):
                 if s.score > score and self.fits(hyp, s):
                     best, score = i, s.score
             hyp.evidence.append(score)
-            if best is not None:
-                s = sightings[best]
-                taken.add(best)
-                hyp.x, hyp.y, hyp.flown_m, hyp.last = s.x, s.y, 0.0, s
-        self.hypotheses = [h for h in self.hypotheses if h.support > 0]  # out of the window without a match
+            if best is None:
+                continue
+            if best in taken:  # a weaker copy of a place already followed: from here on both are the same
+                merged.add(id(hyp))
+                continue
+            s = sightings[best]
+            taken[best] = hyp
+            hyp.x, hyp.y, hyp.flown_m, hyp.last = s.x, s.y, 0.0, s
+        # out of the window without a match, or merged into a stronger copy (which frees room for distinct rivals)
+        self.hypotheses = [h for h in self.hypotheses if h.support > 0 and id(h) not in merged]
         for i, s in enumerate(sightings):
             if i in taken or any(math.hypot(s.x - o.x, s.y - o.y) <= self.gate_m(o) for o in fresh):
                 continue  # landed on a hypothesis (or on one born from this frame)

@@ -91,3 +91,16 @@ def test_a_lookalike_that_stays_put_while_the_aircraft_moves_never_locks() -> No
         bank.observe([Sighting(2500.0, 800.0, 0.3)])  # the same map spot on every frame
         v = bank.verdict()
         assert v is not None and not v.locked, k
+
+
+def test_copies_of_one_place_merge_into_the_strongest() -> None:
+    """A second match beside a followed place starts a copy of it; once both take the same match they are one
+    hypothesis, so copies never crowd distinct rivals out of the bank."""
+    bank = HypothesisBank(LockConfig(), STRIDE_M)
+    _frame(bank, 0, [(100.0, 200.0, 0.3)])
+    _frame(bank, 1, [(100.0, 200.0, 0.3), (105.0, 200.0, 0.2)])  # the second one lands on no hypothesis: a copy
+    assert len(bank.hypotheses) == 2
+    _frame(bank, 2, [(100.0, 200.0, 0.3)])
+    assert len(bank.hypotheses) == 1
+    (kept,) = bank.hypotheses
+    assert kept.support == 3 and math.isclose(kept.weight, 0.9)
