@@ -431,7 +431,8 @@ class StreamSession:
         _, _, lat, lon = ctx.px_to_world(float(px), float(py))
         conf = fix.confidence if accepted else fix.confidence * cfg.miss_confidence_decay ** self.misses
         tracked = max(self.filter.position_sigma * cfg.reported_sigmas, cfg.reported_min_px * ctx.grid.gsd_m)
-        if fix.attitude_source == "assumed" and self.scale_est is not None:  # the filter does not carry that part
+        assumed = (fix.attitude_source or self._frame_view.source) == "assumed"  # a coasting frame: the view's
+        if assumed and self.scale_est is not None:  # the filter does not carry that part
             tracked = math.hypot(tracked, SIGMA_95 * self._frame_view.attitude_sigma_m(self.scale_est * ctx.grid.gsd_m))
         attitude, source = fix.attitude, fix.attitude_source
         if fix.image_center is not None and fix.x is not None and fix.y is not None:  # the same offset from the nadir

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from app.localize.config import DEFAULT, LockConfig
-from app.localize.enrich import altitude_from_scale
 from app.localize.engine import Engine
+from app.localize.enrich import SIGMA_95, altitude_from_scale
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, decode_image, north_up
 from app.localize.odometry import RecentMotion, relative_shift, step_sigma_px
 from app.localize.session import StreamFix, StreamSession
+from app.localize.view import frame_view
 from app.sim.flight import Camera, render_flight
 from app.sim.render import render_view
 from app.sim.route import Pose, RouteSpec, make_route
@@ -281,3 +282,23 @@ def test_a_track_without_altitude_predicts_no_zoom_faster_than_any_climb(engine:
     finally:
         engine.close_session(session_id)
 
+
+
+def test_a_coasting_frame_keeps_the_assumed_attitudes_share_of_its_radius(engine: Engine, region_id: str) -> None:
+    """Without the station's roll and pitch the nadir may lie the assumed tilt away from the image centre, whether
+    or not the frame matched: the radius of a coasting frame holds that share as a matched frame's does."""
+    session_id, session = _open(engine, region_id)
+    try:
+        ctx = session.cache.get(region_id)
+        cfg = session.engine_config.attitude
+        session._frame_view = frame_view(np.zeros((192, 256, 3), np.uint8), HFOV_DEG, None, "assumed",
+                                         cfg.assumed_sigma_deg, cfg)  # a frame sent without roll and pitch
+        session._frame_width, session.state, session.scale_est = 256, "tracking", 0.5
+        session.filter.reset(0.0, 0.0, 0.0, 1.0)
+        reported = session._filtered_fix(ctx, Fix("no_match", region_id, "EPSG:32614"), False)
+        tilt_m = SIGMA_95 * session._frame_view.attitude_sigma_m(0.5 * ctx.grid.gsd_m)
+        assert tilt_m > 10.0 * session.filter.position_sigma
+        assert reported.uncertainty_m == pytest.approx(math.hypot(session.filter.position_sigma * 2.4477, tilt_m),
+                                                       rel=1e-3)
+    finally:
+        engine.close_session(session_id)
