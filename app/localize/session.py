@@ -260,7 +260,11 @@ class StreamSession:
         if shift is not None and shift[2] > (odo.min_response if told else odo.untold_min_response):
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
-        step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t, vet=told)
+        step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
+        if not told:  # the track's own heading and scale: the step is taken as measured (the hypotheses go by it),
+            # but only one that passes the outlier test feeds the filter's velocity
+            trusted = trusted and step is measured
+            step = measured
         if step is None:
             return
         self.odometry += step

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pytest
 
@@ -300,5 +301,34 @@ def test_a_coasting_frame_keeps_the_assumed_attitudes_share_of_its_radius(engine
         assert tilt_m > 10.0 * session.filter.position_sigma
         assert reported.uncertainty_m == pytest.approx(math.hypot(session.filter.position_sigma * 2.4477, tilt_m),
                                                        rel=1e-3)
+    finally:
+        engine.close_session(session_id)
+
+
+def test_without_telemetry_an_outlier_step_moves_the_hypotheses_but_not_the_filter(engine: Engine,
+                                                                                   region_id: str) -> None:
+    """A step measured in the track's own heading and scale is taken as it is (the hypotheses and the window go
+    by it), but one that departs from the recent motion like no aircraft does gives the filter no velocity: a
+    filter that does not know its velocity yet (just locked, or long coasting) would take it whole."""
+    rng = np.random.default_rng(5)
+    gray = cv2.GaussianBlur(rng.normal(128, 50, (420, 700)).astype(np.float32), (0, 0), 2.0).clip(0, 255)
+    ground = np.dstack([gray.astype(np.uint8)] * 3)
+    session_id, session = _open(engine, region_id)
+    try:
+        ctx = session.cache.get(region_id)
+        gsd = ctx.grid.gsd_m
+        session.state = "tracking"
+        session.filter.reset(0.0, 0.0, 0.0, 5.0)
+        odometry = []
+        for k, x in enumerate((0, 4, 8, 12, 16, 28)):  # 4 px (20 m) a second, then 12 px in one
+            if k == 5:
+                session.filter.reset(0.0, 0.0, 4.0, 5.0)  # a fresh lock: the filter's velocity is unknown
+            image = np.ascontiguousarray(ground[80:176, 100 + x : 196 + x])  # 96 px: a step's sigma 1.4 px
+            hyp = Hypothesis(image, 0.0, 1.0, heading_known=False, scale_known=False)
+            session._odometry_step(ctx, hyp, float(k), session._frame_view)
+            odometry.append(float(session.odometry[0]))
+        assert odometry[4] == pytest.approx(16.0 * gsd, rel=0.05)
+        assert odometry[5] - odometry[4] == pytest.approx(12.0 * gsd, rel=0.05)  # the outlier is integrated
+        assert np.allclose(session.filter.state[2:], 0.0)  # type: ignore[index]  # but gives the filter nothing
     finally:
         engine.close_session(session_id)
