@@ -110,8 +110,6 @@ class StreamConfig:
     max_speed_mps: float = knob(120.0, "faster than any drone served: the track is wrong, m/s")
     max_turn_rate_dps: float = knob(60.0, "clamp of the predicted turn rate, deg/s")
     max_zoom_rate: float = knob(0.5, "clamp of the predicted rate of log scale (altitude) change, 1/s")
-    rate_memory_s: float = knob(2.0, "without that telemetry the predicted turn and zoom rates (from the last two "
-                                      "matches) fade over this time since the last match, s")
     max_climb_mps: float = knob(15.0, "fastest climb or descent served, m/s: without altitude telemetry it also "
                                       "clamps that rate, to this over the tracked altitude")
     measurement_uncertainty_divisor: float = knob(1.5, "filter measurement sigma: the fix's uncertainty over this")

@@ -488,11 +488,9 @@ class StreamSession:
     def _predicted_pose(self, t: float) -> tuple[float, float]:
         """Heading and scale expected at time t from the last match and its rates (scale kept in range)."""
         dt = max(0.0, t - (self._est_t or t))
-        memory = self.config.rate_memory_s  # a rate measured from two matches holds for a while, not for ever
-        span = memory * (1.0 - math.exp(-dt / memory)) if memory > 0 else dt
-        scale = (self.scale_est or 1.0) * math.exp(self._log_scale_rate * span)
+        scale = (self.scale_est or 1.0) * math.exp(self._log_scale_rate * dt)
         lo, hi = self._scale_bounds
-        return (self.heading_est or 0.0) + self._heading_rate * span, float(np.clip(scale, lo, hi))
+        return (self.heading_est or 0.0) + self._heading_rate * dt, float(np.clip(scale, lo, hi))
 
     def _scale_range(self, ctx: RegionContext, scale_known: bool) -> tuple[float, float]:
         """Scales (working px per frame px) of the region's altitude range, with a wide margin.

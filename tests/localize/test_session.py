@@ -332,20 +332,3 @@ def test_without_telemetry_an_outlier_step_moves_the_hypotheses_but_not_the_filt
         assert np.allclose(session.filter.state[2:], 0.0)  # type: ignore[index]  # but gives the filter nothing
     finally:
         engine.close_session(session_id)
-
-
-def test_predicted_turn_and_zoom_fade_since_the_last_match(engine: Engine, region_id: str) -> None:
-    session_id, session = _open(engine, region_id)
-    try:
-        ctx = session.cache.get(region_id)
-        session._frame_width, session._hfov = 256, HFOV_DEG
-        session._remember(ctx, _hyp(90.0, 0.5), 10.0)
-        session._remember(ctx, _hyp(100.0, 0.5), 11.0)
-        assert session._heading_rate == pytest.approx(10.0)
-        memory = session.config.rate_memory_s
-        heading, _ = session._predicted_pose(12.0)  # one second on: most of the rate still holds
-        assert heading == pytest.approx(100.0 + 10.0 * memory * (1 - math.exp(-1.0 / memory)))
-        heading, _ = session._predicted_pose(41.0)  # half a minute without a match: no more than rate x memory
-        assert 100.0 + 9.9 * memory < heading <= 100.0 + 10.0 * memory
-    finally:
-        engine.close_session(session_id)
