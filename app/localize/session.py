@@ -109,6 +109,7 @@ class StreamSession:
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted since the last lock
+        self._prior: np.ndarray | None = None  # the filter's predicted nadir of the frame being tracked
         self._stage_ms: dict[str, float] = {}  # the frame being processed: ms per part of tracking (`_timed`)
         self.bank: HypothesisBank | None = None  # place hypotheses while locking (made with the first frame's grid)
         self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
@@ -289,6 +290,7 @@ class StreamSession:
         rgb = view.rgb
         if cfg.use_filter:
             pred, cov = self.filter.predict(t)
+            self._prior = pred.copy()
             sigma = math.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0))
         else:
             pred, sigma = self.filter.state[:2].copy(), cfg.min_radius_m  # type: ignore[index]
@@ -393,7 +395,7 @@ class StreamSession:
             self.state = "initializing"  # a young track that stops matching is not vouched for; its place stays
         elif self._coasted_out() or self.filter.speed > cfg.max_speed_mps:
             self._lose()  # too many rejected frames, or a filter that no aircraft could follow
-        return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted), accepted)
+        return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted, young), accepted)
 
     def _coasted_out(self) -> bool:
         """Whether the rejected frames have run on too long: `lost_after` of them, unless the station sends heading
@@ -425,8 +427,11 @@ class StreamSession:
         if self._track_fixes < self.config.established_fixes:
             self._last_good = None
 
-    def _filtered_fix(self, ctx: RegionContext, fix: Fix, accepted: bool) -> Fix:
-        """The fix reported to the station: the filter's position when it runs, else the measurement."""
+    def _filtered_fix(self, ctx: RegionContext, fix: Fix, accepted: bool, young: bool = False) -> Fix:
+        """The fix reported to the station: the filter's position when it runs, else the measurement. A young
+        track's radius holds at least how far this frame's measurement moved the filter: its lock may still be
+        wrong, and then the truth lies back at the prediction (a dense fix 53 m off with a 2 m radius, the frame
+        after a lock, was reported within 2 m)."""
         cfg = self.config
         if not cfg.use_filter or self.filter.state is None:
             return fix
@@ -435,6 +440,8 @@ class StreamSession:
         _, _, lat, lon = ctx.px_to_world(float(px), float(py))
         conf = fix.confidence if accepted else fix.confidence * cfg.miss_confidence_decay ** self.misses
         tracked = max(self.filter.position_sigma * cfg.reported_sigmas, cfg.reported_min_px * ctx.grid.gsd_m)
+        if young and accepted and self._prior is not None:
+            tracked = max(tracked, float(np.hypot(x - self._prior[0], y - self._prior[1])))
         assumed = (fix.attitude_source or self._frame_view.source) == "assumed"  # a coasting frame: the view's
         if assumed and self.scale_est is not None:  # the filter does not carry that part
             tracked = math.hypot(tracked, SIGMA_95 * self._frame_view.attitude_sigma_m(self.scale_est * ctx.grid.gsd_m))

@@ -332,3 +332,25 @@ def test_without_telemetry_an_outlier_step_moves_the_hypotheses_but_not_the_filt
         assert np.allclose(session.filter.state[2:], 0.0)  # type: ignore[index]  # but gives the filter nothing
     finally:
         engine.close_session(session_id)
+
+
+@pytest.mark.parametrize(("young", "at_least_m"), [(True, 50.0), (False, 0.0)])
+def test_a_young_tracks_radius_holds_how_far_the_frame_moved_its_filter(engine: Engine, region_id: str,
+                                                                         young: bool, at_least_m: float) -> None:
+    """Just after a lock a precise fix 53 m from the prediction pulls the filter there and shrinks its radius to
+    metres; if the fix is the wrong one the truth lies back at the prediction, so a young track reports a radius
+    that reaches it. An established track keeps the filter's own radius."""
+    session_id, session = _open(engine, region_id)
+    try:
+        ctx = session.cache.get(region_id)
+        session.state = "tracking"
+        session.filter.reset(0.0, 0.0, 0.0, 30.0)  # a lock: its gate-wide sigma
+        session._prior = np.array([0.0, 0.0])
+        assert session.filter.update(np.array([53.0, 0.0]), 0.8)
+        fix = Fix("ok", region_id, "EPSG:32614", x=53.0, y=0.0, lat=0.0, lon=0.0, confidence=0.9, uncertainty_m=2.0)
+        reported = session._filtered_fix(ctx, fix, True, young)
+        assert reported.uncertainty_m is not None
+        assert reported.uncertainty_m >= at_least_m
+        assert reported.uncertainty_m < 10.0 or young
+    finally:
+        engine.close_session(session_id)
