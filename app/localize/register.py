@@ -43,11 +43,15 @@ def weighed_score(score: float, side: int, scale_known: bool, config: EngineConf
     return score if scale_known else score * side / config.register.evidence_side_px
 
 
+def template_side(hyp: Hypothesis, config: EngineConfig = DEFAULT) -> int:
+    """The side of a hypothesis's orientation template, px (its image, capped at `register.max_template_px`)."""
+    return min(hyp.image.shape[0], config.register.max_template_px)
+
+
 def template_of(hyp: Hypothesis, config: EngineConfig = DEFAULT) -> np.ndarray:
     """Orientation template of a hypothesis (centre crop capped at `register.max_template_px`)."""
     img = hyp.image
-    side = img.shape[0]
-    cap = config.register.max_template_px
+    side, cap = img.shape[0], template_side(hyp, config)
     if side > cap:
         o = (side - cap) // 2
         img = img[o : o + cap, o : o + cap]

@@ -27,7 +27,7 @@ from app.localize.odometry import RecentMotion, relative_shift, step_sigma_px
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
-from app.localize.register import Placement, evidence, place, refine, template_of, weighed_score
+from app.localize.register import Placement, evidence, place, refine, template_of, template_side, weighed_score
 from app.localize.sightings import probes, sightings_of
 from app.localize.tilt import TiltEstimate, TiltTrack
 from app.localize.tracker import ConstantVelocityFilter
@@ -637,7 +637,7 @@ class StreamSession:
         state = self.filter.state
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
             main = hyps[len(hyps) // 2]
-            side = min(main.image.shape[0], self.engine_config.register.max_template_px)
+            side = template_side(main, self.engine_config)
             score = weighed_score(max(result.fix.score, 1e-3), side, main.scale_known, self.engine_config)
             sightings.append(Sighting(float(state[0]), float(state[1]), score,
                                       self.heading_est or 0.0, self.scale_est or 1.0))
