@@ -232,9 +232,9 @@ class OdometryConfig:
     min_side_px: int = knob(16, "frames smaller than this give no step")
     min_response: float = knob(0.15, "phase-correlation response at or below which a step is not trusted (most "
                                      "such steps of the simulated Turku flights were off by a third of the frame)")
-    untold_min_response: float = knob(0.15, "the same for a frame without the station's heading and altitude, whose "
-                                            "steps are not vetted against the recent motion: its step is "
-                                            "measured in the track's own heading and scale")
+    untold_min_response: float = knob(0.15, "the same for a frame without the station's heading and altitude: its "
+                                            "step is measured in the track's own heading and scale, moves the "
+                                            "hypotheses as measured and feeds the filter only past the outlier test")
     sigma_px: float = knob(1.0, "1-sigma error of one step at least, working px")
     max_accel_mps2: float = knob(2.0, "a step whose velocity departs from the median of the last three measured by "
                                       "more than this acceleration over the frame interval (plus 3 sigma of the "

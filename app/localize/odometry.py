@@ -72,16 +72,12 @@ class RecentMotion:
     velocities: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=3))
     trusted: tuple[float, np.ndarray] | None = None  # the latest step that passed: its time and velocity
 
-    def step(self, measured: np.ndarray | None, sigma_m: float, t: float, dt: float,
-             vet: bool = True) -> tuple[np.ndarray | None, bool]:
+    def step(self, measured: np.ndarray | None, sigma_m: float, t: float, dt: float) -> tuple[np.ndarray | None, bool]:
         """The nadir's motion to integrate over the `dt` seconds before time `t`, and whether it is the measured
         step (True) or dead-reckoned (False); None when there is neither. `measured` (grid metres, None when the
-        correlation gave no trusted step) has a 1-sigma error of `sigma_m` per axis. Without `vet` the measured
-        step is taken as it is and a missing one stays missing."""
+        correlation gave no trusted step) has a 1-sigma error of `sigma_m` per axis."""
         if dt <= 0.0:
             return None, False
-        if not vet:
-            return measured, measured is not None
         if measured is not None:
             self.velocities.append((t, measured / dt))  # outliers too: a real change of motion soon makes the median
             recent = [v for when, v in self.velocities if t - when <= self.cfg.dead_reckon_s]

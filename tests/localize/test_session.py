@@ -206,15 +206,6 @@ def test_recent_motion_refuses_a_step_no_aircraft_flies_and_dead_reckons_it() ->
     assert motion.step(None, 1.0, 12.1, 2.0) == (None, False)
 
 
-def test_recent_motion_without_vetting_takes_steps_as_measured() -> None:
-    motion = RecentMotion()
-    for k in range(3):
-        motion.step(np.array([20.0, 0.0]), 1.0, 2.0 * k, 2.0, vet=False)
-    step, trusted = motion.step(np.array([1.0, 0.0]), 1.0, 6.0, 2.0, vet=False)
-    assert trusted and step is not None and step.tolist() == [1.0, 0.0]
-    assert motion.step(None, 1.0, 8.0, 2.0, vet=False) == (None, False)
-
-
 def test_recent_motion_follows_a_real_change_of_velocity() -> None:
     """A sharp stop is refused once, then its repeated measurement makes the median: no lock-in on old motion."""
     motion = RecentMotion()
