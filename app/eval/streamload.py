@@ -1,0 +1,157 @@
+"""Client-side load on a real `vnps serve`: simulated stations streaming prerecorded frames over WebSocket.
+
+Shared by `scripts/soak.py` and `scripts/bench_streams.py`. Only 127.0.0.1 is ever contacted: the server is
+started here, on the loopback address, in its own process (so its CPU time and RSS are its own).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import numpy as np
+import websockets
+
+from app.sim.flight import Camera, load_rgb, render_flight
+from app.sim.route import RouteSpec, make_route
+
+REPO = Path(__file__).resolve().parents[2]
+NAIP = REPO / "data" / "naip"
+SAMPLE_MAP = NAIP / "m_4709963_se_14_1_20120731.tif"
+SAMPLE_FRAMES_FROM = NAIP / "m_4709963_se_14_1_20200831.tif"
+SAMPLE_ALTITUDES = (380.0, 480.0)
+LOOPBACK = "127.0.0.1"
+
+Frame = tuple[dict[str, float | None], bytes]  # (telemetry fields of the frame header, JPEG)
+
+
+@dataclass
+class Tally:
+    """What the clients saw."""
+
+    sent: int = 0
+    answered: int = 0
+    skipped: int = 0
+    dropped: int = 0
+    errors: dict[str, int] = field(default_factory=dict)
+    stream_ms: list[float] = field(default_factory=list)
+    oneshot_ms: list[float] = field(default_factory=list)
+    oneshots: int = 0
+    oneshots_backlogged: int = 0
+
+    def error(self, code: str) -> None:
+        """Count one error by its code."""
+        self.errors[code] = self.errors.get(code, 0) + 1
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile, NaN for no values."""
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def rss_mb(pid: int) -> float:
+    """Resident set size of a process, MB (NaN once it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds a process has used so far (all its threads)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def sample_loops(n_routes: int, hz: float, frames_per_route: int) -> list[list[Frame]]:
+    """Flights over the bundled NAIP sample, rendered from its 2020 image with telemetry (altitude, heading,
+    HFOV): (header fields, JPEG) per frame, each played forward then back so positions stay continuous."""
+    image, transform = load_rgb(SAMPLE_FRAMES_FROM)
+    w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e
+    out = []
+    for seed in range(n_routes):
+        spec = RouteSpec((transform.c + 400, transform.c + w - 400), (transform.f - h + 400, transform.f - 400),
+                         length_m=frames_per_route * 30.0 / hz, speed_mps=30.0, fps=hz, altitude_m=SAMPLE_ALTITUDES,
+                         seed=100 + seed)
+        frames = [({"altitude_m": f.altitude_m, "heading_deg": f.heading_deg, "hfov_deg": 60.0}, f.jpeg)
+                  for f in render_flight(image, transform, make_route(spec)[:frames_per_route], Camera(), seed=seed)]
+        out.append(frames + frames[-2:0:-1])
+    return out
+
+
+async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: Tally) -> None:
+    """One station: a frame every 1/hz s until `until`; reconnects (counting a drop) if the server closes."""
+    seq = 0
+    while time.monotonic() < until:
+        try:
+            async with websockets.connect(url, max_size=2**24, open_timeout=30) as ws:
+                json.loads(await asyncio.wait_for(ws.recv(), 30))
+
+                async def receive() -> None:
+                    async for raw in ws:
+                        message = json.loads(raw)
+                        if message["type"] == "fix":
+                            tally.answered += 1
+                            tally.skipped += int(message["skipped"])
+                            tally.stream_ms.append(float(message["latency_ms"]))
+                        else:
+                            tally.error(f"stream:{message.get('code')}")
+
+                receiver = asyncio.create_task(receive())
+                start, first = time.monotonic(), seq
+                while time.monotonic() < until and not receiver.done():
+                    telemetry, jpeg = frames[seq % len(frames)]
+                    await ws.send(json.dumps({"type": "frame", "seq": seq, "t": seq / hz, **telemetry}))
+                    await ws.send(jpeg)
+                    seq += 1
+                    tally.sent += 1
+                    await asyncio.sleep(max(0.0, start + (seq - first) / hz - time.monotonic()))
+                if receiver.done():  # the server closed this stream
+                    raise websockets.ConnectionClosed(None, None)
+                await asyncio.sleep(1.0)  # the last answers
+                receiver.cancel()
+                return
+        except (websockets.ConnectionClosed, OSError, TimeoutError):
+            tally.dropped += 1
+            await asyncio.sleep(1.0)
+
+
+def ingest_sample(data: Path, name: str) -> str:
+    """Ingest the bundled NAIP 2012 map into the data directory `data` with `vnps ingest`; its region id."""
+    env = os.environ | {"VNPS_DATA_DIR": str(data), "PYTHONPATH": str(REPO)}
+    done = subprocess.run([sys.executable, "-m", "app.cli", "ingest", str(SAMPLE_MAP), "--name", name,
+                           "--altitude-m-min", str(SAMPLE_ALTITUDES[0]), "--altitude-m-max", str(SAMPLE_ALTITUDES[1])],
+                          cwd=REPO, env=env, capture_output=True, text=True, check=True)
+    return str(json.loads(done.stdout.strip().splitlines()[-1])["region"])
+
+
+def start_server(data: Path, port: int, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+    """`vnps serve --no-worker` on 127.0.0.1:`port` over `data`, without auth; its log in `data/server.log`."""
+    full = os.environ | {"VNPS_DATA_DIR": str(data), "VNPS_AUTH": "false", "PYTHONPATH": str(REPO)} | (env or {})
+    log = (data / "server.log").open("wb")
+    return subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--no-worker", "--host", LOOPBACK,
+                             "--port", str(port)], cwd=REPO, env=full, stdout=log, stderr=subprocess.STDOUT)
+
+
+def wait_ready(base: str, server: subprocess.Popen[bytes], timeout_s: float = 90.0) -> None:
+    """Wait until the server answers /readyz; SystemExit when it dies or takes longer than `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if httpx.get(f"{base}/readyz", timeout=5).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline or server.poll() is not None:
+            raise SystemExit("the server did not become ready")
+        time.sleep(0.5)

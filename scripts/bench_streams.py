@@ -1,0 +1,154 @@
+"""Stream benchmark of the real server: N stations at R Hz for T seconds through `vnps serve` on 127.0.0.1.
+
+Ingests the bundled 2012 NAIP map (the sample region) into a temporary data directory, starts `vnps serve` in
+its own process and streams prerecorded flights rendered from the 2020 image, with telemetry, over WebSocket
+(each a loop played forward and back, so positions stay continuous). Prints:
+- the RSS floor: a process that only imports the runtime libraries the server uses;
+- the server's RSS idle (ready, the region loaded by one frame), then sampled every 5 s under load (first
+  minute, largest, last);
+- the share of frames answered (the rest were superseded by a newer frame: newest wins), errors, dropped
+  connections, p50 / p95 / max server latency (`latency_ms` of each fix);
+- the server's CPU per answered frame (process CPU seconds, all threads, over the frames it answered);
+- the same frames through the NCC baseline tracker (`app/baselines/ncc.py`) in this process, one thread,
+  decode included, and the ratio of the two CPU figures. The NCC run has no server around it: the ratio also
+  holds the server's own work (WebSocket, JSON, the session registry).
+A measurement script, not a test: it takes T seconds and exits 0 whatever it measures.
+
+Usage: python scripts/bench_streams.py [--streams 16] [--hz 10] [--seconds 600] [--frames-per-route 150]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import websockets
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from app.baselines.ncc import NCCTracker  # noqa: E402
+from app.eval.streamload import (  # noqa: E402
+    LOOPBACK,
+    SAMPLE_MAP,
+    Frame,
+    Tally,
+    cpu_seconds,
+    ingest_sample,
+    percentile,
+    rss_mb,
+    sample_loops,
+    start_server,
+    stream,
+    wait_ready,
+)
+from app.localize.frame import decode_image  # noqa: E402
+from app.sim.flight import load_rgb  # noqa: E402
+
+RUNTIME_IMPORTS = ("import numpy, cv2, onnxruntime, rasterio, fastapi, uvicorn, pydantic_settings, prometheus_client, "
+                   "websockets, sqlite_vec, pysqlite3")
+
+
+def floor_rss_mb() -> float:
+    """RSS of a fresh interpreter that imports only the runtime libraries, MB."""
+    code = f"{RUNTIME_IMPORTS}\nfrom pathlib import Path\n" \
+           "print([l for l in Path('/proc/self/status').read_text().splitlines() if l.startswith('VmRSS:')][0])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    return int(out.split()[1]) / 1024
+
+
+async def warm_up(url: str, frame: Frame) -> None:
+    """One frame through one stream: the region is loaded, the encoders are too."""
+    async with websockets.connect(url, max_size=2**24, open_timeout=30) as ws:
+        json.loads(await asyncio.wait_for(ws.recv(), 30))
+        await ws.send(json.dumps({"type": "frame", "seq": 0, "t": 0.0, **frame[0]}))
+        await ws.send(frame[1])
+        json.loads(await asyncio.wait_for(ws.recv(), 60))
+
+
+async def load(url: str, routes: list[list[Frame]], args: argparse.Namespace, pid: int) -> tuple[Tally, list[float]]:
+    """The N streams for T seconds; the server's RSS every 5 s."""
+    tally, samples = Tally(), []
+    until = time.monotonic() + args.seconds
+    tasks = [asyncio.create_task(stream(url, routes[i % len(routes)], args.hz, until, tally))
+             for i in range(args.streams)]
+    while time.monotonic() < until:
+        await asyncio.sleep(min(5.0, max(0.0, until - time.monotonic())))
+        samples.append(rss_mb(pid))
+    await asyncio.gather(*tasks)
+    return tally, samples
+
+
+def ncc_cpu_ms(frames: list[Frame]) -> float:
+    """CPU ms per frame of the NCC baseline tracker over `frames` (decode included; its first, global search
+    left out: that is its initialisation)."""
+    cv2.setNumThreads(1)
+    image, transform = load_rgb(SAMPLE_MAP)
+    tracker = NCCTracker(image, transform)
+    tracker.start(None, None, frames[0][0].get("heading_deg"))
+    times = []
+    for i, (telemetry, jpeg) in enumerate(frames):
+        c0 = time.process_time()
+        tracker.step(decode_image(jpeg), dict(telemetry), float(i))
+        times.append(time.process_time() - c0)
+    return 1e3 * sum(times[1:]) / max(1, len(times) - 1)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--streams", type=int, default=16)
+    parser.add_argument("--hz", type=float, default=10.0)
+    parser.add_argument("--seconds", type=float, default=600.0)
+    parser.add_argument("--frames-per-route", type=int, default=150)
+    parser.add_argument("--port", type=int, default=8798)
+    args = parser.parse_args()
+    if not 1 <= args.streams <= 64 or not 0 < args.hz <= 50 or not 0 < args.seconds <= 3600:
+        raise SystemExit("--streams 1..64, --hz up to 50, --seconds up to 3600")
+    print(f"RSS floor (a process importing only the runtime libraries): {floor_rss_mb():.0f} MB", flush=True)
+    routes = sample_loops(min(args.streams, 8), args.hz, args.frames_per_route)
+    with tempfile.TemporaryDirectory(prefix="vnps-bench-streams-") as tmp:
+        data = Path(tmp)
+        region_id = ingest_sample(data, "bench")
+        server = start_server(data, args.port)
+        base = f"http://{LOOPBACK}:{args.port}"
+        url = f"ws://{LOOPBACK}:{args.port}/v1/stream?region_id={region_id}"
+        try:
+            wait_ready(base, server)
+            asyncio.run(warm_up(url, routes[0][0]))
+            time.sleep(2.0)
+            idle = rss_mb(server.pid)
+            print(f"server RSS idle (region loaded): {idle:.0f} MB", flush=True)
+            cpu0, wall0 = cpu_seconds(server.pid), time.monotonic()
+            tally, samples = asyncio.run(load(url, routes, args, server.pid))
+            cpu, wall = cpu_seconds(server.pid) - cpu0, time.monotonic() - wall0
+            alive = server.poll() is None
+        finally:
+            server.terminate()
+            server.wait(20)
+    server_ms = 1e3 * cpu / max(1, tally.answered)
+    first_minute = samples[min(len(samples), 12) - 1] if samples else float("nan")
+    print(f"{args.streams} streams at {args.hz:g} Hz for {args.seconds:g} s on {os.cpu_count()} cores "
+          f"(load average at the end {os.getloadavg()[0]:.1f})")
+    print(f"frames: {tally.sent} sent, {tally.answered} answered ({tally.answered / max(1, tally.sent):.1%}), "
+          f"{tally.skipped} superseded; errors {sum(tally.errors.values())} {tally.errors or ''}; "
+          f"dropped connections {tally.dropped}; server alive {alive}")
+    print(f"server latency: p50 {percentile(tally.stream_ms, 50):.1f} ms, p95 {percentile(tally.stream_ms, 95):.1f} ms, "
+          f"max {max(tally.stream_ms, default=float('nan')):.1f} ms")
+    print(f"server CPU: {cpu:.1f} s over {wall:.0f} s ({cpu / wall:.2f} cores), {server_ms:.2f} ms per answered frame")
+    print(f"server RSS under load: {first_minute:.0f} MB at one minute, {max(samples, default=float('nan')):.0f} MB "
+          f"largest, {samples[-1] if samples else float('nan'):.0f} MB last")
+    ncc_ms = ncc_cpu_ms(routes[0])
+    print(f"NCC baseline tracker, same frames in this process: {ncc_ms:.2f} ms CPU per frame; "
+          f"server / NCC = {server_ms / ncc_ms:.2f}")
+
+
+if __name__ == "__main__":
+    main()
