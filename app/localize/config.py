@@ -90,7 +90,9 @@ class StreamConfig:
 
     sparse: bool = knob(True, "search around the prediction instead of the whole map")
     sliding_window: bool = knob(True, "vote over the last W frames (off: W = 1)")
-    refine: bool = knob(True, "polish heading/scale each frame")
+    refine: bool = knob(True, "polish heading/scale of tracked frames...")
+    refine_every_told: int = knob(4, "... but only every n-th tracked frame when the station sends heading and "
+                                     "altitude (the told pose is near; the rest take it as told)")
     use_filter: bool = knob(True, "Kalman filter with outlier gating (off: raw measurements)")
     lock_confidence: float = knob(0.5, "two consecutive consistent relocalizations this confident lock")
     lock_alone_confidence: float = knob(0.9, "a first relocalization this confident locks alone")

@@ -127,13 +127,23 @@ def shrink_to(img: np.ndarray, max_px: int) -> np.ndarray:
     return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
 
 
+def antialiased(rgb: np.ndarray, scale: float, cfg: FrameConfig = DEFAULT.frame) -> np.ndarray:
+    """The frame blurred against aliasing before it is shrunk by `scale` (as it is when not shrunk)."""
+    if scale >= 1.0:
+        return rgb
+    sigma = cfg.antialias_sigma / scale
+    return cv2.GaussianBlur(rgb, (0, 0), sigma) if sigma > cfg.antialias_min_sigma else rgb
+
+
 def north_up(
-    rgb: np.ndarray, heading_deg: float, scale: float, crop: int | None = None, cfg: FrameConfig = DEFAULT.frame
+    rgb: np.ndarray, heading_deg: float, scale: float, crop: int | None = None, cfg: FrameConfig = DEFAULT.frame,
+    antialias: bool = True,
 ) -> np.ndarray:
     """Rotate by the heading (so north is up) and scale; returns the largest centred square inside.
 
     `crop` renders only the central `crop` x `crop` pixels of that square (cheaper, same centre); the square
-    is never rendered larger than `cfg.max_side_px` (its centre then, too).
+    is never rendered larger than `cfg.max_side_px` (its centre then, too). `antialias=False`: `rgb` is
+    already `antialiased` for this scale (the headings of one scale share the blur).
     """
     if not (math.isfinite(scale) and scale > 0 and math.isfinite(heading_deg)):
         raise InvalidInput(f"a frame hypothesis needs a positive scale and a finite heading, not {scale}, {heading_deg}")
@@ -149,9 +159,8 @@ def north_up(
     m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), -heading_deg, scale)
     m[0, 2] += (side - 1) / 2.0 - (w - 1) / 2.0
     m[1, 2] += (side - 1) / 2.0 - (h - 1) / 2.0
-    if scale < 1.0:  # pre-blur against aliasing when shrinking
-        sigma = cfg.antialias_sigma / scale
-        rgb = cv2.GaussianBlur(rgb, (0, 0), sigma) if sigma > cfg.antialias_min_sigma else rgb
+    if antialias:
+        rgb = antialiased(rgb, scale, cfg)
     return cv2.warpAffine(rgb, m, (side, side), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
 
@@ -222,8 +231,9 @@ def hypotheses(
     for s in scales_list:
         if short * s < cfg.min_side_px / 2:
             raise InvalidInput(f"at this altitude the frame covers only {short * s:.1f} map pixels; too small to match")
+        blurred = antialiased(rgb, s, cfg)  # once per scale: every heading shares it
         for hd in heads:
             checkpoint()
-            out.append(Hypothesis(north_up(rgb, hd, s, crop=crop, cfg=cfg), hd, s, telemetry.heading_deg is not None,
-                                  telemetry.altitude_m is not None))
+            out.append(Hypothesis(north_up(blurred, hd, s, crop=crop, cfg=cfg, antialias=False), hd, s,
+                                  telemetry.heading_deg is not None, telemetry.altitude_m is not None))
     return out

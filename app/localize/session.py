@@ -106,6 +106,7 @@ class StreamSession:
         self._offset = np.zeros(2)  # image centre -> nadir of the previous frame, grid metres
         self._frame_pose = (0.0, 0.0)  # (grid heading, scale) the frame being processed is normalised with
         self._told_pose = False  # whether the station sent that frame's heading and altitude
+        self._refined_at = -math.inf  # the last tracked frame whose heading and scale were refined
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted since the last lock
@@ -320,8 +321,9 @@ class StreamSession:
                               for h in hyps]
                 placement = max((p for p in placements if p is not None), key=lambda p: evidence(p, engine),
                                 default=None)  # scales compare by evidence: the smallest template is no favourite
-            if placement is not None and cfg.refine and oneshot.accepts(placement.peak):
+            if placement is not None and cfg.refine and oneshot.accepts(placement.peak) and self._refine_due():
                 placement = refine(ctx, rgb, placement, engine)
+                self._refined_at = self.frames
         if placement is not None and placement.peak.curvature == (0.0, 0.0, 0.0):
             placement = None  # the best score sits on the window's edge: the true place is not inside
         fix = fix_from(ctx, placement, [placement] if placement else [], [], {}, engine)
@@ -409,6 +411,13 @@ class StreamSession:
             return True
         radius = self.filter.position_sigma * cfg.reported_sigmas if self.filter.initialised else math.inf
         return radius > cfg.coast_radius_m or self.misses >= cfg.coast_max_misses
+
+    def _refine_due(self) -> bool:
+        """Whether to polish this tracked frame's heading and scale: every `stream.refine_every_told` frames when
+        the station sent both its heading and its altitude, else always (the track's own estimates would drift)."""
+        if not self._told_pose:
+            return True
+        return self.frames - self._refined_at >= self.config.refine_every_told
 
     def _metric_due(self, ctx: RegionContext) -> bool:
         """Whether to try keypoints on this frame: always while they work, then only now and then."""

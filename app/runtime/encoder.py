@@ -52,6 +52,8 @@ class OnnxEncoder:
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
+        # idle pool threads sleep instead of spinning: frames of other sessions need the cores in between
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         self.spec = spec
         self._session = ort.InferenceSession(str(spec.file), options, providers=["CPUExecutionProvider"])

@@ -10,7 +10,7 @@ import pytest
 
 from app.errors import BadImage, InvalidInput
 from app.geo.camera import frame_gsd_m
-from app.localize.frame import Telemetry, decode_image, hypotheses, north_up
+from app.localize.frame import Telemetry, antialiased, decode_image, hypotheses, north_up
 from app.sim.render import render_view
 
 from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster, ecc_offset, gray, ncc
@@ -112,6 +112,16 @@ def test_north_up_undoes_the_render(map_2012: Raster, centre: tuple[float, float
 def test_north_up_keeps_the_frame_centre_at_unit_scale(map_2012: Raster, heading: float) -> None:
     _, offset = _round_trip(map_2012, (467.0, 361.0), heading, 1.0)
     assert offset < 0.25
+
+
+@pytest.mark.parametrize("scale", [0.3, 0.6, 1.0, 1.5])
+def test_a_prefiltered_frame_renders_as_the_frame_does(map_2012: Raster, scale: float) -> None:
+    frame = render_view(map_2012.rgb, (467.0, 361.0), 30.0, REALISTIC_RATIO, 256)
+    blurred = antialiased(frame, scale)
+    assert (blurred is frame) == (scale >= 1.0)  # only a shrink is blurred
+    for heading, crop in ((0.0, None), (37.0, 64)):
+        shared = north_up(blurred, heading, scale, crop=crop, antialias=False)
+        assert np.array_equal(shared, north_up(frame, heading, scale, crop=crop))
 
 
 def test_full_telemetry_gives_one_hypothesis_at_the_telemetry_scale(map_2012: Raster) -> None:

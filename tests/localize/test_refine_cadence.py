@@ -1,0 +1,65 @@
+"""How often a tracked frame's heading and scale are polished."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.config import Settings
+from app.localize import session as session_module
+from app.localize.config import DEFAULT
+from app.localize.engine import Engine
+from app.localize.frame import Telemetry, decode_image
+from app.localize.session import StreamSession
+from app.runtime.encoder import Encoders
+from app.sim.flight import Camera, render_flight
+from app.sim.route import RouteSpec, make_route
+from app.store import Stores
+from app.store.models import Region
+
+from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster
+
+EVERY = 3
+
+
+def test_with_told_heading_and_altitude_a_track_refines_every_nth_frame(
+    naip_region: tuple[Settings, Region], naip_stores: Stores, encoders: Encoders, map_2020: Raster,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    config = replace(DEFAULT, stream=replace(DEFAULT.stream, refine_every_told=EVERY))
+    engine = Engine(naip_region[0], naip_stores.regions, encoders, config=config)
+    t = map_2020.transform
+    w, h = map_2020.rgb.shape[1] * t.a, map_2020.rgb.shape[0] * -t.e
+    spec = RouteSpec((t.c + 400, t.c + w - 400), (t.f - h + 400, t.f - 400), length_m=40 * 15.0,
+                     speed_mps=30.0, fps=2.0, altitude_m=FRAME_ALTITUDES, seed=3)
+    frames = list(render_flight(map_2020.rgb, t, make_route(spec)[:34], Camera(width_px=256, hfov_deg=HFOV_DEG),
+                                seed=3))
+    refined: list[int] = []
+    original = session_module.refine
+    session_id, session = engine.open_session(naip_region[1].id)
+    assert isinstance(session, StreamSession)
+
+    def counting(*args: Any, **kwargs: Any) -> Any:
+        if session.state == "tracking":
+            refined.append(session.frames)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(session_module, "refine", counting)
+    tracked = []
+    try:
+        for f in frames:
+            result = session.process(decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, HFOV_DEG), f.pose.t)
+            tracked.append(result.state == "tracking")
+        assert not session._refine_due() or session.frames - refined[-1] >= EVERY
+        session._told_pose = False
+        assert session._refine_due()  # the track's own heading and scale are polished on every frame
+    finally:
+        engine.close_session(session_id)
+    print(f"tracked {sum(tracked)} of {len(frames)} frames, refined on frames {refined}")
+    assert sum(tracked) >= 10
+    assert len(refined) >= 3
+    assert np.all(np.diff(refined) >= EVERY)  # never two refinements closer than the cadence
+    assert len(refined) <= sum(tracked) // EVERY + 1
