@@ -45,6 +45,7 @@ class Tally:
     oneshot_ms: list[float] = field(default_factory=list)
     oneshots: int = 0
     oneshots_backlogged: int = 0
+    states: dict[str, int] = field(default_factory=dict)  # answered frames by the stream's state
 
     def error(self, code: str) -> None:
         """Count one error by its code."""
@@ -104,6 +105,8 @@ async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: 
                             tally.answered += 1
                             tally.skipped += int(message["skipped"])
                             tally.stream_ms.append(float(message["latency_ms"]))
+                            state = str(message.get("status"))  # the stream's state (`match` is the fix's)
+                            tally.states[state] = tally.states.get(state, 0) + 1
                         else:
                             tally.error(f"stream:{message.get('code')}")
 
