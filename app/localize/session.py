@@ -148,11 +148,14 @@ class StreamSession:
         self._odometry_step(ctx, main, t, view)
         t_odo = time.perf_counter()
         if self.state != "tracking" or self.frames % self.config.window_every_tracking == 0:
-            vectors = ctx.realtime.encode([retrieval_crop(main.image, ctx.grid.cell_px)])
-            unit = l2_normalise(project(ctx.pca, vectors))[0][0]
+            crop = retrieval_crop(main.image, ctx.grid.cell_px)
             odometry = (float(self.odometry[0]), float(self.odometry[1]))
-            self.window.push(WindowEntry(unit, float(np.linalg.norm(vectors[0])), odometry, main.heading_deg,
-                                         main.scale))
+            if self.state == "tracking":  # encoded only when a relocalization needs the window's vote
+                entry = WindowEntry(None, 0.0, odometry, main.heading_deg, main.scale, ctx.realtime.resized(crop))
+            else:
+                unit, norm = self._encode(ctx, crop)
+                entry = WindowEntry(unit, norm, odometry, main.heading_deg, main.scale)
+            self.window.push(entry)
         t_enc = time.perf_counter()
         if self.state == "tracking":
             result = self._track(ctx, view, hyps, t)
@@ -173,6 +176,12 @@ class StreamSession:
                            "confidence": fix.confidence, "time_usec": fix.time_usec,
                            "uncertainty_m": fix.uncertainty_m, "altitude_msl_m": fix.altitude_msl_m})
         return result
+
+    @staticmethod
+    def _encode(ctx: RegionContext, crop: np.ndarray) -> tuple[np.ndarray, float]:
+        """A frame's retrieval crop -> its unit PCA-space vector and the encoder output's magnitude."""
+        vectors = ctx.realtime.encode([crop])
+        return l2_normalise(project(ctx.pca, vectors))[0][0], float(np.linalg.norm(vectors[0]))
 
     @property
     def footprint_m(self) -> float | None:
@@ -526,6 +535,7 @@ class StreamSession:
         cfg, engine = self.config, self.engine_config
         grid = ctx.grid
         rgb = view.rgb
+        self.window.fill(lambda crop: self._encode(ctx, crop))  # the frames the track took unencoded
         vote = ctx.vote(self.window, engine)
         prior = None
         if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -25,11 +25,19 @@ Nearest = Callable[[np.ndarray], Sequence[Neighbour]]  # a frame's vector -> its
 
 @dataclass(frozen=True)
 class WindowEntry:
-    vector: np.ndarray  # unit PCA-space vector
+    vector: np.ndarray | None  # unit PCA-space vector; None while the frame waits to be encoded (`fill`)
     norm: float  # magnitude of the encoder output
     odometry: tuple[float, float]  # integrated frame-to-frame motion, working CRS metres
     heading_deg: float
     scale: float
+    crop: np.ndarray | None = None  # the frame's retrieval crop, kept while its vector waits
+
+    @property
+    def unit(self) -> np.ndarray:
+        """The vector; ValueError for an entry not encoded yet."""
+        if self.vector is None:
+            raise ValueError("the window has frames not encoded yet: fill it before it votes")
+        return self.vector
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,18 @@ class SlidingWindow:
     def clear(self) -> None:
         self.entries.clear()
 
+    def fill(self, encode: Callable[[np.ndarray], tuple[np.ndarray, float]]) -> int:
+        """Encode the frames pushed with only their crop (`encode(crop)` -> unit vector, norm), in place, so
+        that the window can vote; how many were encoded. A track that holds encodes nothing."""
+        done = 0
+        for i in range(len(self.entries)):
+            entry = self.entries[i]
+            if entry.vector is None and entry.crop is not None:
+                vector, norm = encode(entry.crop)
+                self.entries[i] = replace(entry, vector=vector, norm=norm, crop=None)
+                done += 1
+        return done
+
     def vote(
         self, cell_xy: np.ndarray, cell_vectors: np.ndarray, cell_norms: np.ndarray, bin_m: float,
         cell_lengths: np.ndarray | None = None,
@@ -101,7 +121,7 @@ class SlidingWindow:
         lengths = cell_lengths
 
         def score(entry: WindowEntry) -> tuple[np.ndarray, np.ndarray]:
-            s = weighted_cosine(entry.vector, entry.norm, cell_vectors, cell_norms, power, lengths)
+            s = weighted_cosine(entry.unit, entry.norm, cell_vectors, cell_norms, power, lengths)
             keep = np.nonzero(s >= cfg.tau)[0]
             return cell_xy[keep], s[keep]
 
@@ -119,7 +139,7 @@ class SlidingWindow:
         power = cfg.magnitude_power if cfg.weighted else 0.0
 
         def score(entry: WindowEntry) -> tuple[np.ndarray, np.ndarray]:
-            hits = nearest(entry.vector)
+            hits = nearest(entry.unit)
             xy = np.array([[h.cell.x, h.cell.y] for h in hits], np.float64).reshape(-1, 2)
             cos = 1.0 - np.array([h.distance for h in hits], np.float64)
             norms = np.array([h.cell.norm for h in hits], np.float64)

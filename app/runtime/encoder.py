@@ -66,15 +66,20 @@ class OnnxEncoder:
     def input_size(self) -> int:
         return self.spec.input_size
 
+    def resized(self, img: np.ndarray) -> np.ndarray:
+        """An image at the input size, as `encode` resizes it (an image kept to be encoded later is kept small)."""
+        size = self.spec.input_size
+        if img.shape[:2] == (size, size):
+            return img
+        shrink = img.shape[0] > size
+        return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
     def preprocess(self, images: list[np.ndarray]) -> np.ndarray:
         """Resize to the input size and normalise: N x 3 x S x S float32."""
         size = self.spec.input_size
         batch = np.empty((len(images), size, size, 3), np.float32)
         for i, img in enumerate(images):
-            if img.shape[:2] != (size, size):
-                shrink = img.shape[0] > size
-                img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-            batch[i] = img
+            batch[i] = self.resized(img)
         batch = batch.transpose(0, 3, 1, 2) / 255.0
         return ((batch - self._mean) / self._std).astype(np.float32)
 

@@ -135,3 +135,29 @@ def test_precomputed_cell_lengths_give_the_same_vote(cells: tuple[np.ndarray, np
     _fly(window, cells, 8)
     lengths = np.linalg.norm(cells[1], axis=1)  # what the region context computes once per generation
     assert window.vote(*cells, SPACING_M) == window.vote(*cells, SPACING_M, lengths)
+
+
+def test_frames_pushed_unencoded_vote_as_encoded_ones_once_filled(
+    cells: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    eager = SlidingWindow()
+    truth = _fly(eager, cells, 8)
+    lazy = SlidingWindow()
+    for i, entry in enumerate(eager.entries):  # the same frames, each kept as its "crop" (here: its vector)
+        lazy.push(WindowEntry(None, 0.0, entry.odometry, entry.heading_deg, entry.scale, crop=entry.unit) if i % 2
+                  else entry)
+    with pytest.raises(ValueError, match="fill it"):
+        lazy.vote(*cells, SPACING_M)
+    encoded: list[np.ndarray] = []
+
+    def encode(crop: np.ndarray) -> tuple[np.ndarray, float]:
+        encoded.append(crop)
+        return crop, 1.0
+
+    assert lazy.fill(encode) == len(eager.entries) // 2
+    assert lazy.fill(encode) == 0  # nothing is encoded twice
+    a, b = eager.vote(*cells, SPACING_M), lazy.vote(*cells, SPACING_M)
+    assert a is not None and b is not None
+    assert (b.x, b.y, b.share, b.frames) == (a.x, a.y, a.share, a.frames)
+    assert np.hypot(b.x - truth[0], b.y - truth[1]) < SPACING_M
+    assert all(e.crop is None for e in lazy.entries)  # the crops are let go once encoded
