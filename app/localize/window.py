@@ -93,10 +93,11 @@ class SlidingWindow:
         self.entries.clear()
 
     def fill(self, encode: Callable[[np.ndarray], tuple[np.ndarray, float]]) -> int:
-        """Encode the frames pushed with only their crop (`encode(crop)` -> unit vector, norm), in place, so
-        that the window can vote; how many were encoded. A track that holds encodes nothing."""
+        """Encode the frames that vote now (the last `size`) among those pushed with only their crop
+        (`encode(crop)` -> unit vector, norm), in place; how many were encoded. Older ones wait until a wider
+        window needs them; a track that holds encodes nothing."""
         done = 0
-        for i in range(len(self.entries)):
+        for i in range(max(0, len(self.entries) - self.size), len(self.entries)):
             entry = self.entries[i]
             if entry.vector is None and entry.crop is not None:
                 vector, norm = encode(entry.crop)

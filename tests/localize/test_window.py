@@ -154,10 +154,19 @@ def test_frames_pushed_unencoded_vote_as_encoded_ones_once_filled(
         encoded.append(crop)
         return crop, 1.0
 
-    assert lazy.fill(encode) == len(eager.entries) // 2
+    entries = list(lazy.entries)
+    voting = range(len(entries) - lazy.size, len(entries))
+    assert lazy.fill(encode) == sum(entries[i].vector is None for i in voting) == 2  # only the frames that vote
     assert lazy.fill(encode) == 0  # nothing is encoded twice
+    assert [e.vector is None for e in lazy.entries] == [i % 2 == 1 and i not in voting for i in range(len(entries))]
     a, b = eager.vote(*cells, SPACING_M), lazy.vote(*cells, SPACING_M)
     assert a is not None and b is not None
     assert (b.x, b.y, b.share, b.frames) == (a.x, a.y, a.share, a.frames)
     assert np.hypot(b.x - truth[0], b.y - truth[1]) < SPACING_M
-    assert all(e.crop is None for e in lazy.entries)  # the crops are let go once encoded
+    assert all(e.crop is None for i, e in enumerate(lazy.entries) if i in voting)  # let go once encoded
+    last = lazy.entries[-1]  # encoded by now
+    lazy.push(WindowEntry(last.unit, 1.0, last.odometry, last.heading_deg + 90.0, last.scale))  # a turn
+    assert lazy.size == lazy.config.w_max  # widens the window: its older frames vote too, once encoded
+    assert lazy.fill(encode) == len(entries) // 2 - 2
+    assert all(e.vector is not None and e.crop is None for e in lazy.entries)
+    assert len(encoded) == len(entries) // 2  # each unencoded frame once
