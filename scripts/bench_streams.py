@@ -25,7 +25,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -37,18 +36,15 @@ sys.path.insert(0, str(REPO))
 
 from app.baselines.ncc import NCCTracker  # noqa: E402
 from app.eval.streamload import (  # noqa: E402
-    LOOPBACK,
     SAMPLE_MAP,
     Frame,
     Tally,
     cpu_seconds,
-    ingest_sample,
     percentile,
     rss_mb,
     sample_loops,
-    start_server,
+    served_sample,
     stream,
-    wait_ready,
 )
 from app.localize.frame import decode_image  # noqa: E402
 from app.sim.flight import load_rgb  # noqa: E402
@@ -114,25 +110,15 @@ def main() -> None:
         raise SystemExit("--streams 1..64, --hz up to 50, --seconds up to 3600")
     print(f"RSS floor (a process importing only the runtime libraries): {floor_rss_mb():.0f} MB", flush=True)
     routes = sample_loops(min(args.streams, 8), args.hz, args.frames_per_route)
-    with tempfile.TemporaryDirectory(prefix="vnps-bench-streams-") as tmp:
-        data = Path(tmp)
-        region_id = ingest_sample(data, "bench")
-        server = start_server(data, args.port)
-        base = f"http://{LOOPBACK}:{args.port}"
-        url = f"ws://{LOOPBACK}:{args.port}/v1/stream?region_id={region_id}"
-        try:
-            wait_ready(base, server)
-            asyncio.run(warm_up(url, routes[0][0]))
-            time.sleep(2.0)
-            idle = rss_mb(server.pid)
-            print(f"server RSS idle (region loaded): {idle:.0f} MB", flush=True)
-            cpu0, wall0 = cpu_seconds(server.pid), time.monotonic()
-            tally, samples = asyncio.run(load(url, routes, args, server.pid))
-            cpu, wall = cpu_seconds(server.pid) - cpu0, time.monotonic() - wall0
-            alive = server.poll() is None
-        finally:
-            server.terminate()
-            server.wait(20)
+    with served_sample(args.port, "bench-streams") as served:
+        pid, url = served.process.pid, served.stream_url()
+        asyncio.run(warm_up(url, routes[0][0]))
+        time.sleep(2.0)
+        print(f"server RSS idle (region loaded): {rss_mb(pid):.0f} MB", flush=True)
+        cpu0, wall0 = cpu_seconds(pid), time.monotonic()
+        tally, samples = asyncio.run(load(url, routes, args, pid))
+        cpu, wall = cpu_seconds(pid) - cpu0, time.monotonic() - wall0
+        alive = served.process.poll() is None
     server_ms = 1e3 * cpu / max(1, tally.answered)
     first_minute = samples[min(len(samples), 12) - 1] if samples else float("nan")
     print(f"{args.streams} streams at {args.hz:g} Hz for {args.seconds:g} s on {os.cpu_count()} cores "

@@ -16,7 +16,6 @@ import argparse
 import asyncio
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,17 +24,7 @@ import httpx
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from app.eval.streamload import (  # noqa: E402
-    Frame,
-    Tally,
-    ingest_sample,
-    percentile,
-    rss_mb,
-    sample_loops,
-    start_server,
-    stream,
-    wait_ready,
-)
+from app.eval.streamload import Frame, Served, Tally, percentile, rss_mb, sample_loops, served_sample, stream  # noqa: E402
 
 
 async def oneshots(base: str, region_id: str, frames: list[Frame], per_s: float,
@@ -71,15 +60,16 @@ async def oneshots(base: str, region_id: str, frames: list[Frame], per_s: float,
             await asyncio.wait(in_flight, timeout=120)
 
 
-async def soak(args: argparse.Namespace, base: str, region_id: str, pid: int) -> tuple[Tally, float, float]:
+async def soak(args: argparse.Namespace, served: Served) -> tuple[Tally, float, float]:
     routes = sample_loops(min(args.streams, 8), args.hz, args.frames_per_route)
     tally = Tally()
     start = time.monotonic()
     until = start + args.seconds
-    url = f"{base.replace('http', 'ws', 1)}/v1/stream?region_id={region_id}"
+    url, pid = served.stream_url(), served.process.pid
     tasks = [asyncio.create_task(stream(url, routes[i % len(routes)], args.hz, until, tally))
              for i in range(args.streams)]
-    tasks.append(asyncio.create_task(oneshots(base, region_id, routes[0], args.oneshots_per_s, until, tally)))
+    tasks.append(asyncio.create_task(oneshots(served.base, served.region_id, routes[0], args.oneshots_per_s, until,
+                                              tally)))
     await asyncio.sleep(min(60.0, args.seconds))
     first_minute = rss_mb(pid)
     print(f"after {min(60.0, args.seconds):.0f} s: RSS {first_minute:.0f} MB, {tally.sent} frames sent", flush=True)
@@ -96,18 +86,9 @@ def main() -> int:
     parser.add_argument("--frames-per-route", type=int, default=150)
     parser.add_argument("--port", type=int, default=8799)
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory(prefix="vnps-soak-") as tmp:
-        data = Path(tmp)
-        region_id = ingest_sample(data, "soak")
-        server = start_server(data, args.port)
-        base = f"http://127.0.0.1:{args.port}"
-        try:
-            wait_ready(base, server)
-            tally, first, last = asyncio.run(soak(args, base, region_id, server.pid))
-            alive = server.poll() is None
-        finally:
-            server.terminate()
-            server.wait(20)
+    with served_sample(args.port, "soak") as served:
+        tally, first, last = asyncio.run(soak(args, served))
+        alive = served.process.poll() is None
     return report(args, tally, first, last, alive)
 
 

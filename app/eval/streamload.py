@@ -11,7 +11,10 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -158,3 +161,33 @@ def wait_ready(base: str, server: subprocess.Popen[bytes], timeout_s: float = 90
         if time.monotonic() > deadline or server.poll() is not None:
             raise SystemExit("the server did not become ready")
         time.sleep(0.5)
+
+
+@dataclass(frozen=True)
+class Served:
+    """A running `vnps serve` over a fresh data directory holding the sample region."""
+
+    process: subprocess.Popen[bytes]
+    base: str  # http://127.0.0.1:PORT
+    region_id: str
+
+    def stream_url(self) -> str:
+        """The WebSocket stream URL over the sample region."""
+        return f"{self.base.replace('http', 'ws', 1)}/v1/stream?region_id={self.region_id}"
+
+
+@contextmanager
+def served_sample(port: int, name: str) -> Iterator[Served]:
+    """The sample region ingested into a temporary data directory and served on 127.0.0.1:`port` until the
+    block ends (then the server is stopped and the directory removed)."""
+    with tempfile.TemporaryDirectory(prefix=f"vnps-{name}-") as tmp:
+        data = Path(tmp)
+        region_id = ingest_sample(data, name)
+        server = start_server(data, port)
+        try:
+            base = f"http://{LOOPBACK}:{port}"
+            wait_ready(base, server)
+            yield Served(server, base, region_id)
+        finally:
+            server.terminate()
+            server.wait(20)
