@@ -7,7 +7,8 @@ its own process and streams prerecorded flights rendered from the 2020 image, wi
 - the server's RSS idle (ready, the region loaded by one frame), then sampled every 5 s under load (first
   minute, largest, last);
 - the share of frames answered (the rest were superseded by a newer frame: newest wins), the answered
-  frames' stream states, errors, dropped connections, p50 / p95 / max server latency (`latency_ms` of each fix);
+  frames' stream states and the engine's time (`timing_ms.total`) per frame in each state, errors, dropped
+  connections, p50 / p95 / max server latency (`latency_ms` of each fix);
 - the server's CPU per answered frame (process CPU seconds, all threads, over the frames it answered);
 - the same frames through the NCC baseline tracker (`app/baselines/ncc.py`) in this process, one thread,
   decode included, and the ratio of the two CPU figures. The NCC run has no server around it: the ratio also
@@ -29,6 +30,7 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 import websockets
 
 REPO = Path(__file__).resolve().parents[1]
@@ -128,6 +130,10 @@ def main() -> None:
           f"dropped connections {tally.dropped}; server alive {alive}")
     shares = ", ".join(f"{k} {v / max(1, tally.answered):.0%}" for k, v in sorted(tally.states.items()))
     print(f"answered frames by state: {shares}")
+    work = {k: sum(v) for k, v in tally.engine_ms.items()}
+    print("engine time (timing_ms.total) by state: " + ", ".join(
+        f"{k} {np.mean(tally.engine_ms[k]):.1f} ms per frame, {w / max(1e-9, sum(work.values())):.0%} of it"
+        for k, w in sorted(work.items())))
     print(f"server latency: p50 {percentile(tally.stream_ms, 50):.1f} ms, p95 {percentile(tally.stream_ms, 95):.1f} ms, "
           f"max {max(tally.stream_ms, default=float('nan')):.1f} ms")
     print(f"server CPU: {cpu:.1f} s over {wall:.0f} s ({cpu / wall:.2f} cores), {server_ms:.2f} ms per answered frame")

@@ -49,6 +49,7 @@ class Tally:
     oneshots: int = 0
     oneshots_backlogged: int = 0
     states: dict[str, int] = field(default_factory=dict)  # answered frames by the stream's state
+    engine_ms: dict[str, list[float]] = field(default_factory=dict)  # each answered frame's `timing_ms.total`, by state
 
     def error(self, code: str) -> None:
         """Count one error by its code."""
@@ -110,6 +111,9 @@ async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: 
                             tally.stream_ms.append(float(message["latency_ms"]))
                             state = str(message.get("status"))  # the stream's state (`match` is the fix's)
                             tally.states[state] = tally.states.get(state, 0) + 1
+                            total = (message.get("timing_ms") or {}).get("total")
+                            if isinstance(total, int | float):
+                                tally.engine_ms.setdefault(state, []).append(float(total))
                         else:
                             tally.error(f"stream:{message.get('code')}")
 

@@ -91,7 +91,7 @@ class StreamConfig:
     sparse: bool = knob(True, "search around the prediction instead of the whole map")
     sliding_window: bool = knob(True, "vote over the last W frames (off: W = 1)")
     refine: bool = knob(True, "polish heading/scale of tracked frames...")
-    refine_every_told: int = knob(4, "... but only every n-th tracked frame when the station sends heading and "
+    refine_every_told: int = knob(6, "... but only every n-th tracked frame when the station sends heading and "
                                      "altitude (the told pose is near; the rest take it as told)")
     use_filter: bool = knob(True, "Kalman filter with outlier gating (off: raw measurements)")
     lock_confidence: float = knob(0.5, "two consecutive consistent relocalizations this confident lock")
@@ -326,6 +326,9 @@ class MetricConfig:
     trusted_inliers: int = knob(15, "a fit with this many inliers re-anchors a filter whose gate refuses it")
     lost_retry_every: int = knob(4, "after failed fits, try only every n-th tracked frame")
     failures_before_backoff: int = knob(3, "consecutive failed fits before that back-off")
+    unproven_after: int = knob(12, "a stream whose keypoints have not fitted once in this many tries (cross-date "
+                                   "imagery, where only the dense registration holds)...")
+    unproven_retry_every: int = knob(16, "... tries them only every n-th tracked frame")
 
 
 @dataclass(frozen=True)

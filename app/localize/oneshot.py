@@ -75,11 +75,13 @@ def localize_once(
     hfov_deg: float = 60.0,
     mask: np.ndarray | None = None,
     seen_out: list[Placement] | None = None,
+    metric: bool = True,
 ) -> tuple[Fix, Placement | None, PrecisePose | None]:
     """Localize one frame given its hypotheses; `prior` is (x, y, radius_m) in the working CRS, `hfov_deg` the
     frame's field of view (it bounds the scales keypoints may propose), `mask` its valid pixels (a rectified
     frame's). Returns the fix (at the frame centre's ground point), the placement and the metric pose if any;
-    every verified placement (the rivals of the best) is appended to `seen_out` when given."""
+    every verified placement (the rivals of the best) is appended to `seen_out` when given. `metric=False`: no
+    keypoint fit of the dense winner unless keypoints also proposed the pose (a stream where they never fit)."""
     t0 = time.perf_counter()
     conf = config.oneshot
     grid = ctx.grid
@@ -131,7 +133,7 @@ def localize_once(
     fix = fix_from(ctx, best, placements, candidates, timing, config)
     pose = None
     keyed = guess is not None and guessed is not None and _distinct(guess, conf)  # a guess worth a metric fit
-    features = frame_features(rgb, config.features, mask) if keyed or fix.status == "ok" else None
+    features = frame_features(rgb, config.features, mask) if keyed or (metric and fix.status == "ok") else None
     if features is not None and best is not None and fix.status == "ok" and fix.uncertainty_m is not None:
         pose = precise_pose(ctx, features, best.hypothesis.heading_deg,
                             best.hypothesis.scale, best.cx, best.cy, fix.uncertainty_m / 2.45, config)

@@ -94,6 +94,8 @@ class StreamSession:
         self.scale_est: float | None = None
         self.misses = 0
         self._metric_failures = 0  # consecutive tracked frames where keypoints did not fit
+        self._metric_tries = 0  # tracked frames that tried keypoints
+        self._metric_fits = 0  # keypoint fits this stream has had (tracked or relocalized)
         self.frames = 0
         self.odometry = np.zeros(2)
         self._previous: Hypothesis | None = None
@@ -312,6 +314,7 @@ class StreamSession:
         px, py = ctx.grid.crs_to_px(pred[0], pred[1])
         with self._timed("features"):
             frame = frame_features(rgb, engine.features, view.mask) if self._metric_due(ctx) else None
+        self._metric_tries += frame is not None
         pose = None
         if frame is not None:  # keypoints around the prediction first: when they fit, no dense search is needed
             with self._timed("metric"):
@@ -363,6 +366,7 @@ class StreamSession:
                         view: FrameView) -> StreamFix:
         """Fuse a metric fit: its covariance (and the attitude's) is the measurement's."""
         self._metric_failures = 0
+        self._metric_fits += 1
         fix = with_precise(ctx, fix, pose)
         metres_per_px = pose.scale * ctx.grid.gsd_m
         estimate = self._fused(estimated_pose(pose, view, self.engine_config.attitude, self._lens), t, view)
@@ -433,7 +437,17 @@ class StreamSession:
         cfg = self.engine_config.metric
         if not cfg.enabled or not ctx.features:
             return False
+        if self._keypoints_unproven():
+            return self.frames % cfg.unproven_retry_every == 0  # never fitted here: the imagery does not allow it
         return self._metric_failures < cfg.failures_before_backoff or self.frames % cfg.lost_retry_every == 0
+
+    def _keypoints_unproven(self) -> bool:
+        """Whether this stream's first `metric.unproven_after` keypoint tries have all failed (cross-date imagery)."""
+        return self._metric_fits == 0 and self._metric_tries >= self.engine_config.metric.unproven_after
+
+    def _search_metric_due(self) -> bool:
+        """Whether a whole-region search (relocalization, challenge) tries keypoints on its dense winner."""
+        return not self._keypoints_unproven() or self.frames % self.engine_config.metric.unproven_retry_every == 0
 
     def _lose(self) -> None:
         """Enter `lost`. A track lost before it was established may have been a wrong lock: its last
@@ -541,12 +555,14 @@ class StreamSession:
         if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:
             prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
         seen: list[Placement] = []
+        metric = self._search_metric_due()
         fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior, self._hfov, view.mask,
-                                                seen)
+                                                seen, metric)
         if prior is not None and fix.status == "no_match":
             fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov, view.mask,
-                                                    seen)
+                                                    seen, metric)
         matched = fix.status != "no_match" and fix.x is not None and fix.y is not None and placement is not None
+        self._metric_fits += precise is not None
         if matched and placement is not None:
             estimate = self._fused(estimated_pose(precise, view, engine.attitude, self._lens), t, view)
             at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m,
@@ -648,7 +664,7 @@ class StreamSession:
         bank = self._bank(ctx)
         seen: list[Placement] = []
         fix, best, _ = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.engine_config, None, self._hfov,
-                                     view.mask, seen)
+                                     view.mask, seen, self._search_metric_due())
         matched = best if best is not None and fix.x is not None and fix.status != "no_match" else None
         if matched is not None:
             at_nadir(ctx, fix, view, matched.hypothesis.heading_deg, matched.hypothesis.scale * ctx.grid.gsd_m)

@@ -10,8 +10,8 @@ import numpy as np
 from affine import Affine
 
 from app.geo.attitude import Attitude
-from app.sim.flight import Camera, render_frame
-from app.sim.route import Pose
+from app.sim.flight import Camera, SimFrame, render_flight, render_frame
+from app.sim.route import Pose, RouteSpec, make_route
 
 FRAME_ALTITUDES = (380.0, 480.0)  # what a 5 m/px map wants (as app/demo.py flies it)
 HFOV_DEG = 60.0
@@ -46,6 +46,16 @@ class Raster:
                            attitude=truth)
         noise = tilt_rng.normal(0.0, 0.5, 2)
         return rgb, Attitude(truth.roll_deg + float(noise[0]), truth.pitch_deg + float(noise[1]))
+
+    def flight(self, frames: int, length_m: float, seed: int = 3) -> list[SimFrame]:
+        """The first `frames` frames of a `length_m` route flown at 30 m/s, 2 fps, 400 m inside the raster
+        (altitude 380-480 m), rendered from it by the 256 px, 60 degree camera, with telemetry."""
+        t = self.transform
+        w, h = self.rgb.shape[1] * t.a, self.rgb.shape[0] * -t.e
+        spec = RouteSpec((t.c + 400, t.c + w - 400), (t.f - h + 400, t.f - 400), length_m=length_m,
+                         speed_mps=30.0, fps=2.0, altitude_m=FRAME_ALTITUDES, seed=seed)
+        return list(render_flight(self.rgb, t, make_route(spec)[:frames], Camera(width_px=256, hfov_deg=HFOV_DEG),
+                                  seed=seed))
 
     def frame(self, pose: Pose, rng: np.random.Generator) -> np.ndarray:
         """A simulated 256 px, 60 degree camera frame (tilt, lens, photometric noise) at `pose`."""

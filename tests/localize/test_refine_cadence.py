@@ -15,12 +15,10 @@ from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image
 from app.localize.session import StreamSession
 from app.runtime.encoder import Encoders
-from app.sim.flight import Camera, render_flight
-from app.sim.route import RouteSpec, make_route
 from app.store import Stores
 from app.store.models import Region
 
-from .imagery import FRAME_ALTITUDES, HFOV_DEG, Raster
+from .imagery import HFOV_DEG, Raster
 
 EVERY = 3
 
@@ -31,12 +29,7 @@ def test_with_told_heading_and_altitude_a_track_refines_every_nth_frame(
 ) -> None:
     config = replace(DEFAULT, stream=replace(DEFAULT.stream, refine_every_told=EVERY))
     engine = Engine(naip_region[0], naip_stores.regions, encoders, config=config)
-    t = map_2020.transform
-    w, h = map_2020.rgb.shape[1] * t.a, map_2020.rgb.shape[0] * -t.e
-    spec = RouteSpec((t.c + 400, t.c + w - 400), (t.f - h + 400, t.f - 400), length_m=40 * 15.0,
-                     speed_mps=30.0, fps=2.0, altitude_m=FRAME_ALTITUDES, seed=3)
-    frames = list(render_flight(map_2020.rgb, t, make_route(spec)[:34], Camera(width_px=256, hfov_deg=HFOV_DEG),
-                                seed=3))
+    frames = map_2020.flight(34, length_m=40 * 15.0)
     refined: list[int] = []
     original = session_module.refine
     session_id, session = engine.open_session(naip_region[1].id)
