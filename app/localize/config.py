@@ -101,6 +101,8 @@ class StreamConfig:
                                        "95 % radius is still within this: it keeps tracking on odometry (its "
                                        "uncertainty growing)...")
     coast_max_misses: int = knob(30, "... for at most this many consecutive rejected frames")
+    independent_after_s: float = knob(1.0, "tracked position measurements closer in time than this share their errors "
+                                           "(the same ground in view): each weighs its share of one")
     established_fixes: int = knob(10, "a track lost before this many accepted fixes may have been a wrong lock")
     window_every_tracking: int = knob(4, "while tracking, the window takes every n-th frame")
     min_radius_m: float = knob(15.0, "smallest tracking search radius, metres")
@@ -149,8 +151,12 @@ class LockConfig:
     max_hypotheses: int = knob(16, "hypotheses kept (the least supported are dropped)")
     probe_top: int = knob(4, "the best this many hypotheses are also searched for where odometry puts them, when "
                              "the frame's retrieval did not land on them")
-    challenge_fixes: int = knob(10, "a track with fewer accepted fixes is still challenged by rival hypotheses")
-    challenge_every: int = knob(2, "... on every n-th frame (each challenge is a whole-region search)")
+    observe_every_s: float = knob(0.5, "evidence steps are frames at least this much capture time apart (closer "
+                                        "ones repeat the evidence): a relocalization searches and the bank judges "
+                                        "only on steps, and a young track's challenges and fixes count in steps")
+    challenge_fixes: int = knob(10, "a track with fewer accepted fixes (on evidence steps) is still challenged by "
+                                    "rival hypotheses")
+    challenge_every: int = knob(2, "... on every n-th evidence step (each challenge is a whole-region search)")
     young_max_misses: int = knob(1, "such a young track unlocks (back to initializing) after this many consecutive "
                                     "unmatched frames (0: never; it is lost as any track)")
 

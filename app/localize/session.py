@@ -18,6 +18,7 @@ from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
 from app.localize.enrich import SIGMA_95, altitude_from_scale, complete, grid_telemetry, map_accuracy_m
+from app.localize.evidence_clock import EvidenceClock
 from app.localize.features import frame_features
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
@@ -111,7 +112,9 @@ class StreamSession:
         self._refined_at = -math.inf  # the last tracked frame whose heading and scale were refined
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
-        self._track_fixes = 0  # fixes accepted since the last lock
+        self._track_fixes = 0  # fixes accepted on evidence steps since the last lock
+        self._clock = EvidenceClock(self.engine_config.lock.observe_every_s)  # which frames bring new evidence
+        self._measured_t: float | None = None  # capture time of the last tracked position measurement
         self._prior: np.ndarray | None = None  # the filter's predicted nadir of the frame being tracked
         self._stage_ms: dict[str, float] = {}  # the frame being processed: ms per part of tracking (`_timed`)
         self.bank: HypothesisBank | None = None  # place hypotheses while locking (made with the first frame's grid)
@@ -129,6 +132,7 @@ class StreamSession:
         telemetry = telemetry.validate(self.default_hfov)
         self.last_active = time.monotonic()
         self.frames += 1
+        self._clock.tick(t)
         self._last_t = t
         ctx = self.cache.get(self.region_id)  # the frame's one read of the region: everything below uses ctx
         self.context = ctx
@@ -149,7 +153,9 @@ class StreamSession:
         checkpoint()
         self._odometry_step(ctx, main, t, view)
         t_odo = time.perf_counter()
-        if self.state != "tracking" or self.frames % self.config.window_every_tracking == 0:
+        searching = self.state != "tracking"
+        if (searching and self._searches_now()) or (
+                not searching and self.frames % self.config.window_every_tracking == 0):
             crop = retrieval_crop(main.image, ctx.grid.cell_px)
             odometry = (float(self.odometry[0]), float(self.odometry[1]))
             if self.state == "tracking":  # encoded only when a relocalization needs the window's vote
@@ -163,8 +169,10 @@ class StreamSession:
             result = self._track(ctx, view, hyps, t)
             if self._challenged():
                 result = self._challenge(ctx, view, hyps, t, result)
-        else:
+        elif self._searches_now():
             result = self._relocalize(ctx, view, hyps, t)
+        else:  # between evidence steps: the odometry above carries the hypotheses; the next step searches
+            result = StreamFix(self.state, Fix("no_match", ctx.region.id, ctx.crs.to_string()), False)
         self._complete(ctx, result, telemetry)
         t_end = time.perf_counter()
         result.fix.timing_ms.update({
@@ -355,7 +363,7 @@ class StreamSession:
             sigma_m = max(float(fix.uncertainty_m or gsd) / cfg.measurement_uncertainty_divisor,
                           gsd * cfg.measurement_sigma_min_px) / max(fix.confidence, cfg.measurement_confidence_floor)
             at_nadir(ctx, fix, view, hyp.heading_deg, hyp.scale * gsd)
-            sigma_m = math.hypot(sigma_m, self._attitude_sigma_m(view, hyp.scale * gsd))
+            sigma_m = self._per_step(math.hypot(sigma_m, self._attitude_sigma_m(view, hyp.scale * gsd)), t)
             z = np.array([fix.x, fix.y])
             accepted = self.filter.update(z, sigma_m) if cfg.use_filter else True
             if accepted and not cfg.use_filter:
@@ -372,6 +380,7 @@ class StreamSession:
         estimate = self._fused(estimated_pose(pose, view, self.engine_config.attitude, self._lens), t, view)
         # the nadir's share of the measurement noise is that of the attitude used: a fused one's is the tighter
         sigma = math.hypot(pose.uncertainty_m / 2.45, self._attitude_sigma_m(view, metres_per_px, estimate))
+        sigma = self._per_step(sigma, t)
         at_nadir(ctx, fix, view, pose.heading_deg, metres_per_px, estimate)
         accepted = True
         if self.config.use_filter:
@@ -383,6 +392,15 @@ class StreamSession:
         else:
             self.filter.reset(float(fix.x), float(fix.y), t, sigma)  # type: ignore[arg-type]  # located by with_precise
         return self._conclude(ctx, fix, accepted, precise_hypothesis(hyp, pose, self.engine_config.metric), t)
+
+    def _per_step(self, sigma_m: float, t: float) -> float:
+        """A tracked position measurement's 1-sigma, widened when it comes less than `stream.independent_after_s`
+        after the previous one: such frames see nearly the same ground and share its errors, so the n
+        measurements of that time tell the filter what one would (each weighs 1/n)."""
+        last, self._measured_t = self._measured_t, t
+        if last is None or t <= last:
+            return sigma_m
+        return sigma_m * math.sqrt(max(1.0, self.config.independent_after_s / (t - last)))
 
     def _attitude_sigma_m(self, view: FrameView, metres_per_px: float, estimate: TiltEstimate | None = None) -> float:
         """The attitude's share of a measurement's 1-sigma, metres. An assumed (nadir) attitude adds none: the
@@ -397,7 +415,7 @@ class StreamSession:
         cfg = self.config
         if accepted and hyp is not None and fix.x is not None and fix.y is not None:
             self.misses = 0
-            self._track_fixes += 1
+            self._track_fixes += self._clock.now
             if self.bank is not None and self._track_fixes == self.engine_config.lock.challenge_fixes:
                 self.bank.clear()  # established: no rival is judged any more
             self._remember(ctx, hyp, t)
@@ -440,6 +458,11 @@ class StreamSession:
         if self._keypoints_unproven():
             return self.frames % cfg.unproven_retry_every == 0  # never fitted here: the imagery does not allow it
         return self._metric_failures < cfg.failures_before_backoff or self.frames % cfg.lost_retry_every == 0
+
+    def _searches_now(self) -> bool:
+        """Whether a frame that is not tracked searches the region: on evidence steps (`lock.observe_every_s`)
+        when the bank locks, on every frame without it."""
+        return self._clock.now or not self.engine_config.lock.enabled
 
     def _keypoints_unproven(self) -> bool:
         """Whether this stream's first `metric.unproven_after` keypoint tries have all failed (cross-date imagery)."""
@@ -654,7 +677,7 @@ class StreamSession:
     def _challenged(self) -> bool:
         """Whether a young track still has to fend off rival hypotheses."""
         lock = self.engine_config.lock
-        due = self.frames % max(1, lock.challenge_every) == 0
+        due = self._clock.now and self._clock.steps % max(1, lock.challenge_every) == 0
         return lock.enabled and self.bank is not None and self._track_fixes < lock.challenge_fixes and due
 
     def _challenge(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float,

@@ -47,13 +47,13 @@ class Raster:
         noise = tilt_rng.normal(0.0, 0.5, 2)
         return rgb, Attitude(truth.roll_deg + float(noise[0]), truth.pitch_deg + float(noise[1]))
 
-    def flight(self, frames: int, length_m: float, seed: int = 3) -> list[SimFrame]:
-        """The first `frames` frames of a `length_m` route flown at 30 m/s, 2 fps, 400 m inside the raster
-        (altitude 380-480 m), rendered from it by the 256 px, 60 degree camera, with telemetry."""
+    def flight(self, frames: int, length_m: float, seed: int = 3, fps: float = 2.0) -> list[SimFrame]:
+        """The first `frames` frames of a `length_m` route flown at 30 m/s, `fps` frames a second, 400 m inside
+        the raster (altitude 380-480 m), rendered from it by the 256 px, 60 degree camera, with telemetry."""
         t = self.transform
         w, h = self.rgb.shape[1] * t.a, self.rgb.shape[0] * -t.e
         spec = RouteSpec((t.c + 400, t.c + w - 400), (t.f - h + 400, t.f - 400), length_m=length_m,
-                         speed_mps=30.0, fps=2.0, altitude_m=FRAME_ALTITUDES, seed=seed)
+                         speed_mps=30.0, fps=fps, altitude_m=FRAME_ALTITUDES, seed=seed)
         return list(render_flight(self.rgb, t, make_route(spec)[:frames], Camera(width_px=256, hfov_deg=HFOV_DEG),
                                   seed=seed))
 
