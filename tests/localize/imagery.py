@@ -10,6 +10,8 @@ import numpy as np
 from affine import Affine
 
 from app.geo.attitude import Attitude
+from app.localize.frame import Telemetry, decode_image
+from app.localize.session import StreamFix, StreamSession
 from app.sim.flight import Camera, SimFrame, render_flight, render_frame
 from app.sim.route import Pose, RouteSpec, make_route
 
@@ -85,3 +87,9 @@ def ecc_offset(reference: np.ndarray, moving: np.ndarray) -> np.ndarray:
 def noise_image(rng: np.random.Generator, side: int = 256) -> np.ndarray:
     """Uniform RGB noise: a frame that matches nothing."""
     return rng.integers(0, 256, (side, side, 3), dtype=np.uint8)
+
+
+def stream_through(session: StreamSession, frames: list[SimFrame]) -> list[StreamFix]:
+    """Each frame through `session` with its altitude and heading telemetry (HFOV 60), in order."""
+    return [session.process(decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, HFOV_DEG), f.pose.t)
+            for f in frames]

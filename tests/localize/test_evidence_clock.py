@@ -13,13 +13,12 @@ from app.localize import session as session_module
 from app.localize.config import DEFAULT
 from app.localize.engine import Engine
 from app.localize.evidence_clock import EvidenceClock
-from app.localize.frame import Telemetry, decode_image
 from app.localize.session import StreamSession
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Region
 
-from .imagery import HFOV_DEG, Raster
+from .imagery import Raster, stream_through
 
 
 def test_steps_are_frames_at_least_the_interval_apart() -> None:
@@ -49,14 +48,11 @@ def test_a_10_hz_stream_searches_once_a_step_and_locks_after_min_support_steps(
         return original(*args, **kwargs)
 
     monkeypatch.setattr(session_module, "localize_once", counting)
-    states, matches = [], []
     try:
-        for f in frames:
-            result = session.process(decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, HFOV_DEG), f.pose.t)
-            states.append(result.state)
-            matches.append(result.fix.status)
+        results = stream_through(session, frames)
     finally:
         engine.close_session(session_id)
+    states, matches = [r.state for r in results], [r.fix.status for r in results]
     first_lock = states.index("tracking")
     print(f"searched at {searched}; locked at frame {first_lock}; states {states}")
     assert first_lock <= 10 * every * (DEFAULT.lock.min_support + 3)  # it still locks, within a few steps

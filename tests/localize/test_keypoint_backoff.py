@@ -11,13 +11,12 @@ from app.config import Settings
 from app.localize import session as session_module
 from app.localize.config import DEFAULT
 from app.localize.engine import Engine
-from app.localize.frame import Telemetry, decode_image
 from app.localize.session import StreamSession
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Region
 
-from .imagery import HFOV_DEG, Raster
+from .imagery import Raster, stream_through
 
 AFTER, EVERY = 4, 5
 
@@ -40,11 +39,8 @@ def test_cross_year_tracking_tries_keypoints_only_every_nth_frame_once_they_neve
         return original(*args, **kwargs)
 
     monkeypatch.setattr(session_module, "frame_features", counting)
-    states = []
     try:
-        for f in frames:
-            result = session.process(decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, HFOV_DEG), f.pose.t)
-            states.append(result.state)
+        states = [r.state for r in stream_through(session, frames)]
         assert session.context is not None and session.context.features is not None  # the map has keypoints
         fits = session._metric_fits
         unproven = session._keypoints_unproven()

@@ -12,13 +12,12 @@ from app.config import Settings
 from app.localize import session as session_module
 from app.localize.config import DEFAULT
 from app.localize.engine import Engine
-from app.localize.frame import Telemetry, decode_image
 from app.localize.session import StreamSession
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.models import Region
 
-from .imagery import HFOV_DEG, Raster
+from .imagery import Raster, stream_through
 
 EVERY = 3
 
@@ -41,11 +40,8 @@ def test_with_told_heading_and_altitude_a_track_refines_every_nth_frame(
         return original(*args, **kwargs)
 
     monkeypatch.setattr(session_module, "refine", counting)
-    tracked = []
     try:
-        for f in frames:
-            result = session.process(decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, HFOV_DEG), f.pose.t)
-            tracked.append(result.state == "tracking")
+        tracked = [r.state == "tracking" for r in stream_through(session, frames)]
         assert not session._refine_due() or session.frames - refined[-1] >= EVERY
         session._told_pose = False
         assert session._refine_due()  # the track's own heading and scale are polished on every frame
