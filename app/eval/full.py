@@ -65,6 +65,8 @@ def naip(data: Path, cache: Path) -> list[Scenario]:
 
     first = [flight(r, NAIP_SEEDS[0]) for r in ("R1", "R2", "R3")]
     more = [flight(r, s) for s in NAIP_SEEDS[1:] for r in ("R1", "R2", "R3")]
+    fast = [_flight(m, f, cache / "naip" / f"flight_R1_10hz_s{s}",
+                    SimConfig(route="R1", seed=s, camera=_cam(fps=10.0), name=f"R1-10hz-s{s}")) for s in NAIP_SEEDS]
     notes = ("NAIP 5 m/px quarter-quad (4.7 x 3.6 km), map 2012-07-31, frames rendered from 2020-08-31 (eight years "
              "of real change: crops, field borders, contrast inversions). Paper route lengths; altitudes x5.77 "
              "(346-693 m) so the lowest footprint spans 80 map px; 10 m/s; R1/R2 at 1 frame/s, R3 at 0.5 frame/s; "
@@ -80,6 +82,9 @@ def naip(data: Path, cache: Path) -> list[Scenario]:
         Scenario("naip-cross-year-notel", m, (346.0, 693.0), first + more, telemetry=(False,),
                  methods=("ours",) + BASELINES + LEARNED, region=region,
                  notes=notes + " Without telemetry (no altitude, no heading)."),
+        Scenario("naip-10hz", m, (346.0, 693.0), fast, telemetry=(True,), methods=("ours",), region=region,
+                 notes=notes + " Here R1 at 10 frames/s instead (800 frames a flight, a metre apart: consecutive "
+                       "frames repeat each other's evidence), with telemetry."),
     ]
 
 
