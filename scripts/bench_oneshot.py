@@ -28,7 +28,14 @@ import httpx
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from app.eval.streamload import Frame, cpu_seconds, percentile, sample_loops, served_sample  # noqa: E402
+from app.eval.streamload import (  # noqa: E402
+    Frame,
+    cpu_seconds,
+    percentile,
+    post_localize,
+    sample_loops,
+    served_sample,
+)
 
 WITHOUT_TELEMETRY = ("altitude_m", "heading_deg")
 
@@ -49,10 +56,9 @@ class Timings:
 
 async def one(client: httpx.AsyncClient, region_id: str, frame: Frame, telemetry: bool, out: Timings) -> None:
     """One request; its times and status (an HTTP error counts by its code)."""
-    fields = {k: str(v) for k, v in frame[0].items() if v is not None and (telemetry or k not in WITHOUT_TELEMETRY)}
+    fields = {k: v for k, v in frame[0].items() if telemetry or k not in WITHOUT_TELEMETRY}
     start = time.perf_counter()
-    r = await client.post("/v1/localize", data={"region_id": region_id, **fields},
-                          files={"image": ("frame.jpg", frame[1], "image/jpeg")})
+    r = await post_localize(client, region_id, fields, frame[1])
     out.round_trip_ms.append((time.perf_counter() - start) * 1e3)
     if r.status_code != 200:
         out.statuses[f"http {r.status_code}"] += 1

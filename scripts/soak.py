@@ -24,7 +24,17 @@ import httpx
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from app.eval.streamload import Frame, Served, Tally, percentile, rss_mb, sample_loops, served_sample, stream  # noqa: E402
+from app.eval.streamload import (  # noqa: E402
+    Frame,
+    Served,
+    Tally,
+    percentile,
+    post_localize,
+    rss_mb,
+    sample_loops,
+    served_sample,
+    stream,
+)
 
 
 async def oneshots(base: str, region_id: str, frames: list[Frame], per_s: float,
@@ -35,9 +45,8 @@ async def oneshots(base: str, region_id: str, frames: list[Frame], per_s: float,
 
         async def one(i: int) -> None:
             telemetry, jpeg = frames[(i * 7) % len(frames)]
-            form = {"region_id": region_id, **{k: str(v) for k, v in telemetry.items()}}
             try:
-                r = await client.post("/v1/localize", data=form, files={"image": ("f.jpg", jpeg, "image/jpeg")})
+                r = await post_localize(client, region_id, telemetry, jpeg)
             except httpx.HTTPError as exc:
                 tally.error(f"oneshot:{type(exc).__name__}")
                 return

@@ -136,6 +136,13 @@ async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: 
             await asyncio.sleep(1.0)
 
 
+async def post_localize(client: httpx.AsyncClient, region_id: str, fields: dict[str, float | None],
+                        jpeg: bytes) -> httpx.Response:
+    """`POST /v1/localize` of one frame in the region, with the given header fields (None ones left out)."""
+    form = {"region_id": region_id, **{k: str(v) for k, v in fields.items() if v is not None}}
+    return await client.post("/v1/localize", data=form, files={"image": ("frame.jpg", jpeg, "image/jpeg")})
+
+
 def ingest_sample(data: Path, name: str) -> str:
     """Ingest the bundled NAIP 2012 map into the data directory `data` with `vnps ingest`; its region id."""
     env = os.environ | {"VNPS_DATA_DIR": str(data), "PYTHONPATH": str(REPO)}

@@ -153,12 +153,12 @@ class StreamSession:
         checkpoint()
         self._odometry_step(ctx, main, t, view)
         t_odo = time.perf_counter()
-        searching = self.state != "tracking"
-        if (searching and self._searches_now()) or (
-                not searching and self.frames % self.config.window_every_tracking == 0):
+        tracking = self.state == "tracking"
+        window_due = self.frames % self.config.window_every_tracking == 0 if tracking else self._searches_now()
+        if window_due:
             crop = retrieval_crop(main.image, ctx.grid.cell_px)
             odometry = (float(self.odometry[0]), float(self.odometry[1]))
-            if self.state == "tracking":  # encoded only when a relocalization needs the window's vote
+            if tracking:  # encoded only when a relocalization needs the window's vote
                 entry = WindowEntry(None, 0.0, odometry, main.heading_deg, main.scale, ctx.realtime.resized(crop))
             else:
                 unit, norm = self._encode(ctx, crop)
@@ -456,7 +456,7 @@ class StreamSession:
         if not cfg.enabled or not ctx.features:
             return False
         if self._keypoints_unproven():
-            return self.frames % cfg.unproven_retry_every == 0  # never fitted here: the imagery does not allow it
+            return self._unproven_retry_due()  # never fitted here: the imagery does not allow it
         return self._metric_failures < cfg.failures_before_backoff or self.frames % cfg.lost_retry_every == 0
 
     def _searches_now(self) -> bool:
@@ -468,9 +468,13 @@ class StreamSession:
         """Whether this stream's first `metric.unproven_after` keypoint tries have all failed (cross-date imagery)."""
         return self._metric_fits == 0 and self._metric_tries >= self.engine_config.metric.unproven_after
 
+    def _unproven_retry_due(self) -> bool:
+        """Whether a stream whose keypoints never fitted tries them again on this frame."""
+        return self.frames % self.engine_config.metric.unproven_retry_every == 0
+
     def _search_metric_due(self) -> bool:
         """Whether a whole-region search (relocalization, challenge) tries keypoints on its dense winner."""
-        return not self._keypoints_unproven() or self.frames % self.engine_config.metric.unproven_retry_every == 0
+        return not self._keypoints_unproven() or self._unproven_retry_due()
 
     def _lose(self) -> None:
         """Enter `lost`. A track lost before it was established may have been a wrong lock: its last
