@@ -76,6 +76,10 @@ class Settings(BaseSettings):
                                     "to whole encode batches): the workers of one database encode a region's chunks "
                                     "in parallel.")
     ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
+    cv_threads: int = Field(1, ge=0, le=256, description="OpenCV worker threads per process (0: one per core). "
+                            "At 1 a frame's OpenCV calls run in the thread that serves it, and frames of different "
+                            "sessions use the cores in parallel: OpenCV's own threads cost more CPU than they save "
+                            "on frame-sized images (NAIP tracking 17.3 -> 10.3 ms of CPU per frame).")
     train_threads: int = Field(2, description="torch threads of an adaptation job.")
 
     allowed_hosts: list[str] = Field(default_factory=list, description="With auth off: Host names answered besides "

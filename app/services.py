@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
+
 from app.config import Settings
 from app.errors import Forbidden, InvalidInput, VNPSError
 from app.events import EventBus
@@ -177,6 +179,7 @@ def open_services(
     behaviour (default: `EngineConfig()`); `ort_threads` overrides VNPS_ORT_THREADS for this process.
     """
     settings.data_dir.mkdir(parents=True, exist_ok=True)
+    cv2.setNumThreads(settings.cv_threads or -1)  # process-wide; -1: OpenCV's default, a thread per core
     stores = open_stores(settings)
     try:
         encoders = Encoders(settings.model_dir, threads=ort_threads or settings.ort_threads)

@@ -173,7 +173,7 @@ components:
           heading_deg: {type: [number, "null"]}
           altitude_m: {type: [number, "null"]}
           region_id: {type: string}
-          method: {type: [string, "null"], description: "the registration that placed the frame: orientation or keypoints"}
+          method: {type: [string, "null"], description: "the registration that placed the frame: orientation or keypoints; odometry for a tracked frame the filter carried between registrations"}
           reason: {type: [string, "null"], description: "without region_id: why no fix (two regions lock on different places)"}
           candidates:
             type: array

@@ -2,7 +2,8 @@
 
 Ingests the bundled 2012 NAIP map (the sample region) into a temporary data directory, starts `vnps serve` in
 its own process and streams prerecorded flights rendered from the 2020 image, with telemetry, over WebSocket
-(each a loop played forward and back, so positions stay continuous). Prints:
+(four closed circuits of 600 m radius at 30 m/s, 1257 frames a lap at 10 Hz, flown round and round; the stations
+that share one start spread around it). Prints:
 - the RSS floor: a process that only imports the runtime libraries the server uses;
 - the server's RSS idle (ready, the region loaded by one frame), then sampled every 5 s under load (first
   minute, largest, last);
@@ -15,7 +16,7 @@ its own process and streams prerecorded flights rendered from the 2020 image, wi
   holds the server's own work (WebSocket, JSON, the session registry).
 A measurement script, not a test: it takes T seconds and exits 0 whatever it measures.
 
-Usage: python scripts/bench_streams.py [--streams 16] [--hz 10] [--seconds 600] [--frames-per-route 150]
+Usage: python scripts/bench_streams.py [--streams 16] [--hz 10] [--seconds 600] [--lap-m 3770]
 """
 
 from __future__ import annotations
@@ -44,8 +45,9 @@ from app.eval.streamload import (  # noqa: E402
     cpu_seconds,
     percentile,
     rss_mb,
-    sample_loops,
+    sample_circuits,
     served_sample,
+    station_starts,
     stream,
 )
 from app.localize.frame import decode_image  # noqa: E402
@@ -76,8 +78,8 @@ async def load(url: str, routes: list[list[Frame]], args: argparse.Namespace, pi
     """The N streams for T seconds; the server's RSS every 5 s."""
     tally, samples = Tally(), []
     until = time.monotonic() + args.seconds
-    tasks = [asyncio.create_task(stream(url, routes[i % len(routes)], args.hz, until, tally))
-             for i in range(args.streams)]
+    tasks = [asyncio.create_task(stream(url, frames, args.hz, until, tally, start))
+             for frames, start in station_starts(routes, args.streams)]
     while time.monotonic() < until:
         await asyncio.sleep(min(5.0, max(0.0, until - time.monotonic())))
         samples.append(rss_mb(pid))
@@ -105,13 +107,13 @@ def main() -> None:
     parser.add_argument("--streams", type=int, default=16)
     parser.add_argument("--hz", type=float, default=10.0)
     parser.add_argument("--seconds", type=float, default=600.0)
-    parser.add_argument("--frames-per-route", type=int, default=150)
+    parser.add_argument("--lap-m", type=float, default=3770.0, help="circuit length, metres (600 m radius)")
     parser.add_argument("--port", type=int, default=8798)
     args = parser.parse_args()
     if not 1 <= args.streams <= 64 or not 0 < args.hz <= 50 or not 0 < args.seconds <= 3600:
         raise SystemExit("--streams 1..64, --hz up to 50, --seconds up to 3600")
     print(f"RSS floor (a process importing only the runtime libraries): {floor_rss_mb():.0f} MB", flush=True)
-    routes = sample_loops(min(args.streams, 8), args.hz, args.frames_per_route)
+    routes = sample_circuits(min(args.streams, 4), args.hz, args.lap_m)
     with served_sample(args.port, "bench-streams") as served:
         pid, url = served.process.pid, served.stream_url()
         asyncio.run(warm_up(url, routes[0][0]))

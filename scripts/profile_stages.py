@@ -5,7 +5,7 @@ process, with its telemetry, and prints per scenario and phase the median and p9
 in `timing_ms` (normalise, odometry, encode, match, and inside match: a relocalization's retrieve / verify /
 refine / metric, a tracked frame's keypoint features / metric fit / dense register; the rest of match is the
 filter and the bookkeeping), beside what the server adds around it: decoding the JPEG and serialising the fix
-(FixPublic JSON).
+(FixPublic JSON); then each stage's time summed over the phase's frames, per frame (where the mean goes).
 CPU time per frame is process CPU seconds over frames (one onnxruntime thread). A measurement script, not a test.
 
 Usage: python scripts/profile_stages.py [NAME=MAP.tif,FLIGHT_DIR,ALT_MIN,ALT_MAX ...] [--no-telemetry]
@@ -118,6 +118,19 @@ def table(name: str, phases: dict[str, Phase]) -> str:
     return "\n".join(lines)
 
 
+def means_table(name: str, phases: dict[str, Phase]) -> str:
+    """Markdown: one row per phase, each stage's wall ms summed over the phase's frames, per frame (what the
+    mean CPU is spent on: a stage that runs on few frames but long shows here, not in the median)."""
+    keys = [k for k in ORDER if any(k in p.stages for p in phases.values())]
+    lines = [f"| {name} (mean ms per frame) | frames | " + " | ".join(keys) + " | total |",
+             "|---|---|" + "---|" * (len(keys) + 1)]
+    for phase, p in phases.items():
+        n = len(p.cpu_ms)
+        cells = [f"{sum(p.stages.get(k, [])) / n:.2f}" for k in [*keys, "total"]]
+        lines.append(f"| {phase} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("specs", nargs="*", type=parse_spec)
@@ -131,7 +144,8 @@ def main() -> None:
     print("median / p95 wall ms per stage over the frames that ran it (match holds retrieve, verify, refine, features, "
           "metric and register; decode and serialise are the server's, around the engine)\n")
     for spec in specs:
-        print(table(spec.name, profile(spec, not args.no_telemetry)) + "\n", flush=True)
+        phases = profile(spec, not args.no_telemetry)
+        print(table(spec.name, phases) + "\n\n" + means_table(spec.name, phases) + "\n", flush=True)
 
 
 if __name__ == "__main__":

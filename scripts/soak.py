@@ -1,11 +1,11 @@
 """Soak test of the real server: N streams at R Hz for T seconds plus one-shots, through `vnps serve` on 127.0.0.1.
 
 Ingests the bundled 2012 NAIP map into a temporary data directory, starts `vnps serve` in its own process,
-streams simulated flights rendered from the 2020 image (each a loop played forward and back, so positions
-stay continuous), sends one-shot requests at a fixed rate, and prints: dropped connections, errors, the share
-of frames answered (the rest were superseded by a newer frame: newest wins), p50/p95 server latency, and the
-server's RSS after the first minute and at the end. Exits 1 when a target is missed (0 dropped, 0 errors,
-RSS at the end within 10 % of the first minute's). Not a test: it takes T seconds.
+streams simulated flights rendered from the 2020 image (closed circuits flown round and round), sends
+one-shot requests at a fixed rate, and prints: dropped connections, errors, the share of frames answered
+(the rest were superseded by a newer frame: newest wins), p50/p95 server latency, and the server's RSS
+after the first minute and at the end. Exits 1 when a target is missed (0 dropped, 0 errors, RSS at the end
+within 10 % of the first minute's). Not a test: it takes T seconds.
 
 Usage: python scripts/soak.py [--streams 8] [--hz 10] [--seconds 600] [--oneshots-per-s 2]
 """
@@ -31,8 +31,9 @@ from app.eval.streamload import (  # noqa: E402
     percentile,
     post_localize,
     rss_mb,
-    sample_loops,
+    sample_circuits,
     served_sample,
+    station_starts,
     stream,
 )
 
@@ -70,13 +71,13 @@ async def oneshots(base: str, region_id: str, frames: list[Frame], per_s: float,
 
 
 async def soak(args: argparse.Namespace, served: Served) -> tuple[Tally, float, float]:
-    routes = sample_loops(min(args.streams, 8), args.hz, args.frames_per_route)
+    routes = sample_circuits(min(args.streams, 4), args.hz, args.lap_m)
     tally = Tally()
     start = time.monotonic()
     until = start + args.seconds
     url, pid = served.stream_url(), served.process.pid
-    tasks = [asyncio.create_task(stream(url, routes[i % len(routes)], args.hz, until, tally))
-             for i in range(args.streams)]
+    tasks = [asyncio.create_task(stream(url, frames, args.hz, until, tally, start))
+             for frames, start in station_starts(routes, args.streams)]
     tasks.append(asyncio.create_task(oneshots(served.base, served.region_id, routes[0], args.oneshots_per_s, until,
                                               tally)))
     await asyncio.sleep(min(60.0, args.seconds))
@@ -92,7 +93,7 @@ def main() -> int:
     parser.add_argument("--hz", type=float, default=10.0)
     parser.add_argument("--seconds", type=float, default=600.0)
     parser.add_argument("--oneshots-per-s", type=float, default=2.0)
-    parser.add_argument("--frames-per-route", type=int, default=150)
+    parser.add_argument("--lap-m", type=float, default=3770.0, help="circuit length, metres (600 m radius)")
     parser.add_argument("--port", type=int, default=8799)
     args = parser.parse_args()
     with served_sample(args.port, "soak") as served:

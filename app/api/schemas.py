@@ -191,7 +191,9 @@ class FixPublic(BaseModel):
     region_id: str = Field(description="the region the fix is in (the one chosen when the request named none)")
     method: str | None = Field(None, description="the registration that placed the frame: `orientation` (dense "
                                                  "gradient-orientation correlation) or `keypoints` (local features "
-                                                 "at the map's registration resolution); null without a position")
+                                                 "at the map's registration resolution); on a stream, `odometry` "
+                                                 "for a tracked frame carried by the filter between registrations "
+                                                 "(`stream.register_every_s`); null without a position")
     candidates: list[CandidatePublic]
     timing_ms: dict[str, float]
     velocity_mps: VelocityPublic | None = Field(None, description="the track filter's velocity (None: unknown)")

@@ -23,7 +23,7 @@ import numpy as np
 import websockets
 
 from app.sim.flight import Camera, load_rgb, render_flight
-from app.sim.route import RouteSpec, make_route
+from app.sim.route import CircuitSpec, RouteSpec, make_circuit, make_route
 
 REPO = Path(__file__).resolve().parents[2]
 NAIP = REPO / "data" / "naip"
@@ -80,7 +80,7 @@ def cpu_seconds(pid: int) -> float:
 
 def sample_loops(n_routes: int, hz: float, frames_per_route: int) -> list[list[Frame]]:
     """Flights over the bundled NAIP sample, rendered from its 2020 image with telemetry (altitude, heading,
-    HFOV): (header fields, JPEG) per frame, each played forward then back so positions stay continuous."""
+    HFOV): (header fields, JPEG) per frame, each played forward then back (the one-shot benchmark's frames)."""
     image, transform = load_rgb(SAMPLE_FRAMES_FROM)
     w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e
     out = []
@@ -94,8 +94,35 @@ def sample_loops(n_routes: int, hz: float, frames_per_route: int) -> list[list[F
     return out
 
 
-async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: Tally) -> None:
-    """One station: a frame every 1/hz s until `until`; reconnects (counting a drop) if the server closes."""
+def sample_circuits(n_routes: int, hz: float, lap_m: float = 3770.0, speed_mps: float = 30.0) -> list[list[Frame]]:
+    """Closed circuits over the bundled NAIP sample, rendered from its 2020 image with telemetry (altitude,
+    heading, HFOV): (header fields, JPEG) per frame, one lap each, so a stream that flies it round and round
+    keeps a physical motion (a loop played back and forth reverses at once, which no aircraft does). The
+    default lap is a 600 m radius: at 30 m/s a turn of 2.9 degrees/s, 1.5 m/s^2 of lateral acceleration."""
+    image, transform = load_rgb(SAMPLE_FRAMES_FROM)
+    w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e
+    margin = 400.0 + lap_m / (2 * np.pi)
+    rng = np.random.default_rng(100)
+    out = []
+    for seed in range(n_routes):
+        centre = (float(rng.uniform(transform.c + margin, transform.c + w - margin)),
+                  float(rng.uniform(transform.f - h + margin, transform.f - margin)))
+        spec = CircuitSpec(centre, lap_m, speed_mps, hz, SAMPLE_ALTITUDES, float(rng.uniform(0, 2 * np.pi)))
+        out.append([({"altitude_m": f.altitude_m, "heading_deg": f.heading_deg, "hfov_deg": 60.0}, f.jpeg)
+                    for f in render_flight(image, transform, make_circuit(spec), Camera(), seed=seed)])
+    return out
+
+
+def station_starts(routes: list[list[Frame]], n: int) -> list[tuple[list[Frame], int]]:
+    """For each of `n` stations: its route (round robin) and the frame it starts at, so the stations that share
+    a route fly it spread evenly around the lap rather than as copies of one another."""
+    share = -(-n // len(routes))  # stations per route, at most
+    return [(routes[i % len(routes)], (i // len(routes)) * len(routes[i % len(routes)]) // share) for i in range(n)]
+
+
+async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: Tally, first_frame: int = 0) -> None:
+    """One station: a frame every 1/hz s until `until`, from frame `first_frame` of the (looped) `frames` on;
+    reconnects (counting a drop) if the server closes."""
     seq = 0
     while time.monotonic() < until:
         try:
@@ -120,7 +147,7 @@ async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: 
                 receiver = asyncio.create_task(receive())
                 start, first = time.monotonic(), seq
                 while time.monotonic() < until and not receiver.done():
-                    telemetry, jpeg = frames[seq % len(frames)]
+                    telemetry, jpeg = frames[(first_frame + seq) % len(frames)]
                     await ws.send(json.dumps({"type": "frame", "seq": seq, "t": seq / hz, **telemetry}))
                     await ws.send(jpeg)
                     seq += 1

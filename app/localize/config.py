@@ -101,6 +101,10 @@ class StreamConfig:
                                        "95 % radius is still within this: it keeps tracking on odometry (its "
                                        "uncertainty growing)...")
     coast_max_misses: int = knob(30, "... for at most this many consecutive rejected frames")
+    register_every_s: float = knob(0.2, "a tracked frame whose filter is tight (the station sends heading and "
+                                         "altitude, the last frame matched, the 95 % radius within `coast_radius_m`) "
+                                         "is registered against the map only this often (capture time) and on "
+                                         "evidence steps; the frames between coast on odometry")
     independent_after_s: float = knob(1.0, "tracked position measurements closer in time than this share their errors "
                                            "(the same ground in view): each weighs its share of one")
     established_fixes: int = knob(10, "a track lost before this many accepted fixes may have been a wrong lock")
@@ -158,7 +162,7 @@ class LockConfig:
                                     "rival hypotheses")
     challenge_every: int = knob(2, "... on every n-th evidence step (each challenge is a whole-region search)")
     young_max_misses: int = knob(1, "such a young track unlocks (back to initializing) after this many consecutive "
-                                    "unmatched frames (0: never; it is lost as any track)")
+                                    "evidence steps without a matched frame (0: never; it is lost as any track)")
 
 
 @dataclass(frozen=True)

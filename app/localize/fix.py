@@ -47,7 +47,8 @@ class Fix:
     heading_deg: float | None = None
     altitude_m: float | None = None
     score: float = 0.0
-    method: str | None = None  # the registration that placed it: "orientation" (dense) or "keypoints" (metric)
+    method: str | None = None  # the registration that placed it: "orientation" (dense), "keypoints" (metric),
+    # or on a stream "odometry" (a tracked frame the filter carried between registrations)
     velocity_mps: dict[str, float] | None = None  # {"east", "north"} from the track's filter
     speed_accuracy_mps: float | None = None  # 1-sigma of each velocity component
     covariance_m2: dict[str, float] | None = None  # {"ee", "en", "nn"}

@@ -18,7 +18,7 @@ from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
 from app.localize.enrich import SIGMA_95, altitude_from_scale, complete, grid_telemetry, map_accuracy_m
-from app.localize.evidence_clock import EvidenceClock
+from app.localize.evidence_clock import TOLERANCE_S, EvidenceClock
 from app.localize.features import frame_features
 from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
@@ -113,8 +113,12 @@ class StreamSession:
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted on evidence steps since the last lock
+        self._matched_in_step = False  # whether a tracked frame was accepted since the last evidence step
+        self._step_misses = 0  # consecutive evidence steps (each with the frames after it) without an accepted fix
         self._clock = EvidenceClock(self.engine_config.lock.observe_every_s)  # which frames bring new evidence
         self._measured_t: float | None = None  # capture time of the last tracked position measurement
+        self._registered_t: float | None = None  # capture time of the last tracked frame registered against the map
+        self._confidence = 0.0  # the last registered tracked frame's reported confidence (coasting frames keep it)
         self._prior: np.ndarray | None = None  # the filter's predicted nadir of the frame being tracked
         self._stage_ms: dict[str, float] = {}  # the frame being processed: ms per part of tracking (`_timed`)
         self.bank: HypothesisBank | None = None  # place hypotheses while locking (made with the first frame's grid)
@@ -165,7 +169,9 @@ class StreamSession:
                 entry = WindowEntry(unit, norm, odometry, main.heading_deg, main.scale)
             self.window.push(entry)
         t_enc = time.perf_counter()
-        if self.state == "tracking":
+        if self.state == "tracking" and not self._registers_now(t):
+            result = self._coast(ctx, t)
+        elif self.state == "tracking":
             result = self._track(ctx, view, hyps, t)
             if self._challenged():
                 result = self._challenge(ctx, view, hyps, t, result)
@@ -304,8 +310,32 @@ class StreamSession:
         finally:
             self._stage_ms[stage] = self._stage_ms.get(stage, 0.0) + (time.perf_counter() - start) * 1e3
 
+    def _registers_now(self, t: float) -> bool:
+        """Whether this tracked frame is registered against the map. It is on frames `stream.register_every_s`
+        after the last registered one, on a young track's evidence steps (its fixes and challenges are counted
+        on them), and whenever the filter is not tight: the station sends no heading or altitude (the track's
+        own would drift), the last frame did not match, or the filter's 95 % radius is over `coast_radius_m`.
+        Else the frame coasts: at 10 Hz its ground is nearly the last one's, and its measurement would weigh a
+        fraction of one (`stream.independent_after_s`)."""
+        cfg = self.config
+        if (self._clock.now and self._young()) or not self._told_pose or self.misses or self._registered_t is None:
+            return True
+        if t - self._registered_t >= cfg.register_every_s - TOLERANCE_S or not self.filter.initialised:
+            return True
+        return self.filter.position_sigma * cfg.reported_sigmas > cfg.coast_radius_m
+
+    def _coast(self, ctx: RegionContext, t: float) -> StreamFix:
+        """A tracked frame between registrations: the filter's prediction (its velocity fed by this frame's
+        odometry), reported with the last registered frame's confidence and the prediction's growing radius,
+        `method` "odometry"."""
+        if self.config.use_filter:
+            self.filter.predict(t)
+        fix = Fix("no_match", ctx.region.id, ctx.crs.to_string(), confidence=self._confidence, method="odometry")
+        return StreamFix(self.state, self._filtered_fix(ctx, fix, False), False)
+
     def _track(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float) -> StreamFix:
         cfg, engine = self.config, self.engine_config
+        self._registered_t = t
         gsd = ctx.grid.gsd_m
         rgb = view.rgb
         if cfg.use_filter:
@@ -422,13 +452,30 @@ class StreamSession:
             self._last_good = (np.array([fix.x, fix.y]), t)
         else:
             self.misses += 1
+        self._count_step(accepted)
         lock = self.engine_config.lock
-        young = lock.enabled and self._track_fixes < lock.challenge_fixes
-        if young and lock.young_max_misses and self.misses >= lock.young_max_misses:
+        young = self._young()
+        if young and lock.young_max_misses and self._step_misses >= lock.young_max_misses:
             self.state = "initializing"  # a young track that stops matching is not vouched for; its place stays
         elif self._coasted_out() or self.filter.speed > cfg.max_speed_mps:
             self._lose()  # too many rejected frames, or a filter that no aircraft could follow
-        return StreamFix(self.state, self._filtered_fix(ctx, fix, accepted, young), accepted)
+        reported = self._filtered_fix(ctx, fix, accepted, young)
+        self._confidence = reported.confidence
+        return StreamFix(self.state, reported, accepted)
+
+    def _count_step(self, accepted: bool) -> None:
+        """Keep count of the evidence steps without an accepted fix: a step misses when neither its own frame
+        nor a tracked frame between it and the previous step was accepted (with a frame a second or slower,
+        every frame is a step and this counts missed frames)."""
+        self._matched_in_step |= accepted
+        if self._clock.now:
+            self._step_misses = 0 if self._matched_in_step else self._step_misses + 1
+            self._matched_in_step = False
+
+    def _young(self) -> bool:
+        """Whether the track is not yet established: fewer than `lock.challenge_fixes` fixes on evidence steps."""
+        lock = self.engine_config.lock
+        return lock.enabled and self._track_fixes < lock.challenge_fixes
 
     def _coasted_out(self) -> bool:
         """Whether the rejected frames have run on too long: `lost_after` of them, unless the station sends heading
@@ -614,8 +661,7 @@ class StreamSession:
         self._pending = (position, self.odometry.copy(), t)
         if confirmed:
             self.state = "tracking"
-            self.misses = 0
-            self._track_fixes = 0
+            self.misses = self._step_misses = self._track_fixes = 0
             self.filter.reset(fix.x, fix.y, t, max(float(fix.uncertainty_m or 1.0), grid.gsd_m))
             if consistent and previous is not None and t > previous[2]:  # only a consistent pair gives a velocity
                 velocity = (position - previous[0]) / (t - previous[2])
@@ -661,8 +707,8 @@ class StreamSession:
         """Start (or move) the track onto the bank's leading hypothesis; returns the fix reported there."""
         sigma = self._lock_sigma_m(ctx, fix, verdict)
         self.state = "tracking"
-        self.misses = 0
-        self._track_fixes = 0
+        self.misses = self._step_misses = self._track_fixes = 0
+        self._matched_in_step = False  # the frames after this step, up to the next, make its span
         self._pending = None
         self.filter.reset(verdict.x, verdict.y, t, sigma)  # its velocity comes from the odometry that follows
         last = verdict.hypothesis.last

@@ -144,3 +144,32 @@ def paper_route(name: str, x_range: tuple[float, float], y_range: tuple[float, f
 def route_length_m(poses: list[Pose]) -> float:
     """Flown ground distance."""
     return float(sum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(poses, poses[1:], strict=False)))
+
+
+@dataclass(frozen=True)
+class CircuitSpec:
+    """A closed circle around `centre` (working-CRS metres), `length_m` round, flown at `speed_mps`, sampled at
+    `fps`; the altitude swings once per lap between `altitude_m` from the angle `phase_rad`."""
+
+    centre: tuple[float, float]
+    length_m: float
+    speed_mps: float = 30.0
+    fps: float = 10.0
+    altitude_m: tuple[float, float] = (60.0, 120.0)
+    phase_rad: float = 0.0
+
+
+def make_circuit(spec: CircuitSpec) -> list[Pose]:
+    """One clockwise lap at constant speed and turn rate; the pose after the last is the first again, so a
+    stream can fly it round and round without a jump in position, heading or speed."""
+    n = max(3, round(spec.length_m * spec.fps / spec.speed_mps))
+    radius = spec.length_m / (2 * math.pi)
+    a_lo, a_hi = spec.altitude_m
+    poses = []
+    for i in range(n):
+        angle = 2 * math.pi * i / n  # clockwise from north, seen from the centre
+        x = spec.centre[0] + radius * math.sin(angle)
+        y = spec.centre[1] + radius * math.cos(angle)
+        alt = a_lo + (a_hi - a_lo) * (0.5 + 0.5 * math.sin(spec.phase_rad + angle))
+        poses.append(Pose(i / spec.fps, x, y, alt, (math.degrees(angle) + 90.0) % 360.0))
+    return poses

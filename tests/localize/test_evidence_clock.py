@@ -79,3 +79,43 @@ def test_measurements_closer_than_a_step_weigh_their_share(
         assert session._per_step(3.0, 11.6) == 3.0  # a step or more apart: independent
     finally:
         engine.close_session(session_id)
+
+
+def _missing_on(monkeypatch: pytest.MonkeyPatch, session: StreamSession, frames: set[int]) -> None:
+    """Make the tracked frames numbered in `frames` (1-based, `session.frames`) find no dense placement."""
+    original = session_module.place
+
+    def place(*args: Any, **kwargs: Any) -> Any:
+        return None if session.frames in frames else original(*args, **kwargs)
+
+    monkeypatch.setattr(session_module, "place", place)
+
+
+@pytest.mark.parametrize("span_missed", [False, True])
+def test_a_young_10_hz_track_unlocks_on_a_missed_step_not_on_a_missed_frame(
+    naip_region: tuple[Settings, Region], naip_stores: Stores, encoders: Encoders, map_2020: Raster,
+    monkeypatch: pytest.MonkeyPatch, span_missed: bool,
+) -> None:
+    engine = Engine(naip_region[0], naip_stores.regions, encoders)
+    frames = map_2020.flight(90, length_m=300.0, seed=5, fps=10.0)
+    session_id, session = engine.open_session(naip_region[1].id)
+    assert isinstance(session, StreamSession)
+    try:
+        results = []
+        for f in frames:
+            results.append(stream_through(session, [f])[0])
+            if results[-1].state == "tracking" and len(results) > 1 and results[-2].state != "tracking":
+                lock = len(results)  # session.frames of the frame that locked
+                after = range(lock + 1, lock + 6) if span_missed else range(lock + 2, lock + 40, 5)
+                _missing_on(monkeypatch, session, set(after))  # a whole step's span, or one frame in each
+                break
+        rest = stream_through(session, frames[len(results):])
+    finally:
+        engine.close_session(session_id)
+    states = [r.state for r in rest]
+    print(f"locked at frame {lock}; after it {states}")
+    young = states[:40]
+    if span_missed:  # nothing matched for a whole step: the young track is not vouched for any more
+        assert "initializing" in young[:8]
+    else:  # one missed frame in each step's span: the step still matched, the track holds
+        assert all(s == "tracking" for s in young), young
