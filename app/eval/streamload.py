@@ -22,7 +22,7 @@ import httpx
 import numpy as np
 import websockets
 
-from app.sim.flight import Camera, load_rgb, render_flight
+from app.sim.flight import Camera, SimFrame, load_rgb, render_flight
 from app.sim.route import CircuitSpec, RouteSpec, make_circuit, make_route
 
 REPO = Path(__file__).resolve().parents[2]
@@ -94,11 +94,11 @@ def sample_loops(n_routes: int, hz: float, frames_per_route: int) -> list[list[F
     return out
 
 
-def sample_circuits(n_routes: int, hz: float, lap_m: float = 3770.0, speed_mps: float = 30.0) -> list[list[Frame]]:
-    """Closed circuits over the bundled NAIP sample, rendered from its 2020 image with telemetry (altitude,
-    heading, HFOV): (header fields, JPEG) per frame, one lap each, so a stream that flies it round and round
-    keeps a physical motion (a loop played back and forth reverses at once, which no aircraft does). The
-    default lap is a 600 m radius: at 30 m/s a turn of 2.9 degrees/s, 1.5 m/s^2 of lateral acceleration."""
+def circuit_flights(n_routes: int, hz: float, lap_m: float = 3770.0, speed_mps: float = 30.0) -> list[list[SimFrame]]:
+    """Closed circuits over the bundled NAIP sample, rendered from its 2020 image with telemetry: one lap each,
+    with the true poses, so a stream that flies it round and round keeps a physical motion (a loop played back
+    and forth reverses at once, which no aircraft does). The default lap is a 600 m radius: at 30 m/s a turn
+    of 2.9 degrees/s, 1.5 m/s^2 of lateral acceleration."""
     image, transform = load_rgb(SAMPLE_FRAMES_FROM)
     w, h = image.shape[1] * transform.a, image.shape[0] * -transform.e
     margin = 400.0 + lap_m / (2 * np.pi)
@@ -108,9 +108,14 @@ def sample_circuits(n_routes: int, hz: float, lap_m: float = 3770.0, speed_mps: 
         centre = (float(rng.uniform(transform.c + margin, transform.c + w - margin)),
                   float(rng.uniform(transform.f - h + margin, transform.f - margin)))
         spec = CircuitSpec(centre, lap_m, speed_mps, hz, SAMPLE_ALTITUDES, float(rng.uniform(0, 2 * np.pi)))
-        out.append([({"altitude_m": f.altitude_m, "heading_deg": f.heading_deg, "hfov_deg": 60.0}, f.jpeg)
-                    for f in render_flight(image, transform, make_circuit(spec), Camera(), seed=seed)])
+        out.append(list(render_flight(image, transform, make_circuit(spec), Camera(), seed=seed)))
     return out
+
+
+def sample_circuits(n_routes: int, hz: float, lap_m: float = 3770.0, speed_mps: float = 30.0) -> list[list[Frame]]:
+    """`circuit_flights` as the stream benchmark sends them: (header fields: altitude, heading, HFOV; JPEG)."""
+    return [[({"altitude_m": f.altitude_m, "heading_deg": f.heading_deg, "hfov_deg": 60.0}, f.jpeg) for f in lap]
+            for lap in circuit_flights(n_routes, hz, lap_m, speed_mps)]
 
 
 def station_starts(routes: list[list[Frame]], n: int) -> list[tuple[list[Frame], int]]:

@@ -130,6 +130,10 @@ class StreamConfig:
     reported_velocity_sigma_mps: float = knob(10.0, "fixes report the filter velocity once its 1-sigma is below this, m/s")
     reach_sigmas: float = knob(3.0, "relocalization reach: fix uncertainties added to the flying distance")
     reach_slack_m: float = knob(50.0, "... plus this many metres")
+    reach_drift_share: float = knob(0.1, "with the station's heading and altitude, a relocalization must also lie "
+                                         "within this share of the distance flown on odometry since the last fix "
+                                         "(plus full speed over the time without a measured step, the two fixes' "
+                                         "radii and the slack) of where the odometry carried that fix")
     vote_min_frames: int = knob(2, "window frames a vote needs to bound the relocalization")
     vote_min_share: float = knob(0.3, "share of all votes the winning cluster needs for that")
     consistent_strides: int = knob(3, "two relocalizations agree within this many grid strides...")

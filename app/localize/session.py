@@ -17,6 +17,7 @@ from app.geo.camera import footprint_m
 from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
+from app.localize.dead_reckoning import DeadReckoning
 from app.localize.enrich import SIGMA_95, altitude_from_scale, complete, grid_telemetry, map_accuracy_m
 from app.localize.evidence_clock import TOLERANCE_S, EvidenceClock
 from app.localize.features import frame_features
@@ -90,6 +91,7 @@ class StreamSession:
         self._log_scale_rate = 0.0  # 1/s
         self._scale_bounds: tuple[float, float] = (0.0, math.inf)
         self._last_good: tuple[np.ndarray, float] | None = None  # last accepted position and its time
+        self._reckoning: DeadReckoning | None = None  # the last fix carried by odometry (told heading and altitude)
         self._frame_width: int | None = None
         self._hfov = default_hfov_deg
         self.scale_est: float | None = None
@@ -288,6 +290,8 @@ class StreamSession:
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
         step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
+        if self._reckoning is not None:
+            self._reckoning.advance(step, trusted and step is measured, t - prev_t)
         if not told:  # the track's own heading and scale: the step is taken as measured (the hypotheses go by it),
             # but only one that passes the outlier test feeds the filter's velocity
             trusted = trusted and step is measured
@@ -450,6 +454,7 @@ class StreamSession:
                 self.bank.clear()  # established: no rival is judged any more
             self._remember(ctx, hyp, t)
             self._last_good = (np.array([fix.x, fix.y]), t)
+            self._reckon_from(self._last_good[0])
         else:
             self.misses += 1
         self._count_step(accepted)
@@ -532,6 +537,7 @@ class StreamSession:
             self.bank.clear()  # its hypotheses were last judged when the track was young: start afresh
         if self._track_fixes < self.config.established_fixes:
             self._last_good = None
+            self._reckoning = None
 
     def _filtered_fix(self, ctx: RegionContext, fix: Fix, accepted: bool, young: bool = False) -> Fix:
         """The fix reported to the station: the filter's position when it runs, else the measurement. A young
@@ -569,13 +575,28 @@ class StreamSession:
                        status=fix.status if accepted else "no_match")
 
     def _reachable(self, position: np.ndarray, uncertainty_m: float, t: float) -> bool:
-        """Whether a relocalization is within flying distance of the last accepted fix."""
+        """Whether a relocalization is within flying distance of the last accepted fix and, when the station
+        sends heading and altitude, within reach of where the odometry has carried that fix since
+        (`stream.reach_drift_share`)."""
         if self._last_good is None:
             return True
         last, when = self._last_good
         cfg = self.config
         reach = cfg.max_speed_mps * max(0.0, t - when) + cfg.reach_sigmas * uncertainty_m + cfg.reach_slack_m
-        return float(np.hypot(*(position - last))) <= reach
+        if float(np.hypot(*(position - last))) > reach:
+            return False
+        if self._reckoning is None or not self._told_pose:
+            return True
+        return self._reckoning.allows(position, cfg.reach_sigmas * uncertainty_m, self.odometry,
+                                      cfg.reach_drift_share, cfg.max_speed_mps, cfg.reach_slack_m)
+
+    def _reckon_from(self, position: np.ndarray) -> None:
+        """Dead-reckon from this accepted fix on (when the station sends heading and altitude; else forget)."""
+        if not self._told_pose:
+            self._reckoning = None
+            return
+        radius = self.filter.position_sigma * self.config.reported_sigmas if self.filter.initialised else 0.0
+        self._reckoning = DeadReckoning(position.copy(), radius, self.odometry.copy())
 
     def _remember(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
         """Keep the matched heading and scale, and their rates of change (to predict the next frame)."""
@@ -670,6 +691,7 @@ class StreamSession:
                     self.filter.set_velocity(velocity)
             self._remember(ctx, placement.hypothesis, t)
             self._last_good = (position, t)
+            self._reckon_from(position)
         return StreamFix(self.state, fix, confirmed)
 
     def _bank(self, ctx: RegionContext) -> HypothesisBank:
@@ -718,6 +740,7 @@ class StreamSession:
             self._heading_rate = self._log_scale_rate = 0.0
             self._scale_bounds = self._scale_range(ctx, frame is not None and frame.scale_known)
         self._last_good = (np.array([verdict.x, verdict.y]), t)
+        self._reckon_from(self._last_good[0])
         if self._at_lead(fix, verdict):
             return replace(fix, status="ok")
         px, py = ctx.grid.crs_to_px(verdict.x, verdict.y)
@@ -776,6 +799,7 @@ class StreamSession:
         self._frame_pose = ((heading + mapping.rotation_deg) % 360.0, scale * factor)
         if self._last_good is not None:
             self._last_good = (mapping.point(self._last_good[0]), self._last_good[1])
+        self._reckoning = None  # the odometry sums restart in the target's grid
         self._offset = mapping.vector(self._offset)
         self.region_id = target.region.id
         self.generation = target.generation

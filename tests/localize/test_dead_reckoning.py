@@ -1,0 +1,56 @@
+"""A lost track's relocalization must lie where its odometry has carried the last fix, not anywhere the
+aircraft could have flown at full speed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.config import Settings
+from app.localize.dead_reckoning import DeadReckoning
+from app.localize.engine import Engine
+from app.localize.session import StreamSession
+from app.runtime.encoder import Encoders
+from app.store import Stores
+from app.store.models import Region
+
+from .imagery import Raster, stream_through
+
+
+def test_the_reach_grows_with_the_distance_flown_and_the_blind_time() -> None:
+    dr = DeadReckoning(np.array([100.0, 200.0]), 10.0, np.array([5.0, 5.0]))
+    for _ in range(10):
+        dr.advance(np.array([3.0, 4.0]), True, 0.5)  # 5 m a step, measured
+    dr.advance(np.array([3.0, 4.0]), False, 0.5)  # dead-reckoned: counted in the distance and as blind time
+    dr.advance(None, False, 1.0)  # no step at all
+    assert dr.flown_m == pytest.approx(55.0) and dr.blind_s == pytest.approx(1.5)
+    odometry = np.array([5.0 + 33.0, 5.0 + 44.0])
+    assert dr.position(odometry) == pytest.approx([133.0, 244.0])
+    assert dr.reach_m(0.1, 20.0) == pytest.approx(10.0 + 5.5 + 30.0)
+    reach = 45.5 + 4.0 + 50.0  # ... plus the new fix's radius and the slack
+    assert dr.allows(np.array([133.0 + reach - 0.1, 244.0]), 4.0, odometry, 0.1, 20.0, 50.0)
+    assert not dr.allows(np.array([133.0 + reach + 0.1, 244.0]), 4.0, odometry, 0.1, 20.0, 50.0)
+
+
+def test_a_lost_track_does_not_relock_on_a_look_alike_its_odometry_rules_out(
+    naip_region: tuple[Settings, Region], naip_stores: Stores, encoders: Encoders, map_2020: Raster,
+) -> None:
+    engine = Engine(naip_region[0], naip_stores.regions, encoders)
+    frames = map_2020.flight(30, length_m=30 * 15.0 + 30.0, seed=5)  # 2 frames a second, 30 m/s
+    session_id, session = engine.open_session(naip_region[1].id)
+    assert isinstance(session, StreamSession)
+    try:
+        results = stream_through(session, frames)
+        assert results[-1].state == "tracking" and session._reckoning is not None and session._told_pose
+        last, when = session._last_good  # type: ignore[misc]
+        carried = session._reckoning.position(session.odometry)
+        t = when + 3.0  # 3 s later: 90 m flown at full speed reach 360 m (120 m/s), odometry much less
+        heading = carried - last
+        away = np.array([-heading[1], heading[0]]) / max(float(np.hypot(*heading)), 1e-9)  # across the track
+        near, far = carried + 60.0 * away, carried + 420.0 * away
+        assert session._reachable(near, 10.0, t)
+        assert not session._reachable(far, 10.0, t)  # a look-alike 420 m off: within full speed, not odometry
+        session._told_pose = False  # without the station's heading and altitude only the speed bound holds
+        assert session._reachable(far, 10.0, t)
+    finally:
+        engine.close_session(session_id)
