@@ -43,6 +43,7 @@ from app.eval.streamload import (  # noqa: E402
     Frame,
     Tally,
     cpu_seconds,
+    failures_logged,
     percentile,
     rss_mb,
     sample_circuits,
@@ -123,6 +124,7 @@ def main() -> None:
         tally, samples = asyncio.run(load(url, routes, args, pid))
         cpu, wall = cpu_seconds(pid) - cpu0, time.monotonic() - wall0
         alive = served.process.poll() is None
+        failures = failures_logged(served.log) if tally.errors else []
     server_ms = 1e3 * cpu / max(1, tally.answered)
     first_minute = samples[min(len(samples), 12) - 1] if samples else float("nan")
     print(f"{args.streams} streams at {args.hz:g} Hz for {args.seconds:g} s on {os.cpu_count()} cores "
@@ -130,6 +132,8 @@ def main() -> None:
     print(f"frames: {tally.sent} sent, {tally.answered} answered ({tally.answered / max(1, tally.sent):.1%}), "
           f"{tally.skipped} superseded; errors {sum(tally.errors.values())} {tally.errors or ''}; "
           f"dropped connections {tally.dropped}; server alive {alive}")
+    for failure in failures:  # an `internal` error: the server's own report of it
+        print(f"server log:\n{failure}")
     shares = ", ".join(f"{k} {v / max(1, tally.answered):.0%}" for k, v in sorted(tally.states.items()))
     print(f"answered frames by state: {shares}")
     work = {k: sum(v) for k, v in tally.engine_ms.items()}

@@ -213,10 +213,27 @@ class Served:
     process: subprocess.Popen[bytes]
     base: str  # http://127.0.0.1:PORT
     region_id: str
+    log: Path  # the server's log (removed with its data directory when the block ends)
 
     def stream_url(self) -> str:
         """The WebSocket stream URL over the sample region."""
         return f"{self.base.replace('http', 'ws', 1)}/v1/stream?region_id={self.region_id}"
+
+
+def failures_logged(log: Path, most: int = 5) -> list[str]:
+    """The server log's reports of failed frames (`... failed (trace ...)` and the traceback after each), the
+    first `most` of them: what an `internal` error was, kept before the log goes with its directory."""
+    lines = log.read_text(errors="replace").splitlines() if log.exists() else []
+    out: list[str] = []
+    for i, line in enumerate(lines):
+        if "failed (trace" in line and len(out) < most:
+            tail = [line]
+            for nxt in lines[i + 1:i + 60]:
+                if not nxt.startswith((" ", "Traceback", "\t")) and not nxt.split(":")[0].endswith(("Error", "Exception")):
+                    break
+                tail.append(nxt)
+            out.append("\n".join(tail))
+    return out
 
 
 @contextmanager
@@ -230,7 +247,7 @@ def served_sample(port: int, name: str) -> Iterator[Served]:
         try:
             base = f"http://{LOOPBACK}:{port}"
             wait_ready(base, server)
-            yield Served(server, base, region_id)
+            yield Served(server, base, region_id, data / "server.log")
         finally:
             server.terminate()
             server.wait(20)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
-from app.eval.streamload import station_starts
+from app.eval.streamload import failures_logged, station_starts
 from app.sim.route import CircuitSpec, make_circuit
 
 
@@ -36,3 +37,18 @@ def test_stations_sharing_a_route_start_spread_around_its_lap() -> None:
     assert [frames[0][0]["r"] for frames, _ in starts] == [float(i % 4) for i in range(16)]
     assert [start for _, start in starts] == [0] * 4 + [25] * 4 + [50] * 4 + [75] * 4
     assert [start for _, start in station_starts(routes, 6)] == [0, 0, 0, 0, 50, 50]
+
+
+def test_the_benchmark_keeps_the_server_s_report_of_a_failed_frame(tmp_path: Path) -> None:
+    log = tmp_path / "server.log"
+    log.write_text("INFO ready\n"
+                   "ERROR frame 7 failed (trace abc123)\n"
+                   "Traceback (most recent call last):\n"
+                   '  File "app/localize/session.py", line 1, in process\n'
+                   "    raise ValueError\n"
+                   "ValueError: bad\n"
+                   "INFO next request\n")
+    assert failures_logged(log) == ["ERROR frame 7 failed (trace abc123)\nTraceback (most recent call last):\n"
+                                    '  File "app/localize/session.py", line 1, in process\n    raise ValueError\n'
+                                    "ValueError: bad"]
+    assert failures_logged(tmp_path / "missing.log") == []
