@@ -25,24 +25,25 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from app.config import Settings  # noqa: E402
+from app.eval.metrics import compute_metrics  # noqa: E402
 from app.eval.streamload import SAMPLE_ALTITUDES, SAMPLE_MAP, circuit_flights  # noqa: E402
 from app.localize.frame import Telemetry, decode_image  # noqa: E402
 from app.services import Services, open_services  # noqa: E402
 from app.sim.flight import SimFrame  # noqa: E402
 
 
-def score(states: list[str], errors: list[tuple[float, float]]) -> str:
-    """One circuit's line: locks, unlocks, and the claimed frames' error figures ((error, uncertainty) each)."""
+def score(states: list[str], errors: list[float], radii: list[float | None]) -> str:
+    """One circuit's line: locks, unlocks, and the eval's figures (`app.eval.metrics`) over the claimed frames
+    (per frame: the error, NaN where nothing is claimed, and the stated radius)."""
     first = states.index("tracking") if "tracking" in states else None
     unlocks = sum(a == "tracking" and b != "tracking" for a, b in zip(states, states[1:], strict=False))
     line = f"first lock {first}, unlocks {unlocks}, tracked {states.count('tracking')} of {len(states)}"
-    if not errors:
+    m = compute_metrics(errors, uncertainty_m=radii)
+    if not m.fixes:
         return line
-    rmse = math.sqrt(sum(e * e for e, _ in errors) / len(errors))
-    misleading = sum(e > max(50.0, 3.0 * u) for e, u in errors)
-    coverage = sum(e <= u for e, u in errors) / len(errors)
-    return (f"{line}; RMSE {rmse:.2f} m, max {max(e for e, _ in errors):.1f} m, misleading {misleading}, "
-            f"coverage {coverage:.3f}")
+    misleading = round((m.misleading or 0.0) * m.frames)
+    return (f"{line}; RMSE {m.rmse_m:.2f} m, max {m.max_m:.1f} m, misleading {misleading}, "
+            f"coverage {m.coverage:.3f}")
 
 
 def run(frames: list[SimFrame], every: int, laps: int, services: Services, region_id: str) -> str:
@@ -50,7 +51,8 @@ def run(frames: list[SimFrame], every: int, laps: int, services: Services, regio
     engine = services.engine
     session_id, session = engine.open_session(region_id)
     states: list[str] = []
-    errors: list[tuple[float, float]] = []
+    errors: list[float] = []  # NaN: no claimed position
+    radii: list[float | None] = []
     lap_s = len(frames) * (frames[1].pose.t - frames[0].pose.t)
     c0 = time.process_time()
     try:
@@ -61,11 +63,14 @@ def run(frames: list[SimFrame], every: int, laps: int, services: Services, regio
             states.append(result.state)
             fix = result.fix
             if result.state == "tracking" and fix.x is not None and fix.y is not None:
-                errors.append((math.hypot(fix.x - f.pose.x, fix.y - f.pose.y), float(fix.uncertainty_m or 0.0)))
+                errors.append(math.hypot(fix.x - f.pose.x, fix.y - f.pose.y))
+            else:
+                errors.append(math.nan)  # nothing claimed
+            radii.append(fix.uncertainty_m)
     finally:
         engine.close_session(session_id)
     cpu = (time.process_time() - c0) * 1e3 / max(1, len(states))
-    return f"{score(states, errors)}; CPU {cpu:.1f} ms per frame"
+    return f"{score(states, errors, radii)}; CPU {cpu:.1f} ms per frame"
 
 
 def main() -> None:

@@ -453,8 +453,7 @@ class StreamSession:
             if self.bank is not None and self._track_fixes == self.engine_config.lock.challenge_fixes:
                 self.bank.clear()  # established: no rival is judged any more
             self._remember(ctx, hyp, t)
-            self._last_good = (np.array([fix.x, fix.y]), t)
-            self._reckon_from(self._last_good[0])
+            self._mark_good(np.array([fix.x, fix.y]), t)
         else:
             self.misses += 1
         self._count_step(accepted)
@@ -590,13 +589,14 @@ class StreamSession:
         return self._reckoning.allows(position, cfg.reach_sigmas * uncertainty_m, self.odometry,
                                       cfg.reach_drift_share, cfg.max_speed_mps, cfg.reach_slack_m)
 
-    def _reckon_from(self, position: np.ndarray) -> None:
-        """Dead-reckon from this accepted fix on (when the station sends heading and altitude; else forget)."""
-        if not self._told_pose:
-            self._reckoning = None
-            return
-        radius = self.filter.position_sigma * self.config.reported_sigmas if self.filter.initialised else 0.0
-        self._reckoning = DeadReckoning(position.copy(), radius, self.odometry.copy())
+    def _mark_good(self, position: np.ndarray, t: float) -> None:
+        """Keep this accepted fix as the last good one, and dead-reckon from it on when the station sends heading
+        and altitude (else no odometry bound is kept)."""
+        self._last_good = (position, t)
+        self._reckoning = None
+        if self._told_pose:
+            radius = self.filter.position_sigma * self.config.reported_sigmas if self.filter.initialised else 0.0
+            self._reckoning = DeadReckoning(position.copy(), radius, self.odometry.copy())
 
     def _remember(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
         """Keep the matched heading and scale, and their rates of change (to predict the next frame)."""
@@ -690,8 +690,7 @@ class StreamSession:
                 if speed <= cfg.max_speed_mps:
                     self.filter.set_velocity(velocity)
             self._remember(ctx, placement.hypothesis, t)
-            self._last_good = (position, t)
-            self._reckon_from(position)
+            self._mark_good(position, t)
         return StreamFix(self.state, fix, confirmed)
 
     def _bank(self, ctx: RegionContext) -> HypothesisBank:
@@ -739,8 +738,7 @@ class StreamSession:
             self.scale_est, self.heading_est, self._est_t = last.scale, last.heading_deg, t
             self._heading_rate = self._log_scale_rate = 0.0
             self._scale_bounds = self._scale_range(ctx, frame is not None and frame.scale_known)
-        self._last_good = (np.array([verdict.x, verdict.y]), t)
-        self._reckon_from(self._last_good[0])
+        self._mark_good(np.array([verdict.x, verdict.y]), t)
         if self._at_lead(fix, verdict):
             return replace(fix, status="ok")
         px, py = ctx.grid.crs_to_px(verdict.x, verdict.y)
@@ -751,7 +749,7 @@ class StreamSession:
         """Whether a young track still has to fend off rival hypotheses."""
         lock = self.engine_config.lock
         due = self._clock.now and self._clock.steps % max(1, lock.challenge_every) == 0
-        return lock.enabled and self.bank is not None and self._track_fixes < lock.challenge_fixes and due
+        return self._young() and self.bank is not None and due
 
     def _challenge(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float,
                    result: StreamFix) -> StreamFix:
