@@ -318,10 +318,12 @@ class StreamSession:
         """Whether this tracked frame is registered against the map. It is on frames `stream.register_every_s`
         after the last registered one, on a young track's evidence steps (its fixes and challenges are counted
         on them), and whenever the filter is not tight: the station sends no heading or altitude (the track's
-        own would drift), the last frame did not match, or the filter's 95 % radius is over `coast_radius_m`.
-        Else the frame coasts: at 10 Hz its ground is nearly the last one's, and its measurement would weigh a
-        fraction of one (`stream.independent_after_s`)."""
+        own would drift), the last frame did not match, the filter's 95 % radius is over `coast_radius_m`, or
+        the stream runs without the filter (`stream.use_filter` off). Else the frame coasts: at 10 Hz its ground
+        is nearly the last one's, and its measurement would weigh a fraction of one (`stream.independent_after_s`)."""
         cfg = self.config
+        if not cfg.use_filter:  # nothing to coast on: each frame is its own measurement
+            return True
         if (self._clock.now and self._young()) or not self._told_pose or self.misses or self._registered_t is None:
             return True
         if t - self._registered_t >= cfg.register_every_s - TOLERANCE_S or not self.filter.initialised:
@@ -332,8 +334,7 @@ class StreamSession:
         """A tracked frame between registrations: the filter's prediction (its velocity fed by this frame's
         odometry), reported with the last registered frame's confidence and the prediction's growing radius,
         `method` "odometry"."""
-        if self.config.use_filter:
-            self.filter.predict(t)
+        self.filter.predict(t)
         fix = Fix("no_match", ctx.region.id, ctx.crs.to_string(), confidence=self._confidence, method="odometry")
         return StreamFix(self.state, self._filtered_fix(ctx, fix, False), False)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import pytest
@@ -74,3 +75,21 @@ def test_a_stream_slower_than_the_interval_registers_every_tracked_frame(
     assert len(tracked) >= 10
     following = {i for i in tracked if i - 1 in tracked}  # the frames that locked are the bank's
     assert following and following <= set(registered)  # none coasts
+
+
+def test_a_stream_without_the_filter_has_nothing_to_coast_on(
+    naip_region: tuple[Settings, Region], naip_stores: Stores, encoders: Encoders, map_2020: Raster,
+) -> None:
+    engine = Engine(naip_region[0], naip_stores.regions, encoders)
+    frames = map_2020.flight(24, length_m=24 * 15.0 + 30.0, seed=5)
+    session_id, session = engine.open_session(naip_region[1].id)
+    assert isinstance(session, StreamSession)
+    try:
+        results = stream_through(session, frames)
+        assert results[-1].state == "tracking" and results[-1].accepted
+        t = frames[-1].pose.t + 0.1  # a 10 Hz frame right after a registered one
+        assert not session._registers_now(t)  # with the filter: it coasts
+        session.config = replace(session.config, use_filter=False)
+        assert session._registers_now(t)  # without: every frame is its own measurement
+    finally:
+        engine.close_session(session_id)
