@@ -6,7 +6,8 @@ temporary data directory and streams every `--every`-th frame of each lap throug
 every 1st is a 10 Hz stream that is answered in full, every 3rd what an overloaded server answers of one.
 Prints per circuit: frames, the first lock, how often a track unlocked (tracking -> initializing or lost),
 tracked frames, and over the claimed (tracking) frames the RMSE, the largest error, `misleading` (error above
-max(50 m, 3 x uncertainty_m)) and `coverage` (error within uncertainty_m), and the CPU per frame.
+max(50 m, 3 x uncertainty_m)) and `coverage` (error within uncertainty_m), the CPU per frame, and the frames in
+each state with the engine's mean time on them (`timing_ms.total`).
 A measurement script, not a test.
 
 Usage: python scripts/stream_circuits.py [--circuits 4] [--every 3] [--laps 1] [--lap-m 3770]
@@ -53,6 +54,7 @@ def run(frames: list[SimFrame], every: int, laps: int, services: Services, regio
     states: list[str] = []
     errors: list[float] = []  # NaN: no claimed position
     radii: list[float | None] = []
+    engine_ms: dict[str, list[float]] = {}
     lap_s = len(frames) * (frames[1].pose.t - frames[0].pose.t)
     c0 = time.process_time()
     try:
@@ -62,6 +64,7 @@ def run(frames: list[SimFrame], every: int, laps: int, services: Services, regio
             result = session.process(decode_image(f.jpeg), Telemetry(f.altitude_m, f.heading_deg, 60.0), t)
             states.append(result.state)
             fix = result.fix
+            engine_ms.setdefault(result.state, []).append(fix.timing_ms.get("total", 0.0))
             if result.state == "tracking" and fix.x is not None and fix.y is not None:
                 errors.append(math.hypot(fix.x - f.pose.x, fix.y - f.pose.y))
             else:
@@ -70,7 +73,8 @@ def run(frames: list[SimFrame], every: int, laps: int, services: Services, regio
     finally:
         engine.close_session(session_id)
     cpu = (time.process_time() - c0) * 1e3 / max(1, len(states))
-    return f"{score(states, errors, radii)}; CPU {cpu:.1f} ms per frame"
+    per_state = ", ".join(f"{state} {len(ms)} x {sum(ms) / len(ms):.1f} ms" for state, ms in sorted(engine_ms.items()))
+    return f"{score(states, errors, radii)}; CPU {cpu:.1f} ms per frame; {per_state}"
 
 
 def main() -> None:

@@ -167,6 +167,10 @@ class LockConfig:
     challenge_every: int = knob(2, "... on every n-th evidence step (each challenge is a whole-region search)")
     young_max_misses: int = knob(1, "such a young track unlocks (back to initializing) after this many consecutive "
                                     "evidence steps without a matched frame (0: never; it is lost as any track)")
+    bounded_min_score: float = knob(0.12, "a lost track whose search is bounded to where it can be (the dead-reckoned "
+                                          "reach, `stream.reach_drift_share`) also counts placements this strong "
+                                          "(orientation NCC) as sightings, below the one-shot's acceptance: the bound "
+                                          "leaves few look-alikes, and the bank still needs its support and ratio")
 
 
 @dataclass(frozen=True)

@@ -92,6 +92,7 @@ class StreamSession:
         self._scale_bounds: tuple[float, float] = (0.0, math.inf)
         self._last_good: tuple[np.ndarray, float] | None = None  # last accepted position and its time
         self._reckoning: DeadReckoning | None = None  # the last fix carried by odometry (told heading and altitude)
+        self._anchor: DeadReckoning | None = None  # the same from the last fix of an established track (`_search_bound`)
         self._frame_width: int | None = None
         self._hfov = default_hfov_deg
         self.scale_est: float | None = None
@@ -290,8 +291,9 @@ class StreamSession:
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
         step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
-        if self._reckoning is not None:
-            self._reckoning.advance(step, trusted and step is measured, t - prev_t)
+        for reckoning in (self._reckoning, self._anchor):
+            if reckoning is not None:
+                reckoning.advance(step, trusted and step is measured, t - prev_t)
         if not told:  # the track's own heading and scale: the step is taken as measured (the hypotheses go by it),
             # but only one that passes the outlier test feeds the filter's velocity
             trusted = trusted and step is measured
@@ -530,7 +532,8 @@ class StreamSession:
 
     def _lose(self) -> None:
         """Enter `lost`. A track lost before it was established may have been a wrong lock: its last
-        position then does not bound where the relocalization may look."""
+        position then does not bound where the relocalization may look (the last established track's still
+        does: `_anchor`)."""
         self.state = "lost"
         self._pending = None
         if self.bank is not None:
@@ -585,10 +588,26 @@ class StreamSession:
         reach = cfg.max_speed_mps * max(0.0, t - when) + cfg.reach_sigmas * uncertainty_m + cfg.reach_slack_m
         if float(np.hypot(*(position - last))) > reach:
             return False
-        if self._reckoning is None or not self._told_pose:
+        if not self._told_pose:
             return True
-        return self._reckoning.allows(position, cfg.reach_sigmas * uncertainty_m, self.odometry,
-                                      cfg.reach_drift_share, cfg.max_speed_mps, cfg.reach_slack_m)
+        return all(r.allows(position, cfg.reach_sigmas * uncertainty_m, self.odometry, cfg.reach_drift_share,
+                            cfg.max_speed_mps, cfg.reach_slack_m)
+                   for r in (self._reckoning, self._anchor) if r is not None)
+
+    def _search_bound(self, ctx: RegionContext) -> tuple[float, float, float] | None:
+        """Where a search after an established track was lost can find an acceptable fix (`_reachable`), as a
+        prior (x, y, radius_m, grid metres): the disc around where the odometry carried that track's last fix, when
+        the station sends heading and altitude; None without it or when the disc holds the whole region. One cell
+        side is added to the reach (and the slack): a placement inside may come from a cell whose centre is not."""
+        if self._anchor is None or not self._told_pose:
+            return None
+        cfg, grid = self.config, ctx.grid
+        centre = self._anchor.position(self.odometry)
+        radius = (self._anchor.reach_m(cfg.reach_drift_share, cfg.max_speed_mps) + cfg.reach_slack_m
+                  + grid.cell_px * grid.gsd_m)
+        if radius >= math.hypot(grid.width, grid.height) * grid.gsd_m:
+            return None
+        return float(centre[0]), float(centre[1]), float(radius)
 
     def _mark_good(self, position: np.ndarray, t: float) -> None:
         """Keep this accepted fix as the last good one, and dead-reckon from it on when the station sends heading
@@ -598,6 +617,8 @@ class StreamSession:
         if self._told_pose:
             radius = self.filter.position_sigma * self.config.reported_sigmas if self.filter.initialised else 0.0
             self._reckoning = DeadReckoning(position.copy(), radius, self.odometry.copy())
+            if self._track_fixes >= self.config.established_fixes:
+                self._anchor = DeadReckoning(position.copy(), radius, self.odometry.copy())
 
     def _remember(self, ctx: RegionContext, hyp: Hypothesis, t: float) -> None:
         """Keep the matched heading and scale, and their rates of change (to predict the next frame)."""
@@ -647,16 +668,19 @@ class StreamSession:
         rgb = view.rgb
         self.window.fill(lambda crop: self._encode(ctx, crop))  # the frames the track took unencoded
         vote = ctx.vote(self.window, engine)
+        bound = self._search_bound(ctx)  # beyond it no fix can be accepted: the search looks there only
         prior = None
         if vote is not None and vote.frames >= cfg.vote_min_frames and vote.share >= cfg.vote_min_share:
-            prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
+            if bound is None or math.hypot(vote.x - bound[0], vote.y - bound[1]) <= bound[2]:
+                prior = (vote.x, vote.y, grid.cell_px * grid.gsd_m)
         seen: list[Placement] = []
         metric = self._search_metric_due()
-        fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, prior, self._hfov, view.mask,
+        first = prior or bound
+        fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, first, self._hfov, view.mask,
                                                 seen, metric)
         if prior is not None and fix.status == "no_match":
-            fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, None, self._hfov, view.mask,
-                                                    seen, metric)
+            fix, placement, precise = localize_once(ctx, ctx.realtime, rgb, hyps, engine, bound, self._hfov,
+                                                    view.mask, seen, metric)
         matched = fix.status != "no_match" and fix.x is not None and fix.y is not None and placement is not None
         self._metric_fits += precise is not None
         if matched and placement is not None:
@@ -664,7 +688,8 @@ class StreamSession:
             at_nadir(ctx, fix, view, placement.hypothesis.heading_deg, placement.hypothesis.scale * grid.gsd_m,
                      estimate)
         if engine.lock.enabled:
-            return self._lock_by_bank(ctx, view, hyps, fix, placement if matched else None, seen, t)
+            return self._lock_by_bank(ctx, view, hyps, fix, placement if matched else None, seen, t,
+                                      bound is not None)
         if not matched or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
@@ -701,12 +726,13 @@ class StreamSession:
         return self.bank
 
     def _lock_by_bank(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], fix: Fix,
-                      best: Placement | None, seen: list[Placement], t: float) -> StreamFix:
+                      best: Placement | None, seen: list[Placement], t: float, bounded: bool = False) -> StreamFix:
         """Relocalization through the hypothesis bank: the frame's matches are judged against every hypothesis
-        carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals."""
+        carried by odometry; the track (re)starts only on a hypothesis that clearly beats its rivals. `bounded`:
+        the search looked only where the lost track can be (`_search_bound`), so weaker matches count."""
         bank = self._bank(ctx)
-        sightings = sightings_of(ctx, view, seen, fix, best, self.engine_config)
-        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config))
+        sightings = sightings_of(ctx, view, seen, fix, best, self.engine_config, bounded)
+        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config, bounded))
         verdict = bank.verdict()
         if verdict is None or not verdict.locked:
             return StreamFix(self.state, fix, False)
@@ -754,16 +780,18 @@ class StreamSession:
 
     def _challenge(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float,
                    result: StreamFix) -> StreamFix:
-        """A young track against its rivals: the frame is also searched over the whole region; when another
-        hypothesis clearly beats the tracked one, the track moves there."""
+        """A young track against its rivals: the frame is also searched over the whole region (or, after an
+        established track was lost, over `_search_bound`); when another hypothesis clearly beats the tracked one,
+        the track moves there."""
         bank = self._bank(ctx)
         seen: list[Placement] = []
-        fix, best, _ = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.engine_config, None, self._hfov,
+        bound = self._search_bound(ctx)  # after an established track was lost: only a rival there could take over
+        fix, best, _ = localize_once(ctx, ctx.realtime, view.rgb, hyps, self.engine_config, bound, self._hfov,
                                      view.mask, seen, self._search_metric_due())
         matched = best if best is not None and fix.x is not None and fix.status != "no_match" else None
         if matched is not None:
             at_nadir(ctx, fix, view, matched.hypothesis.heading_deg, matched.hypothesis.scale * ctx.grid.gsd_m)
-        sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config)
+        sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config, bound is not None)
         state = self.filter.state
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
             main = hyps[len(hyps) // 2]
@@ -771,7 +799,7 @@ class StreamSession:
             score = weighed_score(max(result.fix.score, 1e-3), side, main.scale_known, self.engine_config)
             sightings.append(Sighting(float(state[0]), float(state[1]), score,
                                       self.heading_est or 0.0, self.scale_est or 1.0))
-        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config))
+        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config, bound is not None))
         verdict = bank.verdict()
         if state is None or verdict is None or not verdict.locked:
             return result
@@ -798,7 +826,7 @@ class StreamSession:
         self._frame_pose = ((heading + mapping.rotation_deg) % 360.0, scale * factor)
         if self._last_good is not None:
             self._last_good = (mapping.point(self._last_good[0]), self._last_good[1])
-        self._reckoning = None  # the odometry sums restart in the target's grid
+        self._reckoning = self._anchor = None  # the odometry sums restart in the target's grid
         self._offset = mapping.vector(self._offset)
         self.region_id = target.region.id
         self.generation = target.generation

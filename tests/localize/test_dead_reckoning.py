@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from app.config import Settings
+from app.localize import session as session_module
 from app.localize.dead_reckoning import DeadReckoning
 from app.localize.engine import Engine
 from app.localize.session import StreamSession
@@ -52,5 +53,45 @@ def test_a_lost_track_does_not_relock_on_a_look_alike_its_odometry_rules_out(
         assert not session._reachable(far, 10.0, t)  # a look-alike 420 m off: within full speed, not odometry
         session._told_pose = False  # without the station's heading and altitude only the speed bound holds
         assert session._reachable(far, 10.0, t)
+    finally:
+        engine.close_session(session_id)
+
+
+def test_a_lost_track_searches_where_it_can_be_and_relocks_there(
+    naip_region: tuple[Settings, Region], naip_stores: Stores, encoders: Encoders, map_2020: Raster,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """After an established track is lost, every search (relocalization, a young track's challenge) is bounded to
+    the dead-reckoned reach, and the true place found there relocks on matches too weak for a one-shot (dense
+    scores of 0.12-0.16 over these cross-year fields). Searched over the whole region, this flight's frames find
+    look-alikes 1.2-3 km off instead, which the reach rejects: the track stayed lost for all 30 frames."""
+    engine = Engine(naip_region[0], naip_stores.regions, encoders)
+    frames = map_2020.flight(64, length_m=64 * 15.0 + 30.0, seed=5)  # 2 frames a second, 30 m/s
+    session_id, session = engine.open_session(naip_region[1].id)
+    assert isinstance(session, StreamSession)
+    priors: list[tuple[float, float, float] | None] = []
+    real = session_module.localize_once
+
+    def spy(*args: object, **kwargs: object) -> object:
+        priors.append(args[5])  # type: ignore[arg-type]
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    try:
+        stream_through(session, frames[:34])
+        assert session.state == "tracking" and session._track_fixes >= session.config.established_fixes
+        session._lose()  # as if the track had coasted out: the established track's dead reckoning stays
+        assert session._anchor is not None
+        monkeypatch.setattr(session_module, "localize_once", spy)
+        grid = session.context.grid  # type: ignore[union-attr]
+        diagonal = float(np.hypot(grid.width, grid.height)) * grid.gsd_m
+        results = stream_through(session, frames[34:])
+        assert priors, "the lost track searched no frame"
+        for prior in priors:
+            assert prior is not None and prior[2] < diagonal / 4
+        claimed = [(r.fix, f.pose) for r, f in zip(results, frames[34:], strict=True) if r.state == "tracking"]
+        assert len(claimed) >= 3  # 4 here, 4-17 m off
+        for fix, pose in claimed:  # none misleading
+            assert fix.x is not None and fix.y is not None and fix.uncertainty_m is not None
+            assert float(np.hypot(fix.x - pose.x, fix.y - pose.y)) <= max(50.0, 3.0 * fix.uncertainty_m)
     finally:
         engine.close_session(session_id)
