@@ -164,7 +164,8 @@ class LockConfig:
                                         "only on steps, and a young track's challenges and fixes count in steps")
     challenge_fixes: int = knob(10, "a track with fewer accepted fixes (on evidence steps) is still challenged by "
                                     "rival hypotheses")
-    challenge_every: int = knob(2, "... on every n-th evidence step (each challenge is a whole-region search)")
+    challenge_every: int = knob(2, "... on every n-th evidence step (each challenge is a whole-region search, or "
+                                   "one over the reach of an established track lost before)")
     young_max_misses: int = knob(1, "such a young track unlocks (back to initializing) after this many consecutive "
                                     "evidence steps without a matched frame (0: never; it is lost as any track)")
     bounded_min_score: float = knob(0.12, "a lost track whose search is bounded to where it can be (the dead-reckoned "

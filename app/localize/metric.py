@@ -190,7 +190,10 @@ def _polish(model: Model, matrix: np.ndarray, src: np.ndarray, dst: np.ndarray,
         if inlier.sum() < 6:
             break
         if model == "similarity":
-            matrix = _similarity_lsq(src[inlier], dst[inlier])
+            refit_sim = _similarity_lsq(src[inlier], dst[inlier])
+            if refit_sim is None:
+                break  # the inliers sit on one frame point (a keypoint described at several orientations)
+            matrix = refit_sim
         else:
             refit, _ = cv2.findHomography(src[inlier], dst[inlier], 0)
             if refit is None:
@@ -199,11 +202,14 @@ def _polish(model: Model, matrix: np.ndarray, src: np.ndarray, dst: np.ndarray,
     return matrix, np.hypot(*(apply(matrix, src) - dst).T) <= threshold
 
 
-def _similarity_lsq(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """The least-squares similarity from src to dst (closed form, as 3 x 3)."""
+def _similarity_lsq(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """The least-squares similarity from src to dst (closed form, as 3 x 3); None when the src points coincide
+    (no rotation or scale is defined)."""
     ms, md = src.mean(axis=0), dst.mean(axis=0)
     a, b = src - ms, dst - md
     norm = float(np.sum(a * a))
+    if norm <= 1e-9 * len(src):
+        return None
     c = float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])) / norm
     d = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])) / norm
     rot = np.array([[c, -d], [d, c]])

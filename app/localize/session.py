@@ -291,6 +291,8 @@ class StreamSession:
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
         step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
+        if not told:  # a step in the track's own heading and scale: what the odometry carried is no bound
+            self._reckoning = self._anchor = None
         for reckoning in (self._reckoning, self._anchor):
             if reckoning is not None:
                 reckoning.advance(step, trusted and step is measured, t - prev_t)
@@ -527,7 +529,7 @@ class StreamSession:
         return self.frames % self.engine_config.metric.unproven_retry_every == 0
 
     def _search_metric_due(self) -> bool:
-        """Whether a whole-region search (relocalization, challenge) tries keypoints on its dense winner."""
+        """Whether a region search (relocalization, challenge) tries keypoints on its dense winner."""
         return not self._keypoints_unproven() or self._unproven_retry_due()
 
     def _lose(self) -> None:
@@ -579,15 +581,14 @@ class StreamSession:
 
     def _reachable(self, position: np.ndarray, uncertainty_m: float, t: float) -> bool:
         """Whether a relocalization is within flying distance of the last accepted fix and, when the station
-        sends heading and altitude, within reach of where the odometry has carried that fix since
-        (`stream.reach_drift_share`)."""
-        if self._last_good is None:
-            return True
-        last, when = self._last_good
+        sends heading and altitude, within reach of where the odometry has carried that fix, and the last
+        established track's (`stream.reach_drift_share`; the latter also once a young track after it was lost)."""
         cfg = self.config
-        reach = cfg.max_speed_mps * max(0.0, t - when) + cfg.reach_sigmas * uncertainty_m + cfg.reach_slack_m
-        if float(np.hypot(*(position - last))) > reach:
-            return False
+        if self._last_good is not None:
+            last, when = self._last_good
+            reach = cfg.max_speed_mps * max(0.0, t - when) + cfg.reach_sigmas * uncertainty_m + cfg.reach_slack_m
+            if float(np.hypot(*(position - last))) > reach:
+                return False
         if not self._told_pose:
             return True
         return all(r.allows(position, cfg.reach_sigmas * uncertainty_m, self.odometry, cfg.reach_drift_share,
@@ -596,7 +597,7 @@ class StreamSession:
 
     def _search_bound(self, ctx: RegionContext) -> tuple[float, float, float] | None:
         """Where a search after an established track was lost can find an acceptable fix (`_reachable`), as a
-        prior (x, y, radius_m, grid metres): the disc around where the odometry carried that track's last fix, when
+        prior (x, y, radius_m; grid metres): the disc around where the odometry carried that track's last fix, when
         the station sends heading and altitude; None without it or when the disc holds the whole region. One cell
         side is added to the reach (and the slack): a placement inside may come from a cell whose centre is not."""
         if self._anchor is None or not self._told_pose:

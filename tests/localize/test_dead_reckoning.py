@@ -10,8 +10,10 @@ from app.config import Settings
 from app.localize import session as session_module
 from app.localize.dead_reckoning import DeadReckoning
 from app.localize.engine import Engine
+from app.localize.frame import Telemetry, decode_image
 from app.localize.session import StreamSession
 from app.runtime.encoder import Encoders
+from app.sim.flight import SimFrame
 from app.store import Stores
 from app.store.models import Region
 
@@ -69,11 +71,12 @@ def test_a_lost_track_searches_where_it_can_be_and_relocks_there(
     frames = map_2020.flight(64, length_m=64 * 15.0 + 30.0, seed=5)  # 2 frames a second, 30 m/s
     session_id, session = engine.open_session(naip_region[1].id)
     assert isinstance(session, StreamSession)
-    priors: list[tuple[float, float, float] | None] = []
+    searches: list[tuple[tuple[float, float, float] | None, SimFrame]] = []  # each search's prior, its frame
     real = session_module.localize_once
+    now: list[SimFrame] = []
 
     def spy(*args: object, **kwargs: object) -> object:
-        priors.append(args[5])  # type: ignore[arg-type]
+        searches.append((args[5], now[-1]))  # type: ignore[arg-type]
         return real(*args, **kwargs)  # type: ignore[arg-type]
 
     try:
@@ -84,14 +87,27 @@ def test_a_lost_track_searches_where_it_can_be_and_relocks_there(
         monkeypatch.setattr(session_module, "localize_once", spy)
         grid = session.context.grid  # type: ignore[union-attr]
         diagonal = float(np.hypot(grid.width, grid.height)) * grid.gsd_m
-        results = stream_through(session, frames[34:])
-        assert priors, "the lost track searched no frame"
-        for prior in priors:
+        cell_m = grid.cell_px * grid.gsd_m
+        results = []
+        for f in frames[34:]:
+            now.append(f)
+            results += stream_through(session, [f])
+        assert searches, "the lost track searched no frame"
+        for prior, f in searches:  # bounded, and the truth inside (a window vote's prior is one cell wide)
             assert prior is not None and prior[2] < diagonal / 4
+            assert prior[2] <= cell_m + 1e-6 or float(np.hypot(prior[0] - f.pose.x, prior[1] - f.pose.y)) < prior[2]
         claimed = [(r.fix, f.pose) for r, f in zip(results, frames[34:], strict=True) if r.state == "tracking"]
         assert len(claimed) >= 3  # 4 here, 4-17 m off
         for fix, pose in claimed:  # none misleading
             assert fix.x is not None and fix.y is not None and fix.uncertainty_m is not None
             assert float(np.hypot(fix.x - pose.x, fix.y - pose.y)) <= max(50.0, 3.0 * fix.uncertainty_m)
+        carried = session._anchor.position(session.odometry)
+        session._last_good = None  # as after a young track was lost: the established track's reach still holds
+        assert not session._reachable(carried + np.array([3000.0, 0.0]), 10.0, frames[-1].pose.t)
+        assert session._reachable(carried, 10.0, frames[-1].pose.t)
+        extra = map_2020.flight(66, length_m=66 * 15.0 + 30.0, seed=5)[-1]  # the station stops sending its pose
+        session.process(decode_image(extra.jpeg), Telemetry(None, None, 60.0), extra.pose.t)
+        assert session._anchor is None and session._reckoning is None
+        assert session._search_bound(session.context) is None  # type: ignore[arg-type]
     finally:
         engine.close_session(session_id)

@@ -13,7 +13,7 @@ from support import NAIP_2012
 
 from app.localize.config import DEFAULT
 from app.localize.features import FrameFeatures, MapFeatures, extract_map_features, frame_features, load_levels, save_levels
-from app.localize.metric import apply, fit, guided_matches, similarity_matrix
+from app.localize.metric import _polish, apply, fit, guided_matches, similarity_matrix
 
 CFG = DEFAULT.metric
 
@@ -217,3 +217,16 @@ def test_the_polish_follows_the_residual_spread_of_real_imagery(naip: tuple[MapF
     fixed = fit(noisy, features, coarse, 4.0, CFG)  # polish_sigmas 0: the fixed floor
     assert adaptive is not None and math.hypot(adaptive.cx - 470.0, adaptive.cy - 360.0) < 0.5
     assert fixed is None or adaptive.inliers >= 1.3 * fixed.inliers
+
+
+def test_the_polish_keeps_the_robust_fit_when_its_inliers_sit_on_one_frame_point() -> None:
+    """SIFT describes a keypoint at several orientations: when only such copies of one frame point lie within
+    the polish threshold, no similarity is defined by them (a stream's frame failed with a division by zero)."""
+    truth = similarity_matrix((64.0, 48.0), 30.0, 0.5, (500.0, 400.0))
+    rng = np.random.default_rng(4)
+    spread = rng.uniform(0, 128, (20, 2))
+    src = np.vstack([np.full((8, 2), 10.0), spread])  # eight copies of one frame point ...
+    dst = np.vstack([apply(truth, src[:8]), apply(truth, spread) + rng.uniform(40, 80, (20, 2))])  # ... the rest far off
+    matrix, inlier = _polish("similarity", truth, src, dst, 2.0)
+    assert np.allclose(matrix, truth)
+    assert inlier.sum() == 8
