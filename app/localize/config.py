@@ -172,6 +172,8 @@ class LockConfig:
                                           "reach, `stream.reach_drift_share`) also counts placements this strong "
                                           "(orientation NCC) as sightings, below the one-shot's acceptance: the bound "
                                           "leaves few look-alikes, and the bank still needs its support and ratio")
+    bounded_weak_reach_m: float = knob(300.0, "... while that reach is within this many metres (blind time widens it "
+                                              "by full speed: a wide disc holds look-alikes again)")
 
 
 @dataclass(frozen=True)

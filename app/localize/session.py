@@ -610,6 +610,15 @@ class StreamSession:
             return None
         return float(centre[0]), float(centre[1]), float(radius)
 
+    def _weak_counts(self, ctx: RegionContext, bound: tuple[float, float, float] | None) -> bool:
+        """Whether a search over `bound` counts weak placements as sightings (`lock.bounded_min_score`): only
+        while the dead-reckoned reach inside it is within `lock.bounded_weak_reach_m`."""
+        if bound is None:
+            return False
+        grid = ctx.grid
+        reach = bound[2] - self.config.reach_slack_m - grid.cell_px * grid.gsd_m
+        return reach <= self.engine_config.lock.bounded_weak_reach_m
+
     def _mark_good(self, position: np.ndarray, t: float) -> None:
         """Keep this accepted fix as the last good one, and dead-reckon from it on when the station sends heading
         and altitude (else no odometry bound is kept)."""
@@ -690,7 +699,7 @@ class StreamSession:
                      estimate)
         if engine.lock.enabled:
             return self._lock_by_bank(ctx, view, hyps, fix, placement if matched else None, seen, t,
-                                      bound is not None)
+                                      self._weak_counts(ctx, bound))
         if not matched or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
@@ -792,7 +801,8 @@ class StreamSession:
         matched = best if best is not None and fix.x is not None and fix.status != "no_match" else None
         if matched is not None:
             at_nadir(ctx, fix, view, matched.hypothesis.heading_deg, matched.hypothesis.scale * ctx.grid.gsd_m)
-        sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config, bound is not None)
+        weak = self._weak_counts(ctx, bound)
+        sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config, weak)
         state = self.filter.state
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place
             main = hyps[len(hyps) // 2]
@@ -800,7 +810,7 @@ class StreamSession:
             score = weighed_score(max(result.fix.score, 1e-3), side, main.scale_known, self.engine_config)
             sightings.append(Sighting(float(state[0]), float(state[1]), score,
                                       self.heading_est or 0.0, self.scale_est or 1.0))
-        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config, bound is not None))
+        bank.observe(sightings + probes(ctx, view, hyps, bank, sightings, self.engine_config, weak))
         verdict = bank.verdict()
         if state is None or verdict is None or not verdict.locked:
             return result
