@@ -35,7 +35,8 @@ def test_adapt_through_the_api_switches_the_region(tmp_path: Path, shipped_model
         r = client.post(f"/v1/regions/{region_id}/adapt", json=FAST)
         assert r.status_code == 202, r.text
         job = r.json()["job"]
-        assert job["kind"] == "adapt" and job["state"] == "queued" and job["params"]["steps"] == 2
+        # the worker may take the job before the answer is written: queued or already running, never done
+        assert job["kind"] == "adapt" and job["state"] in ("queued", "running") and job["params"]["steps"] == 2
         assert job["params"]["val_fraction"] == 0.2 and job["result"] is None
         done = wait_job(client, job["id"], timeout_s=300)
         assert done["state"] == "succeeded", done
