@@ -291,13 +291,14 @@ class StreamSession:
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
         step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
-        if not told:  # a step in the track's own heading and scale: what the odometry carried is no bound
+        if told:
+            for reckoning in (self._reckoning, self._anchor):
+                if reckoning is not None:
+                    reckoning.advance(step, trusted and step is measured, t - prev_t)
+        else:  # the track's own heading and scale: what the odometry carried is no bound any more; the step is
+            # taken as measured (the hypotheses go by it), but only one that passes the outlier test feeds the
+            # filter's velocity
             self._reckoning = self._anchor = None
-        for reckoning in (self._reckoning, self._anchor):
-            if reckoning is not None:
-                reckoning.advance(step, trusted and step is measured, t - prev_t)
-        if not told:  # the track's own heading and scale: the step is taken as measured (the hypotheses go by it),
-            # but only one that passes the outlier test feeds the filter's velocity
             trusted = trusted and step is measured
             step = measured
         if step is None:
@@ -610,13 +611,13 @@ class StreamSession:
             return None
         return float(centre[0]), float(centre[1]), float(radius)
 
-    def _weak_counts(self, ctx: RegionContext, bound: tuple[float, float, float] | None) -> bool:
-        """Whether a search over `bound` counts weak placements as sightings (`lock.bounded_min_score`): only
-        while the dead-reckoned reach inside it is within `lock.bounded_weak_reach_m`."""
-        if bound is None:
+    def _weak_counts(self, bound: tuple[float, float, float] | None) -> bool:
+        """Whether a search over `bound` (`_search_bound`) counts weak placements as sightings
+        (`lock.bounded_min_score`): only while the anchor's dead-reckoned reach is within
+        `lock.bounded_weak_reach_m`."""
+        if bound is None or self._anchor is None:
             return False
-        grid = ctx.grid
-        reach = bound[2] - self.config.reach_slack_m - grid.cell_px * grid.gsd_m
+        reach = self._anchor.reach_m(self.config.reach_drift_share, self.config.max_speed_mps)
         return reach <= self.engine_config.lock.bounded_weak_reach_m
 
     def _mark_good(self, position: np.ndarray, t: float) -> None:
@@ -699,7 +700,7 @@ class StreamSession:
                      estimate)
         if engine.lock.enabled:
             return self._lock_by_bank(ctx, view, hyps, fix, placement if matched else None, seen, t,
-                                      self._weak_counts(ctx, bound))
+                                      self._weak_counts(bound))
         if not matched or fix.x is None or fix.y is None or placement is None:
             return StreamFix(self.state, fix, False)
         position = np.array([fix.x, fix.y])
@@ -801,7 +802,7 @@ class StreamSession:
         matched = best if best is not None and fix.x is not None and fix.status != "no_match" else None
         if matched is not None:
             at_nadir(ctx, fix, view, matched.hypothesis.heading_deg, matched.hypothesis.scale * ctx.grid.gsd_m)
-        weak = self._weak_counts(ctx, bound)
+        weak = self._weak_counts(bound)
         sightings = sightings_of(ctx, view, seen, fix, matched, self.engine_config, weak)
         state = self.filter.state
         if result.accepted and state is not None:  # the track's own match is a sighting of the tracked place

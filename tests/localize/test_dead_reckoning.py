@@ -105,13 +105,17 @@ def test_a_lost_track_searches_where_it_can_be_and_relocks_there(
         session._last_good = None  # as after a young track was lost: the established track's reach still holds
         assert not session._reachable(carried + np.array([3000.0, 0.0]), 10.0, frames[-1].pose.t)
         assert session._reachable(carried, 10.0, frames[-1].pose.t)
-        margin = session.config.reach_slack_m + cell_m  # what the bound adds to the reach
-        weak_reach = session.engine_config.lock.bounded_weak_reach_m
         ctx = session.context
         assert ctx is not None
-        assert session._weak_counts(ctx, (0.0, 0.0, margin + weak_reach - 1.0))  # weak matches count in a small disc
-        assert not session._weak_counts(ctx, (0.0, 0.0, margin + weak_reach + 1.0))  # not in a wide one
-        assert not session._weak_counts(ctx, None)  # nor in a whole-region search
+        anchor, weak_reach = session._anchor, session.engine_config.lock.bounded_weak_reach_m
+        anchor.flown_m = anchor.blind_s = 0.0  # the reach is then the anchor's own radius
+        anchor.origin_radius_m = weak_reach - 1.0
+        bound = session._search_bound(ctx)
+        assert bound is not None and bound[2] == pytest.approx(weak_reach - 1.0 + session.config.reach_slack_m + cell_m)
+        assert session._weak_counts(bound)  # weak matches count in a small disc
+        anchor.origin_radius_m = weak_reach + 1.0
+        assert not session._weak_counts(session._search_bound(ctx))  # not in a wide one
+        assert not session._weak_counts(None)  # nor in a whole-region search
         extra = map_2020.flight(66, length_m=66 * 15.0 + 30.0, seed=5)[-1]  # the station stops sending its pose
         session.process(decode_image(extra.jpeg), Telemetry(None, None, 60.0), extra.pose.t)
         assert session._anchor is None and session._reckoning is None
