@@ -151,15 +151,18 @@ def test_two_apis_and_two_workers_share_one_postgresql(tmp_path: Path, pg_url: s
             running = [c for c in stores.chunks.chunks(job_id) if c.state == "running"]
             busy = [p for p in workers if any(f":{p.pid}:" in (c.worker_id or "") for c in running)]
             if job.progress >= 0.3 and len(busy) == 2:
-                break
+                [victim] = [p for p in workers if f":{p.pid}:" in (job.worker_id or "")]  # it prepared the job
+                victim.send_signal(signal.SIGSTOP)  # frozen, it can neither finish nor take a chunk
+                cut = [c.index for c in stores.chunks.chunks(job_id)
+                       if c.state == "running" and f":{victim.pid}:" in (c.worker_id or "")]
+                if cut:  # killed while it holds a chunk
+                    break
+                victim.send_signal(signal.SIGCONT)  # between two chunks: let it take the next one
             time.sleep(0.02)
-        [victim] = [p for p in workers if f":{p.pid}:" in (job.worker_id or "")]  # the one that prepared the job
         [survivor] = [p for p in workers if p is not victim]
         victim.send_signal(signal.SIGKILL)
         victim.wait(10)
         assert victim.returncode == -signal.SIGKILL
-        cut = [c.index for c in stores.chunks.chunks(job_id)
-               if c.state == "running" and f":{victim.pid}:" in (c.worker_id or "")]
         feed = feed_job_events(api_b.ws_url, job_id, timeout_s=10)  # the other API's feed shows the unfinished job
         assert feed and feed[0]["state"] == "running" and feed[0]["region_id"] == region_id, feed
 
