@@ -63,6 +63,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="switch even when validation does not improve")
     p.add_argument("--queue", action="store_true", help="only queue the job for a running `vnps worker`")
 
+    p = add("localizability", "Measure a region's localizability map with other maps (dates) of it.",
+            "vnps localizability 1a2b3c4d5e6f --date map_2016.tif --date map_2018.tif", cmd_localizability)
+    p.add_argument("region_id")
+    p.add_argument("--date", dest="dates", action="append", type=Path, default=[], metavar="MAP.tif", required=True,
+                   help="another map (date) of the region; repeatable")
+    p.add_argument("--frames", type=int, default=1, help="frames per cell and date (default 1)")
+    p.add_argument("--step", type=int, default=1, help="measure every STEP-th row and column of cells (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--queue", action="store_true", help="only queue the job for a running `vnps worker`")
+
     p = add("localize", "One-shot fix of an image in a region, or in every ready one (prints JSON).",
             "vnps localize frame.jpg --region 1a2b3c4d5e6f --altitude-m 120 --heading-deg 35", cmd_localize)
     p.add_argument("image", type=Path)
@@ -203,6 +213,30 @@ def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
         bar.close()
     result = {k: v for k, v in (job.result or {}).items() if k != "history"}
     print(json.dumps({"region": region.id, "job": job.id, "state": job.state, "error": job.error, **result}))
+    return 0 if job.state == "succeeded" else 1
+
+
+def cmd_localizability(args: argparse.Namespace, settings: Settings) -> int:
+    from pydantic import ValidationError
+
+    from app.api.localizability_schemas import MeasureRequest
+    from app.services import open_services
+
+    try:
+        request = MeasureRequest(sources=[str(p.resolve()) for p in args.dates], frames=args.frames, step=args.step,
+                                 seed=args.seed)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise VNPSError(f"{first['loc'][0]}: {first['msg']}") from exc
+    with open_services(settings) as services:
+        _, job = services.measure_localizability(args.region_id, request.model_dump())
+        if args.queue:
+            print(json.dumps({"job": job.id, "state": job.state}))
+            return 0
+        bar, show = _job_bar(f"localizability {args.region_id}")
+        region, job = services.run_here(job, on_progress=show)
+        bar.close()
+    print(json.dumps({"region": region.id, "job": job.id, "state": job.state, "error": job.error, **(job.result or {})}))
     return 0 if job.state == "succeeded" else 1
 
 

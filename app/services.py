@@ -29,6 +29,7 @@ from app.runtime.encoder import Encoders
 from app.store import Stores, open_stores
 from app.store.models import Job, Region
 from workers.adapt import queue_adaptation
+from workers.dated_localizability import queue_dated_localizability
 from workers.runner import Worker
 
 GridParams = dict[str, Any]  # gsd_m, cell_size_m, stride_m, altitude_m_min, altitude_m_max (None: the layout rule)
@@ -99,6 +100,11 @@ class Services:
     def adapt_region(self, region_id: str, params: dict[str, Any]) -> tuple[Region, Job]:
         """Queue an adaptation of a ready region; `params["sources"]` are other maps (dates) of it."""
         job = queue_adaptation(self.stores, region_id, params)
+        return self.stores.regions.get_region(region_id), job
+
+    def measure_localizability(self, region_id: str, params: dict[str, Any]) -> tuple[Region, Job]:
+        """Queue a measurement of a ready region's localizability with other maps (`params["sources"]`) of it."""
+        job = queue_dated_localizability(self.stores, region_id, params)
         return self.stores.regions.get_region(region_id), job
 
     def delete_region(self, region_id: str) -> None:

@@ -22,6 +22,7 @@ from app.store.jobs import LeaseLost
 from app.store.models import Chunk, Job, Region
 from workers.adapt import discard_partial_adapt, run_adapt
 from workers.chunks import HandedOver, work_chunks
+from workers.dated_localizability import run_dated_localizability
 from workers.generation import Progress, discard_generation
 from workers.ingest import finalize_ingest, run_ingest
 
@@ -29,9 +30,9 @@ log = logging.getLogger("vnps.worker")
 
 Handler = Callable[[Job, Settings, Stores, Encoders, Callable[[float, str], None]], dict[str, Any] | None]
 Cleanup = Callable[[Settings, Stores, Job, int], None]
-HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt}
+HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt, "localizability": run_dated_localizability}
 CLEANUP: dict[str, Cleanup] = {"ingest": discard_generation, "adapt": discard_partial_adapt}
-WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation"}
+WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation", "localizability": "localizability measurement"}
 MAX_BACKOFF_S = 60.0
 
 
@@ -53,7 +54,9 @@ def scrub_paths(text: str, roots: list[str]) -> str:
 
 def available_kinds() -> tuple[str, ...]:
     """The job kinds this process can run: adaptation only where torch is installed."""
-    return ("ingest", "adapt") if importlib.util.find_spec("torch") is not None else ("ingest",)
+    if importlib.util.find_spec("torch") is not None:
+        return ("ingest", "adapt", "localizability")
+    return ("ingest", "localizability")
 
 
 class Worker:

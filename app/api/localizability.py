@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import asdict
 from typing import Any
@@ -9,9 +10,10 @@ from typing import Any
 import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 
-from app.api.deps import ServicesDep, StationDep, TileKeyDep
-from app.api.localizability_schemas import AssessRequest
+from app.api.deps import OperatorDep, ServicesDep, StationDep, TileKeyDep
+from app.api.localizability_schemas import AssessRequest, MeasureRequest
 from app.api.openapi import AUTHED, BODY, errors
+from app.api.schemas import JobPublic, RegionCreated, RegionPublic
 from app.api.tiles import CACHE_CONTROL, PNG_RESPONSES, etag_of, matches_etag, renderer
 from app.errors import InvalidInput, NotFound, TooLarge
 from app.geo.tiles import tile_bounds_wgs84, tile_overlaps, valid_tile, zoom_range
@@ -79,6 +81,23 @@ def get_localizability(
     return {"type": "FeatureCollection", "properties": reference_properties(region, loc), "features": features}
 
 
+@router.post("/{region_id}/localizability", status_code=202, response_model=RegionCreated,
+             dependencies=[OperatorDep], responses=errors(*AUTHED, *BODY, 403, 404, 409))
+def measure_localizability(region_id: str, body: MeasureRequest, services: ServicesDep) -> RegionCreated:
+    """Measure the region's localizability with other maps (dates) of it: a worker job renders frames from each
+    over the cells, localizes them as one-shots, and replaces the published generation's predictions with what
+    locked (see the README, "The localizability map")."""
+    services.stores.regions.get_region(region_id)  # 404 before anything about the sources
+    params = body.model_dump()
+    params["sources"] = [str(services.import_path(source)) for source in body.sources]
+    region, job = services.measure_localizability(region_id, params)
+    return RegionCreated(region=RegionPublic.of(region, services.model_version(region)), job=JobPublic.of(job))
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha1(text.encode()).hexdigest()[:10]
+
+
 def score_grid(services: Services, region: Region, box: Bounds | None) -> tuple[ScoreGrid, LocalizabilityMap]:
     """The scores of the cells in `box` (all: None) laid on the region's grid (TooLarge past MAX_GRID_CELLS)."""
     loc = services.stores.regions.localizability(region.id, box, MAX_GRID_CELLS)
@@ -109,7 +128,7 @@ def get_localizability_tile(region_id: str, z: int, x: int, y: int, request: Req
         raise NotFound(f"zoom {z} is outside the region's range {low}..{high}")
     if not valid_tile(z, x, y) or not tile_overlaps(bounds, z, x, y):
         raise NotFound(f"tile {z}/{x}/{y} is outside region {region_id!r}")
-    etag = etag_of(region).rstrip('"') + '-loc"'
+    etag = etag_of(region).rstrip('"') + f'-loc-{_digest(head.reference.model)}"'  # a new measurement: new tiles
     headers = {"ETag": etag, "Cache-Control": CACHE_CONTROL}
     if matches_etag(request.headers.get("if-none-match"), etag):
         return Response(status_code=304, headers=headers)
@@ -118,7 +137,7 @@ def get_localizability_tile(region_id: str, z: int, x: int, y: int, request: Req
         grid, _ = score_grid(services, region, _padded(tile_bounds_wgs84(z, x, y), float(region.cell_size_m or 0)))
         return grid.tile(z, x, y)
 
-    png = renderer(request).cached(("loc", region.id, head.generation, z, x, y), render)
+    png = renderer(request).cached(("loc", region.id, head.generation, head.reference.model, z, x, y), render)
     return Response(png, media_type="image/png", headers=headers)
 
 

@@ -58,3 +58,15 @@ class AssessRequest(BaseModel):
         if self.altitude_m is not None:
             return lonlat, np.full(len(lonlat), self.altitude_m)
         return lonlat, None
+
+
+class MeasureRequest(BaseModel):
+    """The body of `POST /v1/regions/{id}/localizability`: other maps (dates) of the region to measure it with."""
+
+    model_config = {"extra": "forbid"}
+
+    sources: list[Annotated[str, Field(min_length=1, max_length=4096)]] = Field(
+        min_length=1, max_length=16, description="other maps (dates) of the region, paths inside VNPS_IMPORT_DIR")
+    frames: int = Field(1, strict=True, ge=1, le=8, description="frames rendered per cell and date")
+    step: int = Field(1, strict=True, ge=1, le=16, description="measure every STEP-th row and column of cells")
+    seed: int = Field(0, strict=True, ge=0, le=2**31 - 1, description="random seed of the frames' poses")

@@ -69,7 +69,12 @@ class LocalizabilityModel:
 
     def predicted_error_m(self, cues: CellCues, p_unique: float, gsd_m: float) -> float:
         """The predicted 95 % error radius (metres) of a frame over the cell at the reference altitude."""
-        lock = self.lock_error_px * gsd_m / math.sqrt(max(cues.isotropy, 0.05))
+        return self.error_for(p_unique, cues.isotropy, gsd_m)
+
+    def error_for(self, p_unique: float, isotropy: float, gsd_m: float) -> float:
+        """The 95 % quantile of the mixture of a correct lock (its error widened by low `isotropy`) with
+        probability `p_unique` and a wrong or missing one otherwise (metres)."""
+        lock = self.lock_error_px * gsd_m / math.sqrt(max(isotropy, 0.05))
         if p_unique >= QUANTILE:
             return lock
         return max(lock, self.wrong_lock_m * (QUANTILE - p_unique) / (1.0 - p_unique))
