@@ -134,7 +134,7 @@ class Services:
 
     def run_here(self, job: Job, on_progress: OnProgress | None = None) -> tuple[Region, Job]:
         """Run queued jobs in this process until `job` has ended; returns its region and the job."""
-        worker = Worker(self.settings, self.stores, self.encoders, on_progress=on_progress)
+        worker = Worker(self.settings, self.stores, self.encoders, on_progress=on_progress, engine=self.engine)
         return worker.run_until(job)
 
     def ingest_here(
@@ -191,7 +191,7 @@ def open_services(
         encoders = Encoders(settings.model_dir, threads=ort_threads or settings.ort_threads)
         # the engine is annotated with the SQLite store; it calls only RegionStore methods, which either backend has
         engine = Engine(settings, stores.regions, encoders, engine_config)
-        worker = Worker(settings, stores, encoders) if run_worker else None
+        worker = Worker(settings, stores, encoders, engine=engine) if run_worker else None
         services = Services(settings, stores, encoders, engine, EventBus(), worker)
     except BaseException:
         stores.close()

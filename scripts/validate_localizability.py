@@ -11,7 +11,8 @@ localizes each one-shot through the engine in-process, and reports:
 `--map` / `--frames` take any pair of co-registered GeoTIFFs (e.g. two Turku mosaics). The one-shot trials are
 cached in `--cache` (they do not depend on the predictor), the region is ingested afresh every run.
 `--dates` names other maps of the region (never the frames' date): the dated-localizability job then measures
-the region with them (`POST /v1/regions/{id}/localizability`) before the predictions are read.
+the region with them (`POST /v1/regions/{id}/localizability`) before the predictions are read; for same-source
+frames (`--frames` is `--map`) the map itself may be given, as an operator whose flights match the map would.
 Usage: python scripts/validate_localizability.py [--cells 150] [--frames-per-cell 3] [--seed 2]
        [--dates MAP_2014 MAP_2016 MAP_2018 [--dated-frames 1] [--dated-step 1]]
 """
@@ -46,8 +47,8 @@ def main() -> None:
     parser.add_argument("--dated-step", type=int, default=1, help="measure every STEP-th row and column")
     args = parser.parse_args()
     low, high = args.altitudes
-    if args.frames.resolve() in {d.resolve() for d in args.dates}:
-        parser.error("the frames' date cannot be one of --dates")
+    if args.frames.resolve() != args.map.resolve() and args.frames.resolve() in {d.resolve() for d in args.dates}:
+        parser.error("the frames' date cannot be one of --dates (only a same-source check measures the map itself)")
     with tempfile.TemporaryDirectory(prefix="vnps-locval-") as tmp:
         settings = Settings(data_dir=Path(tmp) / "var")
         with open_services(settings) as services:

@@ -17,7 +17,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from app.config import Settings
 from app.errors import BadRaster, InvalidInput, NotReady, VNPSError
 from app.geo.grid import Grid
 from app.geo.raster import inspect_source, read_onto_grid
@@ -26,7 +25,6 @@ from app.localize.dated_localizability import LOCK_M, MODEL_NAME, LockCount, poo
 from app.localize.engine import Engine
 from app.localize.frame import Telemetry, decode_image
 from app.localize.localizability import MODEL, texture_cues
-from app.runtime.encoder import Encoders
 from app.sim.flight import Camera, render_frame
 from app.sim.route import Pose
 from app.store import Stores
@@ -54,10 +52,9 @@ def queue_dated_localizability(stores: Stores, region_id: str, params: dict[str,
     return stores.jobs.enqueue("localizability", region_id, {**params, "generation": region.generation})
 
 
-def run_dated_localizability(
-    job: Job, settings: Settings, stores: Stores, encoders: Encoders, progress: Progress,
-) -> dict[str, Any]:
-    """Run one dated-localizability job; a re-run measures again (nothing is kept between runs)."""
+def run_dated_localizability(job: Job, stores: Stores, engine: Engine, progress: Progress) -> dict[str, Any]:
+    """Run one dated-localizability job with `engine` (the one its worker was given); a re-run measures again
+    (nothing is kept between runs)."""
     if job.region_id is None:
         raise VNPSError("a localizability job needs a region")
     region = stores.regions.get_region(job.region_id)
@@ -79,7 +76,6 @@ def run_dated_localizability(
     current = stores.regions.localizability(region.id)
     reference = current.reference
     cells = [c.cell for c in current.cells]
-    engine = Engine(settings, stores.regions, encoders)
     counts = _measure(engine, region, grid, cells, dates, reference, frames, step, int(job.params.get("seed", 0)),
                       progress)
     prior = {(c.cell.row, c.cell.col): c.p_unique for c in current.cells}

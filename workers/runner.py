@@ -16,6 +16,7 @@ from typing import Any
 
 from app.config import Settings
 from app.errors import NotFound, VNPSError
+from app.localize.engine import Engine
 from app.runtime.encoder import Encoders
 from app.store import Stores
 from app.store.jobs import LeaseLost
@@ -30,7 +31,9 @@ log = logging.getLogger("vnps.worker")
 
 Handler = Callable[[Job, Settings, Stores, Encoders, Callable[[float, str], None]], dict[str, Any] | None]
 Cleanup = Callable[[Settings, Stores, Job, int], None]
-HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt, "localizability": run_dated_localizability}
+HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt}
+EngineHandler = Callable[[Job, Stores, Engine, Callable[[float, str], None]], dict[str, Any] | None]
+ENGINE_HANDLERS: dict[str, EngineHandler] = {"localizability": run_dated_localizability}  # need the worker's engine
 CLEANUP: dict[str, Cleanup] = {"ingest": discard_generation, "adapt": discard_partial_adapt}
 WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation", "localizability": "localizability measurement"}
 MAX_BACKOFF_S = 60.0
@@ -52,22 +55,26 @@ def scrub_paths(text: str, roots: list[str]) -> str:
     return text
 
 
-def available_kinds() -> tuple[str, ...]:
-    """The job kinds this process can run: adaptation only where torch is installed."""
-    if importlib.util.find_spec("torch") is not None:
-        return ("ingest", "adapt", "localizability")
-    return ("ingest", "localizability")
+def available_kinds(with_engine: bool = True) -> tuple[str, ...]:
+    """The job kinds this process can run: adaptation only where torch is installed, the jobs that localize
+    frames only with an engine."""
+    kinds = ("ingest", "adapt") if importlib.util.find_spec("torch") is not None else ("ingest",)
+    return kinds + tuple(ENGINE_HANDLERS) if with_engine else kinds
 
 
 class Worker:
-    """Runs jobs one at a time until stopped; claims only the kinds it can run (`kinds`)."""
+    """Runs jobs one at a time until stopped; claims only the kinds it can run (`kinds`; those of
+    ENGINE_HANDLERS only when given the `engine` they localize frames with)."""
 
     def __init__(
         self, settings: Settings, stores: Stores, encoders: Encoders,
         on_progress: Callable[[Job, float, str], None] | None = None, kinds: tuple[str, ...] | None = None,
+        engine: Engine | None = None,
     ) -> None:
         self.on_progress = on_progress
-        self.kinds = kinds if kinds is not None else available_kinds()
+        self.engine = engine
+        self.kinds = tuple(k for k in (kinds if kinds is not None else available_kinds())
+                           if k not in ENGINE_HANDLERS or engine is not None)
         self.settings = settings
         self.stores = stores
         self.encoders = encoders
@@ -87,8 +94,16 @@ class Worker:
         log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.worker_id, job.attempts)
         if job.attempts > 1 and job.id in self._reap_chunks():  # chunks of its dead holder(s) are queued again
             return self._current(job)
+        return self._hold(job, self._runner(job))
+
+    def _runner(self, job: Job) -> Callable[[Progress], dict[str, Any] | None]:
+        """The claimed job's handler, bound to its arguments."""
+        engine = self.engine
+        if job.kind in ENGINE_HANDLERS and engine is not None:
+            run = ENGINE_HANDLERS[job.kind]
+            return lambda progress: run(job, self.stores, engine, progress)
         handler = HANDLERS[job.kind]
-        return self._hold(job, lambda progress: handler(job, self.settings, self.stores, self.encoders, progress))
+        return lambda progress: handler(job, self.settings, self.stores, self.encoders, progress)
 
     def _reap(self) -> None:
         """Requeue the jobs and chunks whose worker died; clean up those out of attempts."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -133,7 +134,7 @@ def test_the_tile_paints_each_cell_on_the_colour_scale(api: TestClient, crop_reg
     pixel = rgba[int(py % 256), int(px % 256)]
     assert pixel[3] == OVERLAY_ALPHA and np.abs(pixel[:3].astype(int) - expected[:3].astype(int)).max() <= 2
     cached = api.get(url, headers={"If-None-Match": r.headers["etag"]})
-    assert cached.status_code == 304 and r.headers["etag"].endswith('-loc"')
+    assert cached.status_code == 304 and re.fullmatch(r'"[0-9a-f]+-g\d+-loc-[0-9a-f]{10}"', r.headers["etag"])
     assert api.get(f"/v1/regions/{region.id}/localizability/{z}/0/0.png").status_code == 404  # outside
     assert api.get(f"/v1/regions/{region.id}/localizability/{z + 5}/{x}/{y}.png").status_code == 404  # zoom
 

@@ -13,6 +13,7 @@ from support import api_client, ingest, make_settings, write_geotiff
 
 from app.config import Settings
 from app.errors import BadRaster, InvalidInput
+from app.geo.tiles import lonlat_to_pixel, zoom_range
 from app.localize.dated_localizability import MODEL_NAME, LockCount, pooled_p_unique
 from app.runtime.encoder import Encoders
 from app.services import open_services
@@ -59,6 +60,9 @@ def test_cells_whose_ground_changed_are_predicted_to_fail(crop_region: tuple[Set
                                                           tmp_path: Path) -> None:
     settings, region = crop_region
     other, change_x = half_changed(crop_tif, tmp_path / "changed.tif")
+    tile = tile_of(settings, region)
+    with api_client(settings) as client:
+        etag_before = client.get(tile).headers["etag"]
     with open_services(settings) as services:
         before = {(s.cell.row, s.cell.col): s for s in services.stores.regions.localizability(region.id).cells}
         job = queue_dated_localizability(services.stores, region.id, {"sources": [str(other)], "step": 2, "seed": 3})
@@ -78,6 +82,18 @@ def test_cells_whose_ground_changed_are_predicted_to_fail(crop_region: tuple[Set
     assert np.mean([s.p_unique for s in changed]) < 0.35  # flat ground: nothing to lock on
     assert np.median([s.predicted_error_m for s in changed]) > 10 * np.median([s.predicted_error_m for s in kept])
     assert np.mean([s.p_unique for s in changed]) < np.mean([before[(s.cell.row, s.cell.col)].p_unique for s in changed])
+    with api_client(settings) as client:  # a client's cached tile of the old predictions is stale now
+        r = client.get(tile, headers={"If-None-Match": etag_before})
+    assert r.status_code == 200 and r.headers["etag"] != etag_before
+
+
+def tile_of(settings: Settings, region: Region) -> str:
+    """The URL of a localizability tile over the region's centre."""
+    assert region.bounds is not None and region.gsd_m is not None
+    b = region.bounds
+    z = zoom_range(region.gsd_m, b)[0]
+    px, py = lonlat_to_pixel((b.west + b.east) / 2, (b.south + b.north) / 2, z)
+    return f"/v1/regions/{region.id}/localizability/{z}/{int(px // 256)}/{int(py // 256)}.png"
 
 
 def test_a_date_that_misses_the_region_fails_the_job_and_keeps_the_map(
