@@ -69,7 +69,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--date", dest="dates", action="append", type=Path, default=[], metavar="MAP.tif", required=True,
                    help="another map (date) of the region; repeatable")
     p.add_argument("--frames", type=int, default=1, help="frames per cell and date (default 1)")
-    p.add_argument("--step", type=int, default=1, help="measure every STEP-th row and column of cells (default 1)")
+    p.add_argument("--step", type=int, default=1, help="measure every STEP-th row and column of cells, 1-3 (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--queue", action="store_true", help="only queue the job for a running `vnps worker`")
 

@@ -286,6 +286,8 @@ class Worker:
             return
         if job.kind in CLEANUP:
             CLEANUP[job.kind](self.settings, self.stores, job, region.generation)
+        if job.kind in ENGINE_HANDLERS:  # a measurement changed nothing of the region: its job tells the failure
+            return
         if region.generation == 0:
             self.stores.regions.set_region_state(job.region_id, "failed", error)
         else:  # a re-ingest or adaptation failed: the published data stays in service

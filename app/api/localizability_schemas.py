@@ -68,5 +68,5 @@ class MeasureRequest(BaseModel):
     sources: list[Annotated[str, Field(min_length=1, max_length=4096)]] = Field(
         min_length=1, max_length=16, description="other maps (dates) of the region, paths inside VNPS_IMPORT_DIR")
     frames: int = Field(1, strict=True, ge=1, le=8, description="frames rendered per cell and date")
-    step: int = Field(1, strict=True, ge=1, le=16, description="measure every STEP-th row and column of cells")
+    step: int = Field(1, strict=True, ge=1, le=3, description="measure every STEP-th row and column of cells")
     seed: int = Field(0, strict=True, ge=0, le=2**31 - 1, description="random seed of the frames' poses")

@@ -155,8 +155,10 @@ class RegionStore(Protocol):
 
     def save_localizability(
         self, region_id: str, generation: int, reference: LocalizabilityReference, scores: Sequence[CellScore],
+        published_only: bool = False,
     ) -> None:
-        """Store (replace) one generation's localizability map; it goes with its generation."""
+        """Store (replace) one generation's localizability map; it goes with its generation. `published_only`:
+        only while that generation is the published one (Conflict otherwise, nothing written)."""
         ...
 
     def localizability(

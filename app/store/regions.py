@@ -343,9 +343,15 @@ class SqliteRegionStore:
 
     def save_localizability(
         self, region_id: str, generation: int, reference: LocalizabilityReference, scores: Sequence[CellScore],
+        published_only: bool = False,
     ) -> None:
-        """Store (replace) one generation's localizability map; it goes with its generation."""
+        """Store (replace) one generation's localizability map; it goes with its generation. `published_only`:
+        only while that generation is the published one (Conflict otherwise, nothing written)."""
         with self.db.tx() as c:
+            if published_only:
+                row = c.execute("SELECT generation FROM regions WHERE id = ?", (region_id,)).fetchone()
+                if row is None or int(row[0]) != generation:
+                    raise Conflict(f"region {region_id!r} no longer serves generation {generation}")
             for table in LOCALIZABILITY_TABLES:
                 c.execute(f"DELETE FROM {table} WHERE region_id = ? AND generation = ?", (region_id, generation))
             c.execute("INSERT INTO region_localizability VALUES (?, ?, ?, ?, ?)",

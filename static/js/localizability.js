@@ -30,7 +30,7 @@ export class Localizability {
   constructor(map, regions) {
     this.map = map;
     this.regions = regions;
-    this.layers = new Map(); // region id -> {generation, layer}
+    this.layers = new Map(); // region id -> {version (generation and model), layer}
     this.scale = null;
     this.visible = false;
     this.control = this.makeControl();
@@ -80,14 +80,16 @@ export class Localizability {
         // one tiny box: the collection's properties (generation, reference altitude, HFOV, colour scale)
         const doc = await api(`/v1/regions/${region.id}/localizability?bbox=${b.west},${b.south},${b.west + 1e-6},${b.south + 1e-6}`);
         this.setScale(doc.properties);
-        if (known && known.generation === doc.properties.generation) continue;
+        // a new generation, or a new measurement of it (POST .../localizability): its model names the job
+        const version = `${doc.properties.generation}-${doc.properties.model}`;
+        if (known && known.version === version) continue;
         if (known) known.layer.remove();
-        const layer = L.tileLayer(withToken(`/v1/regions/${region.id}/localizability/{z}/{x}/{y}.png?g=${doc.properties.generation}`), {
+        const layer = L.tileLayer(withToken(`/v1/regions/${region.id}/localizability/{z}/{x}/{y}.png?v=${encodeURIComponent(version)}`), {
           bounds: L.latLngBounds([b.south, b.west], [b.north, b.east]), maxZoom: 22, maxNativeZoom: 18,
           opacity: 0.75, className: "localizability-tiles",
         }).addTo(this.map);
         layer.getContainer()?.setAttribute("data-region-id", region.id);
-        this.layers.set(region.id, { generation: doc.properties.generation, layer });
+        this.layers.set(region.id, { version, layer });
       } catch (err) {
         if (err.status !== 409) notify(`localizability of ${region.name}: ${err.message}`);
       }

@@ -40,7 +40,12 @@ const feed = new Feed({
     if (state === "refused") loadAll(); // shows why in the banner
   },
   onEvent(event) {
-    if (event.type === "job") jobs.upsert(event.job);
+    if (event.type === "job") {
+      jobs.upsert(event.job);
+      if (event.job.kind === "localizability" && event.job.state === "succeeded") {
+        localizability.refresh().catch((err) => notify(err.message));
+      }
+    }
     else if (event.type === "region") {
       regions.upsert(event.region).then(() => localizability.refresh()).catch((err) => notify(err.message));
     }

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.errors import NotReady
+from app.errors import Conflict, NotReady
 from app.store import Stores
 from app.store.models import Bounds, Cell, CellScore, LocalizabilityReference
 from store.backends import run_sql
@@ -74,3 +74,17 @@ def test_a_generation_without_a_map_is_not_ready_and_clearing_or_deleting_remove
     stores.regions.delete_region(region)
     for table in ("cell_localizability", "region_localizability"):
         assert run_sql(stores, f"SELECT COUNT(*) FROM {table} WHERE region_id = ?", region) == [(0,)]
+
+
+def test_a_measurement_replaces_the_published_map_only_while_its_generation_is_published(stores: Stores) -> None:
+    region = stores.regions.create_region("c", {}).id
+    write(stores, region, 1, 2, 2, base=10.0, publish=True)
+    measured = LocalizabilityReference(430.0, 60.0, "localizability/dates-1+abc")
+    stores.regions.save_localizability(region, 1, measured, scores(2, 2, 40.0), published_only=True)
+    assert stores.regions.localizability(region).reference == measured
+    write(stores, region, 2, 2, 2, base=20.0, publish=True)  # a re-ingest published meanwhile
+    with pytest.raises(Conflict, match="no longer serves generation 1"):
+        stores.regions.save_localizability(region, 1, measured, scores(2, 2, 50.0), published_only=True)
+    assert run_sql(stores, "SELECT DISTINCT generation FROM cell_localizability WHERE region_id = ?", region) == [(2,)]
+    with pytest.raises(Conflict):  # nor for a region deleted meanwhile
+        stores.regions.save_localizability("gone", 1, measured, scores(2, 2, 50.0), published_only=True)

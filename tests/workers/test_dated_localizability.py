@@ -12,13 +12,14 @@ from affine import Affine
 from support import api_client, ingest, make_settings, write_geotiff
 
 from app.config import Settings
-from app.errors import BadRaster, InvalidInput
+from app.errors import BadRaster, Conflict, InvalidInput, TooLarge
 from app.geo.tiles import lonlat_to_pixel, zoom_range
 from app.localize.dated_localizability import MODEL_NAME, LockCount, pooled_p_unique
 from app.runtime.encoder import Encoders
 from app.services import open_services
 from app.store import open_stores
 from app.store.models import Region
+from workers import dated_localizability as dated
 from workers.dated_localizability import queue_dated_localizability
 
 
@@ -97,7 +98,7 @@ def tile_of(settings: Settings, region: Region) -> str:
 
 
 def test_a_date_that_misses_the_region_fails_the_job_and_keeps_the_map(
-    crop_region: tuple[Settings, Region], crop_tif: Path, tmp_path: Path,
+    crop_region: tuple[Settings, Region], crop_tif: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     settings, region = crop_region
     with rasterio.open(crop_tif) as src:
@@ -109,12 +110,18 @@ def test_a_date_that_misses_the_region_fails_the_job_and_keeps_the_map(
             queue_dated_localizability(services.stores, region.id, {"sources": []})
         with pytest.raises(BadRaster):
             queue_dated_localizability(services.stores, region.id, {"sources": [str(tmp_path / "missing.tif")]})
+        monkeypatch.setattr(dated, "MAX_FRAMES", 4 * region.cells)
+        with pytest.raises(TooLarge, match="one-shots"):  # past the job's budget: 2 dates x 3 frames a cell
+            queue_dated_localizability(services.stores, region.id, {"sources": [str(far)] * 2, "frames": 3})
         job = queue_dated_localizability(services.stores, region.id, {"sources": [str(far)]})
+        with pytest.raises(Conflict):  # one measurement at a time
+            queue_dated_localizability(services.stores, region.id, {"sources": [str(far)]})
         after_region, job = services.run_here(job)
         after = services.stores.regions.localizability(region.id)
     assert job.state == "failed" and job.error is not None and "overlap" in job.error, job.error
     assert str(tmp_path) not in job.error  # no server path in what a client reads
     assert after_region.state == "ready" and after_region.generation == region.generation
+    assert after_region.error == region.error  # the job tells the failure: the region's map did not change
     assert after.reference == before.reference and [s.p_unique for s in after.cells] == [s.p_unique for s in before.cells]
 
 
@@ -134,8 +141,9 @@ def test_the_api_queues_a_measurement_of_files_inside_the_import_dir(
         assert client.post(url, json={"sources": []}).status_code == 422
         assert client.post(url, json={"sources": ["crop16.tif"], "frames": 0}).status_code == 422
         assert client.post(url, json={"sources": ["crop16.tif"], "step": "2"}).status_code == 422
+        assert client.post(url, json={"sources": ["crop16.tif"], "step": 4}).status_code == 422  # cells left unmeasured
         assert client.post("/v1/regions/nope/localizability", json={"sources": ["crop16.tif"]}).status_code == 404
-        r = client.post(url, json={"sources": ["crop16.tif"], "step": 4})
+        r = client.post(url, json={"sources": ["crop16.tif"], "step": 3})
         assert r.status_code == 202, r.text
         job = r.json()["job"]
         assert job["kind"] == "localizability" and job["state"] == "queued"
