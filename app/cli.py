@@ -8,10 +8,16 @@ import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from app.config import Settings
 from app.errors import VNPSError
+
+if TYPE_CHECKING:  # the commands import the heavy parts only when they run
+    from app.services import Services
+    from app.store.models import Job
+
+T = TypeVar("T")
 
 Command = Callable[[argparse.Namespace, Settings], int]
 
@@ -186,58 +192,55 @@ def _job_bar(desc: str) -> tuple[Any, Callable[[object, float, str], None]]:
     return bar, show
 
 
-def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
+def _request(model: type[T], **fields: Any) -> T:
+    """A request model built from CLI flags; its first validation error as a VNPSError (exit 2)."""
     from pydantic import ValidationError
 
+    try:
+        return model(**fields)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise VNPSError(f"{first['loc'][0]}: {first['msg']}") from exc
+
+
+def _run_job(services: Services, job: Job, label: str, queue: bool, hide: tuple[str, ...] = ()) -> int:
+    """Print a queued job (`queue`), or run it here with a progress bar and print how it ended."""
+    if queue:
+        print(json.dumps({"job": job.id, "state": job.state}))
+        return 0
+    bar, show = _job_bar(label)
+    region, job = services.run_here(job, on_progress=show)
+    bar.close()
+    result = {k: v for k, v in (job.result or {}).items() if k not in hide}
+    print(json.dumps({"region": region.id, "job": job.id, "state": job.state, "error": job.error, **result}))
+    return 0 if job.state == "succeeded" else 1
+
+
+def cmd_adapt(args: argparse.Namespace, settings: Settings) -> int:
     from app.api.schemas import AdaptRequest
     from app.services import open_services
     from workers.adapt import TORCH_MISSING
     from workers.runner import available_kinds
 
-    try:
-        request = AdaptRequest(steps=args.steps, batch=args.batch, seed=args.seed, lr=args.lr,
-                               val_fraction=args.val_fraction, force=args.force, keep=args.keep,
-                               sources=[str(p.resolve()) for p in args.dates])
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        raise VNPSError(f"{first['loc'][0]}: {first['msg']}") from exc
+    request = _request(AdaptRequest, steps=args.steps, batch=args.batch, seed=args.seed, lr=args.lr,
+                       val_fraction=args.val_fraction, force=args.force, keep=args.keep,
+                       sources=[str(p.resolve()) for p in args.dates])
     if not args.queue and "adapt" not in available_kinds():
         raise VNPSError(f"{TORCH_MISSING} (or give --queue for a worker that has it)")
     with open_services(settings) as services:
         _, job = services.adapt_region(args.region_id, request.model_dump())
-        if args.queue:
-            print(json.dumps({"job": job.id, "state": job.state}))
-            return 0
-        bar, show = _job_bar(f"adapt {args.region_id}")
-        region, job = services.run_here(job, on_progress=show)
-        bar.close()
-    result = {k: v for k, v in (job.result or {}).items() if k != "history"}
-    print(json.dumps({"region": region.id, "job": job.id, "state": job.state, "error": job.error, **result}))
-    return 0 if job.state == "succeeded" else 1
+        return _run_job(services, job, f"adapt {args.region_id}", args.queue, hide=("history",))
 
 
 def cmd_localizability(args: argparse.Namespace, settings: Settings) -> int:
-    from pydantic import ValidationError
-
     from app.api.localizability_schemas import MeasureRequest
     from app.services import open_services
 
-    try:
-        request = MeasureRequest(sources=[str(p.resolve()) for p in args.dates], frames=args.frames, step=args.step,
-                                 seed=args.seed)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        raise VNPSError(f"{first['loc'][0]}: {first['msg']}") from exc
+    request = _request(MeasureRequest, sources=[str(p.resolve()) for p in args.dates], frames=args.frames,
+                       step=args.step, seed=args.seed)
     with open_services(settings) as services:
         _, job = services.measure_localizability(args.region_id, request.model_dump())
-        if args.queue:
-            print(json.dumps({"job": job.id, "state": job.state}))
-            return 0
-        bar, show = _job_bar(f"localizability {args.region_id}")
-        region, job = services.run_here(job, on_progress=show)
-        bar.close()
-    print(json.dumps({"region": region.id, "job": job.id, "state": job.state, "error": job.error, **(job.result or {})}))
-    return 0 if job.state == "succeeded" else 1
+        return _run_job(services, job, f"localizability {args.region_id}", args.queue)
 
 
 def cmd_localize(args: argparse.Namespace, settings: Settings) -> int:

@@ -14,7 +14,7 @@ cached in `--cache` (they do not depend on the predictor), the region is ingeste
 the region with them (`POST /v1/regions/{id}/localizability`) before the predictions are read; for same-source
 frames (`--frames` is `--map`) the map itself may be given, as an operator whose flights match the map would.
 Usage: python scripts/validate_localizability.py [--cells 150] [--frames-per-cell 3] [--seed 2]
-       [--dates MAP_2014 MAP_2016 MAP_2018 [--dated-frames 1] [--dated-step 1]]
+       [--dates MAP_2014 MAP_2016 MAP_2018 [--dated-frames 1] [--dated-step 1] [--dated-seed 0]]
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ def main() -> None:
     parser.add_argument("--dates", type=Path, nargs="*", default=[], help="other maps of the region")
     parser.add_argument("--dated-frames", type=int, default=1, help="frames per cell and date")
     parser.add_argument("--dated-step", type=int, default=1, help="measure every STEP-th row and column")
+    parser.add_argument("--dated-seed", type=int, default=0, help="seed of the measurement's frames")
     args = parser.parse_args()
     low, high = args.altitudes
     if args.frames.resolve() != args.map.resolve() and args.frames.resolve() in {d.resolve() for d in args.dates}:
@@ -55,7 +56,8 @@ def main() -> None:
             region, _ = services.ingest_here(args.map, args.map.stem, {"altitude_m_min": low, "altitude_m_max": high})
             if args.dates:
                 job = queue_dated_localizability(services.stores, region.id, {
-                    "sources": [str(d) for d in args.dates], "frames": args.dated_frames, "step": args.dated_step})
+                    "sources": [str(d) for d in args.dates], "frames": args.dated_frames, "step": args.dated_step,
+                    "seed": args.dated_seed})
                 _, job = services.run_here(job)
                 print(f"dated localizability: {job.state} {job.result}", flush=True)
             reference = services.stores.regions.localizability(region.id, limit=0).reference

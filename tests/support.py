@@ -110,6 +110,21 @@ def ingest(stores: Stores, settings: Settings, encoders: Encoders, source: Path,
     return stores.regions.get_region(region_id), job
 
 
+def ingest_in(data_dir: Path, model_dir: Path, encoders: Encoders, source: Path, name: str,
+              **params: float) -> tuple[Settings, Region]:
+    """Settings over a fresh `data_dir` with `source` ingested as one region there (the job must succeed)."""
+    from app.store import open_stores
+
+    settings = make_settings(data_dir, model_dir)
+    stores = open_stores(settings)
+    try:
+        region, job = ingest(stores, settings, encoders, source, name, **params)
+    finally:
+        stores.close()
+    assert job.state == "succeeded", job.error
+    return settings, region
+
+
 def naip_rgb(window: tuple[int, int, int, int] = (300, 250, 256, 256), path: Path = NAIP_2012) -> np.ndarray:
     """Three bands (3 x H x W uint8) of a real NAIP window (col, row, width, height)."""
     with rasterio.open(path) as src:

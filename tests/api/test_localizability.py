@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from support import api_client, ingest, make_settings
+from support import api_client, ingest_in
 
 from app.api import localizability as api_module
 from app.config import Settings
@@ -28,14 +28,8 @@ from app.store.models import Region
 def crop_region(tmp_path_factory: pytest.TempPathFactory, model_dir: Path, encoders: Encoders,
                 crop_tif: Path) -> tuple[Settings, Region]:
     """The NAIP crop ingested once for these tests (altitudes 380-480 m: reference 430 m)."""
-    settings = make_settings(tmp_path_factory.mktemp("loc-data"), model_dir)
-    stores = open_stores(settings)
-    try:
-        region, job = ingest(stores, settings, encoders, crop_tif, "crop", altitude_m_min=380, altitude_m_max=480)
-    finally:
-        stores.close()
-    assert job.state == "succeeded", job.error
-    return settings, region
+    return ingest_in(tmp_path_factory.mktemp("loc-data"), model_dir, encoders, crop_tif, "crop",
+                     altitude_m_min=380, altitude_m_max=480)
 
 
 @pytest.fixture

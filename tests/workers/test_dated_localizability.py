@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import rasterio
 from affine import Affine
-from support import api_client, ingest, make_settings, write_geotiff
+from support import api_client, ingest_in, write_geotiff
 
 from app.config import Settings
 from app.errors import BadRaster, Conflict, InvalidInput, TooLarge
@@ -17,7 +17,6 @@ from app.geo.tiles import lonlat_to_pixel, zoom_range
 from app.localize.dated_localizability import MODEL_NAME, LockCount, pooled_p_unique
 from app.runtime.encoder import Encoders
 from app.services import open_services
-from app.store import open_stores
 from app.store.models import Region
 from workers import dated_localizability as dated
 from workers.dated_localizability import queue_dated_localizability
@@ -38,14 +37,8 @@ def test_a_cell_pools_its_neighbours_frames_and_the_map_only_prior() -> None:
 @pytest.fixture(scope="module")
 def crop_region(tmp_path_factory: pytest.TempPathFactory, model_dir: Path, encoders: Encoders,
                 crop_tif: Path) -> tuple[Settings, Region]:
-    settings = make_settings(tmp_path_factory.mktemp("dated-loc"), model_dir)
-    stores = open_stores(settings)
-    try:
-        region, job = ingest(stores, settings, encoders, crop_tif, "crop", altitude_m_min=380, altitude_m_max=480)
-    finally:
-        stores.close()
-    assert job.state == "succeeded", job.error
-    return settings, region
+    return ingest_in(tmp_path_factory.mktemp("dated-loc"), model_dir, encoders, crop_tif, "crop",
+                     altitude_m_min=380, altitude_m_max=480)
 
 
 def half_changed(crop_tif: Path, out: Path) -> tuple[Path, float]:
