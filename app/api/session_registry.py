@@ -34,7 +34,7 @@ def new_instance_id() -> str:
 
 def uncertainty_of(session: LiveSession) -> float | None:
     """The session's 95 % radius in metres while it tracks, else None."""
-    if session.state != "tracking" or not session.filter.initialised:
+    if session.reported_state != "tracking" or not session.filter.initialised:
         return None
     return round(float(session.filter.position_sigma) * 2.0, 2)
 
@@ -71,7 +71,7 @@ class SessionMirror:
             else:
                 self._open[session_id] = _Mirrored(session, opened_at, time.monotonic())
         record = SessionRecord(
-            id=session_id, region_id=session.region_id, instance=self.instance, state=session.state,
+            id=session_id, region_id=session.region_id, instance=self.instance, state=session.reported_state,
             frames=session.frames, heading_deg=session.heading_deg, uncertainty_m=uncertainty_of(session),
             last_fix=last_fix_of(session), opened_at=opened_at,
         )

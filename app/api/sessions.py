@@ -164,7 +164,7 @@ def _public(session_id: str, seen: Seen, instance: str | None = None) -> Session
     s = seen.session
     last = last_fix_of(s)
     return SessionPublic(
-        id=session_id, region_id=s.region_id, state=s.state, live=seen.closed_at is None, frames=s.frames,
+        id=session_id, region_id=s.region_id, state=s.reported_state, live=seen.closed_at is None, frames=s.frames,
         heading_deg=s.heading_deg, uncertainty_m=uncertainty_of(s),
         last_fix=LastFix(**last) if last else None, gnss=seen.gnss, instance=instance,
     )

@@ -27,7 +27,7 @@ RAYS = np.array([(math.sin(a), math.cos(a)) for a in np.radians(np.arange(0.0, 3
 
 class RoamingSession:
     """One ground station's stream over whichever of several regions holds it (same interface as StreamSession
-    where the API reads it: process, region_id, state, frames, heading_deg, filter, track, last_active)."""
+    where the API reads it: process, region_id, reported_state, frames, heading_deg, filter, track, last_active)."""
 
     def __init__(
         self, regions: list[str], cache: RegionCache, store: RegionStore, default_hfov_deg: float,
@@ -51,6 +51,11 @@ class RoamingSession:
         self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
         self.last_active = time.monotonic()
         self._next_look = 0  # the frame count from which the next look for a neighbouring region is due
+
+    @property
+    def reported_state(self) -> TrackState:
+        """What the last frame's answer said."""
+        return self.state
 
     @property
     def region_id(self) -> str:

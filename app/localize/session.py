@@ -116,6 +116,8 @@ class StreamSession:
         self._frame_view = frame_view(np.zeros((1, 1, 3), np.uint8), default_hfov_deg, None, "assumed", 0.0,
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted on evidence steps since the last lock
+        self._unconfirmed = False  # a lock that no search of its own frame found: not vouched for until a fix is
+        self.reported_state: TrackState = "initializing"  # what the last frame's answer said (`state` is internal)
         self._matched_in_step = False  # whether a tracked frame was accepted since the last evidence step
         self._step_misses = 0  # consecutive evidence steps (each with the frames after it) without an accepted fix
         self._clock = EvidenceClock(self.engine_config.lock.observe_every_s)  # which frames bring new evidence
@@ -182,6 +184,9 @@ class StreamSession:
             result = self._relocalize(ctx, view, hyps, t)
         else:  # between evidence steps: the odometry above carries the hypotheses; the next step searches
             result = StreamFix(self.state, Fix("no_match", ctx.region.id, ctx.crs.to_string()), False)
+        if self._unconfirmed and result.state == "tracking":
+            result = StreamFix("initializing", result.fix, False)  # tracked, but no fix of its own has matched yet
+        self.reported_state = result.state
         self._complete(ctx, result, telemetry)
         t_end = time.perf_counter()
         result.fix.timing_ms.update({
@@ -455,6 +460,7 @@ class StreamSession:
         cfg = self.config
         if accepted and hyp is not None and fix.x is not None and fix.y is not None:
             self.misses = 0
+            self._unconfirmed = False
             self._track_fixes += self._clock.now
             if self.bank is not None and self._track_fixes == self.engine_config.lock.challenge_fixes:
                 self.bank.clear()  # established: no rival is judged any more
@@ -539,6 +545,7 @@ class StreamSession:
         does: `_anchor`)."""
         self.state = "lost"
         self._pending = None
+        self._unconfirmed = False
         if self.bank is not None:
             self.bank.clear()  # its hypotheses were last judged when the track was young: start afresh
         if self._track_fixes < self.config.established_fixes:
@@ -749,7 +756,16 @@ class StreamSession:
             return StreamFix(self.state, fix, False)
         if not self._reachable(np.array([verdict.x, verdict.y]), self._lock_sigma_m(ctx, fix, verdict), t):
             return StreamFix(self.state, fix, False)  # farther than the aircraft can have flown since it was lost
-        return StreamFix("tracking", self._start_track(ctx, fix, verdict, t), True)
+        return StreamFix("tracking", self._start_track(ctx, fix, verdict, t, self._found(bank, sightings, verdict)), True)
+
+    @staticmethod
+    def _found(bank: HypothesisBank, sightings: list[Sighting], verdict: Lock) -> bool:
+        """Whether the frame's own search (not a probe, not evidence carried from earlier steps) put its strongest
+        match on the leading hypothesis."""
+        if not sightings:
+            return False
+        top = max(sightings, key=lambda s: s.score)
+        return math.hypot(top.x - verdict.x, top.y - verdict.y) <= bank.gate_m(verdict.hypothesis)
 
     @staticmethod
     def _at_lead(fix: Fix, verdict: Lock) -> bool:
@@ -762,14 +778,18 @@ class StreamSession:
         radius = float(fix.uncertainty_m or 0.0) if at_lead else self._bank(ctx).gate_m(verdict.hypothesis)
         return max(radius, ctx.grid.gsd_m)
 
-    def _start_track(self, ctx: RegionContext, fix: Fix, verdict: Lock, t: float) -> Fix:
-        """Start (or move) the track onto the bank's leading hypothesis; returns the fix reported there."""
+    def _start_track(self, ctx: RegionContext, fix: Fix, verdict: Lock, t: float, found: bool) -> Fix:
+        """Start (or move) the track onto the bank's leading hypothesis; returns the fix reported there. `found`:
+        the frame's own search matched it best (else the track is not vouched for until a tracked frame is)."""
         sigma = self._lock_sigma_m(ctx, fix, verdict)
         self.state = "tracking"
         self.misses = self._step_misses = self._track_fixes = 0
         self._matched_in_step = False  # the frames after this step, up to the next, make its span
         self._pending = None
         self.filter.reset(verdict.x, verdict.y, t, sigma)  # its velocity comes from the odometry that follows
+        # locked on a probe or the bank's carried evidence while the frame's own search won elsewhere: the track
+        # is followed, but reported `initializing` until a tracked frame of its own matches it
+        self._unconfirmed = not found
         last = verdict.hypothesis.last
         if last is not None:
             frame = self._previous  # this frame's main hypothesis: whether the station's telemetry fixes the scale
@@ -817,7 +837,7 @@ class StreamSession:
             return result
         if math.hypot(verdict.x - float(state[0]), verdict.y - float(state[1])) <= bank.gate_m(verdict.hypothesis):
             return result  # the tracked place leads
-        return StreamFix("tracking", self._start_track(ctx, fix, verdict, t), True)
+        return StreamFix("tracking", self._start_track(ctx, fix, verdict, t, self._found(bank, sightings, verdict)), True)
 
     def move_to(self, target: RegionContext, mapping: LocalMap) -> None:
         """Hand the track over to another region (`mapping`: this region's working CRS to the target's, near

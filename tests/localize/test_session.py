@@ -102,6 +102,29 @@ def test_a_stream_locks_once_its_place_is_confirmed_and_tracks(tracked: Tracked,
     assert all(r.fix.lat is not None and r.fix.uncertainty_m for r in results[locked:])
 
 
+def test_a_lock_its_frame_did_not_find_is_vouched_for_only_after_a_tracked_match(
+    engine: Engine, region_id: str, flight: list[Shot], tracked: Tracked, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A lock on a probe's match or on carried evidence (the frame's own search won elsewhere) starts the track
+    but reports `initializing` until a tracked frame of its own is accepted: it may be a look-alike."""
+    monkeypatch.setattr(StreamSession, "_found", staticmethod(lambda bank, sightings, verdict: False))
+    session_id, session = _open(engine, region_id)
+    try:
+        results, internal = [], []
+        for s in flight[: NOISE.start]:
+            results.append(session.process(s.rgb, s.telemetry, s.pose.t))
+            internal.append(session.state)
+    finally:
+        engine.close_session(session_id)
+    locked = internal.index("tracking")  # where the track started
+    assert locked == [r.state for r in tracked.results].index("tracking")  # as without the rule
+    first = [r.state for r in results].index("tracking")
+    assert first > locked and all(r.state == "initializing" and not r.accepted for r in results[locked:first])
+    assert results[first].accepted and all(state == "tracking" for state in internal[locked:first + 1])
+    assert results[locked].fix.x is not None  # the lock's position is still reported, not vouched for
+    assert [r.state for r in results[first:]] == ["tracking"] * (len(results) - first)
+
+
 def test_session_odometry_follows_the_route(tracked: Tracked) -> None:
     drift = float(np.hypot(*(tracked.odometry - tracked.moved)))
     print(f"odometry {tracked.odometry.round(1)} m vs truth {tracked.moved.round(1)} m: drift {drift:.1f} m")
