@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
@@ -67,6 +67,17 @@ class MeasureRequest(BaseModel):
 
     sources: list[Annotated[str, Field(min_length=1, max_length=4096)]] = Field(
         min_length=1, max_length=16, description="other maps (dates) of the region, paths inside VNPS_IMPORT_DIR")
-    frames: int = Field(1, strict=True, ge=1, le=8, description="frames rendered per cell and date")
-    step: int = Field(1, strict=True, ge=1, le=3, description="measure every STEP-th row and column of cells")
-    seed: int = Field(0, strict=True, ge=0, le=2**31 - 1, description="random seed of the frames' poses")
+    frames: int = Field(1, ge=1, le=8, description="frames rendered per cell and date")
+    step: int = Field(1, ge=1, le=3, description="measure every STEP-th row and column of cells")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="random seed of the frames' poses")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _json_numbers(cls, data: Any) -> Any:
+        """Each number a JSON number: no "2" for 2 and no true for 1 (2.0 is 2, as JSON Schema's integer allows)."""
+        if isinstance(data, dict):
+            for name in ("frames", "step", "seed"):
+                value = data.get(name)
+                if name in data and (isinstance(value, bool) or not isinstance(value, int | float)):
+                    raise ValueError(f"{name} must be a number")
+        return data

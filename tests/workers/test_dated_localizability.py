@@ -134,9 +134,11 @@ def test_the_api_queues_a_measurement_of_files_inside_the_import_dir(
         assert client.post(url, json={"sources": []}).status_code == 422
         assert client.post(url, json={"sources": ["crop16.tif"], "frames": 0}).status_code == 422
         assert client.post(url, json={"sources": ["crop16.tif"], "step": "2"}).status_code == 422
+        assert client.post(url, json={"sources": ["crop16.tif"], "step": True}).status_code == 422
+        assert client.post(url, json={"sources": ["crop16.tif"], "step": 2.5}).status_code == 422
         assert client.post(url, json={"sources": ["crop16.tif"], "step": 4}).status_code == 422  # cells left unmeasured
         assert client.post("/v1/regions/nope/localizability", json={"sources": ["crop16.tif"]}).status_code == 404
-        r = client.post(url, json={"sources": ["crop16.tif"], "step": 3})
+        r = client.post(url, json={"sources": ["crop16.tif"], "step": 3.0, "seed": 1992.0})  # JSON integers
         assert r.status_code == 202, r.text
         job = r.json()["job"]
         assert job["kind"] == "localizability" and job["state"] == "queued"
