@@ -15,8 +15,8 @@ from typing import Any
 
 from app.config import Settings
 from app.datafiles import features_path
-from app.errors import BadRaster, NotReady, VNPSError
-from app.geo.raster import inspect_source, read_onto_grid
+from app.errors import NotReady, VNPSError
+from app.geo.raster import inspect_source
 from app.geo.raster_store import RasterStore
 from app.localize.context import region_raster
 from app.runtime.encoder import Encoders
@@ -29,6 +29,7 @@ from workers.generation import (
     discard_generation,
     encode_cells,
     plan_cells,
+    read_other_date,
     within,
     write_generation,
 )
@@ -38,7 +39,6 @@ TORCH_MISSING = "adaptation needs torch, which this worker lacks: pip install 'v
 ADAPT_FIELDS = ("steps", "batch", "seed", "lr", "val_fraction", "keep")
 SAME_DATE_CAVEAT = ("validated on frames of the map's own date: it does not show whether flights in another "
                     "season or year gain; give other dates of the region (`sources`) for a cross-date figure")
-MIN_DATE_OVERLAP = 0.5  # another date must cover at least this share of the region's valid pixels
 
 
 def queue_adaptation(stores: Stores, region_id: str, params: dict[str, Any]) -> Job:
@@ -95,11 +95,7 @@ def run_adapt(job: Job, settings: Settings, stores: Stores, encoders: Encoders, 
     dates = []
     for i, date_path in enumerate(Path(p) for p in job.params.get("sources") or []):
         progress(0.01, f"resampling date {i + 1} onto the region's grid")
-        other, other_valid = read_onto_grid(date_path, grid.crs, grid.transform, grid.width, grid.height)
-        overlap = float((other_valid & valid).sum() / max(1, valid.sum()))
-        if overlap < MIN_DATE_OVERLAP:
-            raise BadRaster(f"{date_path.name} covers {overlap:.0%} of the region's map "
-                            f"(at least {MIN_DATE_OVERLAP:.0%} needed)")
+        other, other_valid = read_other_date(date_path, grid, valid)
         dates.append(other)
         valid = valid & other_valid
     imagery = RegionImagery(rgb, valid, grid.cell_px, grid.stride_px, grid.gsd_m)

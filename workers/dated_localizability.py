@@ -21,9 +21,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from app.errors import BadRaster, Conflict, InvalidInput, NotReady, TooLarge, VNPSError
+from app.errors import Conflict, InvalidInput, NotReady, TooLarge, VNPSError
 from app.geo.grid import FastWgs84, Grid
-from app.geo.raster import inspect_source, read_onto_grid
+from app.geo.raster import inspect_source
 from app.localize.context import region_grid, region_raster
 from app.localize.dated_localizability import LOCK_M, MODEL_NAME, LockCount, pooled_p_unique
 from app.localize.engine import Engine
@@ -33,10 +33,9 @@ from app.sim.flight import Camera, render_frame
 from app.sim.route import Pose
 from app.store import Stores
 from app.store.models import Cell, CellScore, Job, LocalizabilityReference, Region
-from workers.generation import ArrayCrops, CellPlan, Progress, within
+from workers.generation import ArrayCrops, CellPlan, Progress, read_other_date, within
 from workers.localizability import measure_cues, score_cells
 
-MIN_DATE_OVERLAP = 0.5  # another date must cover at least this share of the region's valid pixels
 FRAME_PX = 256  # width of a rendered frame (4:3), as the eval's one-shots
 PHOTOMETRIC = 0.4  # the simulator's default exposure and colour perturbation of a frame
 MAX_FRAMES_PER_CELL = 8
@@ -136,11 +135,7 @@ def _map_only_p(stores: Stores, region: Region, grid: Grid, cells: list[Cell], r
 def _dates(sources: list[Path], grid: Grid, valid: np.ndarray) -> Iterator[tuple[Path, np.ndarray, np.ndarray]]:
     """Each other date resampled onto the region's grid, one at a time (BadRaster when it covers too little)."""
     for path in sources:
-        other, other_valid = read_onto_grid(path, grid.crs, grid.transform, grid.width, grid.height)
-        overlap = float((other_valid & valid).sum() / max(1, valid.sum()))
-        if overlap < MIN_DATE_OVERLAP:
-            raise BadRaster(f"{path.name} covers {overlap:.0%} of the region's map (at least {MIN_DATE_OVERLAP:.0%} needed)")
-        yield path, other, other_valid
+        yield path, *read_other_date(path, grid, valid)
 
 
 def _measure(

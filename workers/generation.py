@@ -18,9 +18,10 @@ import rasterio
 
 from app.config import Settings
 from app.datafiles import features_path
+from app.errors import BadRaster
 from app.geo.blocks import shrink_blocks
 from app.geo.grid import Grid, to_wgs84
-from app.geo.raster import build_working_raster
+from app.geo.raster import build_working_raster, read_onto_grid
 from app.geo.raster_store import RasterStore
 from app.localize.config import DEFAULT, FeatureConfig
 from app.localize.features import MapFeatures, extract_map_features
@@ -35,6 +36,17 @@ WRITE_BATCH = 2000
 VECTOR_WIDTH = 1000  # values per cell from the baseline encoder
 
 Progress = Callable[[float, str], None]
+MIN_DATE_OVERLAP = 0.5  # another date must cover at least this share of the region's valid pixels
+
+
+def read_other_date(path: Path, grid: Grid, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Another map (date) of a region resampled onto its grid: (H x W x 3 RGB, H x W valid); BadRaster when it
+    covers less than MIN_DATE_OVERLAP of the region's `valid` pixels."""
+    other, other_valid = read_onto_grid(path, grid.crs, grid.transform, grid.width, grid.height)
+    overlap = float((other_valid & valid).sum() / max(1, valid.sum()))
+    if overlap < MIN_DATE_OVERLAP:
+        raise BadRaster(f"{path.name} covers {overlap:.0%} of the region's map (at least {MIN_DATE_OVERLAP:.0%} needed)")
+    return other, other_valid
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ HANDLERS: dict[str, Handler] = {"ingest": run_ingest, "adapt": run_adapt}
 EngineHandler = Callable[[Job, Stores, Engine, Callable[[float, str], None]], dict[str, Any] | None]
 ENGINE_HANDLERS: dict[str, EngineHandler] = {"localizability": run_dated_localizability}  # need the worker's engine
 CLEANUP: dict[str, Cleanup] = {"ingest": discard_generation, "adapt": discard_partial_adapt}
-WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation", "localizability": "localizability measurement"}
+WHAT_FAILED = {"ingest": "re-ingest", "adapt": "adaptation"}
 MAX_BACKOFF_S = 60.0
 
 
@@ -55,11 +55,11 @@ def scrub_paths(text: str, roots: list[str]) -> str:
     return text
 
 
-def available_kinds(with_engine: bool = True) -> tuple[str, ...]:
-    """The job kinds this process can run: adaptation only where torch is installed, the jobs that localize
-    frames only with an engine."""
+def available_kinds() -> tuple[str, ...]:
+    """The job kinds this process can run: adaptation only where torch is installed (a Worker also needs an
+    engine for those of ENGINE_HANDLERS)."""
     kinds = ("ingest", "adapt") if importlib.util.find_spec("torch") is not None else ("ingest",)
-    return kinds + tuple(ENGINE_HANDLERS) if with_engine else kinds
+    return kinds + tuple(ENGINE_HANDLERS)
 
 
 class Worker:

@@ -117,7 +117,6 @@ class StreamSession:
                                       self.engine_config.attitude)  # the frame being processed
         self._track_fixes = 0  # fixes accepted on evidence steps since the last lock
         self._unconfirmed = False  # a lock that no search of its own frame found: not vouched for until a fix is
-        self.reported_state: TrackState = "initializing"  # what the last frame's answer said (`state` is internal)
         self._matched_in_step = False  # whether a tracked frame was accepted since the last evidence step
         self._step_misses = 0  # consecutive evidence steps (each with the frames after it) without an accepted fix
         self._clock = EvidenceClock(self.engine_config.lock.observe_every_s)  # which frames bring new evidence
@@ -186,7 +185,6 @@ class StreamSession:
             result = StreamFix(self.state, Fix("no_match", ctx.region.id, ctx.crs.to_string()), False)
         if self._unconfirmed and result.state == "tracking":
             result = StreamFix("initializing", result.fix, False)  # tracked, but no fix of its own has matched yet
-        self.reported_state = result.state
         self._complete(ctx, result, telemetry)
         t_end = time.perf_counter()
         result.fix.timing_ms.update({
@@ -200,6 +198,12 @@ class StreamSession:
                            "confidence": fix.confidence, "time_usec": fix.time_usec,
                            "uncertainty_m": fix.uncertainty_m, "altitude_msl_m": fix.altitude_msl_m})
         return result
+
+    @property
+    def reported_state(self) -> TrackState:
+        """The state the stream reports (`state` is the tracker's own): a track not yet vouched for is
+        `initializing`."""
+        return "initializing" if self._unconfirmed and self.state == "tracking" else self.state
 
     @staticmethod
     def _encode(ctx: RegionContext, crop: np.ndarray) -> tuple[np.ndarray, float]:
