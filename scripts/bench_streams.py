@@ -9,7 +9,8 @@ that share one start spread around it). Prints:
   minute, largest, last);
 - the share of frames answered (the rest were superseded by a newer frame: newest wins), the answered
   frames' stream states and the engine's time (`timing_ms.total`) per frame in each state, errors, dropped
-  connections, p50 / p95 / max server latency (`latency_ms` of each fix);
+  connections, p50 / p95 / max server latency (`latency_ms` of each fix), and per state the latency and the
+  frames superseded before an answered frame of that state;
 - the server's CPU per answered frame (process CPU seconds, all threads, over the frames it answered);
 - the same frames through the NCC baseline tracker (`app/baselines/ncc.py`) in this process, one thread,
   decode included, and the ratio of the two CPU figures. The NCC run has no server around it: the ratio also
@@ -142,6 +143,9 @@ def main() -> None:
         for k, w in sorted(work.items())))
     print(f"server latency: p50 {percentile(tally.stream_ms, 50):.1f} ms, p95 {percentile(tally.stream_ms, 95):.1f} ms, "
           f"max {max(tally.stream_ms, default=float('nan')):.1f} ms")
+    print("by the answered frame's state: " + "; ".join(
+        f"{k} p50 {percentile(v, 50):.0f} / p95 {percentile(v, 95):.0f} ms, "
+        f"{tally.skipped_by_state.get(k, 0)} superseded before it" for k, v in sorted(tally.latency_ms.items())))
     print(f"server CPU: {cpu:.1f} s over {wall:.0f} s ({cpu / wall:.2f} cores), {server_ms:.2f} ms per answered frame")
     print(f"server RSS under load: {first_minute:.0f} MB at one minute, {max(samples, default=float('nan')):.0f} MB "
           f"largest, {samples[-1] if samples else float('nan'):.0f} MB last")

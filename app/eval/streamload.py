@@ -50,6 +50,8 @@ class Tally:
     oneshots_backlogged: int = 0
     states: dict[str, int] = field(default_factory=dict)  # answered frames by the stream's state
     engine_ms: dict[str, list[float]] = field(default_factory=dict)  # each answered frame's `timing_ms.total`, by state
+    latency_ms: dict[str, list[float]] = field(default_factory=dict)  # each answered frame's `latency_ms`, by state
+    skipped_by_state: dict[str, int] = field(default_factory=dict)  # frames superseded, by the answered one's state
 
     def error(self, code: str) -> None:
         """Count one error by its code."""
@@ -143,6 +145,9 @@ async def stream(url: str, frames: list[Frame], hz: float, until: float, tally: 
                             tally.stream_ms.append(float(message["latency_ms"]))
                             state = str(message.get("status"))  # the stream's state (`match` is the fix's)
                             tally.states[state] = tally.states.get(state, 0) + 1
+                            tally.latency_ms.setdefault(state, []).append(float(message["latency_ms"]))
+                            tally.skipped_by_state[state] = (tally.skipped_by_state.get(state, 0)
+                                                             + int(message["skipped"]))
                             total = (message.get("timing_ms") or {}).get("total")
                             if isinstance(total, int | float):
                                 tally.engine_ms.setdefault(state, []).append(float(total))

@@ -106,6 +106,18 @@ def camera_rotation(heading_deg: float, pitch_deg: float = 0.0, roll_deg: float 
     return _NED_TO_ENU @ body @ _FRD_TO_CAMERA
 
 
+def camera_rotations(heading_deg: np.ndarray, pitch_deg: np.ndarray, roll_deg: np.ndarray) -> np.ndarray:
+    """`camera_rotation` of m attitudes at once (arrays of m angles): m x 3 x 3."""
+    h, p, r = (np.radians(np.asarray(a, np.float64)) for a in (heading_deg, pitch_deg, roll_deg))
+    m = len(h)
+    zeros, ones = np.zeros(m), np.ones(m)
+    rz = np.stack([np.cos(h), -np.sin(h), zeros, np.sin(h), np.cos(h), zeros, zeros, zeros, ones], 1)
+    ry = np.stack([np.cos(p), zeros, np.sin(p), zeros, ones, zeros, -np.sin(p), zeros, np.cos(p)], 1)
+    rx = np.stack([ones, zeros, zeros, zeros, np.cos(r), -np.sin(r), zeros, np.sin(r), np.cos(r)], 1)
+    body = rz.reshape(m, 3, 3) @ ry.reshape(m, 3, 3) @ rx.reshape(m, 3, 3)
+    return _NED_TO_ENU @ body @ _FRD_TO_CAMERA
+
+
 def angles_of(rotation: np.ndarray) -> tuple[float, float, float]:
     """(heading_deg, pitch_deg, roll_deg) of a camera-to-world rotation (the inverse of `camera_rotation`)."""
     body = _NED_TO_ENU.T @ rotation @ _FRD_TO_CAMERA.T

@@ -102,6 +102,7 @@ class FastWgs84:
         basis = self._basis(gx.ravel(), gy.ravel())
         self.coef_lon = np.linalg.lstsq(basis, lon, rcond=None)[0]
         self.coef_lat = np.linalg.lstsq(basis, lat, rcond=None)[0]
+        self._lon, self._lat = [float(c) for c in self.coef_lon], [float(c) for c in self.coef_lat]
         v = np.array([-0.77, -0.31, 0.13, 0.58, 0.93])
         tx, ty = np.meshgrid(v, v[::-1])
         want_lon, want_lat = to_wgs84(crs, self.x0 + tx.ravel() * self.sx, self.y0 + ty.ravel() * self.sy)
@@ -118,8 +119,10 @@ class FastWgs84:
         if self.exact:
             lon, lat = to_wgs84(self.crs, [x], [y])
             return float(lon[0]), float(lat[0])
-        b = self._basis(np.array([(x - self.x0) / self.sx]), np.array([(y - self.y0) / self.sy]))
-        return float((b @ self.coef_lon)[0]), float((b @ self.coef_lat)[0])
+        u, v = (x - self.x0) / self.sx, (y - self.y0) / self.sy
+        terms = [u**i * v**j for i in range(4) for j in range(4 - i)]  # `_basis` of one point, in plain floats
+        return (math.fsum(c * t for c, t in zip(self._lon, terms, strict=True)),
+                math.fsum(c * t for c, t in zip(self._lat, terms, strict=True)))
 
     def convergence_deg(self, x: float, y: float, step_m: float = 100.0) -> float:
         """Grid convergence at working-CRS (x, y): the bearing of grid north, clockwise from true north, degrees.

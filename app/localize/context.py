@@ -6,6 +6,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +133,12 @@ class RegionContext:
     @property
     def crs(self) -> CRS:
         return self.grid.crs
+
+    @cached_property
+    def crs_name(self) -> str:
+        """The working CRS as fixes name it (an EPSG code, or WKT), worked out once: naming a CRS without an
+        EPSG code searches the authority database (13 ms for the Turku mosaic's)."""
+        return self.crs.to_string()
 
     def field(
         self, x0: int, y0: int, x1: int, y1: int, cfg: EngineConfig = DEFAULT

@@ -99,9 +99,11 @@ def guided_matches(
     q, c = q[near], c[near]
     if len(q) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    fd = frame.descriptors[q]
-    md = root_sift(features.descriptors[idx[c]])
-    dist = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * np.einsum("ij,ij->i", fd, md)))  # RootSIFT vectors have unit L2 norm
+    # each map keypoint described once however many frame keypoints it is a candidate for
+    unique_c, which = np.unique(c, return_inverse=True)
+    md = root_sift(features.descriptors[idx[unique_c]])
+    dot = np.einsum("ij,ij->i", frame.descriptors[q], md[which])
+    dist = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * dot))  # RootSIFT vectors have unit L2 norm
     by_query = np.lexsort((dist, q))
     q, c, dist = q[by_query], c[by_query], dist[by_query]
     first = np.r_[True, q[1:] != q[:-1]]

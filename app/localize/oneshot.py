@@ -243,7 +243,7 @@ def fix_from(
     """Turn the best placement into a Fix with status, confidence and uncertainty."""
     conf, f = config.oneshot, config.fix
     region = ctx.region
-    crs = ctx.crs.to_string()
+    crs = ctx.crs_name
     if best is None or not conf.accepts(best.peak):
         return Fix("no_match", region.id, crs, candidates=candidates, timing_ms=timing,
                    score=best.peak.score if best else 0.0)

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from affine import Affine
 
-from app.geo.attitude import Attitude, Rectification, angles_of, camera_matrix, camera_rotation
+from app.geo.attitude import Attitude, Rectification, angles_of, camera_matrix, camera_rotations
 from app.localize.config import AttitudeConfig
 from app.localize.metric import MetricFit
 
@@ -62,38 +62,45 @@ class CameraPose:
 
 def undistort(points: np.ndarray, k1: float, width: int, height: int) -> np.ndarray:
     """Frame pixels -> where the pinhole (undistorted) image has them (the module docstring's model)."""
+    return _undistorted(points, np.array([k1]), width, height)[0]
+
+
+def _undistorted(points: np.ndarray, k1: np.ndarray, width: int, height: int) -> np.ndarray:
+    """`undistort` for several k1 at once: m x n x 2."""
     centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     d = points - centre
     r2 = np.sum(d * d, axis=1, keepdims=True) / (max(width, height) / 2.0) ** 2
-    return centre + d * (1.0 + k1 * r2)
+    return centre + d[None] * (1.0 + k1[:, None, None] * r2[None])
 
 
-def _project(params: np.ndarray, ground: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """Pinhole pixels of ground points (n x 2, z = 0) for params (roll, pitch, heading, east, north, height, ...)."""
-    roll, pitch, heading, east, north, height = params[:6]
-    rot = camera_rotation(heading, pitch, roll).T  # world -> camera
-    p = (np.column_stack([ground, np.zeros(len(ground))]) - (east, north, height)) @ rot.T
-    uv = p @ k.T
-    return uv[:, :2] / uv[:, 2:3]
+def _projections(params: np.ndarray, ground: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Pinhole pixels (m x n x 2) of ground points (n x 2, z = 0) for m parameter sets (m x 7: roll, pitch,
+    heading, east, north, height, ...)."""
+    mats = k @ np.swapaxes(camera_rotations(params[:, 2], params[:, 1], params[:, 0]), 1, 2)  # world -> pixels
+    offset = mats @ params[:, 3:6, None]  # M (g - c), g on the ground
+    uv = ground @ np.swapaxes(mats[:, :, :2], 1, 2) - np.swapaxes(offset, 1, 2)
+    return uv[..., :2] / uv[..., 2:3]
+
+
+def _residuals_of(params: np.ndarray, src: np.ndarray, ground: np.ndarray, k: np.ndarray, size: tuple[int, int]
+                  ) -> np.ndarray:
+    """(m x 2n) residuals, pixels, of m parameter sets: the undistorted observations minus the projections."""
+    diff = _undistorted(src, params[:, 6], *size) - _projections(params, ground, k)
+    return diff.reshape(len(params), -1)
 
 
 def _residuals(params: np.ndarray, src: np.ndarray, ground: np.ndarray, k: np.ndarray, size: tuple[int, int]
                ) -> np.ndarray:
     """(2n) residuals, pixels: the undistorted observations minus the projections."""
-    return (undistort(src, float(params[6]), *size) - _project(params, ground, k)).ravel()
+    return _residuals_of(params[None], src, ground, k, size)[0]
 
 
 def _jacobian(params: np.ndarray, src: np.ndarray, ground: np.ndarray, k: np.ndarray, size: tuple[int, int]
               ) -> np.ndarray:
-    """(2n x 7) derivative of the residuals by the params, by central differences."""
-    steps = np.array([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-5])
-    cols = []
-    for i, h in enumerate(steps):
-        d = np.zeros(N_PARAMS)
-        d[i] = h
-        cols.append((_residuals(params + d, src, ground, k, size) - _residuals(params - d, src, ground, k, size))
-                    / (2 * h))
-    return np.column_stack(cols)
+    """(2n x 7) derivative of the residuals by the params, by central differences (all 14 evaluated at once)."""
+    steps = np.diag([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-5])
+    res = _residuals_of(np.concatenate([params + steps, params - steps]), src, ground, k, size)
+    return ((res[:N_PARAMS] - res[N_PARAMS:]) / (2 * np.diag(steps))[:, None]).T
 
 
 def _planar_inliers(src: np.ndarray, ground: np.ndarray, metres_per_px: float, cfg: AttitudeConfig

@@ -182,7 +182,7 @@ class StreamSession:
         elif self._searches_now():
             result = self._relocalize(ctx, view, hyps, t)
         else:  # between evidence steps: the odometry above carries the hypotheses; the next step searches
-            result = StreamFix(self.state, Fix("no_match", ctx.region.id, ctx.crs.to_string()), False)
+            result = StreamFix(self.state, Fix("no_match", ctx.region.id, ctx.crs_name), False)
         if self._unconfirmed and result.state == "tracking":
             result = StreamFix("initializing", result.fix, False)  # tracked, but no fix of its own has matched yet
         self._complete(ctx, result, telemetry)
@@ -349,7 +349,7 @@ class StreamSession:
         odometry), reported with the last registered frame's confidence and the prediction's growing radius,
         `method` "odometry"."""
         self.filter.predict(t)
-        fix = Fix("no_match", ctx.region.id, ctx.crs.to_string(), confidence=self._confidence, method="odometry")
+        fix = Fix("no_match", ctx.region.id, ctx.crs_name, confidence=self._confidence, method="odometry")
         return StreamFix(self.state, self._filtered_fix(ctx, fix, False), False)
 
     def _track(self, ctx: RegionContext, view: FrameView, hyps: list[Hypothesis], t: float) -> StreamFix:
@@ -377,7 +377,7 @@ class StreamSession:
             with self._timed("metric"):
                 pose = precise_pose(ctx, frame, main.heading_deg, main.scale, float(px), float(py), sigma, engine)
         if pose is not None:
-            return self._accept_precise(ctx, Fix("no_match", ctx.region.id, ctx.crs.to_string()), pose, main, t, view)
+            return self._accept_precise(ctx, Fix("no_match", ctx.region.id, ctx.crs_name), pose, main, t, view)
         placement = None
         oneshot = engine.oneshot
         with self._timed("register"):

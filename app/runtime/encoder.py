@@ -54,6 +54,9 @@ class OnnxEncoder:
         options.inter_op_num_threads = 1
         # idle pool threads sleep instead of spinning: frames of other sessions need the cores in between
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        # no arena: it keeps the largest batch's buffers for good (about 10 MB a session after a batch of 8),
+        # and freeing them after each run cost 4 % of an encode's time here
+        options.enable_cpu_mem_arena = False
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         self.spec = spec
         self._session = ort.InferenceSession(str(spec.file), options, providers=["CPUExecutionProvider"])

@@ -55,3 +55,14 @@ def test_no_convergence_on_the_central_meridian_or_in_a_lat_lon_grid() -> None:
     plate = FastWgs84(CRS.from_epsg(4326), (10.0, 10.1), (50.0, 50.1))  # "grid north" is the meridian itself
     assert plate.convergence_deg(10.05, 50.05, step_m=0.001) == pytest.approx(0.0, abs=1e-6)
     assert np.sign(wgs84_at(-97.0, 47.0)[0].convergence_deg(*wgs84_at(-97.0, 47.0)[1:])) == 1.0
+
+
+def test_the_fitted_transform_agrees_with_proj_to_a_millimetre_over_its_square() -> None:
+    wgs84, x, y = wgs84_at(-97.3, 46.8)
+    assert not wgs84.exact
+    rng = np.random.default_rng(4)
+    for dx, dy in rng.uniform(-2000.0, 2000.0, (25, 2)):
+        lon, lat = wgs84(x + dx, y + dy)
+        want_lon, want_lat = to_wgs84(UTM_14N, [x + dx], [y + dy])
+        # 1e-8 deg is about a millimetre on the ground
+        assert (lon, lat) == pytest.approx((float(want_lon[0]), float(want_lat[0])), abs=1e-8)

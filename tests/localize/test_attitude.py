@@ -19,6 +19,7 @@ from app.geo.attitude import (
     attitude_problem,
     camera_matrix,
     camera_rotation,
+    camera_rotations,
     ground_point,
     ground_to_image,
     image_centre_offset_m,
@@ -27,7 +28,7 @@ from app.geo.attitude import (
 from app.localize.config import DEFAULT
 from app.localize.features import MapFeatures, extract_map_features, frame_features
 from app.localize.metric import fit, similarity_matrix
-from app.localize.pose import CameraPose, camera_pose, undistort
+from app.localize.pose import CameraPose, _jacobian, _residuals, camera_pose, undistort
 from app.localize.tilt import TiltTrack
 from app.localize.view import frame_view, fused_with_view, pose_estimate
 
@@ -65,6 +66,34 @@ def test_the_rotation_and_its_angles_invert_each_other() -> None:
         h, p, r = angles_of(camera_rotation(heading, pitch, roll))
         assert (h - heading + 180) % 360 - 180 == pytest.approx(0.0, abs=1e-9)
         assert (p, r) == pytest.approx((pitch, roll), abs=1e-9)
+
+
+def test_rotations_of_many_attitudes_are_each_attitudes_rotation() -> None:
+    rng = np.random.default_rng(5)
+    angles = rng.uniform((-180.0, -30.0, -30.0), (360.0, 30.0, 30.0), (20, 3))
+    many = camera_rotations(angles[:, 0], angles[:, 1], angles[:, 2])
+    for (heading, pitch, roll), rotation in zip(angles, many, strict=True):
+        np.testing.assert_allclose(rotation, camera_rotation(heading, pitch, roll), atol=1e-12)
+
+
+def test_the_pose_jacobian_is_each_parameters_central_difference() -> None:
+    rng = np.random.default_rng(6)
+    k = camera_matrix(W, H, HFOV)
+    ground = rng.uniform(-40.0, 40.0, (60, 2))
+    params = np.array([1.5, -2.0, 33.0, 1.0, -2.0, 90.0, -0.02])
+    src = rng.uniform(0.0, (W, H), (60, 2))
+    jac = _jacobian(params, src, ground, k, (W, H))
+    assert jac.shape == (120, 7)
+    for i, h in enumerate((1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-5)):
+        step = np.zeros(7)
+        step[i] = h
+        column = (_residuals(params + step, src, ground, k, (W, H)) - _residuals(params - step, src, ground, k, (W, H)))
+        np.testing.assert_allclose(jac[:, i], column / (2 * h), rtol=1e-7, atol=1e-7)
+    # and the residuals themselves: observations (undistorted) minus the pinhole projection of the ground
+    rotation = camera_rotation(33.0, -2.0, 1.5).T
+    cam = (np.column_stack([ground, np.zeros(60)]) - (1.0, -2.0, 90.0)) @ rotation.T @ k.T
+    want = undistort(src, -0.02, W, H) - cam[:, :2] / cam[:, 2:3]
+    np.testing.assert_allclose(_residuals(params, src, ground, k, (W, H)), want.ravel(), atol=1e-9)
 
 
 def test_pitch_looks_ahead_and_roll_looks_left() -> None:
