@@ -41,7 +41,7 @@ def uncertainty_of(session: LiveSession) -> float | None:
 
 def last_fix_of(session: LiveSession) -> dict[str, Any] | None:
     """The latest point of the session's track (t, lat, lon, state, confidence), or None."""
-    last = session.track[-1] if session.track else None
+    last = session.track.last()
     return {k: last[k] for k in LAST_FIX_FIELDS} if last else None
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from typing import TypeAlias
 
 import numpy as np
@@ -19,6 +18,7 @@ from app.localize.frame import Telemetry
 from app.localize.handover import LocalMap
 from app.localize.regions import gap_m, servable
 from app.localize.session import StreamFix, StreamSession, TrackState
+from app.localize.track_log import TrackLog
 from app.localize.tracker import ConstantVelocityFilter
 from app.store.interfaces import RegionStore
 
@@ -48,7 +48,7 @@ class RoamingSession:
         self.state: TrackState = "initializing"
         self.frames = 0
         self.handovers = 0
-        self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
+        self.track = TrackLog(self.config.track_max_points)
         self.last_active = time.monotonic()
         self._next_look = 0  # the frame count from which the next look for a neighbouring region is due
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -32,6 +31,7 @@ from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, 
 from app.localize.register import Placement, evidence, place, refine, template_of, template_side, weighed_score
 from app.localize.sightings import probes, sightings_of
 from app.localize.tilt import TiltEstimate, TiltTrack
+from app.localize.track_log import TrackLog
 from app.localize.tracker import ConstantVelocityFilter
 from app.localize.view import (
     FrameView,
@@ -126,7 +126,7 @@ class StreamSession:
         self._prior: np.ndarray | None = None  # the filter's predicted nadir of the frame being tracked
         self._stage_ms: dict[str, float] = {}  # the frame being processed: ms per part of tracking (`_timed`)
         self.bank: HypothesisBank | None = None  # place hypotheses while locking (made with the first frame's grid)
-        self.track: deque[dict[str, float | str | None]] = deque(maxlen=self.config.track_max_points)
+        self.track = TrackLog(self.config.track_max_points)
         self.last_active = time.monotonic()
         self._last_t: float | None = None  # the capture time of the last frame taken
         self.context: RegionContext | None = None  # the region context of the last frame
