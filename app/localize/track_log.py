@@ -8,6 +8,7 @@ it takes 57 bytes. Points read back as the dicts they were written as (None wher
 
 from __future__ import annotations
 
+import numbers
 import threading
 from collections.abc import Iterator
 
@@ -42,7 +43,7 @@ class TrackLog:
                 self._grow(min(self.max_points, max(64, 2 * self._size)))
             at = (self._start + self._size) % len(self._times)
             self._floats[at] = [_float(point.get(k)) for k in FLOAT_FIELDS]
-            self._times[at] = int(time_usec) if isinstance(time_usec, int | float) else NO_TIME
+            self._times[at] = int(time_usec) if isinstance(time_usec, numbers.Real) else NO_TIME
             self._states[at] = self._names.index(state)
             if self._size < len(self._times):
                 self._size += 1
@@ -85,7 +86,8 @@ class TrackLog:
 
 
 def _float(value: object) -> float:
-    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else float("nan")
+    """A number (numpy scalars included) as a float; NaN (read back as None) for anything else."""
+    return float(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else float("nan")
 
 
 def _point(floats: list[float], time_usec: int, state: str) -> Point:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import threading
 
+import numpy as np
+
 from app.localize.track_log import TrackLog
 
 
@@ -69,3 +71,14 @@ def test_reads_while_another_thread_appends_see_whole_points() -> None:
     finally:
         stop.set()
         writer.join(10)
+
+
+def test_numpy_numbers_are_kept_as_numbers() -> None:
+    log = TrackLog(4)
+    log.append({"t": np.float32(1.5), "lat": np.float64(47.25), "lon": -99.5, "state": "tracking",
+                "confidence": np.float32(0.5), "time_usec": np.int64(42), "uncertainty_m": np.int32(3),
+                "altitude_msl_m": None})
+    point = log.points()[0]
+    assert (point["t"], point["lat"], point["confidence"], point["time_usec"], point["uncertainty_m"]) == \
+        (1.5, 47.25, 0.5, 42, 3.0)
+    assert point["altitude_msl_m"] is None
