@@ -98,9 +98,9 @@ def _residuals(params: np.ndarray, src: np.ndarray, ground: np.ndarray, k: np.nd
 def _jacobian(params: np.ndarray, src: np.ndarray, ground: np.ndarray, k: np.ndarray, size: tuple[int, int]
               ) -> np.ndarray:
     """(2n x 7) derivative of the residuals by the params, by central differences (all 14 evaluated at once)."""
-    steps = np.diag([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-5])
-    res = _residuals_of(np.concatenate([params + steps, params - steps]), src, ground, k, size)
-    return ((res[:N_PARAMS] - res[N_PARAMS:]) / (2 * np.diag(steps))[:, None]).T
+    h = np.array([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-5])
+    res = _residuals_of(np.concatenate([params + np.diag(h), params - np.diag(h)]), src, ground, k, size)
+    return ((res[:N_PARAMS] - res[N_PARAMS:]) / (2 * h[:, None])).T
 
 
 def _planar_inliers(src: np.ndarray, ground: np.ndarray, metres_per_px: float, cfg: AttitudeConfig

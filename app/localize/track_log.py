@@ -15,7 +15,7 @@ from collections.abc import Iterator
 import numpy as np
 
 Point = dict[str, float | str | None]
-FLOAT_FIELDS = ("t", "lat", "lon", "confidence", "uncertainty_m", "altitude_msl_m")
+FLOAT_FIELDS = ("t", "lat", "lon", "confidence", "uncertainty_m", "altitude_msl_m")  # the columns, in `_point` order
 NO_TIME = np.iinfo(np.int64).min  # `time_usec` missing
 
 
@@ -91,8 +91,7 @@ def _float(value: object) -> float:
 
 
 def _point(floats: list[float], time_usec: int, state: str) -> Point:
-    point: Point = {k: (None if v != v else v) for k, v in zip(FLOAT_FIELDS, floats, strict=True)}  # NaN: missing
-    point["state"] = state
-    point["time_usec"] = None if time_usec == NO_TIME else time_usec
-    return {k: point[k] for k in ("t", "lat", "lon", "state", "confidence", "time_usec", "uncertainty_m",
-                                  "altitude_msl_m")}
+    t, lat, lon, confidence, uncertainty, altitude = (None if v != v else v for v in floats)  # NaN: missing
+    return {"t": t, "lat": lat, "lon": lon, "state": state, "confidence": confidence,
+            "time_usec": None if time_usec == NO_TIME else time_usec, "uncertainty_m": uncertainty,
+            "altitude_msl_m": altitude}
