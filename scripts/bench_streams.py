@@ -5,7 +5,8 @@ its own process and streams prerecorded flights rendered from the 2020 image, wi
 (four closed circuits of 600 m radius at 30 m/s, 1257 frames a lap at 10 Hz, flown round and round; the stations
 that share one start spread around it). Prints:
 - the RSS floor: a process that only imports the runtime libraries the server uses;
-- the server's RSS idle (ready, the region loaded by one frame), then sampled every 5 s under load (first
+- the server's RSS idle (ready, the region loaded by one frame, then 5 s without work: the server hands freed
+  heap back every `VNPS_HEAP_TRIM_S`), then sampled every 5 s under load (first
   minute, largest, last);
 - the share of frames answered (the rest were superseded by a newer frame: newest wins), the answered
   frames' stream states and the engine's time (`timing_ms.total`) per frame in each state, errors, dropped
@@ -119,7 +120,7 @@ def main() -> None:
     with served_sample(args.port, "bench-streams") as served:
         pid, url = served.process.pid, served.stream_url()
         asyncio.run(warm_up(url, routes[0][0]))
-        time.sleep(2.0)
+        time.sleep(5.0)
         print(f"server RSS idle (region loaded): {rss_mb(pid):.0f} MB", flush=True)
         cpu0, wall0 = cpu_seconds(pid), time.monotonic()
         tally, samples = asyncio.run(load(url, routes, args, pid))

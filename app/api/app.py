@@ -23,6 +23,7 @@ from app.api.session_registry import SessionMirror, new_instance_id
 from app.api.sockets import LiveSockets
 from app.config import Settings
 from app.localize.config import EngineConfig
+from app.runtime import heap
 from app.services import Services, open_services
 
 log = logging.getLogger("vnps")
@@ -55,6 +56,8 @@ def create_app(settings: Settings | None = None, engine_config: EngineConfig | N
             tasks = [asyncio.create_task(_reap_idle_sessions(services)),
                      asyncio.create_task(app.state.sockets.watch(services)),
                      asyncio.create_task(_touch_sessions(services, mirror))]
+            if settings.heap_trim_s > 0 and heap.trimmable():
+                tasks.append(asyncio.create_task(_trim_heap(settings.heap_trim_s)))
             try:
                 yield
             finally:
@@ -106,6 +109,13 @@ async def _touch_sessions(services: Services, mirror: SessionMirror) -> None:
     while True:
         await asyncio.to_thread(mirror.beat, dict(services.engine.sessions))
         await asyncio.sleep(interval)
+
+
+async def _trim_heap(interval_s: float) -> None:
+    """Hand the C heap's freed pages back every `interval_s` (`heap_trim_s`)."""
+    while True:
+        await asyncio.sleep(interval_s)
+        await asyncio.to_thread(heap.trim)
 
 
 async def _reap_idle_sessions(services: Services) -> None:

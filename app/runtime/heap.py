@@ -1,0 +1,42 @@
+"""Handing a long-running server's freed C heap back to the system.
+
+glibc's malloc keeps what a thread frees in that thread's arena for reuse, and a server's frames run on
+many pool threads: under sixteen streams the arenas held about 120 MB of freed frame buffers (pyramids,
+descriptor arrays, decoded images) that no frame was using. `malloc_trim` returns the free pages of every
+arena; called every few seconds it costs a fraction of a millisecond and keeps the resident size near what
+is in use. Without glibc (musl, macOS) there is nothing to call and `trim` does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+from collections.abc import Callable
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's `malloc_trim`, or None where the C library has none."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return None
+    try:
+        libc = ctypes.CDLL(name)
+        function = libc.malloc_trim
+    except (OSError, AttributeError):
+        return None
+    function.argtypes = [ctypes.c_size_t]
+    function.restype = ctypes.c_int
+    return function  # type: ignore[no-any-return]
+
+
+def trimmable() -> bool:
+    """Whether this process's C library can hand freed heap back (glibc)."""
+    return _malloc_trim() is not None
+
+
+def trim() -> bool:
+    """Return the free pages of every malloc arena to the system; True when some memory was released."""
+    function = _malloc_trim()
+    return bool(function(0)) if function is not None else False

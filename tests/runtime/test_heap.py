@@ -1,0 +1,56 @@
+"""Handing freed C heap back (app/runtime/heap.py) and the server's periodic use of it."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.api import app as app_module
+from app.config import Settings, usable_cores
+from app.runtime import heap
+
+glibc = pytest.mark.skipif(not sys.platform.startswith("linux") or not heap.trimmable(), reason="needs glibc")
+
+
+def _anonymous_mb() -> float:
+    """This process's anonymous resident memory, MB."""
+    line = next(x for x in Path("/proc/self/status").read_text().splitlines() if x.startswith("RssAnon"))
+    return int(line.split()[1]) / 1024
+
+
+@glibc
+def test_trim_returns_freed_heap_pages_to_the_system() -> None:
+    blocks = [np.ones(100_000 // 8) for _ in range(400)]  # 40 MB of chunks under malloc's mmap threshold
+    last = blocks[-1]  # still in use: the others cannot merge into the heap's top and leave by themselves
+    del blocks
+    held = _anonymous_mb()
+    assert heap.trim()
+    assert _anonymous_mb() < held - 25
+    assert float(last.sum()) == 12_500.0  # the block still in use is untouched
+
+
+def test_the_server_trims_its_heap_every_interval(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[int] = []
+    monkeypatch.setattr(heap, "trim", lambda: calls.append(1) or True)
+
+    async def run_briefly() -> None:
+        task = asyncio.create_task(app_module._trim_heap(0.02))
+        await asyncio.sleep(0.25)
+        task.cancel()
+
+    asyncio.run(run_briefly())
+    assert 4 <= len(calls) <= 13
+
+
+def test_frames_at_once_default_to_the_usable_cores(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("VNPS_WORK_CONCURRENCY", raising=False)
+    assert Settings().work_concurrency == usable_cores() >= 1
+    monkeypatch.setenv("VNPS_WORK_CONCURRENCY", "7")
+    assert Settings().work_concurrency == 7
+    monkeypatch.setenv("VNPS_HEAP_TRIM_S", "-1")
+    with pytest.raises(ValueError, match="heap_trim_s"):
+        Settings()
