@@ -21,6 +21,7 @@ from app.api.metrics import Metrics, RequestIds
 from app.api.openapi import allowed_methods, operation_id
 from app.api.session_registry import SessionMirror, new_instance_id
 from app.api.sockets import LiveSockets
+from app.api.work_gate import WorkGate
 from app.config import Settings
 from app.localize.config import EngineConfig
 from app.runtime import heap
@@ -46,7 +47,7 @@ def create_app(settings: Settings | None = None, engine_config: EngineConfig | N
         with open_services(settings, run_worker=settings.run_worker, engine_config=engine_config) as services:
             app.state.services = services
             app.state.metrics = Metrics(services)
-            app.state.work_gate = asyncio.Semaphore(settings.work_concurrency)
+            app.state.work_gate = WorkGate(settings.work_concurrency)
             mirror = SessionMirror(services.stores.sessions, new_instance_id())
             app.state.session_mirror = mirror
             if services.stores.events is not None:  # a shared database: the live feed spans its API processes

@@ -13,6 +13,7 @@ import numpy as np
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 
+from app.api.work_gate import WorkGate
 from app.localize.cancel import cancellable
 from app.localize.frame import decode_image
 from app.services import Services
@@ -30,9 +31,9 @@ def decode_frame(services: Services, data: bytes) -> np.ndarray:
                         work_max_px=services.engine.config.frame.work_max_px)
 
 
-def work_gate(app: FastAPI) -> asyncio.Semaphore:
+def work_gate(app: FastAPI) -> WorkGate:
     """The app's limit on frames processed at once (VNPS_WORK_CONCURRENCY)."""
-    gate: asyncio.Semaphore = app.state.work_gate
+    gate: WorkGate = app.state.work_gate
     return gate
 
 
@@ -42,13 +43,14 @@ def _run(cancel: threading.Event, fn: Callable[[], T]) -> T:
 
 
 async def run_frame_work(
-    gate: asyncio.Semaphore, fn: Callable[[], T], cancel: threading.Event | None = None,
-    gone: Callable[[], Awaitable[bool]] | None = None,
+    gate: WorkGate, fn: Callable[[], T], cancel: threading.Event | None = None,
+    gone: Callable[[], Awaitable[bool]] | None = None, search: bool = False,
 ) -> T:
-    """Run `fn` in a worker thread once the gate admits it. It is cancelled (`app.localize.cancel`) when
-    `gone()` turns true or when this coroutine is cancelled; the gate is held until the thread has stopped."""
+    """Run `fn` in a worker thread once the gate admits it (to a search slot when `search`: a stream frame
+    that searches the region). It is cancelled (`app.localize.cancel`) when `gone()` turns true or when this
+    coroutine is cancelled; the gate is held until the thread has stopped."""
     cancel = cancel or threading.Event()
-    async with gate:
+    async with gate.admit(search):
         task = asyncio.ensure_future(run_in_threadpool(_run, cancel, fn))
         try:
             while True:

@@ -193,7 +193,7 @@ async def _process(
                                   roll_deg=h.roll_deg, pitch_deg=h.pitch_deg, tilt_sigma_deg=h.tilt_sigma_deg,
                                   ).validate(default_hfov_deg=services.settings.default_hfov_deg)  # session untouched
             work = partial(_localize_frame, services, session, item.data, telemetry, h.t)
-            result = await run_frame_work(gate, work, cancel)
+            result = await run_frame_work(gate, work, cancel, search=session.state != "tracking")
         except asyncio.CancelledError:
             raise
         except VNPSError as exc:
