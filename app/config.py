@@ -92,8 +92,8 @@ class Settings(BaseSettings):
                             "on frame-sized images (NAIP tracking 17.3 -> 10.3 ms of CPU per frame).")
     train_threads: int = Field(2, description="torch threads of an adaptation job.")
     heap_trim_s: float = Field(2.0, ge=0, le=3600, description="`vnps serve` hands the C heap's freed pages back "
-                               "to the system this often, seconds (glibc; 0: never). Frames run on many threads, "
-                               "each keeping what it frees: under 16 streams that held about 120 MB.")
+                               "to the system once no frame has been processed this long, seconds (glibc; 0: "
+                               "never): each frame thread keeps what it frees for its next frame.")
 
     allowed_hosts: list[str] = Field(default_factory=list, description="With auth off: Host names answered besides "
                                      "loopback ones (a JSON list).")

@@ -6,8 +6,8 @@ its own process and streams prerecorded flights rendered from the 2020 image, wi
 that share one start spread around it). Prints:
 - the RSS floor: a process that only imports the runtime libraries the server uses;
 - the server's RSS idle (ready, the region loaded by one frame, then 5 s without work: the server hands freed
-  heap back every `VNPS_HEAP_TRIM_S`), then sampled every 5 s under load (first
-  minute, largest, last);
+  heap back once idle for `VNPS_HEAP_TRIM_S`), then sampled every 5 s under load (first minute, largest, last),
+  and 5 s after the load;
 - the share of frames answered (the rest were superseded by a newer frame: newest wins), the answered
   frames' stream states and the engine's time (`timing_ms.total`) per frame in each state, errors, dropped
   connections, p50 / p95 / max server latency (`latency_ms` of each fix), and per state the latency and the
@@ -126,6 +126,8 @@ def main() -> None:
         tally, samples = asyncio.run(load(url, routes, args, pid))
         cpu, wall = cpu_seconds(pid) - cpu0, time.monotonic() - wall0
         alive = served.process.poll() is None
+        time.sleep(5.0)
+        after = rss_mb(pid) if alive else float("nan")
         failures = failures_logged(served.log) if tally.errors else []
     server_ms = 1e3 * cpu / max(1, tally.answered)
     first_minute = samples[min(len(samples), 12) - 1] if samples else float("nan")
@@ -149,7 +151,7 @@ def main() -> None:
         f"{tally.skipped_by_state.get(k, 0)} superseded before it" for k, v in sorted(tally.latency_ms.items())))
     print(f"server CPU: {cpu:.1f} s over {wall:.0f} s ({cpu / wall:.2f} cores), {server_ms:.2f} ms per answered frame")
     print(f"server RSS under load: {first_minute:.0f} MB at one minute, {max(samples, default=float('nan')):.0f} MB "
-          f"largest, {samples[-1] if samples else float('nan'):.0f} MB last")
+          f"largest, {samples[-1] if samples else float('nan'):.0f} MB last; 5 s after it {after:.0f} MB")
     ncc_ms = ncc_cpu_ms(routes[0])
     print(f"NCC baseline tracker, same frames in this process: {ncc_ms:.2f} ms CPU per frame; "
           f"server / NCC = {server_ms / ncc_ms:.2f}")

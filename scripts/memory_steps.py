@@ -2,9 +2,9 @@
 
 Ingests the bundled 2012 NAIP map into a temporary data directory in a child process (ingestion's own memory
 stays there), then in this process: the runtime libraries, the app's modules, the stores, the real-time
-encoder, the region context (printing the sizes of what it holds), and 40 frames of the benchmark's circuit
-streamed with telemetry. Prints VmRSS (anonymous + file-backed) after each step, MB. A measurement script,
-not a test.
+encoder, the region context (printing the sizes of what it holds), 40 frames of the benchmark's circuit
+streamed with telemetry, and the heap trim the server runs. Prints VmRSS (anonymous + file-backed) after each
+step, MB. A measurement script, not a test.
 
 Usage: python scripts/memory_steps.py [--frames 40]
 """
@@ -68,6 +68,7 @@ def main() -> None:
         import app.cli  # noqa: F401
         from app.config import Settings
         from app.localize.frame import Telemetry, decode_image
+        from app.runtime import heap
         from app.services import open_services
         print(f"the app's modules: {rss()}")
         with open_services(Settings(data_dir=data, auth=False), ort_threads=1) as services:
@@ -88,6 +89,9 @@ def main() -> None:
                     gc.collect()
                     print(f"after frame {i + 1} ({session.state}): {rss()}")
             services.engine.close_session(session_id)
+            if heap.trimmable():
+                heap.trim()
+                print(f"freed heap handed back (what `vnps serve` does every VNPS_HEAP_TRIM_S): {rss()}")
 
 
 if __name__ == "__main__":

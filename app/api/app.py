@@ -58,7 +58,7 @@ def create_app(settings: Settings | None = None, engine_config: EngineConfig | N
                      asyncio.create_task(app.state.sockets.watch(services)),
                      asyncio.create_task(_touch_sessions(services, mirror))]
             if settings.heap_trim_s > 0 and heap.trimmable():
-                tasks.append(asyncio.create_task(_trim_heap(settings.heap_trim_s)))
+                tasks.append(asyncio.create_task(_trim_heap_when_idle(app.state.work_gate, settings.heap_trim_s)))
             try:
                 yield
             finally:
@@ -112,11 +112,18 @@ async def _touch_sessions(services: Services, mirror: SessionMirror) -> None:
         await asyncio.sleep(interval)
 
 
-async def _trim_heap(interval_s: float) -> None:
-    """Hand the C heap's freed pages back every `interval_s` (`heap_trim_s`)."""
+async def _trim_heap_when_idle(gate: WorkGate, interval_s: float) -> None:
+    """Hand the C heap's freed pages back once no frame has been processed for `interval_s` (`heap_trim_s`),
+    once per idle spell: under load the pages would be taken again at once (a page fault each, about 8 % more
+    CPU on one-shots when trimmed every two seconds)."""
+    seen, trimmed = gate.admitted, True
     while True:
         await asyncio.sleep(interval_s)
-        await asyncio.to_thread(heap.trim)
+        if gate.admitted != seen or gate.busy:
+            seen, trimmed = gate.admitted, False
+        elif not trimmed:
+            await asyncio.to_thread(heap.trim)
+            trimmed = True
 
 
 async def _reap_idle_sessions(services: Services) -> None:

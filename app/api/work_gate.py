@@ -25,12 +25,18 @@ class WorkGate:
         self.search_slots = max(1, min(slots, search_slots if search_slots is not None else slots - 1))
         self._busy = 0
         self._searching = 0
+        self._admitted = 0
         self._waiters: deque[tuple[asyncio.Future[None], bool]] = deque()
 
     @property
     def busy(self) -> int:
         """Frames being processed now."""
         return self._busy
+
+    @property
+    def admitted(self) -> int:
+        """Frames admitted since the gate was made."""
+        return self._admitted
 
     @property
     def searching(self) -> int:
@@ -70,6 +76,7 @@ class WorkGate:
                 self._waiters.remove(entry)
                 self._busy += 1
                 self._searching += search
+                self._admitted += 1
                 future.set_result(None)
 
     def _release(self, search: bool) -> None:

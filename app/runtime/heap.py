@@ -3,8 +3,9 @@
 glibc's malloc keeps what a thread frees in that thread's arena for reuse, and a server's frames run on
 many pool threads: under sixteen streams the arenas held about 120 MB of freed frame buffers (pyramids,
 descriptor arrays, decoded images) that no frame was using. `malloc_trim` returns the free pages of every
-arena; called every few seconds it costs a fraction of a millisecond and keeps the resident size near what
-is in use. Without glibc (musl, macOS) there is nothing to call and `trim` does nothing.
+arena. The server calls it when it falls idle (`VNPS_HEAP_TRIM_S`): under load the next frames would take the
+pages again at once, a page fault each. Without glibc (musl, macOS) there is nothing to call and `trim` does
+nothing.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from app.api import app as app_module
+from app.api.work_gate import WorkGate
 from app.config import Settings, usable_cores
 from app.runtime import heap
 
@@ -33,17 +34,30 @@ def test_trim_returns_freed_heap_pages_to_the_system() -> None:
     assert float(last.sum()) == 12_500.0  # the block still in use is untouched
 
 
-def test_the_server_trims_its_heap_every_interval(monkeypatch: pytest.MonkeyPatch) -> None:
-    calls: list[int] = []
-    monkeypatch.setattr(heap, "trim", lambda: calls.append(1) or True)
+def test_the_server_trims_its_heap_once_each_time_it_falls_idle(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[float] = []
 
-    async def run_briefly() -> None:
-        task = asyncio.create_task(app_module._trim_heap(0.02))
-        await asyncio.sleep(0.25)
+    async def scenario() -> None:
+        loop = asyncio.get_running_loop()
+        monkeypatch.setattr(heap, "trim", lambda: calls.append(loop.time()) or True)
+        gate, start = WorkGate(2), loop.time()
+        task = asyncio.create_task(app_module._trim_heap_when_idle(gate, 0.02))
+        await asyncio.sleep(0.15)
+        assert calls == []  # nothing processed yet: nothing to hand back
+        busy_until = loop.time() + 0.2
+        while loop.time() < busy_until:  # frames keep coming: no trim while they do
+            async with gate.admit():
+                await asyncio.sleep(0.005)
+        assert calls == []
+        await asyncio.sleep(0.2)  # idle: one trim, not one per interval
+        assert len(calls) == 1 and calls[0] - start >= 0.35
+        async with gate.admit():
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(0.2)
+        assert len(calls) == 2
         task.cancel()
 
-    asyncio.run(run_briefly())
-    assert 4 <= len(calls) <= 13
+    asyncio.run(scenario())
 
 
 def test_frames_at_once_default_to_the_usable_cores(monkeypatch: pytest.MonkeyPatch) -> None:
