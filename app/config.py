@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from pathlib import Path
@@ -20,11 +21,17 @@ LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1"}
 _S3_PREFIX = re.compile(r"s3://[a-z0-9][a-z0-9.-]{1,61}[a-z0-9](/[A-Za-z0-9._-]+)*/?")
 
 
-def usable_cores() -> int:
-    """The CPU cores this process may run on (its affinity mask where the system has one)."""
-    if hasattr(os, "sched_getaffinity"):
-        return max(1, len(os.sched_getaffinity(0)))
-    return max(1, os.cpu_count() or 1)
+def usable_cores(cpu_max: Path = Path("/sys/fs/cgroup/cpu.max")) -> int:
+    """The CPU cores this process may use: its affinity mask where the system has one, bounded by a cgroup v2
+    CPU quota (`cpu.max`, what a container's CPU limit sets), rounded up."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        quota, period = cpu_max.read_text().split()[:2]
+        if quota != "max" and int(period) > 0:
+            cores = min(cores, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError):
+        pass  # no cgroup v2 quota readable: the mask alone
+    return max(1, cores)
 
 
 def is_s3_prefix(url: str) -> bool:
@@ -63,7 +70,8 @@ class Settings(BaseSettings):
                                      "its header: the decoded image and its conversions; 413 above).")
     work_concurrency: int = Field(default_factory=usable_cores, ge=1, description="Frames (stream and "
                                   "one-shot) processed at once; more wait. Default: the cores this process may use "
-                                  "(more slots than cores only add contention and a heap arena each).")
+                                  "(affinity, cgroup quota); more slots than cores only add contention and a heap "
+                                  "arena each.")
     max_sessions: int = Field(32, description="Concurrent WebSocket sessions.")
     session_idle_s: float = Field(60.0, description="A stream silent this long is closed.")
     max_search_regions: int = Field(4, ge=1, le=64, description="Regions a one-shot or a stream without region_id "
@@ -91,9 +99,9 @@ class Settings(BaseSettings):
                             "sessions use the cores in parallel: OpenCV's own threads cost more CPU than they save "
                             "on frame-sized images (NAIP tracking 17.3 -> 10.3 ms of CPU per frame).")
     train_threads: int = Field(2, description="torch threads of an adaptation job.")
-    heap_trim_s: float = Field(2.0, ge=0, le=3600, description="`vnps serve` hands the C heap's freed pages back "
-                               "to the system once no frame has been processed this long, seconds (glibc; 0: "
-                               "never): each frame thread keeps what it frees for its next frame.")
+    heap_trim_s: float = Field(2.0, ge=0, le=3600, description="The server hands the C heap's freed pages back "
+                               "to the system once no frame has run for this long, seconds, once per idle spell "
+                               "(glibc; 0: never): each frame thread keeps what it frees for its next frame.")
 
     allowed_hosts: list[str] = Field(default_factory=list, description="With auth off: Host names answered besides "
                                      "loopback ones (a JSON list).")

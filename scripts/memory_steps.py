@@ -91,7 +91,7 @@ def main() -> None:
             services.engine.close_session(session_id)
             if heap.trimmable():
                 heap.trim()
-                print(f"freed heap handed back (what `vnps serve` does every VNPS_HEAP_TRIM_S): {rss()}")
+                print(f"freed heap handed back (what the server does once idle for VNPS_HEAP_TRIM_S): {rss()}")
 
 
 if __name__ == "__main__":

@@ -113,17 +113,16 @@ async def _touch_sessions(services: Services, mirror: SessionMirror) -> None:
 
 
 async def _trim_heap_when_idle(gate: WorkGate, interval_s: float) -> None:
-    """Hand the C heap's freed pages back once no frame has been processed for `interval_s` (`heap_trim_s`),
-    once per idle spell: under load the pages would be taken again at once (a page fault each, about 8 % more
-    CPU on one-shots when trimmed every two seconds)."""
-    seen, trimmed = gate.admitted, True
+    """Hand the C heap's freed pages back once no frame has run for `interval_s` (`heap_trim_s`), once per idle
+    spell: under load the pages would be taken again at once (a page fault each; trimmed every two seconds
+    whatever the load, one-shots took about 8 % more CPU). A frame admitted during a trim waits a few
+    milliseconds for the arena it allocates from."""
+    trimmed_after = gate.admitted  # nothing processed yet: nothing to hand back
     while True:
-        await asyncio.sleep(interval_s)
-        if gate.admitted != seen or gate.busy:
-            seen, trimmed = gate.admitted, False
-        elif not trimmed:
+        await asyncio.sleep(interval_s / 4)
+        if gate.admitted != trimmed_after and gate.idle_for() >= interval_s:
+            trimmed_after = gate.admitted
             await asyncio.to_thread(heap.trim)
-            trimmed = True
 
 
 async def _reap_idle_sessions(services: Services) -> None:

@@ -1,9 +1,10 @@
 """The server's frame slots: at most `slots` frames (stream and one-shot) processed at once, and at most
-`search_slots` of them searching a region for a stream that is not tracking.
+`search_slots` of them frames of streams that are not tracking.
 
-A tracked frame costs a few milliseconds; a stream that is initializing or lost searches the whole region,
-tens to hundreds. With every slot taken by searches, tracked frames would wait behind them: with two cores,
-sixteen streams and one slot kept for the others, a tracked frame waits only for other cheap frames.
+A tracked frame costs a few milliseconds; a stream that is initializing or lost searches the region, tens to
+hundreds. With every slot taken by such searches, tracked frames would wait behind them; with one slot kept
+from them (two slots or more), a tracked frame waits only for tracked frames and one-shots (and a young
+track's occasional challenge, a search that counts as tracked).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ class WorkGate:
         self._busy = 0
         self._searching = 0
         self._admitted = 0
+        self._idle_since: float | None = None  # loop time when the last frame ended (None: one is running)
         self._waiters: deque[tuple[asyncio.Future[None], bool]] = deque()
 
     @property
@@ -37,6 +39,14 @@ class WorkGate:
     def admitted(self) -> int:
         """Frames admitted since the gate was made."""
         return self._admitted
+
+    def idle_for(self) -> float:
+        """Seconds since the last frame ended, 0 while one runs; infinite before the first."""
+        if self._busy:
+            return 0.0
+        if self._idle_since is None:
+            return float("inf")
+        return asyncio.get_running_loop().time() - self._idle_since
 
     @property
     def searching(self) -> int:
@@ -51,7 +61,7 @@ class WorkGate:
         self._admit_waiting()
         try:
             await entry[0]
-        except asyncio.CancelledError:
+        except BaseException:  # cancelled (or the loop torn down) while waiting: give back what was granted
             if entry in self._waiters:
                 self._waiters.remove(entry)
             elif entry[0].done() and not entry[0].cancelled():
@@ -82,4 +92,6 @@ class WorkGate:
     def _release(self, search: bool) -> None:
         self._busy -= 1
         self._searching -= search
+        if not self._busy:
+            self._idle_since = asyncio.get_running_loop().time()
         self._admit_waiting()

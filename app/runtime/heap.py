@@ -18,18 +18,17 @@ from collections.abc import Callable
 
 @functools.cache
 def _malloc_trim() -> Callable[[int], int] | None:
-    """glibc's `malloc_trim`, or None where the C library has none."""
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return None
-    try:
-        libc = ctypes.CDLL(name)
-        function = libc.malloc_trim
-    except (OSError, AttributeError):
-        return None
-    function.argtypes = [ctypes.c_size_t]
-    function.restype = ctypes.c_int
-    return function
+    """glibc's `malloc_trim`, or None where the C library has none (the process's own symbols first: a slim
+    image may have no `ldconfig` for `find_library`)."""
+    for name in (None, ctypes.util.find_library("c")):
+        try:
+            function = ctypes.CDLL(name).malloc_trim
+        except (OSError, AttributeError, TypeError):
+            continue
+        function.argtypes = [ctypes.c_size_t]
+        function.restype = ctypes.c_int
+        return function
+    return None
 
 
 def trimmable() -> bool:

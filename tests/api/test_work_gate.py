@@ -70,9 +70,38 @@ def test_a_cancelled_wait_or_frame_gives_its_slot_back() -> None:
     asyncio.run(scenario())
 
 
+def test_a_frame_admitted_then_cancelled_before_it_runs_gives_its_slot_back() -> None:
+    async def scenario() -> None:
+        gate, log = WorkGate(1), []
+        first = gate.admit()
+        await first.__aenter__()
+        second = asyncio.create_task(_hold(gate, True, log, "second", asyncio.Event()))
+        await _settle()
+        await first.__aexit__(None, None, None)  # the release admits the second ...
+        assert (gate.busy, gate.searching) == (1, 1)
+        second.cancel()  # ... which is cancelled before it resumes
+        await asyncio.gather(second, return_exceptions=True)
+        assert log == [] and (gate.busy, gate.searching) == (0, 0)
+        assert gate.idle_for() < 1.0
+
+    asyncio.run(scenario())
+
+
 def test_a_gate_needs_a_slot_and_searches_get_at_least_one() -> None:
     with pytest.raises(ValueError):
         WorkGate(0)
     assert WorkGate(1).search_slots == 1
     assert WorkGate(4).search_slots == 3
     assert WorkGate(4, search_slots=9).search_slots == 4
+
+
+def test_idle_time_counts_from_the_last_frame_that_ended() -> None:
+    async def scenario() -> None:
+        gate = WorkGate(2)
+        assert gate.idle_for() == float("inf")
+        async with gate.admit():
+            assert gate.idle_for() == 0.0
+        await asyncio.sleep(0.05)
+        assert 0.04 <= gate.idle_for() < 5.0
+
+    asyncio.run(scenario())

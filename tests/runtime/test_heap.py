@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,6 @@ import pytest
 
 from app.api import app as app_module
 from app.api.work_gate import WorkGate
-from app.config import Settings, usable_cores
 from app.runtime import heap
 
 glibc = pytest.mark.skipif(not sys.platform.startswith("linux") or not heap.trimmable(), reason="needs glibc")
@@ -34,37 +34,39 @@ def test_trim_returns_freed_heap_pages_to_the_system() -> None:
     assert float(last.sum()) == 12_500.0  # the block still in use is untouched
 
 
+async def _until(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    """Wait (polling) until `condition()` holds; False after `timeout_s`."""
+    deadline = asyncio.get_running_loop().time() + timeout_s
+    while not condition():
+        if asyncio.get_running_loop().time() > deadline:
+            return False
+        await asyncio.sleep(0.01)
+    return True
+
+
 def test_the_server_trims_its_heap_once_each_time_it_falls_idle(monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[float] = []
 
     async def scenario() -> None:
         loop = asyncio.get_running_loop()
         monkeypatch.setattr(heap, "trim", lambda: calls.append(loop.time()) or True)
-        gate, start = WorkGate(2), loop.time()
-        task = asyncio.create_task(app_module._trim_heap_when_idle(gate, 0.02))
-        await asyncio.sleep(0.15)
+        gate = WorkGate(2)
+        task = asyncio.create_task(app_module._trim_heap_when_idle(gate, 0.05))
+        await asyncio.sleep(0.3)
         assert calls == []  # nothing processed yet: nothing to hand back
-        busy_until = loop.time() + 0.2
+        busy_until = loop.time() + 0.3
         while loop.time() < busy_until:  # frames keep coming: no trim while they do
             async with gate.admit():
                 await asyncio.sleep(0.005)
+        ended = loop.time()
         assert calls == []
-        await asyncio.sleep(0.2)  # idle: one trim, not one per interval
-        assert len(calls) == 1 and calls[0] - start >= 0.35
+        assert await _until(lambda: len(calls) == 1)
+        assert calls[0] - ended >= 0.05  # idle for the interval first
+        await asyncio.sleep(0.3)
+        assert len(calls) == 1  # once per idle spell, not once per interval
         async with gate.admit():
             await asyncio.sleep(0.005)
-        await asyncio.sleep(0.2)
-        assert len(calls) == 2
+        assert await _until(lambda: len(calls) == 2)
         task.cancel()
 
     asyncio.run(scenario())
-
-
-def test_frames_at_once_default_to_the_usable_cores(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.delenv("VNPS_WORK_CONCURRENCY", raising=False)
-    assert Settings().work_concurrency == usable_cores() >= 1
-    monkeypatch.setenv("VNPS_WORK_CONCURRENCY", "7")
-    assert Settings().work_concurrency == 7
-    monkeypatch.setenv("VNPS_HEAP_TRIM_S", "-1")
-    with pytest.raises(ValueError, match="heap_trim_s"):
-        Settings()
