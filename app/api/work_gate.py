@@ -27,7 +27,7 @@ class WorkGate:
         self._busy = 0
         self._searching = 0
         self._admitted = 0
-        self._idle_since: float | None = None  # loop time when the last frame ended (None: one is running)
+        self._idle_since: float | None = None  # loop time when the last frame ended (None: none has yet)
         self._waiters: deque[tuple[asyncio.Future[None], bool]] = deque()
 
     @property

@@ -1,11 +1,10 @@
 """Handing a long-running server's freed C heap back to the system.
 
-glibc's malloc keeps what a thread frees in that thread's arena for reuse, and a server's frames run on
-many pool threads: under sixteen streams the arenas held about 120 MB of freed frame buffers (pyramids,
-descriptor arrays, decoded images) that no frame was using. `malloc_trim` returns the free pages of every
-arena. The server calls it when it falls idle (`VNPS_HEAP_TRIM_S`): under load the next frames would take the
-pages again at once, a page fault each. Without glibc (musl, macOS) there is nothing to call and `trim` does
-nothing.
+glibc's malloc keeps what a thread frees in that thread's arena for reuse: after a frame, its pyramids,
+descriptor arrays and decoded images stay resident for the next one (about 35 MB per frame thread after a
+whole-region search). `malloc_trim` returns the free pages of every arena. The server calls it when it falls
+idle (`VNPS_HEAP_TRIM_S`): under load the next frames would take the pages again at once, a page fault each.
+Without glibc (musl, macOS) there is nothing to call and `trim` does nothing.
 """
 
 from __future__ import annotations
