@@ -94,6 +94,10 @@ class Settings(BaseSettings):
                                     "to whole encode batches): the workers of one database encode a region's chunks "
                                     "in parallel.")
     ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
+    realtime_precision: Literal["auto", "fp32", "int8"] = Field(
+        "auto", description="The real-time (frame) encoder served: `int8` its quantised model (3.7 against 7.1 MB), "
+                            "`fp32` the float one, `auto` the int8 model when the manifest's validation shows it "
+                            "retrieving as well (recall@1 and @5 within 0.01), else fp32.")
     cv_threads: int = Field(1, ge=0, le=256, description="OpenCV worker threads per process (0: one per core). "
                             "At 1 a frame's OpenCV calls run in the thread that serves it, and frames of different "
                             "sessions use the cores in parallel: OpenCV's own threads cost more CPU than they save "

@@ -188,7 +188,8 @@ def open_services(
     cv2.setNumThreads(settings.cv_threads or -1)  # process-wide; -1: OpenCV's default, a thread per core
     stores = open_stores(settings)
     try:
-        encoders = Encoders(settings.model_dir, threads=ort_threads or settings.ort_threads)
+        encoders = Encoders(settings.model_dir, threads=ort_threads or settings.ort_threads,
+                            realtime_precision=settings.realtime_precision)
         # the engine is annotated with the SQLite store; it calls only RegionStore methods, which either backend has
         engine = Engine(settings, stores.regions, encoders, engine_config)
         worker = Worker(settings, stores, encoders, engine=engine) if run_worker else None

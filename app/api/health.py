@@ -21,7 +21,8 @@ def healthz(services: ServicesDep) -> Health:
     """Liveness with a few counters (answers while the process runs, ready or not)."""
     try:
         manifest = load_manifest(services.settings.model_dir)
-        models = {"version": manifest.get("version"), "embedding_dim": manifest.get("embedding_dim")}
+        models = {"version": manifest.get("version"), "embedding_dim": manifest.get("embedding_dim"),
+                  "realtime": services.encoders.realtime_name}
     except VNPSError as exc:  # the service runs, but cannot encode: say so
         models = {"error": str(exc)}
     return Health(

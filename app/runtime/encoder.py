@@ -15,6 +15,8 @@ import onnxruntime as ort
 from app.errors import VNPSError
 
 ENCODER_NAMES = ("baseline", "realtime")
+REALTIME_PRECISIONS = ("auto", "fp32", "int8")  # VNPS_REALTIME_PRECISION
+INT8_RECALL_TOLERANCE = 0.01  # `auto` serves the int8 model when its validation recall is at most this much lower
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,31 @@ def encoder_spec(model_dir: Path, name: str) -> EncoderSpec:
         name=name, file=model_dir / entry["file"], input_size=int(entry["input_size"]),
         mean=tuple(entry["mean"]), std=tuple(entry["std"]),
     )
+
+
+def realtime_entry(manifest: dict[str, Any], precision: str = "auto") -> str:
+    """The manifest entry that serves the real-time (frame) encoder: `realtime` (fp32) or `realtime_int8`.
+    `auto` takes the int8 model when the manifest has one whose validation recall@1 and @5 (`vnps export
+    --int8` measures them on the held-out cells) are within `INT8_RECALL_TOLERANCE` of the fp32 model's;
+    `int8` insists on it (VNPSError without one)."""
+    if precision not in REALTIME_PRECISIONS:
+        raise VNPSError(f"real-time encoder precision must be one of {REALTIME_PRECISIONS}, got {precision!r}")
+    has_int8 = "realtime_int8" in manifest.get("encoders", {})
+    if precision == "int8" and not has_int8:
+        raise VNPSError("VNPS_REALTIME_PRECISION=int8, but the model manifest has no realtime_int8 encoder")
+    if precision == "int8" or (precision == "auto" and has_int8 and int8_recall_matches(manifest)):
+        return "realtime_int8"
+    return "realtime"
+
+
+def int8_recall_matches(manifest: dict[str, Any]) -> bool:
+    """Whether the manifest's validation shows the int8 real-time encoder retrieving as well as the fp32 one."""
+    validation = manifest.get("validation", {})
+    try:
+        return all(float(validation[f"int8_recall_at_{k}"]) >= float(validation[f"recall_at_{k}"]) - INT8_RECALL_TOLERANCE
+                   for k in (1, 5))
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 class OnnxEncoder:
@@ -102,9 +129,12 @@ class Encoders:
     The default pair also hands out the pairs of adapted regions (``for_model``), loaded once each.
     """
 
-    def __init__(self, model_dir: Path, threads: int = 1) -> None:
+    def __init__(self, model_dir: Path, threads: int = 1, realtime_precision: str = "auto") -> None:
+        """`realtime_precision`: which real-time model serves the frames (see `realtime_entry`)."""
         self.model_dir = model_dir
         self.threads = threads
+        self.realtime_precision = realtime_precision
+        self._realtime_name: str | None = None
         self._loaded: dict[str, OnnxEncoder] = {}
         self._others: dict[Path, Encoders] = {}
         self._version: str | None = None
@@ -119,7 +149,7 @@ class Encoders:
             if path not in self._others:
                 if not (path / "manifest.json").exists():
                     raise VNPSError(f"the region's model folder {path} has no manifest.json")
-                self._others[path] = Encoders(path, self.threads)
+                self._others[path] = Encoders(path, self.threads, self.realtime_precision)
             return self._others[path]
 
     def forget(self, model_dir: str | Path) -> None:
@@ -146,5 +176,12 @@ class Encoders:
         return self.get("baseline")
 
     @property
+    def realtime_name(self) -> str:
+        """The manifest entry serving the frames (`realtime` or `realtime_int8`), decided once."""
+        if self._realtime_name is None:
+            self._realtime_name = realtime_entry(load_manifest(self.model_dir), self.realtime_precision)
+        return self._realtime_name
+
+    @property
     def realtime(self) -> OnnxEncoder:
-        return self.get("realtime")
+        return self.get(self.realtime_name)
