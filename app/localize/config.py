@@ -349,7 +349,8 @@ class MetricConfig:
     failures_before_backoff: int = knob(3, "consecutive failed fits before that back-off")
     unproven_after: int = knob(12, "a stream whose keypoints have not fitted once in this many tries (cross-date "
                                    "imagery, where only the dense registration holds)...")
-    unproven_retry_every: int = knob(16, "... tries them only every n-th tracked frame")
+    unproven_retry_every: int = knob(16, "... tries them only every n-th tracked frame at first ...")
+    unproven_retry_max_every: int = knob(128, "... the interval doubling with each failed try, up to this many frames")
 
 
 @dataclass(frozen=True)

@@ -536,8 +536,13 @@ class StreamSession:
         return self._metric_fits == 0 and self._metric_tries >= self.engine_config.metric.unproven_after
 
     def _unproven_retry_due(self) -> bool:
-        """Whether a stream whose keypoints never fitted tries them again on this frame."""
-        return self.frames % self.engine_config.metric.unproven_retry_every == 0
+        """Whether a stream whose keypoints never fitted tries them again on this frame: every
+        `metric.unproven_retry_every` frames at first, the interval doubling with each failed tracked try after
+        that, up to `metric.unproven_retry_max_every` (imagery that failed a dozen times rarely starts to fit)."""
+        cfg = self.engine_config.metric
+        retries = min(max(0, self._metric_tries - cfg.unproven_after), 30)
+        every = min(cfg.unproven_retry_every << retries, max(cfg.unproven_retry_every, cfg.unproven_retry_max_every))
+        return self.frames % every == 0
 
     def _search_metric_due(self) -> bool:
         """Whether a region search (relocalization, challenge) tries keypoints on its dense winner."""
