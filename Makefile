@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench browser clean
+.PHONY: run test lint bench browser jemalloc clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,10 +12,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-run: $(STAMP)
+run: $(STAMP) jemalloc
 	VNPS_AUTH=false VNPS_DATA_DIR=var/demo $(BIN)/vnps demo
 
-test: $(STAMP) browser
+test: $(STAMP) browser jemalloc
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
@@ -30,6 +30,12 @@ browser:
 	@command -v chromium >/dev/null 2>&1 || (command -v apt-get >/dev/null 2>&1 && \
 		(apt-get update -qq && apt-get install -y -qq chromium >/dev/null) || \
 		echo "chromium not installed: the browser test will be skipped")
+
+# Debian's jemalloc, the allocator `vnps serve` runs on when it is installed (else the system's malloc).
+jemalloc:
+	@[ -n "$$(ls /usr/lib/*/libjemalloc.so.2 /usr/lib*/libjemalloc.so.2 2>/dev/null)" ] || \
+		(command -v apt-get >/dev/null 2>&1 && (apt-get update -qq && apt-get install -y -qq libjemalloc2 >/dev/null) || \
+		echo "libjemalloc2 not installed: the server runs on the system's malloc")
 
 clean:
 	rm -rf $(VENV) var .pytest_cache

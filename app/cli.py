@@ -134,6 +134,9 @@ def _register_optional(sub: argparse._SubParsersAction) -> None:
     register_eval(sub)
 
 def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
+    from app.runtime.allocator import start_on_jemalloc
+
+    start_on_jemalloc(settings.allocator, args.argv)  # returns on the allocator to serve with
     import uvicorn
 
     from app.api.app import create_app, server_options
@@ -314,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)
     args = _parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # a command that starts itself again passes them on
     try:
         return int(args.func(args, Settings()))
     except VNPSError as exc:

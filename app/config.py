@@ -94,6 +94,11 @@ class Settings(BaseSettings):
                                     "to whole encode batches): the workers of one database encode a region's chunks "
                                     "in parallel.")
     ort_threads: int = Field(2, description="onnxruntime intra-op threads per encoder.")
+    allocator: Literal["auto", "jemalloc", "system"] = Field(
+        "auto", description="The C allocator `vnps serve` runs on: `jemalloc` (it starts itself again with the "
+                            "library preloaded; an error when it is not installed), `system` the C library's, `auto` "
+                            "jemalloc when installed (Debian: libjemalloc2), else the system's. jemalloc holds a loaded "
+                            "server's transient frame buffers in about 50 MB less at the same CPU.")
     realtime_precision: Literal["auto", "fp32", "int8"] = Field(
         "auto", description="The real-time (frame) encoder served: `int8` its quantised model (3.7 against 7.1 MB), "
                             "`fp32` the float one, `auto` the int8 model when the manifest's validation shows it "

@@ -15,6 +15,7 @@ import uvicorn
 
 from app.client import JSON, AsyncClient, Client
 from app.config import REPO_DIR, Settings
+from app.runtime.allocator import start_on_jemalloc
 from app.sim.flight import Camera, load_rgb, render_flight
 from app.sim.route import RouteSpec, make_route
 
@@ -111,6 +112,7 @@ async def fly(base_url: str, region: JSON, args: argparse.Namespace, headers: di
 
 def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     """Start the server, ingest the sample, fly, report, then keep serving the viewer."""
+    start_on_jemalloc(settings.allocator, args.argv)  # the server thread runs in this process
     server = ServerThread(settings)
     server.start()
     base = f"http://{settings.host}:{settings.port}"

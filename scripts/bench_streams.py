@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 import cv2
+import httpx
 import numpy as np
 import websockets
 
@@ -121,7 +122,9 @@ def main() -> None:
         pid, url = served.process.pid, served.stream_url()
         asyncio.run(warm_up(url, routes[0][0]))
         time.sleep(5.0)
-        print(f"server RSS idle (region loaded): {rss_mb(pid):.0f} MB", flush=True)
+        allocator = httpx.get(f"{served.base}/healthz", timeout=10).json().get("allocator", "?")
+        print(f"server RSS idle (region loaded): {rss_mb(pid):.0f} MB (allocator {allocator}, VNPS_ALLOCATOR)",
+              flush=True)
         cpu0, wall0 = cpu_seconds(pid), time.monotonic()
         tally, samples = asyncio.run(load(url, routes, args, pid))
         cpu, wall = cpu_seconds(pid) - cpu0, time.monotonic() - wall0

@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from app.config import Settings
+from app.runtime import allocator
 
 REPO = Path(__file__).resolve().parents[1]
 DOCKERFILE = REPO / "docker" / "Dockerfile"
@@ -51,6 +52,10 @@ def test_dockerfile_lints_clean() -> None:
         pytest.skip("hadolint is not installed")
     result = subprocess.run([hadolint, str(DOCKERFILE)], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_the_image_installs_the_allocator_the_server_runs_on() -> None:
+    assert re.search(r"apt-get install -y --no-install-recommends libjemalloc2\b", DOCKERFILE.read_text())
 
 
 def test_compose_file_runs_api_and_worker_on_one_volume() -> None:
@@ -105,6 +110,8 @@ def test_image_entry_command_serves_health(tmp_path: Path, model_dir: Path) -> N
                     raise AssertionError(proc.stdout.read().decode() if proc.stdout else "server exited")  # noqa: B904
                 time.sleep(0.3)
         assert health["status"] == "ok" and health["worker"] is True
+        # the image has jemalloc: `vnps serve` starts itself again on it (VNPS_ALLOCATOR=auto)
+        assert health["allocator"] == ("jemalloc" if allocator.jemalloc_library() else "glibc")
         assert (tmp_path / "vnps.db").exists()
         # auth is on in the image: the API refuses a request without a key
         assert httpx.get(f"http://127.0.0.1:{port}/v1/regions", timeout=5).status_code == 401

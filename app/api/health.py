@@ -10,6 +10,7 @@ from app import __version__
 from app.api.deps import ServicesDep
 from app.api.schemas import Health, Ready
 from app.errors import VNPSError
+from app.runtime import allocator
 from app.runtime.encoder import load_manifest
 from app.services import Services
 
@@ -28,7 +29,7 @@ def healthz(services: ServicesDep) -> Health:
     return Health(
         status="degraded" if "error" in models else "ok", version=__version__,
         regions=len(services.stores.regions.list_regions()), sessions=len(services.engine.sessions),
-        worker=services.worker is not None, models=models,
+        worker=services.worker is not None, models=models, allocator=allocator.running(),
     )
 
 

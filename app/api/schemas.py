@@ -271,3 +271,5 @@ class Health(BaseModel):
     sessions: int
     worker: bool
     models: dict[str, Any]
+    allocator: str = Field("glibc", description="The C allocator the process runs on: `jemalloc`, `glibc` or `other` "
+                                                "(VNPS_ALLOCATOR).")

@@ -4,7 +4,8 @@ glibc's malloc keeps what a thread frees in that thread's arena for reuse: after
 descriptor arrays and decoded images stay resident for the next one (about 35 MB per frame thread after a
 whole-region search). `malloc_trim` returns the free pages of every arena. The server calls it when it falls
 idle (`VNPS_HEAP_TRIM_S`): under load the next frames would take the pages again at once, a page fault each.
-Without glibc (musl, macOS) there is nothing to call and `trim` does nothing.
+Without glibc (musl, macOS) there is nothing to call and `trim` does nothing; on jemalloc (`allocator`) its
+own background thread returns freed pages, and the server does not trim.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import ctypes
 import ctypes.util
 import functools
 from collections.abc import Callable
+
+from app.runtime import allocator
 
 
 @functools.cache
@@ -31,8 +34,9 @@ def _malloc_trim() -> Callable[[int], int] | None:
 
 
 def trimmable() -> bool:
-    """Whether this process's C library can hand freed heap back (glibc)."""
-    return _malloc_trim() is not None
+    """Whether this process's freed C heap is glibc's to hand back (on jemalloc its own background thread
+    returns freed pages, and glibc's `malloc_trim` would only walk glibc's unused arenas)."""
+    return _malloc_trim() is not None and allocator.running() == "glibc"
 
 
 def trim() -> bool:
