@@ -81,7 +81,10 @@ def restart_env(env: Mapping[str, str], choice: str, current: str, library: str 
 
 def start_on_jemalloc(choice: str, argv: list[str]) -> None:
     """Replace this process by `python -m app.cli ARGV` preloaded with jemalloc when `restart_env` says so;
-    returns only when the process goes on as it is."""
+    returns only when the process goes on as it is. The new interpreter imports this very `app` package
+    (its folder first on PYTHONPATH, and `-P`: not whatever `app` the working directory holds)."""
     env = restart_env(os.environ, choice, running(), jemalloc_library())
     if env is not None:
-        os.execve(sys.executable, [sys.executable, "-m", "app.cli", *argv], env)
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
+        os.execve(sys.executable, [sys.executable, "-P", "-m", "app.cli", *argv], env)
