@@ -26,8 +26,10 @@ from pathlib import Path
 from app.errors import VNPSError
 
 ALLOCATORS = ("auto", "jemalloc", "system")  # VNPS_ALLOCATOR
-# freed pages go back after two seconds unused (a background thread purges them: no frame pays for it)
-JEMALLOC_CONF = "background_thread:true,dirty_decay_ms:2000,muzzy_decay_ms:0"
+# freed pages go back after two seconds unused (a background thread purges them: no frame pays for it);
+# large blocks (a search's correlation buffers) too, instead of at once from an arena of their own, which
+# made a one-shot without telemetry fault its pages in afresh each time (641 against 583 ms of CPU)
+JEMALLOC_CONF = "background_thread:true,dirty_decay_ms:2000,muzzy_decay_ms:0,oversize_threshold:0"
 LIBRARY_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64", "/usr/lib",
                 "/usr/local/lib")
 LIBRARY_NAME = "libjemalloc.so.2"
