@@ -97,8 +97,8 @@ class Settings(BaseSettings):
     allocator: Literal["auto", "jemalloc", "system"] = Field(
         "auto", description="The C allocator `vnps serve` runs on: `jemalloc` (it starts itself again with the "
                             "library preloaded; an error when it is not installed), `system` the C library's, `auto` "
-                            "jemalloc when installed (Debian: libjemalloc2), else the system's. jemalloc holds a loaded "
-                            "server's transient frame buffers in about 50 MB less at the same CPU.")
+                            "jemalloc when installed (Debian: libjemalloc2), else the system's. jemalloc returns a loaded "
+                            "server's freed frame buffers: 25-45 MB less most of the time, at the same CPU.")
     realtime_precision: Literal["auto", "fp32", "int8"] = Field(
         "auto", description="The real-time (frame) encoder served: `int8` its quantised model (3.7 against 7.1 MB), "
                             "`fp32` the float one, `auto` the int8 model when the manifest's validation shows it "

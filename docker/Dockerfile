@@ -15,7 +15,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /srv/vnps
 
-# jemalloc: `vnps serve` runs on it when installed (VNPS_ALLOCATOR=auto), about 50 MB less under load
+# jemalloc: `vnps serve` runs on it when installed (VNPS_ALLOCATOR=auto): freed frame buffers go back
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libjemalloc2=5.3.0-1 \
     && rm -rf /var/lib/apt/lists/*

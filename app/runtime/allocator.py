@@ -5,8 +5,8 @@ and go on several threads at once. glibc's malloc keeps what each thread frees i
 its largest frame's size, so a loaded server holds about 35 MB per frame thread that no live object uses;
 handing those pages back (a fixed mmap threshold) costs a page fault and a cross-core TLB flush per buffer
 (a quarter more CPU per frame, measured). jemalloc shares a few arenas between the threads and returns
-freed pages on a timer from a background thread (`MALLOC_CONF` below): the same load in about 50 MB less,
-at the same CPU (README, Measured results).
+freed pages on a timer from a background thread (`MALLOC_CONF` below): under the same load the server sits
+25-45 MB lower most of the time, at the same CPU (its peak no lower; README, Measured results).
 
 jemalloc cannot be switched on inside a running process: `vnps serve` starts itself again with jemalloc
 preloaded (`LD_PRELOAD`) when `VNPS_ALLOCATOR` allows it and the library is installed (Debian/Ubuntu:
