@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import socket
+import subprocess
 import threading
 import time
 import warnings
@@ -12,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 import rasterio
 import uvicorn
@@ -151,6 +153,19 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def healthz_of(proc: subprocess.Popen[bytes], port: int, timeout_s: float = 60.0) -> dict[str, Any]:
+    """The `/healthz` answer of a server process starting on loopback `port`, once it answers; AssertionError
+    with the process's output when it exits or takes longer than `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return dict(httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).json())
+        except httpx.HTTPError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(proc.stdout.read().decode() if proc.stdout else "server exited")  # noqa: B904
+            time.sleep(0.3)
 
 
 class ServerThread:

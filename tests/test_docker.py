@@ -5,15 +5,14 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
 import pytest
 import yaml
+from support import free_port, healthz_of
 
 from app.config import Settings
 from app.runtime import allocator
@@ -38,12 +37,6 @@ def entry_command() -> list[str]:
     entry = yaml.safe_load(re.search(r"^ENTRYPOINT (\[.*\])$", text, re.M).group(1))  # type: ignore[union-attr]
     cmd = yaml.safe_load(re.search(r"^CMD (\[.*\])$", text, re.M).group(1))  # type: ignore[union-attr]
     return entry + cmd
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_dockerfile_lints_clean() -> None:
@@ -100,15 +93,7 @@ def test_image_entry_command_serves_health(tmp_path: Path, model_dir: Path) -> N
     vnps = str(Path(sys.executable).parent / command[0])
     proc = subprocess.Popen([vnps, *command[1:]], env=run_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                health = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).json()
-                break
-            except httpx.HTTPError:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise AssertionError(proc.stdout.read().decode() if proc.stdout else "server exited")  # noqa: B904
-                time.sleep(0.3)
+        health = healthz_of(proc, port)
         assert health["status"] == "ok" and health["worker"] is True
         # the image has jemalloc: `vnps serve` starts itself again on it (VNPS_ALLOCATOR=auto)
         assert health["allocator"] == ("jemalloc" if allocator.jemalloc_library() else "glibc")

@@ -46,16 +46,13 @@ def running() -> str:
 
 
 def jemalloc_library(dirs: tuple[str, ...] = LIBRARY_DIRS) -> str | None:
-    """The path of an installed jemalloc shared library, or None."""
+    """An installed jemalloc shared library to preload: its path in one of `dirs`, else the name the system's
+    library cache knows it by (the loader resolves that), or None."""
     for folder in dirs:
         path = Path(folder) / LIBRARY_NAME
         if path.is_file():
             return str(path)
-    found = ctypes.util.find_library("jemalloc")
-    if found is None:
-        return None
-    return found if os.path.isabs(found) else next(
-        (str(Path(d) / found) for d in dirs if (Path(d) / found).is_file()), None)
+    return ctypes.util.find_library("jemalloc")
 
 
 class AllocatorUnavailable(VNPSError):

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import httpx
 import pytest
+from support import free_port, healthz_of
 
 from app import cli
 from app.runtime import allocator
@@ -66,9 +64,7 @@ def test_serve_starts_itself_again_on_jemalloc_with_this_app_whatever_the_workin
         tmp_path: Path, model_dir: Path) -> None:
     (tmp_path / "cwd" / "app").mkdir(parents=True)
     (tmp_path / "cwd" / "app" / "__init__.py").write_text('raise SystemExit("another app package")\n')
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "MALLOC_CONF", RESTARTED, "PYTHONPATH")}
     env |= {"VNPS_DATA_DIR": str(tmp_path / "data"), "VNPS_MODEL_DIR": str(model_dir), "VNPS_AUTH": "false",
             "VNPS_ALLOCATOR": "auto"}
@@ -76,15 +72,7 @@ def test_serve_starts_itself_again_on_jemalloc_with_this_app_whatever_the_workin
     proc = subprocess.Popen([vnps, "serve", "--no-worker", "--host", "127.0.0.1", "--port", str(port)],
                             cwd=tmp_path / "cwd", env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                health = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).json()
-                break
-            except httpx.HTTPError:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise AssertionError(proc.stdout.read().decode() if proc.stdout else "exited")  # noqa: B904
-                time.sleep(0.3)
+        health = healthz_of(proc, port)
         assert health["allocator"] == "jemalloc" and health["status"] == "ok"
         environ = Path(f"/proc/{proc.pid}/environ").read_bytes().split(b"\0")  # the same process, started again
         assert f"{RESTARTED}=1".encode() in environ
