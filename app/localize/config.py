@@ -268,6 +268,12 @@ class OdometryConfig:
                                      "(measured 0.026 on a NAIP cross-year flight and 0.027 on a Turku one; the "
                                      "honest 0.025 let wrong NAIP tracks without telemetry survive: 4.9 -> 9 % of "
                                      "frames misleading)")
+    keyframes: bool = knob(True, "steps measured from the frame that started the chain while the frames overlap "
+                                 "it, instead of frame to frame (their errors no longer add up)")
+    key_max_share: float = knob(0.3, "a new keyframe starts when the motion from the last passes this share of the "
+                                     "frame's side")
+    key_residual_px: float = knob(3.0, "a keyed measurement farther than this from the chained prediction is not "
+                                       "used (the frame step is, and a new chain starts), working px")
 
 
 @dataclass(frozen=True)

@@ -62,6 +62,81 @@ def relative_shift(
     return -sx * scale, -sy * scale, float(response)
 
 
+def shift_from_key(key: np.ndarray, current: np.ndarray, predicted: np.ndarray,
+                   cfg: OdometryConfig = DEFAULT.odometry) -> tuple[np.ndarray, float] | None:
+    """Ground motion from `key` to `current` (working px, image axes, as `relative_shift`) and its response,
+    measured where `predicted` says the current frame's centre lies in the key: the key's square around that
+    point is compared with the current frame's centred square, so the correlation only has to find what the
+    prediction missed. None when the two squares overlap too little."""
+    kh, kw = key.shape[:2]
+    ch, cw = current.shape[:2]
+    reach = math.ceil(max(abs(float(predicted[0])), abs(float(predicted[1]))))
+    side = min(min(kh, kw) - 2 * reach, ch, cw)
+    side -= side % 2
+    if side < max(cfg.min_side_px, cfg.dft_sides[-1]):
+        return None
+    at = ((kw - 1) / 2.0 + float(predicted[0]), (kh - 1) / 2.0 + float(predicted[1]))
+    key_square = cv2.getRectSubPix(key, (side, side), at)
+    current_square = cv2.getRectSubPix(current, (side, side), ((cw - 1) / 2.0, (ch - 1) / 2.0))
+    residual = relative_shift(key_square, current_square, cfg)
+    if residual is None:
+        return None
+    return predicted + np.array(residual[:2]), residual[2]
+
+
+@dataclass
+class KeyedOdometry:
+    """Frame steps measured from a keyframe while the frames overlap it.
+
+    Chained frame to frame, the steps' errors add up: on the cross-year NAIP flight R1 (5 m/px, steps of
+    2-3 px) the sum of 20 steps was 41 m off (median), each step's 0.6 px a fifth of the step. Measured from
+    the frame that started the chain instead, with the chain as the prediction, the error of any later frame is
+    that of one comparison: 9.6 m after 20 frames. A step is then the change of the keyed motion. The key is
+    the last frame `anchor`ed (the session anchors every frame whose fix it accepted, so a tracked stream's
+    steps stay frame to frame, where each step's own error is what matters, and a coasting one's are keyed
+    from its last matched frame); a new key also starts when the motion from it passes `key_max_share` of
+    the frame's side (the overlap shrinks), when the keyed measurement is weak or disagrees with the chain by
+    more than `key_residual_px` (then the frame step is used, as measured), and when the frame step itself is
+    not trusted."""
+
+    cfg: OdometryConfig = DEFAULT.odometry
+    key: np.ndarray | None = None  # the normalised frame the chain starts from
+    since_key: np.ndarray = field(default_factory=lambda: np.zeros(2))  # motion from the key to the last frame
+
+    def shift(self, previous: np.ndarray, current: np.ndarray, min_response: float) -> tuple[float, float, float] | None:
+        """Ground motion (dx, dy) in working px from `previous` to `current` with its response, as
+        `relative_shift`, measured from the key when it holds (`min_response`: the trust threshold of the step)."""
+        step = relative_shift(previous, current, self.cfg)
+        if step is None or step[2] <= min_response or not self.cfg.keyframes:
+            self.key, self.since_key = current, np.zeros(2)
+            return step
+        frame_step = np.array(step[:2])
+        if self.key is None or self.key is previous:
+            self.key, self.since_key = previous, frame_step
+        else:
+            predicted = self.since_key + frame_step
+            keyed = shift_from_key(self.key, current, predicted, self.cfg)
+            if keyed is not None and keyed[1] > min_response and float(np.hypot(*(keyed[0] - predicted))) <= \
+                    self.cfg.key_residual_px:
+                motion, response = keyed
+                result = motion - self.since_key
+                self.since_key = motion
+                step = (float(result[0]), float(result[1]), float(response))
+            else:
+                self.key, self.since_key = previous, frame_step
+        if float(np.hypot(*self.since_key)) > self.cfg.key_max_share * min(current.shape[:2]):
+            self.key, self.since_key = current, np.zeros(2)
+        return step
+
+    def anchor(self, image: np.ndarray) -> None:
+        """Start the next chain at this frame (`image`, its normalised frame, is the next step's previous)."""
+        self.key, self.since_key = image, np.zeros(2)
+
+    def clear(self) -> None:
+        """Forget the key (a handover, a reset)."""
+        self.key, self.since_key = None, np.zeros(2)
+
+
 @dataclass
 class RecentMotion:
     """The last three measured odometry velocities of a stream (grid m/s, with their times): a new step is vetted

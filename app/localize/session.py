@@ -24,7 +24,7 @@ from app.localize.fix import Fix
 from app.localize.frame import Hypothesis, Telemetry, hypotheses
 from app.localize.handover import LocalMap
 from app.localize.hypotheses import HypothesisBank, Lock, Sighting
-from app.localize.odometry import RecentMotion, relative_shift, step_sigma_px
+from app.localize.odometry import KeyedOdometry, RecentMotion, step_sigma_px
 from app.localize.oneshot import fix_from, keypoint_placement, localize_once, retrieval_crop
 from app.localize.pose import CameraPose
 from app.localize.precise import PrecisePose, precise_hypothesis, precise_pose, with_precise
@@ -105,6 +105,7 @@ class StreamSession:
         self._previous: Hypothesis | None = None
         self._previous_t: float | None = None
         self._motion = RecentMotion(self.engine_config.odometry)  # the recent odometry velocities
+        self._keyed = KeyedOdometry(self.engine_config.odometry)  # steps measured from a keyframe
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
         attitude_cfg = self.engine_config.attitude
         self._tilts = TiltTrack(attitude_cfg.tilt_tau_s, attitude_cfg.assumed_sigma_deg)  # estimated roll and pitch
@@ -186,6 +187,8 @@ class StreamSession:
         if self._unconfirmed and result.state == "tracking":
             result = StreamFix("initializing", result.fix, False)  # tracked, but no fix of its own has matched yet
         self._complete(ctx, result, telemetry)
+        if result.accepted:  # a matched frame starts the next chain: keyed steps carry coasting frames only
+            self._keyed.anchor(main.image)
         t_end = time.perf_counter()
         result.fix.timing_ms.update({
             "normalise": (t_norm - t0) * 1e3, "odometry": (t_odo - t_norm) * 1e3, "encode": (t_enc - t_odo) * 1e3,
@@ -293,10 +296,11 @@ class StreamSession:
         if prev is None or prev_t is None:
             return
         odo = self.engine_config.odometry
-        shift = relative_shift(prev.image, hyp.image, odo)
-        measured = None
         told = hyp.heading_known and hyp.scale_known  # the station's heading and altitude, not the track's
-        if shift is not None and shift[2] > (odo.min_response if told else odo.untold_min_response):
+        threshold = odo.min_response if told else odo.untold_min_response
+        shift = self._keyed.shift(prev.image, hyp.image, threshold)
+        measured = None
+        if shift is not None and shift[2] > threshold:
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
         step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
@@ -877,6 +881,7 @@ class StreamSession:
         self._pending = None
         self._previous, self._previous_t = None, None
         self._motion.clear()
+        self._keyed.clear()
         state = self.filter.state
         where = (float(state[0]), float(state[1])) if state is not None else (None, None)
         self.convergence_deg = target.convergence_deg(*where)
