@@ -91,13 +91,13 @@ class KeyedOdometry:
     Chained frame to frame, the steps' errors add up: on the cross-year NAIP flight R1 (5 m/px, steps of
     2-3 px) the sum of 20 steps was 50 m off (median), each step's 0.6 px a fifth of the step. Measured from
     the frame that started the chain instead, with the chain as the prediction, the error of any later frame is
-    that of one comparison: 11 m after 20 frames (`scripts/odometry_drift.py`). A step is then the change of the keyed motion. The key is
-    the last frame `anchor`ed (the session anchors every frame whose fix it accepted, so a tracked stream's
-    steps stay frame to frame, where each step's own error is what matters, and a coasting one's are keyed
-    from its last matched frame); a new key also starts when the motion from it passes `key_max_share` of
-    the frame's side (the overlap shrinks), when the keyed measurement is weak or disagrees with the chain by
-    more than `key_residual_px` (then the frame step is used, as measured), and when the frame step itself is
-    not trusted."""
+    that of one comparison: 11 m after 20 frames (`scripts/odometry_drift.py`). A step is then the change of
+    the keyed motion. The key is the last frame `anchor`ed (the session anchors every frame whose fix it
+    accepted, so a tracked stream's steps stay frame to frame, where each step's own error is what matters,
+    and a coasting one's are keyed from its last matched frame); a new key also starts when the motion from it
+    passes `key_max_share` of the frame's side (the overlap shrinks), when the keyed measurement is weak or
+    disagrees with the chain by more than `key_residual_px` (then the frame step is used, as measured), and
+    when the frame step itself is not trusted."""
 
     cfg: OdometryConfig = DEFAULT.odometry
     key: np.ndarray | None = None  # the normalised frame the chain starts from
