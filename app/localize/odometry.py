@@ -13,9 +13,20 @@ from app.localize.config import DEFAULT, OdometryConfig
 
 
 def _centre_square(img: np.ndarray, side: int) -> np.ndarray:
+    """The `side` square cut about the image's centre by whole pixels (see `_cut_offset`)."""
     h, w = img.shape[:2]
     y0, x0 = (h - side) // 2, (w - side) // 2
     return img[y0 : y0 + side, x0 : x0 + side]
+
+
+def _cut_offset(img: np.ndarray, side: int) -> np.ndarray:
+    """Where the centre of `_centre_square`'s cut sits against the image's centre ((w - 1) / 2, (h - 1) / 2),
+    (x, y) px: -0.5 on an axis whose side differs from the square's by an odd number, else 0. Two frames
+    normalised at altitudes a pixel apart are compared half a pixel off (2.5 m a step at 5 m/px) unless the
+    shift is corrected by it; correcting the measured shift rather than resampling the square keeps the frame's
+    own pixels (a half-pixel resample smooths them, and smoothed noise correlates with anything)."""
+    h, w = img.shape[:2]
+    return np.array([(w - side) // 2 - (w - side) / 2.0, (h - side) // 2 - (h - side) / 2.0])
 
 
 def _prepare(img: np.ndarray, side: int, size: int) -> np.ndarray:
@@ -59,7 +70,8 @@ def relative_shift(
     a, b = _prepare(previous, side, size), _prepare(current, side, size)
     window = cv2.createHanningWindow((size, size), cv2.CV_32F)
     (sx, sy), response = cv2.phaseCorrelate(a, b, window)
-    return -sx * scale, -sy * scale, float(response)
+    offset = _cut_offset(current, side) - _cut_offset(previous, side)  # content shift of the cuts' own centres
+    return -(sx * scale + float(offset[0])), -(sy * scale + float(offset[1])), float(response)
 
 
 def shift_from_key(key: np.ndarray, current: np.ndarray, predicted: np.ndarray,
