@@ -57,8 +57,9 @@ def relative_shift(
 
     Both are north-up frames at the working GSD; their sizes may differ (heading and altitude change
     the normalised square): the common centred square is compared, resampled to a size with an even, unpadded
-    DFT (`cfg.dft_sides`: an odd DFT size biases the shift by 0.5 px). The frame content shifts opposite to
-    the camera: a camera moving east sees the ground move west.
+    DFT (`cfg.dft_sides`: an odd DFT size biases the shift by 0.5 px), and the shift is corrected by where each
+    frame's whole-pixel cut sits (`_cut_offset`). The frame content shifts opposite to the camera: a camera
+    moving east sees the ground move west.
     """
     side = _common_side(previous, current)
     if side < cfg.min_side_px:
@@ -123,7 +124,10 @@ class KeyedOdometry:
             self.key, self.since_key = current, np.zeros(2)
             return step
         frame_step = np.array(step[:2])
-        if self.key is None or self.key is previous:
+        if self.key is None:  # a fresh start: `previous` may lie in another normalisation (see `clear`)
+            self.key, self.since_key = current, np.zeros(2)
+            return step
+        if self.key is previous:
             self.key, self.since_key = previous, frame_step
         else:
             predicted = self.since_key + frame_step
@@ -145,7 +149,9 @@ class KeyedOdometry:
         self.key, self.since_key = image, np.zeros(2)
 
     def clear(self) -> None:
-        """Forget the key (a handover, a reset)."""
+        """Forget the key: the next chain starts at the next step's current frame (a frame normalised with
+        another heading and scale than the one before, as when a stream without that telemetry locks or loses
+        its track, cannot start one)."""
         self.key, self.since_key = None, np.zeros(2)
 
 

@@ -106,6 +106,8 @@ class StreamSession:
         self._previous_t: float | None = None
         self._motion = RecentMotion(self.engine_config.odometry)  # the recent odometry velocities
         self._keyed = KeyedOdometry(self.engine_config.odometry)  # steps measured from a keyframe
+        self._key_basis: tuple[str, int] | None = None  # what the frames of the keyed chain are normalised with
+        self._tracks_started = 0
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
         attitude_cfg = self.engine_config.attitude
         self._tilts = TiltTrack(attitude_cfg.tilt_tau_s, attitude_cfg.assumed_sigma_deg)  # estimated roll and pitch
@@ -158,6 +160,7 @@ class StreamSession:
         main = hyps[len(hyps) // 2]  # the central hypothesis (the estimate itself when tracking)
         self._frame_pose = (main.heading_deg, main.scale)  # the station's heading, else the track's prediction
         self._told_pose = main.heading_known and main.scale_known  # the station sent heading and altitude
+        self._key_on(self._normalised_with())
         t_norm = time.perf_counter()
         checkpoint()
         self._odometry_step(ctx, main, t, view)
@@ -187,7 +190,7 @@ class StreamSession:
         if self._unconfirmed and result.state == "tracking":
             result = StreamFix("initializing", result.fix, False)  # tracked, but no fix of its own has matched yet
         self._complete(ctx, result, telemetry)
-        if result.accepted:  # a matched frame starts the next chain: keyed steps carry coasting frames only
+        if result.accepted:  # a matched frame starts the next chain: the frames that follow unmatched are keyed
             self._keyed.anchor(main.image)
         t_end = time.perf_counter()
         result.fix.timing_ms.update({
@@ -304,6 +307,8 @@ class StreamSession:
             measured = np.array([shift[0] * gsd, -shift[1] * gsd]) + (self._offset - offset)  # nadir = centre + offset
         sigma_m = step_sigma_px(prev.image, hyp.image, odo) * gsd
         step, trusted = self._motion.step(measured, sigma_m, t, t - prev_t)
+        if told and measured is not None and step is not measured:  # refused as an outlier: the keyed motion
+            self._keyed.anchor(hyp.image)  # holds it, and the next keyed step would carry its error back in
         if told:
             for reckoning in (self._reckoning, self._anchor):
                 if reckoning is not None:
@@ -551,6 +556,22 @@ class StreamSession:
     def _search_metric_due(self) -> bool:
         """Whether a region search (relocalization, challenge) tries keypoints on its dense winner."""
         return not self._keypoints_unproven() or self._unproven_retry_due()
+
+    def _normalised_with(self) -> tuple[str, int]:
+        """What this frame is normalised with (see `_hypotheses`): the station's heading and altitude, the
+        estimates of the track started `_tracks_started`-th, or the default hypotheses."""
+        if self._told_pose:
+            return ("told", 0)
+        if self.state == "tracking" and self.heading_est is not None and self.scale_est is not None:
+            return ("track", self._tracks_started)
+        return ("default", 0)
+
+    def _key_on(self, basis: tuple[str, int]) -> None:
+        """Keep the keyed chain only while its frames share one normalisation: a frame normalised with another
+        heading and scale than the key's would measure its motion in other units."""
+        if basis != self._key_basis:
+            self._keyed.clear()
+            self._key_basis = basis
 
     def _lose(self) -> None:
         """Enter `lost`. A track lost before it was established may have been a wrong lock: its last
@@ -803,6 +824,7 @@ class StreamSession:
         # locked on a probe or the bank's carried evidence while the frame's own search won elsewhere: the track
         # is followed, but reported `initializing` until a tracked frame of its own matches it
         self._unconfirmed = not found
+        self._tracks_started += 1  # its estimates normalise the frames from now: the keyed chain starts afresh
         last = verdict.hypothesis.last
         if last is not None:
             frame = self._previous  # this frame's main hypothesis: whether the station's telemetry fixes the scale

@@ -57,7 +57,7 @@ def test_shift_from_key_refuses_a_prediction_beyond_the_overlap(map_2020: Raster
 
 def test_keyed_steps_drift_less_than_chained_frame_steps(map_2020: Raster) -> None:
     """30 frames moving 1.3 px each (NAIP at 1 frame/s moves 2-3): the keyed steps' sum ends within a pixel of
-    the truth on average (0.1-1.6 px over the three seeds, mean 0.7), the frame-to-frame sum 1.1-2.7 px off
+    the truth on average (0.4-1.0 px over the three seeds, mean 0.8), the frame-to-frame sum 1.1-2.7 px off
     (mean 1.7)."""
     step = (1.1, -0.7)
     keyed_err, chained_err = [], []
@@ -88,6 +88,18 @@ def test_a_new_key_starts_when_the_motion_passes_its_share_of_the_frame(map_2020
         keys.append(id(odometry.key))
         assert math.hypot(*odometry.since_key) <= DEFAULT.odometry.key_max_share * min(b.shape[:2])
     assert len(set(keys)) >= 2
+
+
+def test_a_cleared_chain_starts_at_the_current_frame(map_2020: Raster) -> None:
+    """After `clear` (the frames' normalisation changed) the frame before is no key: the next one is."""
+    frames = _flight(map_2020, 4, (1.0, 0.0), seed=6)
+    odometry = KeyedOdometry()
+    odometry.shift(frames[0], frames[1], THRESHOLD)
+    odometry.shift(frames[1], frames[2], THRESHOLD)
+    odometry.clear()
+    step = odometry.shift(frames[2], frames[3], THRESHOLD)
+    assert step is not None and step == relative_shift(frames[2], frames[3])  # the frame step, as measured
+    assert odometry.key is frames[3] and not odometry.since_key.any()
 
 
 def test_an_untrusted_frame_step_starts_afresh_from_the_current_frame(map_2020: Raster) -> None:
