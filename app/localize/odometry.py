@@ -13,20 +13,9 @@ from app.localize.config import DEFAULT, OdometryConfig
 
 
 def _centre_square(img: np.ndarray, side: int) -> np.ndarray:
-    """The `side` square cut about the image's centre by whole pixels (see `_cut_offset`)."""
     h, w = img.shape[:2]
     y0, x0 = (h - side) // 2, (w - side) // 2
     return img[y0 : y0 + side, x0 : x0 + side]
-
-
-def _cut_offset(img: np.ndarray, side: int) -> np.ndarray:
-    """Where the centre of `_centre_square`'s cut sits against the image's centre ((w - 1) / 2, (h - 1) / 2),
-    (x, y) px: -0.5 on an axis whose side differs from the square's by an odd number, else 0. Two frames
-    normalised at altitudes a pixel apart are compared half a pixel off (2.5 m a step at 5 m/px) unless the
-    shift is corrected by it; correcting the measured shift rather than resampling the square keeps the frame's
-    own pixels (a half-pixel resample smooths them, and smoothed noise correlates with anything)."""
-    h, w = img.shape[:2]
-    return np.array([(w - side) // 2 - (w - side) / 2.0, (h - side) // 2 - (h - side) / 2.0])
 
 
 def _prepare(img: np.ndarray, side: int, size: int) -> np.ndarray:
@@ -57,9 +46,8 @@ def relative_shift(
 
     Both are north-up frames at the working GSD; their sizes may differ (heading and altitude change
     the normalised square): the common centred square is compared, resampled to a size with an even, unpadded
-    DFT (`cfg.dft_sides`: an odd DFT size biases the shift by 0.5 px), and the shift is corrected by where each
-    frame's whole-pixel cut sits (`_cut_offset`). The frame content shifts opposite to the camera: a camera
-    moving east sees the ground move west.
+    DFT (`cfg.dft_sides`: an odd DFT size biases the shift by 0.5 px). The frame content shifts opposite to
+    the camera: a camera moving east sees the ground move west.
     """
     side = _common_side(previous, current)
     if side < cfg.min_side_px:
@@ -71,8 +59,7 @@ def relative_shift(
     a, b = _prepare(previous, side, size), _prepare(current, side, size)
     window = cv2.createHanningWindow((size, size), cv2.CV_32F)
     (sx, sy), response = cv2.phaseCorrelate(a, b, window)
-    offset = _cut_offset(current, side) - _cut_offset(previous, side)  # content shift of the cuts' own centres
-    return -(sx * scale + float(offset[0])), -(sy * scale + float(offset[1])), float(response)
+    return -sx * scale, -sy * scale, float(response)
 
 
 def shift_from_key(key: np.ndarray, current: np.ndarray, predicted: np.ndarray,
@@ -115,19 +102,20 @@ class KeyedOdometry:
     cfg: OdometryConfig = DEFAULT.odometry
     key: np.ndarray | None = None  # the normalised frame the chain starts from
     since_key: np.ndarray = field(default_factory=lambda: np.zeros(2))  # motion from the key to the last frame
+    restart: bool = False  # the next step's current frame starts the chain (set by `clear`)
 
     def shift(self, previous: np.ndarray, current: np.ndarray, min_response: float) -> tuple[float, float, float] | None:
         """Ground motion (dx, dy) in working px from `previous` to `current` with its response, as
         `relative_shift`, measured from the key when it holds (`min_response`: the trust threshold of the step)."""
         step = relative_shift(previous, current, self.cfg)
         if step is None or step[2] <= min_response or not self.cfg.keyframes:
-            self.key, self.since_key = current, np.zeros(2)
+            self.key, self.since_key, self.restart = current, np.zeros(2), False
             return step
         frame_step = np.array(step[:2])
-        if self.key is None:  # a fresh start: `previous` may lie in another normalisation (see `clear`)
-            self.key, self.since_key = current, np.zeros(2)
+        if self.restart:  # `previous` may lie in another normalisation (see `clear`): the chain starts here
+            self.key, self.since_key, self.restart = current, np.zeros(2), False
             return step
-        if self.key is previous:
+        if self.key is None or self.key is previous:
             self.key, self.since_key = previous, frame_step
         else:
             predicted = self.since_key + frame_step
@@ -146,13 +134,13 @@ class KeyedOdometry:
 
     def anchor(self, image: np.ndarray) -> None:
         """Start the next chain at this frame (`image`, its normalised frame, is the next step's previous)."""
-        self.key, self.since_key = image, np.zeros(2)
+        self.key, self.since_key, self.restart = image, np.zeros(2), False
 
     def clear(self) -> None:
         """Forget the key: the next chain starts at the next step's current frame (a frame normalised with
         another heading and scale than the one before, as when a stream without that telemetry locks or loses
         its track, cannot start one)."""
-        self.key, self.since_key = None, np.zeros(2)
+        self.key, self.since_key, self.restart = None, np.zeros(2), True
 
 
 @dataclass

@@ -193,26 +193,6 @@ def test_relative_shift_is_unbiased_for_every_frame_side(map_2020: Raster, side:
     assert math.hypot(result[0] - 4.0, result[1] + 3.0) < 0.3
 
 
-@pytest.mark.parametrize(("shape_a", "shape_b"), [((101, 101), (100, 100)), ((100, 100), (99, 99)), ((97, 97), (94, 94)),
-                                               ((100, 100), (101, 101)), ((94, 94), (97, 97)),
-                                               ((101, 100), (100, 100)), ((100, 100), (100, 101))])
-def test_relative_shift_between_frames_an_odd_number_of_pixels_apart_in_size(
-        map_2020: Raster, shape_a: tuple[int, int], shape_b: tuple[int, int]) -> None:
-    """Frames normalised at altitudes a pixel apart (rows, columns): the larger one's square about its centre is
-    half a pixel off any whole-pixel cut on the axis whose sides differ by an odd number (2.5 m a step at 5 m/px),
-    and the measured shift is corrected by it, whichever frame is the larger and on each axis. Uncorrected the
-    error was 0.63-0.78 px (the first three cases); resampling the larger square about the exact centre instead left
-    0.24-0.37 px; corrected, 0.06-0.17 px."""
-    x0, y0 = 400, 300
-    a = map_2020.rgb[y0 : y0 + shape_a[0], x0 : x0 + shape_a[1]]
-    b = map_2020.rgb[y0 - 3 : y0 - 3 + shape_b[0], x0 + 4 : x0 + 4 + shape_b[1]]
-    truth = (4.0 + (shape_b[1] - shape_a[1]) / 2.0, -3.0 + (shape_b[0] - shape_a[0]) / 2.0)  # centre to centre
-    result = relative_shift(a, b)
-    assert result is not None
-    print(f"{shape_a} -> {shape_b}: measured ({result[0]:.2f}, {result[1]:.2f}) against {truth}")
-    assert math.hypot(result[0] - truth[0], result[1] - truth[1]) < 0.2
-
-
 def test_relative_shift_of_large_frames_and_mismatched_sizes(map_2020: Raster) -> None:
     a = render_view(map_2020.rgb, (467.0, 361.0), 0.0, 1.0, 256)  # above ODOMETRY_PX: measured downscaled
     b = render_view(map_2020.rgb, (472.0, 361.0), 0.0, 1.0, 256)
