@@ -97,7 +97,8 @@ class KeyedOdometry:
     and a coasting one's are keyed from its last matched frame); a new key also starts when the motion from it
     passes `key_max_share` of the frame's side (the overlap shrinks), when the keyed measurement is weak or
     disagrees with the chain by more than `key_residual_px` (then the frame step is used, as measured), and
-    when the frame step itself is not trusted."""
+    when the frame step itself is not trusted. The session also re-keys after a step its outlier test refuses
+    and `clear`s the chain whenever its frames' normalisation changes."""
 
     cfg: OdometryConfig = DEFAULT.odometry
     key: np.ndarray | None = None  # the normalised frame the chain starts from
