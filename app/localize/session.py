@@ -107,7 +107,7 @@ class StreamSession:
         self._motion = RecentMotion(self.engine_config.odometry)  # the recent odometry velocities
         self._keyed = KeyedOdometry(self.engine_config.odometry)  # steps measured from a keyframe
         self._key_basis: tuple[str, int] | None = None  # what the frames of the keyed chain are normalised with
-        self._tracks_started = 0
+        self._tracks_started = 0  # tracks locked so far: each one's estimates normalise its frames (untold)
         self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # candidate lock: position, odometry, t
         attitude_cfg = self.engine_config.attitude
         self._tilts = TiltTrack(attitude_cfg.tilt_tau_s, attitude_cfg.assumed_sigma_deg)  # estimated roll and pitch
