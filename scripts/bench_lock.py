@@ -15,14 +15,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from profile_stages import sent_telemetry
 from rasterio.warp import transform as warp_transform
 
 from app.config import Settings
 from app.localize.config import PRESETS, EngineConfig
-from app.localize.frame import Telemetry, decode_image
+from app.localize.frame import decode_image
 from app.services import open_services
 from app.sim.recording import read_flight
-from app.sim.replay import frame_telemetry
 
 
 def run(map_tif: Path, flights: list[Path], altitudes: tuple[float, float], config: EngineConfig
@@ -40,9 +40,7 @@ def run(map_tif: Path, flights: list[Path], altitudes: tuple[float, float], conf
             session_id, session = engine.open_session(region.id)
             crs = session.cache.get(region.id).crs
             for f in flight.frames:
-                sent = frame_telemetry(f, True)
-                telemetry = Telemetry(sent.get("altitude_m"), sent.get("heading_deg"), sent.get("hfov_deg"),
-                                      roll_deg=sent.get("roll_deg"), pitch_deg=sent.get("pitch_deg"))
+                telemetry = sent_telemetry(f, True)
                 rgb = decode_image(flight.jpeg(f))
                 young = session.state == "tracking" and session._track_fixes < config.lock.challenge_fixes
                 phase = "young track" if young else session.state

@@ -23,18 +23,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from profile_stages import Spec, parse_spec  # noqa: E402
+from profile_stages import Spec, parse_spec, sent_telemetry  # noqa: E402
 
 from app.config import Settings  # noqa: E402
 from app.eval.scenarios import NAIP_MAP  # noqa: E402
 from app.localize.config import DEFAULT  # noqa: E402
 from app.localize.enrich import grid_telemetry  # noqa: E402
-from app.localize.frame import Telemetry, decode_image, hypotheses  # noqa: E402
+from app.localize.frame import decode_image, hypotheses  # noqa: E402
 from app.localize.odometry import KeyedOdometry, relative_shift  # noqa: E402
 from app.localize.view import station_view  # noqa: E402
 from app.services import open_services  # noqa: E402
 from app.sim.recording import read_flight  # noqa: E402
-from app.sim.replay import frame_telemetry  # noqa: E402
 
 
 def default_specs(data: Path, cache: Path) -> list[Spec]:
@@ -57,9 +56,7 @@ def normalised_frames(spec: Spec) -> tuple[list[np.ndarray], np.ndarray, float]:
         images, centres = [], []
         cfg = DEFAULT
         for f in flight.frames:
-            sent = frame_telemetry(f, True)
-            telemetry = Telemetry(sent.get("altitude_m"), sent.get("heading_deg"), sent.get("hfov_deg"),
-                                  roll_deg=sent.get("roll_deg"), pitch_deg=sent.get("pitch_deg"))
+            telemetry = sent_telemetry(f, True)
             hfov = telemetry.hfov_deg or services.settings.default_hfov_deg
             view = station_view(decode_image(flight.jpeg(f)), hfov, telemetry, cfg.attitude)
             told = grid_telemetry(telemetry, ctx.convergence_deg(f.truth["x"], f.truth["y"]))

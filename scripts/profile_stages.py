@@ -27,12 +27,19 @@ from app.config import Settings
 from app.eval.scenarios import NAIP_MAP
 from app.localize.frame import Telemetry, decode_image
 from app.services import open_services
-from app.sim.recording import read_flight
+from app.sim.recording import FlightFrame, read_flight
 from app.sim.replay import frame_telemetry
 
 AROUND = ("decode", "serialise")  # what the server does around the engine, timed here
 ORDER = ("decode", "normalise", "odometry", "encode", "retrieve", "verify", "refine", "features", "metric", "register",
          "match", "serialise")
+
+
+def sent_telemetry(f: FlightFrame, telemetry_on: bool) -> Telemetry:
+    """The telemetry a station streaming this recorded frame sends (`frame_telemetry`), as the engine takes it."""
+    sent = frame_telemetry(f, telemetry_on)
+    return Telemetry(sent.get("altitude_m"), sent.get("heading_deg"), sent.get("hfov_deg"),
+                     roll_deg=sent.get("roll_deg"), pitch_deg=sent.get("pitch_deg"))
 
 
 @dataclass(frozen=True)
@@ -86,9 +93,7 @@ def profile(spec: Spec, telemetry_on: bool) -> dict[str, Phase]:
         session_id, session = engine.open_session(region.id)
         try:
             for f in flight.frames:
-                sent = frame_telemetry(f, telemetry_on)
-                telemetry = Telemetry(sent.get("altitude_m"), sent.get("heading_deg"), sent.get("hfov_deg"),
-                                      roll_deg=sent.get("roll_deg"), pitch_deg=sent.get("pitch_deg"))
+                telemetry = sent_telemetry(f, telemetry_on)
                 phase = session.state
                 c0, w0 = time.process_time(), time.perf_counter()
                 rgb = decode_image(flight.jpeg(f))

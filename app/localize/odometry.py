@@ -109,13 +109,11 @@ class KeyedOdometry:
         """Ground motion (dx, dy) in working px from `previous` to `current` with its response, as
         `relative_shift`, measured from the key when it holds (`min_response`: the trust threshold of the step)."""
         step = relative_shift(previous, current, self.cfg)
-        if step is None or step[2] <= min_response or not self.cfg.keyframes:
+        # an untrusted step, or `previous` in another normalisation (see `clear`): the chain starts here
+        if step is None or step[2] <= min_response or not self.cfg.keyframes or self.restart:
             self.key, self.since_key, self.restart = current, np.zeros(2), False
             return step
         frame_step = np.array(step[:2])
-        if self.restart:  # `previous` may lie in another normalisation (see `clear`): the chain starts here
-            self.key, self.since_key, self.restart = current, np.zeros(2), False
-            return step
         if self.key is None or self.key is previous:
             self.key, self.since_key = previous, frame_step
         else:
