@@ -150,6 +150,9 @@ class StreamSession:
         if ctx.generation != self.generation:  # new vectors (re-ingest, adaptation): old ones do not compare
             self.window.clear()
             self.generation = ctx.generation
+            # nor do the frames normalised to the old grid (a re-ingest may change its GSD): the odometry starts afresh
+            self._previous, self._previous_t = None, None
+            self._keyed.clear()
         tracked = self.filter.state is not None and self.state == "tracking"
         where = (float(self.filter.state[0]), float(self.filter.state[1])) if tracked else (None, None)  # type: ignore[index]
         self.convergence_deg = ctx.convergence_deg(*where)

@@ -135,8 +135,15 @@ def test_a_publish_switches_the_next_frame_wholly_to_the_new_generation(
     old_ids = {c.id for c in stores.regions.cells(region.id)}
 
     _republish(stores, region, 2)  # between two frames
+    steps: list[int] = []
+    keyed_shift = session._keyed.shift
+    session._keyed.shift = lambda *a, **k: steps.append(1) or keyed_shift(*a, **k)  # type: ignore[method-assign]
     _, _, searched = _frame(store, session, noise_image(rng), ALTITUDE_ONLY, 0.5)
     assert session.generation == 2 and len(session.window.entries) == 1  # the old generation's vectors are gone
+    assert not steps and session._previous_t == 0.5  # nor is a frame of the old grid an odometry step's start
+    _frame(store, session, noise_image(rng), ALTITUDE_ONLY, 0.75)
+    assert steps == [1]  # frames of the new generation step again
+    session._keyed.shift = keyed_shift  # type: ignore[method-assign]
     assert len(searched) >= 12 and set(searched) == {2}
     ctx = engine.cache.get(region.id)
     assert ctx.generation == 2 and not {c.id for c in stores.regions.cells(region.id)} & old_ids
