@@ -348,6 +348,56 @@ def test_without_telemetry_an_outlier_step_moves_the_hypotheses_but_not_the_filt
         engine.close_session(session_id)
 
 
+def test_a_step_refused_as_an_outlier_starts_a_new_key(engine: Engine, region_id: str) -> None:
+    """With the station's heading and altitude, a step the outlier test refuses is dead-reckoned, and its frame
+    becomes the key: keyed from the older frame, the next step would carry the refused motion back in."""
+    rng = np.random.default_rng(6)
+    gray = cv2.GaussianBlur(rng.normal(128, 50, (420, 700)).astype(np.float32), (0, 0), 2.0).clip(0, 255)
+    ground = np.dstack([gray.astype(np.uint8)] * 3)
+    session_id, session = _open(engine, region_id)
+    try:
+        ctx = session.cache.get(region_id)
+        keys, images = [], []
+        for k, x in enumerate((0, 4, 8, 12, 28, 32)):  # 4 px a second, then 16 px in one, then 4 px again
+            image = np.ascontiguousarray(ground[80:176, 100 + x : 196 + x])
+            images.append(image)
+            session._odometry_step(ctx, Hypothesis(image, 0.0, 1.0, heading_known=True, scale_known=True), float(k),
+                                   session._frame_view)
+            keys.append(session._keyed.key)
+        assert keys[3] is images[0]  # steps 1-3 measured from the first frame
+        assert keys[4] is images[4]  # the refused step's frame is the new key ...
+        assert keys[5] is images[4]  # ... and the next step is measured from it
+        assert float(session._motion.trusted[1][0]) == pytest.approx(4.0 * ctx.grid.gsd_m, rel=0.1)  # type: ignore[index]
+    finally:
+        engine.close_session(session_id)
+
+
+def test_the_keyed_chain_restarts_when_the_frames_normalisation_changes(engine: Engine, region_id: str) -> None:
+    """Without the station's heading and altitude the frames are normalised with the default hypotheses until a
+    lock, then with each track's estimates: a change of that basis starts a new chain, its absence keeps it."""
+    session_id, session = _open(engine, region_id)
+    try:
+        key = np.zeros((8, 8, 3), np.uint8)
+        session._told_pose = False
+        session._key_on(session._normalised_with())
+        session._keyed.anchor(key)
+        session._key_on(session._normalised_with())  # still the default hypotheses
+        assert session._keyed.key is key and not session._keyed.restart
+        session.state, session.heading_est, session.scale_est = "tracking", 30.0, 1.0
+        session._key_on(session._normalised_with())  # a lock: the track's estimates now
+        assert session._keyed.key is None and session._keyed.restart
+        session._keyed.anchor(key)
+        session._tracks_started += 1  # another track's estimates
+        session._key_on(session._normalised_with())
+        assert session._keyed.key is None and session._keyed.restart
+        session._keyed.anchor(key)
+        session._told_pose = True  # the station tells heading and altitude again
+        session._key_on(session._normalised_with())
+        assert session._keyed.key is None and session._keyed.restart
+    finally:
+        engine.close_session(session_id)
+
+
 @pytest.mark.parametrize(("young", "at_least_m"), [(True, 50.0), (False, 0.0)])
 def test_a_young_tracks_radius_holds_how_far_the_frame_moved_its_filter(engine: Engine, region_id: str,
                                                                          young: bool, at_least_m: float) -> None:
