@@ -269,11 +269,20 @@ def odm(data: Path, cache: Path) -> list[Scenario]:
                   "heading, no altitude, no attitude). Truth = the camera's EXIF GPS position.")]
 
 
+# the held-out cross-date pairs, in the order their seeds and synthetic origins are drawn (the first pairs of each
+# set were the only ones evaluated once, so they keep their flights): LEVIR's every pair but dynamicearth_test_1024
+# (its A/B residual of 4-6 px is past the target's floor), WHU's 000121 and the two extreme-change pairs on which
+# declining to fix is the right answer
+BITEMPORAL_PAIRS = (
+    ("levir_cd_1024", ("test_5.png", "test_12.png", "test_7.png", "test_8.png", "test_102.png", "test_115.png"), 0.5),
+    ("whu_cd_1024", ("000121.png", "000213.png", "000241.png"), 0.2),
+)
+
+
 def bitemporal(data: Path, cache: Path) -> list[Scenario]:
     """LEVIR-CD (0.5 m/px) and WHU-CD (0.2 m/px) pairs: map = date A, frames rendered from date B."""
     out = []
-    for ds_name, pairs, gsd in (("levir_cd_1024", ("test_5.png", "test_12.png"), 0.5),
-                                ("whu_cd_1024", ("000121.png",), 0.2)):
+    for ds_name, pairs, gsd in BITEMPORAL_PAIRS:
         src = data / "bitemporal" / ds_name
         for i, p in enumerate(pairs):
             origin = (500000.0 + 5000.0 * i, 5500000.0)  # a synthetic UTM 33N georeference per pair
