@@ -319,14 +319,24 @@ def test_a_coasting_frame_keeps_the_assumed_attitudes_share_of_its_radius(engine
         engine.close_session(session_id)
 
 
+def _textured_ground(seed: int) -> np.ndarray:
+    """420 x 700 px of blurred noise (texture every correlation can follow), RGB."""
+    rng = np.random.default_rng(seed)
+    gray = cv2.GaussianBlur(rng.normal(128, 50, (420, 700)).astype(np.float32), (0, 0), 2.0).clip(0, 255)
+    return np.dstack([gray.astype(np.uint8)] * 3)
+
+
+def _strip(ground: np.ndarray, x: int) -> np.ndarray:
+    """The 96 px square of the ground `x` px east of the first."""
+    return np.ascontiguousarray(ground[80:176, 100 + x : 196 + x])
+
+
 def test_without_telemetry_an_outlier_step_moves_the_hypotheses_but_not_the_filter(engine: Engine,
                                                                                    region_id: str) -> None:
     """A step measured in the track's own heading and scale is taken as it is (the hypotheses and the window go
     by it), but one that departs from the recent motion like no aircraft does gives the filter no velocity: a
     filter that does not know its velocity yet (just locked, or long coasting) would take it whole."""
-    rng = np.random.default_rng(5)
-    gray = cv2.GaussianBlur(rng.normal(128, 50, (420, 700)).astype(np.float32), (0, 0), 2.0).clip(0, 255)
-    ground = np.dstack([gray.astype(np.uint8)] * 3)
+    ground = _textured_ground(5)
     session_id, session = _open(engine, region_id)
     try:
         ctx = session.cache.get(region_id)
@@ -337,7 +347,7 @@ def test_without_telemetry_an_outlier_step_moves_the_hypotheses_but_not_the_filt
         for k, x in enumerate((0, 4, 8, 12, 16, 28)):  # 4 px (20 m) a second, then 12 px in one
             if k == 5:
                 session.filter.reset(0.0, 0.0, 4.0, 5.0)  # a fresh lock: the filter's velocity is unknown
-            image = np.ascontiguousarray(ground[80:176, 100 + x : 196 + x])  # 96 px: a step's sigma 1.4 px
+            image = _strip(ground, x)  # 96 px: a step's sigma 1.4 px
             hyp = Hypothesis(image, 0.0, 1.0, heading_known=False, scale_known=False)
             session._odometry_step(ctx, hyp, float(k), session._frame_view)
             odometry.append(float(session.odometry[0]))
@@ -351,15 +361,13 @@ def test_without_telemetry_an_outlier_step_moves_the_hypotheses_but_not_the_filt
 def test_a_step_refused_as_an_outlier_starts_a_new_key(engine: Engine, region_id: str) -> None:
     """With the station's heading and altitude, a step the outlier test refuses is dead-reckoned, and its frame
     becomes the key: keyed from the older frame, the next step would carry the refused motion back in."""
-    rng = np.random.default_rng(6)
-    gray = cv2.GaussianBlur(rng.normal(128, 50, (420, 700)).astype(np.float32), (0, 0), 2.0).clip(0, 255)
-    ground = np.dstack([gray.astype(np.uint8)] * 3)
+    ground = _textured_ground(6)
     session_id, session = _open(engine, region_id)
     try:
         ctx = session.cache.get(region_id)
         keys, images = [], []
         for k, x in enumerate((0, 4, 8, 12, 28, 32)):  # 4 px a second, then 16 px in one, then 4 px again
-            image = np.ascontiguousarray(ground[80:176, 100 + x : 196 + x])
+            image = _strip(ground, x)
             images.append(image)
             session._odometry_step(ctx, Hypothesis(image, 0.0, 1.0, heading_known=True, scale_known=True), float(k),
                                    session._frame_view)
