@@ -1,5 +1,6 @@
 """A keypoint patch descriptor trained across dates: the same ground in two co-registered images of
-different dates must describe alike, other ground apart (hardest-in-batch triplet margin loss).
+different dates must describe alike, other ground apart (symmetric InfoNCE over the batch; HardNet's
+hardest-in-batch triplet loss did not learn here: README, Measured results).
 
 Patches are cut around SIFT keypoints, rotated by the keypoint's orientation and scaled by its size,
 so the descriptor replaces SIFT's histogram and keeps SIFT's detector. Training pairs come from the
@@ -18,7 +19,7 @@ import torch
 from torch import nn
 
 PATCH = 32  # patch side, pixels
-SUPPORT = 6.0  # the patch covers SUPPORT x the keypoint's size (OpenCV's SIFT size: 2 x its sigma ...)
+SUPPORT = 6.0  # the patch's side covers SUPPORT x the keypoint's size (OpenCV's `size`, a diameter)
 
 
 def cut_patches(gray: np.ndarray, xy: np.ndarray, size: np.ndarray, angle_deg: np.ndarray) -> np.ndarray:
@@ -63,16 +64,6 @@ class PatchNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, 1, 32, 32) -> (N, dim), L2-normalised."""
         return nn.functional.normalize(self.body(x).flatten(1), dim=1)
-
-
-def hardest_triplet_loss(a: torch.Tensor, p: torch.Tensor, margin: float = 1.0) -> torch.Tensor:
-    """HardNet's loss: each pair's distance against the closest non-matching descriptor of either side."""
-    d = torch.cdist(a, p)
-    pos = torch.diagonal(d)
-    eye = torch.eye(len(a), dtype=torch.bool, device=a.device)
-    masked = d.masked_fill(eye, float("inf"))
-    neg = torch.minimum(masked.min(dim=1).values, masked.min(dim=0).values)
-    return torch.clamp(margin + pos - neg, min=0.0).mean()
 
 
 def contrastive_loss(a: torch.Tensor, p: torch.Tensor, temperature: float = 0.05) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""The cross-date patch descriptor: patches follow their keypoints, the losses rank pairs, training learns."""
+"""The cross-date patch descriptor: patches follow their keypoints, the loss ranks pairs, training learns."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ from app.nn.patch_descriptor import (
     contrastive_loss,
     cut_patches,
     describe,
-    hardest_triplet_loss,
     sift_keypoints,
     standardise,
     train_descriptor,
@@ -45,12 +44,11 @@ def test_a_patch_turns_and_scales_with_its_keypoint() -> None:
     assert np.all((a * other).mean(axis=(1, 2)) < 0.5)
 
 
-def test_the_losses_prefer_matched_pairs() -> None:
+def test_the_loss_prefers_matched_pairs() -> None:
     g = torch.Generator().manual_seed(0)
     a = torch.nn.functional.normalize(torch.randn(64, 128, generator=g), dim=1)
     noisy = torch.nn.functional.normalize(a + 0.02 * torch.randn(64, 128, generator=g), dim=1)
     shuffled = noisy[torch.randperm(64, generator=g)]
-    assert float(hardest_triplet_loss(a, noisy)) < 0.1 < float(hardest_triplet_loss(a, shuffled))
     assert float(contrastive_loss(a, noisy)) < 0.1 < float(contrastive_loss(a, shuffled)) - 3.0
 
 
