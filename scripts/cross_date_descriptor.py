@@ -25,7 +25,17 @@ import cv2
 import numpy as np
 import torch
 
-from app.nn.patch_descriptor import PairSet, PatchNet, cut_patches, describe, sift_keypoints, standardise, train_descriptor
+from app.nn.patch_descriptor import (
+    PairSet,
+    PatchNet,
+    cut_patches,
+    describe,
+    detect_keypoints,
+    keypoint_rows,
+    sift_keypoints,
+    standardise,
+    train_descriptor,
+)
 
 EXCLUDED = ("20120731", "20200831")
 
@@ -68,13 +78,13 @@ def training_sets(data: Path, features: int) -> tuple[PairSet, list[list[np.ndar
     return PairSet(images, kps), [bottom]
 
 
-def sift_describe(gray: np.ndarray, kp: np.ndarray) -> np.ndarray:
-    """RootSIFT descriptors at given keypoints."""
-    keypoints = [cv2.KeyPoint(float(x), float(y), float(s), float(a)) for x, y, s, a in kp]
-    _, d = cv2.SIFT.create().compute(gray, keypoints)
+def sift_describe(gray: np.ndarray, keypoints: list[cv2.KeyPoint]) -> tuple[np.ndarray, np.ndarray]:
+    """(n x 4 keypoint rows, RootSIFT descriptors) of detected keypoints, their octave kept so that each is
+    described at its own scale (the rows are those SIFT kept)."""
+    kept, d = cv2.SIFT.create().compute(gray, keypoints)
     d = d.astype(np.float32)
     d /= np.maximum(d.sum(axis=1, keepdims=True), 1e-7)
-    return np.sqrt(d)
+    return keypoint_rows(list(kept)), np.sqrt(d)
 
 
 def guided_score(da: np.ndarray, pa: np.ndarray, db: np.ndarray, pb: np.ndarray, gate: float, tol: float,
@@ -96,13 +106,14 @@ def guided_score(da: np.ndarray, pa: np.ndarray, db: np.ndarray, pb: np.ndarray,
 def measure(name: str, a: np.ndarray, b: np.ndarray, net: PatchNet, features: int, gate: float, tol: float,
             ratio: float) -> None:
     """Print RootSIFT against the trained descriptor on one date pair."""
-    ka, kb = sift_keypoints(a, features), sift_keypoints(b, features)
+    ka, sa = sift_describe(a, detect_keypoints(a, features))
+    kb, sb = sift_describe(b, detect_keypoints(b, features))
     if len(ka) < 2 or len(kb) < 2:
         print(f"{name}: too few keypoints")
         return
     rows = []
     for label, fa, fb in (
-        ("rootsift", sift_describe(a, ka), sift_describe(b, kb)),
+        ("rootsift", sa, sb),
         ("patchnet", describe(net, standardise(cut_patches(a, ka[:, :2], ka[:, 2], ka[:, 3]))),
          describe(net, standardise(cut_patches(b, kb[:, :2], kb[:, 2], kb[:, 3])))),
     ):

@@ -90,13 +90,21 @@ class PairSet:
     keypoints: list[list[np.ndarray]]  # place -> dates -> n x 4 (x, y, size, angle)
 
 
-def sift_keypoints(gray: np.ndarray, n: int) -> np.ndarray:
-    """n x 4 (x, y, size, angle) SIFT keypoints of a gray uint8 image, away from its border."""
-    kps = cv2.SIFT.create(nfeatures=n).detect(gray, None)
+def detect_keypoints(gray: np.ndarray, n: int) -> list[cv2.KeyPoint]:
+    """Up to n SIFT keypoints of a gray uint8 image, away from its border and smaller than a quarter of it."""
     h, w = gray.shape
-    rows = [(k.pt[0], k.pt[1], k.size, k.angle) for k in kps
+    return [k for k in cv2.SIFT.create(nfeatures=n).detect(gray, None)
             if 8 <= k.pt[0] < w - 8 and 8 <= k.pt[1] < h - 8 and k.size < 0.25 * min(h, w)]
-    return np.array(rows, np.float32).reshape(-1, 4)
+
+
+def keypoint_rows(keypoints: list[cv2.KeyPoint]) -> np.ndarray:
+    """n x 4 float32 (x, y, size, angle) of OpenCV keypoints."""
+    return np.array([(k.pt[0], k.pt[1], k.size, k.angle) for k in keypoints], np.float32).reshape(-1, 4)
+
+
+def sift_keypoints(gray: np.ndarray, n: int) -> np.ndarray:
+    """n x 4 (x, y, size, angle) SIFT keypoints of a gray uint8 image (`detect_keypoints`)."""
+    return keypoint_rows(detect_keypoints(gray, n))
 
 
 def sample_batch(data: PairSet, n: int, rng: np.random.Generator, jitter: Jitter) -> tuple[np.ndarray, np.ndarray]:

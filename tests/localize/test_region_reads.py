@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from affine import Affine
 from support import DEMO_ALTITUDES, ingest
 
 from app.config import Settings
@@ -135,15 +137,8 @@ def test_a_publish_switches_the_next_frame_wholly_to_the_new_generation(
     old_ids = {c.id for c in stores.regions.cells(region.id)}
 
     _republish(stores, region, 2)  # between two frames
-    steps: list[int] = []
-    keyed_shift = session._keyed.shift
-    session._keyed.shift = lambda *a, **k: steps.append(1) or keyed_shift(*a, **k)  # type: ignore[method-assign]
     _, _, searched = _frame(store, session, noise_image(rng), ALTITUDE_ONLY, 0.5)
     assert session.generation == 2 and len(session.window.entries) == 1  # the old generation's vectors are gone
-    assert not steps and session._previous_t == 0.5  # nor is a frame of the old grid an odometry step's start
-    _frame(store, session, noise_image(rng), ALTITUDE_ONLY, 0.75)
-    assert steps == [1]  # frames of the new generation step again
-    session._keyed.shift = keyed_shift  # type: ignore[method-assign]
     assert len(searched) >= 12 and set(searched) == {2}
     ctx = engine.cache.get(region.id)
     assert ctx.generation == 2 and not {c.id for c in stores.regions.cells(region.id)} & old_ids
@@ -164,3 +159,31 @@ def test_a_publish_switches_the_next_frame_wholly_to_the_new_generation(
     assert session.generation == 3 and set(searched) == {3}
     _, reads, searched = _frame(store, session, noise_image(rng), ALTITUDE_ONLY, 2.0)
     assert reads == 1 and set(searched) == {3}
+
+
+def test_a_generation_on_another_grid_starts_the_odometry_afresh(
+    own_region: Region, settings: Settings, stores: Stores, encoders: Encoders, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The frames a stream keeps for its odometry (the previous one, the key) are normalised to the grid they came
+    on: a new generation on the same grid (an adaptation) keeps them, one on another grid (a re-ingest at another
+    GSD) drops them, so no step compares frames of two grids."""
+    engine = Engine(settings, stores.regions, encoders)
+    _, session = engine.open_session(own_region.id)
+    steps: list[int] = []
+    keyed_shift = session._keyed.shift
+    monkeypatch.setattr(session._keyed, "shift", lambda *a, **k: steps.append(1) or keyed_shift(*a, **k))
+    rng = np.random.default_rng(5)
+    session.process(noise_image(rng), ALTITUDE_ONLY, 0.0)
+    key = session._previous.image if session._previous is not None else None
+    session._keyed.anchor(key)  # type: ignore[arg-type]
+    _republish(stores, own_region, 2)  # the same raster: the same grid
+    session.process(noise_image(rng), ALTITUDE_ONLY, 0.5)
+    assert session.generation == 2 and steps == [1]  # the step from the old generation's frame was measured
+    ctx = session.context
+    assert ctx is not None and key is not None
+    session._keyed.anchor(key)
+    coarser = replace(ctx, region=replace(ctx.region, generation=3),
+                      grid=replace(ctx.grid, transform=ctx.grid.transform @ Affine.scale(2.0)))
+    session._switch_generation(coarser, ctx.grid)
+    assert session.generation == 3 and session._previous is None and session._previous_t is None
+    assert session._keyed.key is None and session._keyed.restart  # the next frame starts a new chain

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -365,6 +365,7 @@ def test_a_step_refused_as_an_outlier_starts_a_new_key(engine: Engine, region_id
     session_id, session = _open(engine, region_id)
     try:
         ctx = session.cache.get(region_id)
+        session._keyed.cfg = replace(session._keyed.cfg, key_max_share=0.9)  # no new key for the overlap's sake
         keys, images = [], []
         for k, x in enumerate((0, 4, 8, 12, 28, 32)):  # 4 px a second, then 16 px in one, then 4 px again
             image = _strip(ground, x)
