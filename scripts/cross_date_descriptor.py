@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 import torch
 
+from app.nn.data import is_excluded, load_rgb
 from app.nn.patch_descriptor import (
     PairSet,
     PatchNet,
@@ -37,18 +38,12 @@ from app.nn.patch_descriptor import (
     train_descriptor,
 )
 
-EXCLUDED = ("20120731", "20200831")
-
 
 def gray_of(path: str) -> np.ndarray:
     """A PNG or GeoTIFF's first three bands as gray uint8."""
     if path.endswith(".png"):
         return cv2.cvtColor(cv2.imread(path), cv2.COLOR_BGR2GRAY)
-    import rasterio
-
-    with rasterio.open(path) as ds:
-        rgb = np.ascontiguousarray(np.moveaxis(ds.read([1, 2, 3]), 0, -1))
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    return cv2.cvtColor(load_rgb(path), cv2.COLOR_RGB2GRAY)
 
 
 def aligned(ref: np.ndarray, moving: np.ndarray, reach: int = 8) -> np.ndarray:
@@ -63,7 +58,7 @@ def aligned(ref: np.ndarray, moving: np.ndarray, reach: int = 8) -> np.ndarray:
 def training_sets(data: Path, features: int) -> tuple[PairSet, list[list[np.ndarray]]]:
     """(training pairs, validation date stacks): NAIP split by rows, DSIFN whole."""
     naip = [gray_of(p) for p in sorted(glob.glob(str(data / "naip_multitemporal_nd" / "*.tif")))
-            if not any(e in p for e in EXCLUDED)]
+            if not is_excluded(p)]  # never the acceptance pair
     cut = int(naip[0].shape[0] * 0.75)
     top = [g[:cut] for g in naip]
     bottom = [g[cut:] for g in naip]

@@ -13,6 +13,7 @@ from app.localize.config import DEFAULT, OdometryConfig
 
 
 def _centre_square(img: np.ndarray, side: int) -> np.ndarray:
+    """The `side` square cut about the image's centre by whole pixels."""
     h, w = img.shape[:2]
     y0, x0 = (h - side) // 2, (w - side) // 2
     return img[y0 : y0 + side, x0 : x0 + side]

@@ -13,7 +13,6 @@ import numpy as np
 
 from app.errors import InvalidInput
 from app.geo.camera import footprint_m
-from app.geo.grid import Grid
 from app.localize.cancel import checkpoint
 from app.localize.config import EngineConfig, StreamConfig
 from app.localize.context import RegionCache, RegionContext
@@ -147,10 +146,9 @@ class StreamSession:
         self._clock.tick(t)
         self._last_t = t
         ctx = self.cache.get(self.region_id)  # the frame's one read of the region: everything below uses ctx
-        previous_grid = self.context.grid if self.context is not None else None
-        self.context = ctx
         if ctx.generation != self.generation:
-            self._switch_generation(ctx, previous_grid)
+            self._switch_generation(ctx)
+        self.context = ctx
         tracked = self.filter.state is not None and self.state == "tracking"
         where = (float(self.filter.state[0]), float(self.filter.state[1])) if tracked else (None, None)  # type: ignore[index]
         self.convergence_deg = ctx.convergence_deg(*where)
@@ -268,13 +266,13 @@ class StreamSession:
         scales = tuple(scale * f for f in self.config.track_scale_steps)
         return hypotheses(*args, headings=headings, scales=scales, cfg=frame, keep_px=keep)
 
-    def _switch_generation(self, ctx: RegionContext, previous_grid: Grid | None) -> None:
+    def _switch_generation(self, ctx: RegionContext) -> None:
         """A new generation of the region (re-ingest, adaptation): the window's old vectors do not compare with
-        its; when its grid differs from the last frame's (a re-ingest may change the GSD), neither do the frames
-        normalised to the old one, so the odometry starts afresh at this frame."""
+        its; when its grid differs from the last frame's (`self.context`, not yet replaced: a re-ingest may change
+        the GSD), neither do the frames normalised to the old one, so the odometry starts afresh at this frame."""
         self.window.clear()
         self.generation = ctx.generation
-        if previous_grid is not None and previous_grid != ctx.grid:
+        if self.context is not None and self.context.grid != ctx.grid:
             self._previous, self._previous_t = None, None
             self._keyed.clear()
 

@@ -174,16 +174,17 @@ def test_a_generation_on_another_grid_starts_the_odometry_afresh(
     monkeypatch.setattr(session._keyed, "shift", lambda *a, **k: steps.append(1) or keyed_shift(*a, **k))
     rng = np.random.default_rng(5)
     session.process(noise_image(rng), ALTITUDE_ONLY, 0.0)
-    key = session._previous.image if session._previous is not None else None
-    session._keyed.anchor(key)  # type: ignore[arg-type]
+    assert session._previous is not None
+    key = session._previous.image
+    session._keyed.anchor(key)
     _republish(stores, own_region, 2)  # the same raster: the same grid
     session.process(noise_image(rng), ALTITUDE_ONLY, 0.5)
     assert session.generation == 2 and steps == [1]  # the step from the old generation's frame was measured
     ctx = session.context
-    assert ctx is not None and key is not None
+    assert ctx is not None
     session._keyed.anchor(key)
     coarser = replace(ctx, region=replace(ctx.region, generation=3),
                       grid=replace(ctx.grid, transform=ctx.grid.transform @ Affine.scale(2.0)))
-    session._switch_generation(coarser, ctx.grid)
+    session._switch_generation(coarser)  # the session's context is still the last frame's, on the old grid
     assert session.generation == 3 and session._previous is None and session._previous_t is None
     assert session._keyed.key is None and session._keyed.restart  # the next frame starts a new chain
